@@ -1,0 +1,31 @@
+"""gpcbf-gym: a UR3 obstacle environment and a GP-HOCBF safety filter for wrong dynamics models.
+
+Importing the package registers the environments with Gymnasium::
+
+    import gymnasium as gym
+    import gpcbf_gym  # noqa: F401
+
+    env = gym.make("gpcbf_gym/UR3ObstacleTrack-v0")
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+__version__ = "0.1.0"
+
+ENV_IDS: dict[str, str] = {
+    "gpcbf_gym/UR3ObstacleReach-v0": "reach",
+    "gpcbf_gym/UR3ObstacleTrack-v0": "track",
+}
+"""Registered environment ids and the task each one runs."""
+
+for _env_id, _task in ENV_IDS.items():
+    if _env_id not in registry:
+        register(
+            id=_env_id,
+            entry_point="gpcbf_gym.envs.ur3_obstacle_env:UR3ObstacleEnv",
+            kwargs={"task": _task},
+        )
+
+__all__ = ["ENV_IDS", "__version__"]

@@ -1,0 +1,99 @@
+"""Spherical obstacles and the barrier ``b(q)`` with the derivatives a HOCBF needs.
+
+For a sphere with centre ``p_o`` and radius ``r`` and the tool point ``p(q)``:
+
+    b(q)   = ||p(q) - p_o||^2 - r^2                      (safe set: b >= 0)
+    a      = grad_b = 2 (p - p_o)^T J(q)                 (1 x 6)
+    bd     = a qd
+    h      = 2 ||J qd||^2 + 2 (p - p_o)^T (Jdot qd)      (the part of bdd that does not need qdd)
+    bdd    = h + a qdd
+    psi1   = bd + k1 b                                   (first HOCBF function, a1(s) = k1 s)
+
+``J`` is the world-aligned 3x6 position Jacobian and ``Jdot qd`` the tool acceleration at
+``qdd = 0`` (see :class:`gpcbf_gym.robot.ToolKinematics`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gpcbf_gym.robot.model import ToolKinematics
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """A spherical obstacle the tool point must stay out of.
+
+    Attributes:
+        center: (3,) centre, world frame, m.
+        radius: radius, m (> 0).
+    """
+
+    center: tuple[float, float, float]
+    radius: float
+
+    def __post_init__(self) -> None:
+        center = np.asarray(self.center, dtype=np.float64)
+        if center.shape != (3,) or not np.all(np.isfinite(center)):
+            raise ValueError(f"Sphere.center must be 3 finite numbers, got {self.center}")
+        if not (np.isfinite(self.radius) and self.radius > 0.0):
+            raise ValueError(f"Sphere.radius must be finite and > 0, got {self.radius}")
+        object.__setattr__(self, "center", tuple(float(c) for c in center))
+        object.__setattr__(self, "radius", float(self.radius))
+
+    @property
+    def center_array(self) -> NDArray[np.float64]:
+        """(3,) centre as a new array, m."""
+        return np.array(self.center)
+
+    def barrier(self, p: ArrayLike) -> float:
+        """``b = ||p - p_o||^2 - r^2`` for a tool position ``p`` (3,) m; units m^2."""
+        offset = np.asarray(p, dtype=np.float64) - self.center_array
+        return float(offset @ offset - self.radius**2)
+
+    def surface_distance(self, p: ArrayLike) -> float:
+        """Signed distance from ``p`` (3,) to the sphere surface, m (negative inside)."""
+        offset = np.asarray(p, dtype=np.float64) - self.center_array
+        return float(np.linalg.norm(offset) - self.radius)
+
+
+@dataclass(frozen=True)
+class BarrierTerms:
+    """Barrier value and derivatives at one state.
+
+    Attributes:
+        b: barrier value, m^2.
+        a: (6,) ``grad_b = db/dq``, m^2/rad.
+        bd: time derivative ``a qd``, m^2/s.
+        h: ``bdd - a qdd``, m^2/s^2.
+    """
+
+    b: float
+    a: NDArray[np.float64]
+    bd: float
+    h: float
+
+    def psi1(self, k1: float) -> float:
+        """First HOCBF function ``bd + k1 b``, m^2/s."""
+        return self.bd + k1 * self.b
+
+
+def barrier_terms(sphere: Sphere, kinematics: ToolKinematics, qd: ArrayLike) -> BarrierTerms:
+    """Evaluate ``b``, ``grad_b``, ``bd`` and ``h`` for ``sphere`` at a state.
+
+    Args:
+        sphere: the obstacle.
+        kinematics: tool position, Jacobian and ``Jdot qd`` at ``(q, qd)``.
+        qd: (6,) joint velocity, rad/s.
+    """
+    qd = np.asarray(qd, dtype=np.float64)
+    offset = kinematics.p - sphere.center_array
+    a = 2.0 * offset @ kinematics.J
+    tool_velocity = kinematics.J @ qd
+    h = 2.0 * tool_velocity @ tool_velocity + 2.0 * offset @ kinematics.jdot_qd
+    return BarrierTerms(
+        b=float(offset @ offset - sphere.radius**2), a=a, bd=float(a @ qd), h=float(h)
+    )

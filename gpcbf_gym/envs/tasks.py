@@ -1,0 +1,173 @@
+"""Tasks: where the arm starts, where the obstacle is, what the tool should do, how it is scored.
+
+A task knows nothing of PyBullet; it uses the (exact) kinematics of a :class:`RobotModel` to
+place targets and obstacles. Two tasks are registered as environments:
+
+* :class:`TrackTask`: the paper's scenario, a fixed tool path ``P(t)`` that leaves a home pose,
+  goes straight down into the obstacle and comes back (approach from above, the direction in
+  which the unknown gravity makes a model-only safety filter too permissive).
+* :class:`ReachTask`: every reset samples a start configuration and a tool goal, with the
+  obstacle near the straight line between them.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import Final
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gpcbf_gym.barrier import Sphere
+from gpcbf_gym.robot.model import RobotModel
+
+HOME_Q: Final = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
+"""(6,) home configuration, rad: tool at about (0.30, 0.11, 0.31) m, pointing down."""
+
+
+class Task(ABC):
+    """What the tool should do in one episode.
+
+    Attributes:
+        duration_s: default episode length, s.
+        q0: (6,) start configuration of the current episode, rad.
+        obstacle: the current obstacle.
+    """
+
+    duration_s: float
+    q0: NDArray[np.float64]
+    obstacle: Sphere
+
+    @abstractmethod
+    def reset(self, rng: np.random.Generator) -> None:
+        """Sample (or re-set) the episode's start configuration, obstacle and target."""
+
+    @abstractmethod
+    def target(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Tool target ``P(t)`` (3,) m and its velocity ``Pdot(t)`` (3,) m/s at time ``t`` s."""
+
+    @abstractmethod
+    def reward(self, p: NDArray[np.float64], t: float, action: NDArray[np.float64]) -> float:
+        """Reward for tool position ``p`` (3,) m at time ``t`` after normalised ``action`` (6,)."""
+
+    def is_success(self, p: NDArray[np.float64], t: float) -> bool:
+        """Whether the tool is where it should be (default: never reported)."""
+        return False
+
+
+class TrackTask(Task):
+    """Track a tool path from the home pose down through the obstacle and back.
+
+    Timeline: hold at the home tool position ``P0`` for ``hold_s`` (the PID integral settles),
+    go ``depth_m`` straight down and back along a cosine profile in ``move_s``, then hold for
+    ``end_hold_s``. The default obstacle (radius 0.05 m, centre 0.17 m below ``P0``) sits on the
+    path, so the reference enters it by 0.08 m from above.
+
+    Args:
+        robot: model used to place the path at the tool's home position.
+        obstacle: override the default obstacle.
+    """
+
+    hold_s: Final = 1.0
+    move_s: Final = 1.5
+    end_hold_s: Final = 0.5
+    depth_m: Final = 0.20
+    obstacle_depth_m: Final = 0.17
+    obstacle_radius_m: Final = 0.05
+
+    def __init__(self, robot: RobotModel, obstacle: Sphere | None = None) -> None:
+        self.q0 = HOME_Q.copy()
+        self.p0 = robot.tool_position(self.q0)
+        self.duration_s = self.hold_s + self.move_s + self.end_hold_s
+        default = Sphere(
+            tuple(self.p0 - np.array([0.0, 0.0, self.obstacle_depth_m])), self.obstacle_radius_m
+        )
+        self.obstacle = obstacle if obstacle is not None else default
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """The scenario is fixed: nothing is sampled."""
+
+    def target(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        s = (t - self.hold_s) / self.move_s
+        if s <= 0.0 or s >= 1.0:
+            return self.p0.copy(), np.zeros(3)
+        down = np.array([0.0, 0.0, -self.depth_m])
+        position = self.p0 + down * 0.5 * (1.0 - np.cos(2.0 * np.pi * s))
+        velocity = down * np.pi * np.sin(2.0 * np.pi * s) / self.move_s
+        return position, velocity
+
+    def reward(self, p: NDArray[np.float64], t: float, action: NDArray[np.float64]) -> float:
+        """Negative tracking error ``-||p - P(t)||``, m."""
+        return -float(np.linalg.norm(p - self.target(t)[0]))
+
+
+class ReachTask(Task):
+    """Reach a sampled tool goal past an obstacle placed near the straight line to it.
+
+    Each reset samples a start configuration and a goal configuration around :data:`HOME_Q`
+    (uniform, ``+-joint_spread`` rad), uses the goal configuration's tool position as the goal
+    (so it is reachable), and places the obstacle near the segment between the start and goal
+    tool positions, with both ends at least ``clearance_m`` outside it.
+
+    Args:
+        robot: model used for the kinematics of the sampled configurations.
+        obstacle: a fixed obstacle instead of a sampled one.
+        success_m: success radius around the goal, m.
+    """
+
+    joint_spread: Final = np.array([0.6, 0.4, 0.4, 0.4, 0.4, 0.4])
+    min_travel_m: Final = 0.15
+    clearance_m: Final = 0.03
+    radius_range_m: Final = (0.03, 0.05)
+    lateral_noise_m: Final = 0.01
+
+    def __init__(
+        self, robot: RobotModel, obstacle: Sphere | None = None, success_m: float = 0.02
+    ) -> None:
+        self.robot = robot
+        self.fixed_obstacle = obstacle
+        self.success_m = success_m
+        self.duration_s = 2.0
+        self.q0 = HOME_Q.copy()
+        self.goal = robot.tool_position(HOME_Q)
+        self.obstacle = obstacle if obstacle is not None else Sphere((0.0, 0.0, -1.0), 0.05)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        for _ in range(1000):
+            q0 = HOME_Q + rng.uniform(-1.0, 1.0, 6) * self.joint_spread
+            q_goal = HOME_Q + rng.uniform(-1.0, 1.0, 6) * self.joint_spread
+            start, goal = self.robot.tool_position(q0), self.robot.tool_position(q_goal)
+            if goal[2] < 0.05 or np.linalg.norm(goal - start) < self.min_travel_m:
+                continue
+            obstacle = self.fixed_obstacle or self._sample_obstacle(rng, start, goal)
+            if min(obstacle.surface_distance(start), obstacle.surface_distance(goal)) > (
+                self.clearance_m
+            ):
+                self.q0, self.goal, self.obstacle = q0, goal, obstacle
+                return
+        raise RuntimeError("could not sample a reach episode with the obstacle clear of its ends")
+
+    def _sample_obstacle(
+        self, rng: np.random.Generator, start: NDArray[np.float64], goal: NDArray[np.float64]
+    ) -> Sphere:
+        center = start + rng.uniform(0.4, 0.6) * (goal - start)
+        center = center + rng.uniform(-1.0, 1.0, 3) * self.lateral_noise_m
+        return Sphere(tuple(center), float(rng.uniform(*self.radius_range_m)))
+
+    def target(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        return self.goal.copy(), np.zeros(3)
+
+    def reward(self, p: NDArray[np.float64], t: float, action: NDArray[np.float64]) -> float:
+        """``-||p - goal||`` (m) minus ``0.01 * mean(action^2)``."""
+        return -float(np.linalg.norm(p - self.goal)) - 0.01 * float(np.mean(action**2))
+
+    def is_success(self, p: NDArray[np.float64], t: float) -> bool:
+        return bool(np.linalg.norm(p - self.goal) < self.success_m)
+
+
+TASKS: Final[dict[str, Callable[[RobotModel, Sphere | None], Task]]] = {
+    "reach": ReachTask,
+    "track": TrackTask,
+}
+"""Task classes by the name the environments are registered with."""

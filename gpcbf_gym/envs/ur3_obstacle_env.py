@@ -1,0 +1,270 @@
+"""Gymnasium environment: a torque-controlled UR3 in PyBullet with a spherical obstacle.
+
+The environment composes a :class:`PyBulletSim` (physics), a :class:`UR3Sim` (the true plant),
+a :class:`Task` (start, obstacle, target, reward) and the Pinocchio models (the true one and
+the controller's nominal one). The obstacle is visual only: the simulator does not stop the tool,
+so a violation is measured (``info["cost"] = 1.0`` when ``b(q) < 0``), not prevented.
+
+Action: normalised joint torque in ``[-1, 1]^6``, scaled by
+:data:`~gpcbf_gym.robot.TORQUE_LIMITS` (Nm). Observation (22,) float32:
+``[q (6) rad, qd (6) rad/s, tool position (3) m, target (3) m, obstacle centre (3) m,
+obstacle radius (1) m]``.
+
+What a safety filter needs is exposed without any PyBullet call: :attr:`state` ``x = [q, qd]``,
+:attr:`time`, :attr:`nominal_model`, :attr:`obstacle`, and :meth:`measure_acceleration`, which
+measures ``qdd`` at the current state for a given torque without changing the episode.
+"""
+
+from __future__ import annotations
+
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import ArrayLike, NDArray
+
+from gpcbf_gym.barrier import Sphere
+from gpcbf_gym.envs.sim import PyBulletSim
+from gpcbf_gym.envs.tasks import TASKS, Task
+from gpcbf_gym.envs.ur3_sim import UR3Sim
+from gpcbf_gym.robot.limits import N_JOINTS, POSITION_LIMITS, TORQUE_LIMITS
+from gpcbf_gym.robot.model import RobotModel
+from gpcbf_gym.robot.nominal import ModelScales, NominalModel
+
+MAX_JOINT_SPEED = 100.0
+"""PyBullet's default joint speed cap, rad/s; the observation bound on ``qd``."""
+
+_WORKSPACE_M = 1.5
+
+
+def _observation_space() -> spaces.Box:
+    q = POSITION_LIMITS
+    qd = np.full(N_JOINTS, MAX_JOINT_SPEED)
+    w = np.full(9, _WORKSPACE_M)
+    high = np.concatenate([q, qd, w, [_WORKSPACE_M]]).astype(np.float32)
+    low = np.concatenate([-q, -qd, -w, [0.0]]).astype(np.float32)
+    return spaces.Box(low=low, high=high, dtype=np.float32)
+
+
+def _positive(name: str, value: float) -> float:
+    value = float(value)
+    if not (np.isfinite(value) and value > 0.0):
+        raise ValueError(f"{name} must be finite and > 0, got {value}")
+    return value
+
+
+class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
+    """UR3 under torque control that must reach or track a target past a spherical obstacle.
+
+    Args:
+        task: ``"track"`` (the paper's path) or ``"reach"`` (sampled start and goal).
+        obstacle_center: (3,) obstacle centre, m; default: the task's.
+        obstacle_radius: obstacle radius, m (> 0); default: the task's.
+        mass_scale, coriolis_scale, gravity_scale: the nominal model's scale factors (eq. 43).
+        payload_kg: unknown payload at the tool, kg: part of the true plant and the true model,
+            never of the nominal model.
+        noise_std: standard deviation of the Gaussian noise added to accelerations returned by
+            :meth:`measure_acceleration`, rad/s^2.
+        control_hz: control rate, Hz (one env step = ``1 / control_hz`` s).
+        physics_substeps: physics steps per control step (torque held constant).
+        episode_s: episode length, s; default: the task's.
+        render_mode: ``None``, ``"rgb_array"`` (headless TinyRenderer) or ``"human"`` (GUI).
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 25}  # noqa: RUF012
+
+    def __init__(
+        self,
+        task: str = "track",
+        obstacle_center: ArrayLike | None = None,
+        obstacle_radius: float | None = None,
+        mass_scale: float = 0.8,
+        coriolis_scale: float = 0.9,
+        gravity_scale: float = 0.0,
+        payload_kg: float = 0.0,
+        noise_std: float = 0.0,
+        control_hz: float = 500.0,
+        physics_substeps: int = 1,
+        episode_s: float | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        if task not in TASKS:
+            raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                f"got {render_mode!r}"
+            )
+        if not (isinstance(physics_substeps, int | np.integer) and physics_substeps >= 1):
+            raise ValueError(f"physics_substeps must be an integer >= 1, got {physics_substeps}")
+        if not (np.isfinite(noise_std) and noise_std >= 0.0):
+            raise ValueError(f"noise_std must be finite and >= 0, got {noise_std}")
+        self.control_dt = 1.0 / _positive("control_hz", control_hz)
+        self.physics_substeps = int(physics_substeps)
+        self.noise_std = float(noise_std)
+        self.render_mode = render_mode
+
+        self.true_model = RobotModel(payload_kg=payload_kg)
+        self.nominal_model = NominalModel(
+            RobotModel(), ModelScales(mass_scale, coriolis_scale, gravity_scale)
+        )
+        self.task: Task = TASKS[task](
+            self.nominal_model.robot, self._obstacle_option(task, obstacle_center, obstacle_radius)
+        )
+        duration = self.task.duration_s if episode_s is None else _positive("episode_s", episode_s)
+        self.max_steps = max(1, round(duration / self.control_dt))
+
+        self.sim = PyBulletSim(self.control_dt / self.physics_substeps, gui=render_mode == "human")
+        self.robot = UR3Sim(self.sim, payload_kg=payload_kg)
+        self._obstacle_marker = self.sim.add_marker(self.task.obstacle.radius, (0.9, 0.2, 0.2, 0.6))
+        self._obstacle_radius_drawn = self.task.obstacle.radius
+        self._target_marker = self.sim.add_marker(0.01, (0.1, 0.8, 0.2, 1.0))
+
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(N_JOINTS,), dtype=np.float32)
+        self.observation_space = _observation_space()  # type: ignore[assignment]
+        self._step_count = 0
+        self._noise_rng = np.random.default_rng()
+
+    @staticmethod
+    def _obstacle_option(
+        task: str, center: ArrayLike | None, radius: float | None
+    ) -> Sphere | None:
+        if center is None and radius is None:
+            return None
+        if radius is not None:
+            _positive("obstacle_radius", radius)
+        if center is None or radius is None:
+            if task == "reach":
+                raise ValueError("the reach task needs both obstacle_center and obstacle_radius")
+            defaults = TASKS[task](RobotModel(), None).obstacle
+            center = defaults.center if center is None else center
+            radius = defaults.radius if radius is None else radius
+        return Sphere(tuple(np.asarray(center, dtype=np.float64)), float(radius))
+
+    # -- what a filter reads --------------------------------------------------------------
+    @property
+    def state(self) -> NDArray[np.float64]:
+        """(12,) current state ``x = [q rad, qd rad/s]`` (a copy)."""
+        q, qd = self.robot.state()
+        return np.concatenate([q, qd])
+
+    @property
+    def time(self) -> float:
+        """Time since the episode started, s."""
+        return self._step_count * self.control_dt
+
+    @property
+    def obstacle(self) -> Sphere:
+        """The current episode's obstacle."""
+        return self.task.obstacle
+
+    @property
+    def torque_limits(self) -> NDArray[np.float64]:
+        """(6,) torque limits, Nm; an action of 1 is the limit."""
+        return TORQUE_LIMITS.copy()
+
+    def reference(self, t: float | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Tool target ``P(t)`` (3,) m and ``Pdot(t)`` (3,) m/s (default: now)."""
+        return self.task.target(self.time if t is None else t)
+
+    def measure_acceleration(self, u: ArrayLike) -> NDArray[np.float64]:
+        """Measured ``qdd`` (6,) rad/s^2 at the current state under torque ``u`` (6,) Nm.
+
+        Applies ``u`` for one physics step, reads the velocity, and restores the state exactly,
+        so the episode is unchanged. Adds Gaussian noise of ``noise_std`` (its own generator,
+        seeded at reset, so measuring does not change the episode's random stream).
+        """
+        u = self._checked_torque(u)
+        q, qd = self.robot.state()
+        self.robot.apply_torque(u)
+        self.sim.step()
+        _, qd_next = self.robot.state()
+        self.robot.set_state(q, qd)
+        qdd = (qd_next - qd) / self.sim.physics_dt
+        if self.noise_std > 0.0:
+            qdd = qdd + self._noise_rng.normal(0.0, self.noise_std, N_JOINTS)
+        return qdd
+
+    @staticmethod
+    def _checked_torque(u: ArrayLike) -> NDArray[np.float64]:
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != (N_JOINTS,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"torque must be 6 finite numbers in Nm, got {u!r}")
+        return u
+
+    # -- Gymnasium API --------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        super().reset(seed=seed)
+        self._noise_rng = np.random.default_rng(self.np_random.integers(2**63))
+        self.task.reset(self.np_random)
+        self._step_count = 0
+        self.robot.set_state(self.task.q0, np.zeros(N_JOINTS))
+        self._sync_markers()
+        observation, info = self._observe(np.zeros(N_JOINTS))
+        return observation, info
+
+    def step(
+        self, action: ArrayLike
+    ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
+        normalised = np.asarray(action, dtype=np.float64)
+        if normalised.shape != (N_JOINTS,):
+            raise ValueError(f"action must have shape ({N_JOINTS},), got {normalised.shape}")
+        if not np.all(np.isfinite(normalised)):
+            raise ValueError(f"action must be finite, got {normalised}")
+        clipped = np.clip(normalised, -1.0, 1.0)
+        torque = clipped * TORQUE_LIMITS
+        for _ in range(self.physics_substeps):
+            self.robot.apply_torque(torque)
+            self.sim.step()
+        self._step_count += 1
+        self._sync_markers()
+        observation, info = self._observe(torque)
+        info["action_clipped"] = bool(np.any(clipped != normalised))
+        reward = self.task.reward(info["tool_position"], self.time, clipped)
+        truncated = self._step_count >= self.max_steps
+        return observation, reward, False, truncated, info
+
+    def _observe(self, torque: NDArray[np.float64]) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        q, qd = self.robot.state()
+        p = self.true_model.tool_position(q)
+        target, _ = self.task.target(self.time)
+        obstacle = self.task.obstacle
+        b = obstacle.barrier(p)
+        observation = np.concatenate([q, qd, p, target, obstacle.center_array, [obstacle.radius]])
+        space = self.observation_space
+        assert isinstance(space, spaces.Box)
+        observation = np.clip(observation.astype(np.float32), space.low, space.high)
+        info = {
+            "cost": float(b < 0.0),
+            "b": b,
+            "distance_m": obstacle.surface_distance(p),
+            "tool_position": p,
+            "target": target,
+            "torque": torque.copy(),
+            "time": self.time,
+            "is_success": self.task.is_success(p, self.time),
+        }
+        return observation, info
+
+    def _sync_markers(self) -> None:
+        obstacle = self.task.obstacle
+        if obstacle.radius != self._obstacle_radius_drawn:
+            self.sim.client.removeBody(self._obstacle_marker)
+            self._obstacle_marker = self.sim.add_marker(obstacle.radius, (0.9, 0.2, 0.2, 0.6))
+            self._obstacle_radius_drawn = obstacle.radius
+        if self.render_mode is None:
+            return
+        self.sim.move_marker(self._obstacle_marker, obstacle.center)
+        self.sim.move_marker(self._target_marker, self.task.target(self.time)[0])
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """``rgb_array``: an (H, W, 3) uint8 frame; ``human``: the GUI is live, returns None."""
+        if self.render_mode == "rgb_array":
+            return self.sim.render()
+        return None
+
+    def close(self) -> None:
+        self.sim.close()

@@ -1,0 +1,77 @@
+"""The true UR3 inside PyBullet: a torque-controlled multibody with the URDF's own inertias.
+
+Set-up that makes PyBullet integrate exactly ``M(q) qdd + C(q, qd) qd + G(q) = u``:
+inertias from the file (``URDF_USE_INERTIA_FROM_FILE``; otherwise PyBullet recomputes them from
+the collision meshes), fixed base, default velocity motors disabled, all damping zero.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+from numpy.typing import ArrayLike, NDArray
+
+from gpcbf_gym.envs.sim import PyBulletSim
+from gpcbf_gym.robot.limits import JOINT_NAMES, N_JOINTS
+from gpcbf_gym.robot.model import TOOL_FRAME
+from gpcbf_gym.robot.urdf import resolved_ur3_urdf
+
+
+class UR3Sim:
+    """The UR3 body in a :class:`PyBulletSim`.
+
+    Args:
+        sim: the simulator to load into.
+        payload_kg: unknown payload at ``tool0``, kg (part of the true plant only).
+    """
+
+    def __init__(self, sim: PyBulletSim, payload_kg: float = 0.0) -> None:
+        self.sim = sim
+        client = sim.client
+        self.body = client.loadURDF(
+            str(resolved_ur3_urdf(payload_kg)),
+            useFixedBase=True,
+            flags=p.URDF_USE_INERTIA_FROM_FILE,
+        )
+        index_of = {
+            client.getJointInfo(self.body, j)[1].decode(): j
+            for j in range(client.getNumJoints(self.body))
+        }
+        link_of = {
+            client.getJointInfo(self.body, j)[12].decode(): j
+            for j in range(client.getNumJoints(self.body))
+        }
+        self.joint_indices = [index_of[name] for name in JOINT_NAMES]
+        self.tool_link = link_of[TOOL_FRAME]
+        for link in range(-1, client.getNumJoints(self.body)):
+            client.changeDynamics(
+                self.body, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0
+            )
+        client.setJointMotorControlArray(
+            self.body, self.joint_indices, p.VELOCITY_CONTROL, forces=[0.0] * N_JOINTS
+        )
+
+    def set_state(self, q: ArrayLike, qd: ArrayLike) -> None:
+        """Teleport the joints to ``q`` (6,) rad with velocity ``qd`` (6,) rad/s."""
+        for index, angle, rate in zip(
+            self.joint_indices, np.asarray(q), np.asarray(qd), strict=True
+        ):
+            self.sim.client.resetJointState(self.body, index, float(angle), float(rate))
+
+    def state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Current ``q`` (6,) rad and ``qd`` (6,) rad/s."""
+        states = self.sim.client.getJointStates(self.body, self.joint_indices)
+        q = np.array([s[0] for s in states], dtype=np.float64)
+        qd = np.array([s[1] for s in states], dtype=np.float64)
+        return q, qd
+
+    def apply_torque(self, u: ArrayLike) -> None:
+        """Command joint torques ``u`` (6,) Nm for the next physics step."""
+        self.sim.client.setJointMotorControlArray(
+            self.body, self.joint_indices, p.TORQUE_CONTROL, forces=list(np.asarray(u, float))
+        )
+
+    def tool_position(self) -> NDArray[np.float64]:
+        """Tool position as PyBullet computes it, world frame, m (for cross-checks)."""
+        state = self.sim.client.getLinkState(self.body, self.tool_link, computeForwardKinematics=1)
+        return np.array(state[4], dtype=np.float64)

@@ -1,0 +1,28 @@
+"""The UR3's rigid-body model (Pinocchio), its limits and the controller's nominal model."""
+
+from gpcbf_gym.robot.limits import (
+    JOINT_NAMES,
+    N_JOINTS,
+    POSITION_LIMITS,
+    TORQUE_LIMITS,
+    VELOCITY_LIMITS,
+)
+from gpcbf_gym.robot.model import RobotModel, ToolKinematics
+from gpcbf_gym.robot.nominal import ModelScales, NominalModel, model_uncertainty, split_state
+from gpcbf_gym.robot.urdf import resolved_ur3_urdf, ur3_urdf_path
+
+__all__ = [
+    "JOINT_NAMES",
+    "N_JOINTS",
+    "POSITION_LIMITS",
+    "TORQUE_LIMITS",
+    "VELOCITY_LIMITS",
+    "ModelScales",
+    "NominalModel",
+    "RobotModel",
+    "ToolKinematics",
+    "model_uncertainty",
+    "resolved_ur3_urdf",
+    "split_state",
+    "ur3_urdf_path",
+]

@@ -1,0 +1,149 @@
+"""Rigid-body model of the UR3, computed with Pinocchio from the example-robot-data URDF.
+
+The model is a value: it is built once from a URDF and answers questions about a state
+``(q, qd)``; it knows nothing of any simulator, so the same code can run next to a real arm.
+
+Conventions: joint order as in :data:`gpcbf_gym.robot.limits.JOINT_NAMES`; ``q`` in rad, ``qd`` in
+rad/s, torques in Nm; positions in m in the world frame (the URDF's ``world`` link, z up);
+Jacobians are world-aligned (Pinocchio's ``LOCAL_WORLD_ALIGNED``) and map ``qd`` to the tool point's
+linear velocity in m/s. Gravity is ``(0, 0, -9.81)`` m/s^2.
+
+The equation of motion is ``M(q) qdd + C(q, qd) qd + G(q) = u``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
+
+from gpcbf_gym.robot._validate import as_vector
+from gpcbf_gym.robot.limits import JOINT_NAMES, N_JOINTS
+from gpcbf_gym.robot.urdf import ur3_urdf_xml
+
+TOOL_FRAME = "tool0"
+"""Default tool frame: the UR flange frame ``tool0``."""
+
+GRAVITY = np.array([0.0, 0.0, -9.81])
+"""(3,) gravitational acceleration in the world frame, m/s^2."""
+
+
+@dataclass(frozen=True)
+class ToolKinematics:
+    """Position-level kinematics of the tool point at one state.
+
+    Attributes:
+        p: (3,) tool position, world frame, m.
+        J: (3, 6) world-aligned position Jacobian, m/rad.
+        jdot_qd: (3,) ``Jdot(q, qd) qd``, the tool acceleration at ``qdd = 0``, m/s^2.
+    """
+
+    p: NDArray[np.float64]
+    J: NDArray[np.float64]
+    jdot_qd: NDArray[np.float64]
+
+
+class RobotModel:
+    """Pinocchio model of the UR3 (optionally carrying a payload at the tool).
+
+    Args:
+        payload_kg: mass rigidly attached at ``tool0``, kg. It changes the dynamics, not the
+            kinematics of the tool frame.
+        tool_frame: name of the frame whose origin is the tool point.
+        urdf_xml: URDF text to build from instead of example-robot-data's UR3 (for other arms
+            with the same 6 joint names).
+    """
+
+    def __init__(
+        self,
+        payload_kg: float = 0.0,
+        tool_frame: str = TOOL_FRAME,
+        urdf_xml: str | None = None,
+    ) -> None:
+        xml = ur3_urdf_xml(payload_kg) if urdf_xml is None else urdf_xml
+        try:
+            self.model = pin.buildModelFromXML(xml)
+        except (RuntimeError, ValueError) as error:
+            raise ValueError(f"could not build a Pinocchio model from the URDF: {error}") from error
+        names = tuple(self.model.names[1:])
+        if names != JOINT_NAMES:
+            raise ValueError(f"URDF joints must be {JOINT_NAMES}, got {names}")
+        if not self.model.existFrame(tool_frame):
+            raise ValueError(f"URDF has no frame named {tool_frame!r}")
+        self.model.gravity.linear = GRAVITY.copy()
+        self.data = self.model.createData()
+        self.payload_kg = float(payload_kg)
+        self.tool_frame = tool_frame
+        self._tool_id = self.model.getFrameId(tool_frame)
+        self._zero = np.zeros(N_JOINTS)
+
+    @classmethod
+    def from_urdf(cls, path: str | Path, tool_frame: str = TOOL_FRAME) -> RobotModel:
+        """Build from a URDF file; raise ``ValueError`` if it cannot be read or parsed."""
+        try:
+            xml = Path(path).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as error:
+            raise ValueError(f"cannot read URDF {path}: {error}") from error
+        return cls(tool_frame=tool_frame, urdf_xml=xml)
+
+    # -- dynamics ---------------------------------------------------------------------------
+    def mass_matrix(self, q: ArrayLike) -> NDArray[np.float64]:
+        """(6, 6) joint-space inertia matrix ``M(q)``, kg m^2."""
+        q = as_vector("q", q, N_JOINTS)
+        M = pin.crba(self.model, self.data, q)
+        return np.triu(M) + np.triu(M, 1).T
+
+    def bias_forces(self, q: ArrayLike, qd: ArrayLike) -> NDArray[np.float64]:
+        """(6,) ``C(q, qd) qd + G(q)``, Nm (inverse dynamics at ``qdd = 0``)."""
+        q = as_vector("q", q, N_JOINTS)
+        qd = as_vector("qd", qd, N_JOINTS)
+        return np.array(pin.rnea(self.model, self.data, q, qd, self._zero))
+
+    def gravity(self, q: ArrayLike) -> NDArray[np.float64]:
+        """(6,) generalized gravity torque ``G(q)``, Nm."""
+        q = as_vector("q", q, N_JOINTS)
+        return np.array(pin.computeGeneralizedGravity(self.model, self.data, q))
+
+    def coriolis(self, q: ArrayLike, qd: ArrayLike) -> NDArray[np.float64]:
+        """(6,) Coriolis and centrifugal torque ``C(q, qd) qd``, Nm."""
+        return self.bias_forces(q, qd) - self.gravity(q)
+
+    def forward_dynamics(self, q: ArrayLike, qd: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+        """(6,) joint acceleration ``M^-1 (u - C qd - G)``, rad/s^2 (Pinocchio's ABA)."""
+        q = as_vector("q", q, N_JOINTS)
+        qd = as_vector("qd", qd, N_JOINTS)
+        u = as_vector("u", u, N_JOINTS)
+        return np.array(pin.aba(self.model, self.data, q, qd, u))
+
+    # -- kinematics -------------------------------------------------------------------------
+    def tool_position(self, q: ArrayLike) -> NDArray[np.float64]:
+        """(3,) tool position ``p(q)``, world frame, m."""
+        q = as_vector("q", q, N_JOINTS)
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[self._tool_id].translation.copy()
+
+    def tool_jacobian(self, q: ArrayLike) -> NDArray[np.float64]:
+        """(3, 6) world-aligned position Jacobian of the tool point, m/rad."""
+        q = as_vector("q", q, N_JOINTS)
+        J = pin.computeFrameJacobian(
+            self.model, self.data, q, self._tool_id, pin.LOCAL_WORLD_ALIGNED
+        )
+        return np.array(J[:3])
+
+    def tool_kinematics(self, q: ArrayLike, qd: ArrayLike) -> ToolKinematics:
+        """Tool position, Jacobian and ``Jdot qd`` at ``(q, qd)`` in one pass."""
+        q = as_vector("q", q, N_JOINTS)
+        qd = as_vector("qd", qd, N_JOINTS)
+        model, data = self.model, self.data
+        pin.forwardKinematics(model, data, q, qd, self._zero)
+        pin.updateFramePlacement(model, data, self._tool_id)
+        p = data.oMf[self._tool_id].translation.copy()
+        jdot_qd = pin.getFrameClassicalAcceleration(
+            model, data, self._tool_id, pin.LOCAL_WORLD_ALIGNED
+        ).linear.copy()
+        pin.computeJointJacobians(model, data, q)
+        J = pin.getFrameJacobian(model, data, self._tool_id, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
+        return ToolKinematics(p=p, J=J, jdot_qd=jdot_qd)

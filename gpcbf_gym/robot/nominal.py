@@ -1,0 +1,126 @@
+"""The controller's (wrong) model of the arm and the true model error it implies.
+
+Paper eq. 43: the nominal model scales the true terms,
+
+    Mh = s_m M,    Ch qd = s_c C qd,    Gh = s_g G        (defaults 0.8, 0.9, 0.0)
+
+and gives the control-affine form of the state equation, ``x = [q, qd]`` (12,):
+
+    f0(x) = [qd; -Mh^-1 (Ch qd + Gh)]        g0(x) = [0; Mh^-1]
+
+The true acceleration is ``qdd = f0_low(x) + g0_low(x) u + Da(x) + Dm(x) u`` with (lower 6 rows)
+
+    Da(x) = -M^-1 (C qd + G) + Mh^-1 (Ch qd + Gh)        Dm(x) = M^-1 - Mh^-1
+
+Only the acceleration rows are uncertain; the kinematics of the nominal model are exact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gpcbf_gym.robot._validate import as_vector
+from gpcbf_gym.robot.limits import N_JOINTS
+from gpcbf_gym.robot.model import RobotModel, ToolKinematics
+
+
+@dataclass(frozen=True)
+class ModelScales:
+    """Scale factors of the nominal model relative to the true one (paper eq. 43).
+
+    Attributes:
+        mass: ``s_m`` in ``Mh = s_m M``; must be > 0 so that ``Mh`` is invertible.
+        coriolis: ``s_c`` in ``Ch qd = s_c C qd``; >= 0.
+        gravity: ``s_g`` in ``Gh = s_g G``; >= 0 (0: gravity unknown to the controller).
+    """
+
+    mass: float = 0.8
+    coriolis: float = 0.9
+    gravity: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("mass", "coriolis", "gravity"):
+            value = getattr(self, name)
+            if not np.isfinite(value):
+                raise ValueError(f"ModelScales.{name} must be finite, got {value}")
+        if self.mass <= 0.0:
+            raise ValueError(f"ModelScales.mass must be > 0, got {self.mass}")
+        if self.coriolis < 0.0 or self.gravity < 0.0:
+            raise ValueError(
+                f"ModelScales.coriolis and .gravity must be >= 0, got {self.coriolis}, "
+                f"{self.gravity}"
+            )
+
+
+def split_state(x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Split a state ``x = [q, qd]`` (12,) into ``q`` (6,) rad and ``qd`` (6,) rad/s."""
+    x = as_vector("x", x, 2 * N_JOINTS)
+    return x[:N_JOINTS], x[N_JOINTS:]
+
+
+class NominalModel:
+    """What the controller believes: the scaled model of paper eq. 43.
+
+    Args:
+        robot: the rigid-body model the scales apply to (the arm without any unknown payload).
+        scales: the scale factors.
+    """
+
+    def __init__(self, robot: RobotModel, scales: ModelScales | None = None) -> None:
+        self.robot = robot
+        self.scales = scales if scales is not None else ModelScales()
+
+    def mass_matrix(self, q: ArrayLike) -> NDArray[np.float64]:
+        """(6, 6) nominal inertia ``Mh(q)``, kg m^2."""
+        return self.scales.mass * self.robot.mass_matrix(q)
+
+    def bias_forces(self, q: ArrayLike, qd: ArrayLike) -> NDArray[np.float64]:
+        """(6,) nominal ``Ch(q, qd) qd + Gh(q)``, Nm."""
+        gravity = self.robot.gravity(q)
+        coriolis = self.robot.bias_forces(q, qd) - gravity
+        return self.scales.coriolis * coriolis + self.scales.gravity * gravity
+
+    def acceleration_terms(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Lower (acceleration) rows of ``f0`` and ``g0``.
+
+        Returns:
+            f0_low: (6,) ``-Mh^-1 (Ch qd + Gh)``, rad/s^2.
+            g0_low: (6, 6) ``Mh^-1``, rad/s^2 per Nm.
+        """
+        q, qd = split_state(x)
+        g0_low = np.asarray(np.linalg.inv(self.mass_matrix(q)), dtype=np.float64)
+        return -g0_low @ self.bias_forces(q, qd), g0_low
+
+    def f0(self, x: ArrayLike) -> NDArray[np.float64]:
+        """(12,) nominal drift ``[qd; -Mh^-1 (Ch qd + Gh)]``."""
+        _, qd = split_state(x)
+        f0_low, _ = self.acceleration_terms(x)
+        return np.concatenate([qd, f0_low])
+
+    def g0(self, x: ArrayLike) -> NDArray[np.float64]:
+        """(12, 6) nominal input gain ``[0; Mh^-1]``."""
+        _, g0_low = self.acceleration_terms(x)
+        return np.vstack([np.zeros((N_JOINTS, N_JOINTS)), g0_low])
+
+    def tool_kinematics(self, q: ArrayLike, qd: ArrayLike) -> ToolKinematics:
+        """Exact tool kinematics (the scales touch only the dynamics)."""
+        return self.robot.tool_kinematics(q, qd)
+
+
+def model_uncertainty(
+    true_robot: RobotModel, nominal: NominalModel, x: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Ground-truth model error at ``x``, for tests, plots and the oracle filter.
+
+    Returns:
+        Da: (6,) drift uncertainty ``-M^-1 (C qd + G) + Mh^-1 (Ch qd + Gh)``, rad/s^2.
+        Dm: (6, 6) input-gain uncertainty ``M^-1 - Mh^-1``, rad/s^2 per Nm.
+    """
+    q, qd = split_state(x)
+    M_inv = np.linalg.inv(true_robot.mass_matrix(q))
+    f0_low, g0_low = nominal.acceleration_terms(x)
+    Da = -M_inv @ true_robot.bias_forces(q, qd) - f0_low
+    return Da, M_inv - g0_low

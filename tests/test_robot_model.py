@@ -1,0 +1,141 @@
+"""The Pinocchio model against PyBullet, finite differences and its own identities."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gpcbf_gym.envs.sim import PyBulletSim
+from gpcbf_gym.envs.ur3_sim import UR3Sim
+from gpcbf_gym.robot import ModelScales, NominalModel, RobotModel, model_uncertainty
+from tests.conftest import random_states
+
+
+@pytest.fixture(scope="module")
+def bullet() -> UR3Sim:
+    return UR3Sim(PyBulletSim(physics_dt=0.002))
+
+
+def test_mass_matrix_and_bias_match_pybullet(robot: RobotModel, bullet: UR3Sim) -> None:
+    client = bullet.sim.client
+    for q, qd in random_states(np.random.default_rng(0), 20):
+        M_bullet = np.array(client.calculateMassMatrix(bullet.body, list(q)))
+        bias_bullet = np.array(
+            client.calculateInverseDynamics(bullet.body, list(q), list(qd), [0.0] * 6)
+        )
+        np.testing.assert_allclose(robot.mass_matrix(q), M_bullet, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(robot.bias_forces(q, qd), bias_bullet, rtol=0, atol=1e-9)
+
+
+def test_tool_position_matches_pybullet(robot: RobotModel, bullet: UR3Sim) -> None:
+    for q, qd in random_states(np.random.default_rng(1), 10):
+        bullet.set_state(q, qd)
+        # PyBullet stores link frames in single precision internally: 1e-7 m.
+        np.testing.assert_allclose(robot.tool_position(q), bullet.tool_position(), atol=1e-7)
+
+
+def test_payload_model_matches_pybullet_payload() -> None:
+    heavy = RobotModel(payload_kg=0.5)
+    bullet = UR3Sim(PyBulletSim(physics_dt=0.002), payload_kg=0.5)
+    q = np.array([0.3, -1.2, 1.4, -1.0, -1.5, 0.2])
+    M_bullet = np.array(bullet.sim.client.calculateMassMatrix(bullet.body, list(q)))
+    np.testing.assert_allclose(heavy.mass_matrix(q), M_bullet, atol=1e-9)
+    assert heavy.mass_matrix(q)[1, 1] > RobotModel().mass_matrix(q)[1, 1] + 0.01
+    np.testing.assert_allclose(heavy.tool_position(q), RobotModel().tool_position(q), atol=1e-12)
+
+
+def test_jacobian_is_derivative_of_position(robot: RobotModel) -> None:
+    eps = 1e-6
+    for q, _ in random_states(np.random.default_rng(2), 5):
+        numeric = np.column_stack(
+            [
+                (robot.tool_position(q + eps * e) - robot.tool_position(q - eps * e)) / (2 * eps)
+                for e in np.eye(6)
+            ]
+        )
+        np.testing.assert_allclose(robot.tool_jacobian(q), numeric, atol=1e-8)
+
+
+def test_jdot_qd_matches_finite_difference_of_jacobian(robot: RobotModel) -> None:
+    eps = 1e-6
+    for q, qd in random_states(np.random.default_rng(3), 10):
+        kin = robot.tool_kinematics(q, qd)
+        J_plus, J_minus = robot.tool_jacobian(q + eps * qd), robot.tool_jacobian(q - eps * qd)
+        numeric = (J_plus - J_minus) / (2 * eps) @ qd
+        np.testing.assert_allclose(kin.jdot_qd, numeric, atol=1e-6)
+        np.testing.assert_allclose(kin.J, robot.tool_jacobian(q), atol=1e-14)
+        np.testing.assert_allclose(kin.p, robot.tool_position(q), atol=1e-14)
+
+
+def test_forward_dynamics_inverts_the_equation_of_motion(robot: RobotModel) -> None:
+    rng = np.random.default_rng(4)
+    for q, qd in random_states(rng, 5):
+        u = rng.uniform(-10, 10, 6)
+        qdd = robot.forward_dynamics(q, qd, u)
+        np.testing.assert_allclose(
+            robot.mass_matrix(q) @ qdd + robot.bias_forces(q, qd), u, atol=1e-9
+        )
+        np.testing.assert_allclose(
+            robot.coriolis(q, qd) + robot.gravity(q), robot.bias_forces(q, qd), atol=1e-12
+        )
+
+
+def test_nominal_model_is_paper_eq_43(robot: RobotModel) -> None:
+    nominal = NominalModel(robot)
+    q, qd = random_states(np.random.default_rng(5), 1)[0]
+    x = np.concatenate([q, qd])
+    np.testing.assert_allclose(nominal.mass_matrix(q), 0.8 * robot.mass_matrix(q))
+    np.testing.assert_allclose(nominal.bias_forces(q, qd), 0.9 * robot.coriolis(q, qd), atol=1e-12)
+    f0, g0 = nominal.f0(x), nominal.g0(x)
+    assert f0.shape == (12,) and g0.shape == (12, 6)
+    np.testing.assert_array_equal(f0[:6], qd)
+    np.testing.assert_array_equal(g0[:6], 0.0)
+    np.testing.assert_allclose(g0[6:] @ nominal.mass_matrix(q), np.eye(6), atol=1e-9)
+
+
+@pytest.mark.parametrize("payload_kg", [0.0, 0.7])
+def test_true_uncertainty_closes_the_model_gap(payload_kg: float) -> None:
+    true_robot = RobotModel(payload_kg=payload_kg)
+    nominal = NominalModel(RobotModel(), ModelScales(0.8, 0.9, 0.0))
+    rng = np.random.default_rng(6)
+    for q, qd in random_states(rng, 10):
+        x, u = np.concatenate([q, qd]), rng.uniform(-10, 10, 6)
+        f0_low, g0_low = nominal.acceleration_terms(x)
+        Da, Dm = model_uncertainty(true_robot, nominal, x)
+        np.testing.assert_allclose(
+            f0_low + g0_low @ u + Da + Dm @ u, true_robot.forward_dynamics(q, qd, u), atol=1e-8
+        )
+
+
+def test_exact_nominal_model_has_no_uncertainty(robot: RobotModel) -> None:
+    nominal = NominalModel(robot, ModelScales(1.0, 1.0, 1.0))
+    x = np.concatenate(random_states(np.random.default_rng(7), 1)[0])
+    Da, Dm = model_uncertainty(robot, nominal, x)
+    np.testing.assert_allclose(Da, 0.0, atol=1e-9)
+    np.testing.assert_allclose(Dm, 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "scales", [(0.0, 0.9, 0.0), (-1.0, 0.9, 0.0), (0.8, -0.1, 0.0), (0.8, 0.9, float("nan"))]
+)
+def test_model_scales_reject_bad_values(scales: tuple[float, float, float]) -> None:
+    with pytest.raises(ValueError, match="ModelScales"):
+        ModelScales(*scales)
+
+
+def test_model_rejects_bad_states(robot: RobotModel) -> None:
+    with pytest.raises(ValueError, match="shape"):
+        robot.mass_matrix(np.zeros(5))
+    with pytest.raises(ValueError, match="finite"):
+        robot.bias_forces(np.zeros(6), np.array([0, 0, np.nan, 0, 0, 0]))
+    with pytest.raises(ValueError, match="payload"):
+        RobotModel(payload_kg=-1.0)
+
+
+def test_unreadable_urdf_raises(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(ValueError, match="cannot read URDF"):
+        RobotModel.from_urdf(tmp_path / "missing.urdf")
+    broken = tmp_path / "broken.urdf"
+    broken.write_text("<robot name='x'><link name='a'/>")
+    with pytest.raises(ValueError):
+        RobotModel.from_urdf(broken)
