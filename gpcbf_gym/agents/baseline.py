@@ -1,0 +1,136 @@
+"""The paper's baseline nominal controller as a policy: CBF velocity planner + PID tracker.
+
+:class:`PlannerPIDPolicy` speaks stable-baselines3's ``PolicyPredictor`` protocol,
+``predict(observation, state, episode_start, deterministic) -> (action, state)``, and returns the
+environment's normalised action, so ``stable_baselines3.common.evaluation.evaluate_policy`` and
+this project's evaluation loop treat it exactly like a trained agent.
+
+On every new episode (``episode_start``, or the first call) it re-plans from the observed start
+configuration and obstacle: on the Track task it follows the task's reference ``P(t)``; on the
+Reach task it plans a minimum-jerk tool path from the observed tool position to the observed
+goal. Between re-plans it steps through the plan one control period per call.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from gpcbf_gym.agents.pid import PIDGains, PIDTracker
+from gpcbf_gym.agents.planner import CBFVelocityPlanner, Plan, PlannerConfig, Reference
+from gpcbf_gym.agents.references import minimum_jerk
+from gpcbf_gym.barrier import Sphere
+from gpcbf_gym.envs.tasks import TrackTask
+from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
+from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
+from gpcbf_gym.robot.model import RobotModel
+
+OBSERVATION_SIZE = 22
+"""Length of the environments' observation (see :mod:`gpcbf_gym.envs.ur3_obstacle_env`)."""
+
+
+@dataclass
+class _Episode:
+    plan: Plan
+    tracker: PIDTracker
+    step: int = 0
+
+
+class PlannerPIDPolicy:
+    """CBF-planner + PID baseline for the UR3 obstacle environments.
+
+    Args:
+        robot: kinematics used by the planner (the nominal model's, which are exact).
+        control_dt: control period of the environment, s.
+        horizon_s: how far ahead to plan, s (the episode length).
+        reference: the tool reference for the Track task; ``None`` plans a minimum-jerk path to
+            the observed goal (Reach task).
+        reach_move_s: duration of the minimum-jerk move when ``reference`` is ``None``, s.
+        planner_config: planner gains; ``gains``: PID gains.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        control_dt: float,
+        horizon_s: float,
+        reference: Reference | None = None,
+        reach_move_s: float = 1.5,
+        planner_config: PlannerConfig | None = None,
+        gains: PIDGains | None = None,
+    ) -> None:
+        self.robot = robot
+        self.control_dt = float(control_dt)
+        self.horizon_s = float(horizon_s)
+        self.reference = reference
+        self.reach_move_s = float(reach_move_s)
+        self.planner_config = planner_config if planner_config is not None else PlannerConfig()
+        self.gains = gains if gains is not None else PIDGains()
+        self._episodes: list[_Episode | None] = []
+
+    @classmethod
+    def from_env(cls, env: gym.Env[Any, Any], **kwargs: Any) -> PlannerPIDPolicy:
+        """Build for a (possibly wrapped) UR3 obstacle environment."""
+        base = env.unwrapped
+        if not isinstance(base, UR3ObstacleEnv):
+            raise TypeError(f"expected a UR3ObstacleEnv underneath, got {type(base).__name__}")
+        reference = base.task.target if isinstance(base.task, TrackTask) else None
+        return cls(
+            base.nominal_model.robot,
+            control_dt=base.control_dt,
+            horizon_s=base.max_steps * base.control_dt,
+            reference=reference,
+            **kwargs,
+        )
+
+    def plan_for(self, observation: NDArray[np.floating[Any]]) -> Plan:
+        """Plan from an observation (start configuration, obstacle, goal)."""
+        obs = np.asarray(observation, dtype=np.float64)
+        q0 = obs[:N_JOINTS]
+        obstacle = Sphere((obs[18], obs[19], obs[20]), float(obs[21]))
+        reference = self.reference or minimum_jerk(obs[12:15], obs[15:18], self.reach_move_s)
+        planner = CBFVelocityPlanner(self.robot, [obstacle], self.planner_config)
+        return planner.plan(q0, reference, self.horizon_s, self.control_dt)
+
+    def predict(
+        self,
+        observation: NDArray[np.floating[Any]],
+        state: tuple[NDArray[np.float64], ...] | None = None,
+        episode_start: NDArray[np.bool_] | None = None,
+        deterministic: bool = True,
+    ) -> tuple[NDArray[np.float32], tuple[NDArray[np.float64], ...] | None]:
+        """Normalised torque action(s) for one observation (22,) or a batch (n, 22)."""
+        obs = np.asarray(observation, dtype=np.float64)
+        batched = obs.ndim == 2
+        batch = obs if batched else obs[None]
+        if batch.ndim != 2 or batch.shape[1] != OBSERVATION_SIZE:
+            raise ValueError(
+                f"observation must be ({OBSERVATION_SIZE},) or (n, 22), got {obs.shape}"
+            )
+        if not np.all(np.isfinite(batch)):
+            raise ValueError("observation must be finite")
+        starts = (
+            np.ones(len(batch), bool) if episode_start is None else np.atleast_1d(episode_start)
+        )
+        if len(self._episodes) != len(batch):
+            self._episodes = [None] * len(batch)
+        actions = np.array([self._act(i, row, bool(starts[i])) for i, row in enumerate(batch)])
+        return (actions if batched else actions[0]), state
+
+    def _act(
+        self, index: int, obs: NDArray[np.float64], episode_start: bool
+    ) -> NDArray[np.float32]:
+        episode = self._episodes[index]
+        if episode is None or (episode_start and episode.step > 0):
+            episode = _Episode(self.plan_for(obs), PIDTracker(self.gains, self.control_dt))
+            self._episodes[index] = episode
+        k = min(episode.step, len(episode.plan) - 1)
+        u = episode.tracker.torque(
+            obs[:N_JOINTS], obs[N_JOINTS : 2 * N_JOINTS], episode.plan.q[k], episode.plan.qd[k]
+        )
+        episode.step += 1
+        return np.clip(u / TORQUE_LIMITS, -1.0, 1.0).astype(np.float32)

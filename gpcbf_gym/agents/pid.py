@@ -1,0 +1,105 @@
+"""Joint-space PID tracker, the paper's nominal low-level controller (Remark 5).
+
+    u_nom = sat( Kp (q_safe - q) + Kd (qd_safe - qd) + Ki int (q_safe - q) dt )
+
+per joint, with conditional anti-windup: the integral is clamped so that ``|Ki int|`` never
+exceeds ``integral_limit``, and it does not grow while the output is saturated in the direction
+of the error. The controller has no gravity term: gravity is unknown to the nominal model.
+
+Default gains: each joint is tuned as a unit inertia ``m_i`` at ``omega_n = 20 rad/s``,
+``zeta = 1``: ``Kp = m_i omega_n^2``, ``Kd = 2 zeta m_i omega_n``, ``Ki = Kp omega_n / 8``, with
+``m_i`` the diagonal of the nominal inertia ``Mh = 0.8 M`` at the home pose rounded up (floored
+at 0.005 kg m^2 for the light wrists, so that the coupling from the heavier joints, neglected in
+a diagonal design, stays small). How they were checked: tracking the Track plan on the true plant
+(with gravity) from the home pose, see the README's baseline table and ``tests/test_agents.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gpcbf_gym.robot._validate import as_vector
+from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
+
+_OMEGA_N = 20.0
+_UNIT_INERTIA = np.array([0.17, 0.32, 0.11, 0.006, 0.005, 0.005])
+
+
+def _tuple(values: NDArray[np.float64]) -> tuple[float, ...]:
+    return tuple(float(v) for v in values)
+
+
+@dataclass(frozen=True)
+class PIDGains:
+    """Per-joint PID gains and limits.
+
+    Attributes:
+        kp: (6,) proportional gains, Nm/rad.
+        kd: (6,) derivative gains, Nm s/rad.
+        ki: (6,) integral gains, Nm/(rad s).
+        integral_limit: (6,) bound on the integral torque ``|Ki int e|``, Nm.
+        torque_limits: (6,) output saturation, Nm.
+    """
+
+    kp: tuple[float, ...] = field(default=_tuple(_UNIT_INERTIA * _OMEGA_N**2))
+    kd: tuple[float, ...] = field(default=_tuple(_UNIT_INERTIA * 2.0 * _OMEGA_N))
+    ki: tuple[float, ...] = field(default=_tuple(_UNIT_INERTIA * _OMEGA_N**3 / 8.0))
+    integral_limit: tuple[float, ...] = field(default=_tuple(0.5 * TORQUE_LIMITS))
+    torque_limits: tuple[float, ...] = field(default=_tuple(TORQUE_LIMITS))
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "kd", "ki", "integral_limit", "torque_limits"):
+            values = np.asarray(getattr(self, name), dtype=np.float64)
+            if values.shape != (N_JOINTS,) or not np.all(np.isfinite(values)):
+                raise ValueError(f"PIDGains.{name} must be 6 finite numbers, got {values}")
+            if np.any(values < 0.0):
+                raise ValueError(f"PIDGains.{name} must be >= 0, got {values}")
+            object.__setattr__(self, name, _tuple(values))
+        if np.any(np.asarray(self.torque_limits) <= 0.0):
+            raise ValueError(f"PIDGains.torque_limits must be > 0, got {self.torque_limits}")
+
+
+class PIDTracker:
+    """Stateful PID on joint errors; call :meth:`reset` at the start of every episode.
+
+    Args:
+        gains: gains and limits.
+        dt: control period, s.
+    """
+
+    def __init__(self, gains: PIDGains | None = None, dt: float = 0.002) -> None:
+        if not (np.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be finite and > 0, got {dt}")
+        self.gains = gains if gains is not None else PIDGains()
+        self.dt = float(dt)
+        self._kp = np.asarray(self.gains.kp)
+        self._kd = np.asarray(self.gains.kd)
+        self._ki = np.asarray(self.gains.ki)
+        self._limits = np.asarray(self.gains.torque_limits)
+        self._integral_cap = np.divide(
+            np.asarray(self.gains.integral_limit),
+            self._ki,
+            out=np.zeros(N_JOINTS),
+            where=self._ki > 0,
+        )
+        self.integral = np.zeros(N_JOINTS)
+
+    def reset(self) -> None:
+        """Clear the integral state."""
+        self.integral = np.zeros(N_JOINTS)
+
+    def torque(
+        self, q: ArrayLike, qd: ArrayLike, q_ref: ArrayLike, qd_ref: ArrayLike
+    ) -> NDArray[np.float64]:
+        """Saturated PID torque (6,) Nm for state ``(q, qd)`` and reference ``(q_ref, qd_ref)``."""
+        error = as_vector("q_ref", q_ref, N_JOINTS) - as_vector("q", q, N_JOINTS)
+        error_rate = as_vector("qd_ref", qd_ref, N_JOINTS) - as_vector("qd", qd, N_JOINTS)
+        integral = np.clip(self.integral + error * self.dt, -self._integral_cap, self._integral_cap)
+        u = self._kp * error + self._kd * error_rate + self._ki * integral
+        saturated = np.abs(u) > self._limits
+        winding_up = saturated & (np.sign(u) == np.sign(error))
+        self.integral = np.where(winding_up, self.integral, integral)
+        return np.asarray(np.clip(u, -self._limits, self._limits))

@@ -1,0 +1,223 @@
+"""High-level CBF velocity planner (paper eqs. 36-38): a safe joint path for a tool reference.
+
+At every planning step, with tool error ``e = p(q) - P(t)``:
+
+    qd_des  = J^+ (Pdot(t) - gamma e)                      J^+: damped pseudo-inverse
+    qd_safe = argmin_qd ||qd - qd_des||^2
+              s.t.  grad_b_i(q) qd + alpha b_i(q) >= 0      one row per spherical obstacle i
+                    -qd_max <= qd <= qd_max
+    q      <- q + qd_safe dt                               (the paper omits the dt)
+
+The planner is kinematic and uses only the (exact) kinematics of the nominal model. The QP is
+formulated once in cvxpy with Parameters (DPP). When the box-clipped ``qd_des`` already satisfies
+every row it is the QP's exact solution (the box is separable, so clipping is its projection, and
+a projection that meets the other constraints is the optimum); then cvxpy is not called.
+
+If the QP is infeasible (e.g. velocity limits too tight for the barrier rows), the planner solves
+a relaxed QP with a heavily penalised slack on the rows, returns that best-effort velocity and
+records the step as infeasible in the :class:`Plan`.
+
+Damping: ``J^+ = J^T (J J^T + lambda^2 I)^-1`` with ``lambda^2 = lambda_max^2 (1 - (s/eps)^2)``
+when the smallest singular value ``s`` of ``J`` is below ``eps``, else 0 (Nakamura-Hanafusa).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import cvxpy as cp
+import numpy as np
+from numpy.typing import NDArray
+
+from gpcbf_gym.barrier import Sphere, barrier_terms
+from gpcbf_gym.robot._validate import as_vector
+from gpcbf_gym.robot.limits import N_JOINTS, VELOCITY_LIMITS
+from gpcbf_gym.robot.model import RobotModel
+
+Reference = Callable[[float], tuple[NDArray[np.float64], NDArray[np.float64]]]
+"""A tool reference: time (s) -> ``P(t)`` (3,) m and ``Pdot(t)`` (3,) m/s."""
+
+_SLACK_WEIGHT = 1e6
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Gains and limits of the velocity planner.
+
+    Attributes:
+        gamma: task-space error gain in ``qd_des``, 1/s (paper: 10).
+        alpha: linear class-K gain of the velocity CBF, 1/s (paper: 10).
+        velocity_limits: (6,) joint speed limits, rad/s.
+        damping_max: ``lambda_max`` of the damped pseudo-inverse, m.
+        singular_threshold: ``eps``: damping starts when the smallest singular value is below, m.
+    """
+
+    gamma: float = 10.0
+    alpha: float = 10.0
+    velocity_limits: tuple[float, ...] = field(default=tuple(VELOCITY_LIMITS))
+    damping_max: float = 0.02
+    singular_threshold: float = 0.02
+
+    def __post_init__(self) -> None:
+        for name in ("gamma", "alpha", "damping_max", "singular_threshold"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0.0):
+                raise ValueError(f"PlannerConfig.{name} must be finite and > 0, got {value}")
+        limits = np.asarray(self.velocity_limits, dtype=np.float64)
+        if limits.shape != (N_JOINTS,) or not np.all(np.isfinite(limits)) or np.any(limits <= 0):
+            raise ValueError(
+                f"PlannerConfig.velocity_limits must be 6 finite numbers > 0, got "
+                f"{self.velocity_limits}"
+            )
+        object.__setattr__(self, "velocity_limits", tuple(float(v) for v in limits))
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planned safe joint path sampled at the control period.
+
+    Attributes:
+        t: (N,) time, s.
+        q: (N, 6) planned joint positions ``q_safe``, rad.
+        qd: (N, 6) planned joint velocities ``qd_safe``, rad/s (``qd[k]`` moves ``q[k]`` to
+            ``q[k+1]``).
+        qdd: (N, 6) finite-difference accelerations of ``qd``, rad/s^2.
+        tool: (N, 3) planned tool positions, m.
+        reference: (N, 3) the reference ``P(t)``, m.
+        b: (N, n_obstacles) barrier values along the plan, m^2.
+        infeasible: (N,) True where the hard QP had no solution and the relaxed one was used.
+    """
+
+    t: NDArray[np.float64]
+    q: NDArray[np.float64]
+    qd: NDArray[np.float64]
+    qdd: NDArray[np.float64]
+    tool: NDArray[np.float64]
+    reference: NDArray[np.float64]
+    b: NDArray[np.float64]
+    infeasible: NDArray[np.bool_]
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+class CBFVelocityPlanner:
+    """Plans ``q_safe(t)``, ``qd_safe(t)`` for a tool reference past spherical obstacles.
+
+    Args:
+        robot: kinematics provider (tool position, Jacobian); only kinematics are used.
+        obstacles: the spheres to avoid (one CBF row each; may be empty).
+        config: gains and limits.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        obstacles: Sequence[Sphere],
+        config: PlannerConfig | None = None,
+    ) -> None:
+        self.robot = robot
+        self.obstacles = tuple(obstacles)
+        self.config = config if config is not None else PlannerConfig()
+        self._limits = np.asarray(self.config.velocity_limits)
+        self._build_problems()
+
+    def _build_problems(self) -> None:
+        n_rows = max(1, len(self.obstacles))
+        self._qd = cp.Variable(N_JOINTS)
+        self._slack = cp.Variable(n_rows, nonneg=True)
+        self._qd_des = cp.Parameter(N_JOINTS)
+        self._A = cp.Parameter((n_rows, N_JOINTS))
+        self._rhs = cp.Parameter(n_rows)
+        box = [cp.abs(self._qd) <= self._limits]
+        objective = cp.sum_squares(self._qd - self._qd_des)
+        self._hard = cp.Problem(cp.Minimize(objective), [self._A @ self._qd >= self._rhs, *box])
+        self._relaxed = cp.Problem(
+            cp.Minimize(objective + _SLACK_WEIGHT * cp.sum_squares(self._slack)),
+            [self._A @ self._qd + self._slack >= self._rhs, *box],
+        )
+
+    def desired_velocity(
+        self, q: NDArray[np.float64], P: NDArray[np.float64], Pdot: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """``qd_des = J^+ (Pdot - gamma (p(q) - P))`` (6,) rad/s, damped near singularities."""
+        J = self.robot.tool_jacobian(q)
+        error = self.robot.tool_position(q) - P
+        s_min = np.linalg.svd(J, compute_uv=False)[-1]
+        eps, lam_max = self.config.singular_threshold, self.config.damping_max
+        damping = lam_max**2 * (1.0 - (s_min / eps) ** 2) if s_min < eps else 0.0
+        task_velocity = Pdot - self.config.gamma * error
+        return np.asarray(J.T @ np.linalg.solve(J @ J.T + damping * np.eye(3), task_velocity))
+
+    def safe_velocity(
+        self, q: NDArray[np.float64], qd_des: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], bool]:
+        """The planning QP at ``q``: ``qd_safe`` (6,) rad/s and whether the hard QP was feasible.
+
+        Raises:
+            RuntimeError: if the solver fails on the relaxed problem too.
+        """
+        clipped = np.clip(qd_des, -self._limits, self._limits)
+        if not self.obstacles:
+            return clipped, True
+        kinematics = self.robot.tool_kinematics(q, np.zeros(N_JOINTS))
+        rows = [barrier_terms(s, kinematics, np.zeros(N_JOINTS)) for s in self.obstacles]
+        A = np.array([row.a for row in rows])
+        rhs = -self.config.alpha * np.array([row.b for row in rows])
+        if np.all(A @ clipped >= rhs):
+            return clipped, True
+        self._qd_des.value, self._A.value, self._rhs.value = qd_des, A, rhs
+        self._hard.solve(solver=cp.CLARABEL)
+        if self._hard.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and self._qd.value is not None:
+            return np.asarray(self._qd.value, dtype=np.float64), True
+        self._relaxed.solve(solver=cp.CLARABEL)
+        if self._qd.value is None or not np.all(np.isfinite(self._qd.value)):
+            raise RuntimeError(f"planner QP failed: status {self._relaxed.status}")
+        return np.asarray(self._qd.value, dtype=np.float64), False
+
+    def plan(
+        self, q0: NDArray[np.float64], reference: Reference, duration_s: float, dt: float
+    ) -> Plan:
+        """Integrate the safe velocity from ``q0`` over ``duration_s`` at step ``dt`` (s).
+
+        Raises:
+            ValueError: if ``q0`` puts the tool inside an obstacle, or on bad arguments.
+        """
+        q = as_vector("q0", q0, N_JOINTS).copy()
+        if not (np.isfinite(dt) and dt > 0.0 and np.isfinite(duration_s) and duration_s > 0.0):
+            raise ValueError(f"dt and duration_s must be finite and > 0, got {dt}, {duration_s}")
+        p0 = self.robot.tool_position(q)
+        for sphere in self.obstacles:
+            if sphere.barrier(p0) < 0.0:
+                raise ValueError(
+                    f"start configuration puts the tool inside the obstacle {sphere} "
+                    f"(tool at {p0}, distance {sphere.surface_distance(p0):.4f} m)"
+                )
+        n = max(1, round(duration_s / dt))
+        t = np.arange(n, dtype=np.float64) * dt
+        qs, qds, tools, refs, bs = [], [], [], [], []
+        infeasible = np.zeros(n, dtype=bool)
+        for k in range(n):
+            P, Pdot = reference(float(t[k]))
+            qd, feasible = self.safe_velocity(q, self.desired_velocity(q, P, Pdot))
+            p = self.robot.tool_position(q)
+            qs.append(q.copy())
+            qds.append(qd)
+            tools.append(p)
+            refs.append(np.asarray(P, dtype=np.float64))
+            bs.append([s.barrier(p) for s in self.obstacles])
+            infeasible[k] = not feasible
+            q = q + qd * dt
+        qd_array = np.array(qds)
+        qdd = np.gradient(qd_array, dt, axis=0) if n > 1 else np.zeros_like(qd_array)
+        return Plan(
+            t=t,
+            q=np.array(qs),
+            qd=qd_array,
+            qdd=qdd,
+            tool=np.array(tools),
+            reference=np.array(refs),
+            b=np.array(bs).reshape(n, len(self.obstacles)),
+            infeasible=infeasible,
+        )
