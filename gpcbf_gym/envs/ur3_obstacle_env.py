@@ -168,8 +168,11 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """Tool target ``P(t)`` (3,) m and ``Pdot(t)`` (3,) m/s (default: now)."""
         return self.task.target(self.time if t is None else t)
 
-    def measure_acceleration(self, u: ArrayLike) -> NDArray[np.float64]:
-        """Measured ``qdd`` (6,) rad/s^2 at the current state under torque ``u`` (6,) Nm.
+    def measure_acceleration(
+        self, u: ArrayLike, state: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
+        """Measured ``qdd`` (6,) rad/s^2 under torque ``u`` (6,) Nm, at the current state or at
+        ``state`` (12,) ``[q, qd]`` if given.
 
         Applies ``u`` for one physics step, reads the velocity, and restores the state exactly,
         so the episode is unchanged. Adds Gaussian noise of ``noise_std`` (its own generator,
@@ -177,11 +180,17 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """
         u = self._checked_torque(u)
         q, qd = self.robot.state()
+        if state is not None:
+            x = np.asarray(state, dtype=np.float64)
+            if x.shape != (2 * N_JOINTS,) or not np.all(np.isfinite(x)):
+                raise ValueError(f"state must be 12 finite numbers [q, qd], got {x!r}")
+            self.robot.set_state(x[:N_JOINTS], x[N_JOINTS:])
+        _, qd_at = self.robot.state()
         self.robot.apply_torque(u)
         self.sim.step()
         _, qd_next = self.robot.state()
         self.robot.set_state(q, qd)
-        qdd = (qd_next - qd) / self.sim.physics_dt
+        qdd = (qd_next - qd_at) / self.sim.physics_dt
         if self.noise_std > 0.0:
             qdd = qdd + self._noise_rng.normal(0.0, self.noise_std, N_JOINTS)
         return qdd

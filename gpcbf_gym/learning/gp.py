@@ -1,0 +1,298 @@
+"""Exact GP regression with 6 independent outputs (GPyTorch batch mode), exact inference.
+
+Model, per output ``i`` (``batch_shape = [6]``): constant mean ``c_i``, ARD RBF kernel
+``k_i(x, x') = s_i^2 exp(-0.5 sum_d ((x_d - x'_d) / l_id)^2)``, Gaussian noise ``sigma_i^2``, all
+fitted by maximising the exact marginal likelihood (Adam) on at most ``n_max`` random points.
+Inputs are divided by fixed physical scales (1 rad, 1 rad/s, a quarter of the torque limits);
+targets are standardised per output.
+
+Inference is exact: GPyTorch's CG/Lanczos shortcuts (which gave means off by 1e-2 and variances
+by up to 0.37 at 6N > 800 on this problem) are switched off and Cholesky is forced
+(:func:`exact_settings`). After fitting, :class:`IndependentGP` caches the Cholesky factor and
+``alpha = K^-1 (y - c)`` per output, so :meth:`IndependentGP.predict` is plain linear algebra:
+
+    mean_i(x*) = c_i + k_i(x*, X) alpha_i
+    var_i(x*)  = s_i^2 - ||L_i^-1 k_i(X, x*)||^2                (latent function, no noise)
+
+:meth:`IndependentGP.predict_gpytorch` computes the same through GPyTorch, as the reference.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import gpytorch
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import solve_triangular
+
+from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
+
+STATE_SCALES = np.ones(2 * N_JOINTS)
+"""(12,) input scales of ``x = [q, qd]``: 1 rad, 1 rad/s."""
+
+TOTAL_SCALES = np.concatenate([STATE_SCALES, 0.25 * TORQUE_LIMITS])
+"""(18,) input scales of ``z = [x, u]``: 1 rad, 1 rad/s, a quarter of each torque limit (Nm)."""
+
+
+@contextlib.contextmanager
+def exact_settings() -> Iterator[None]:
+    """GPyTorch settings for exact Cholesky inference (no CG, no Lanczos, no fast variances)."""
+    with (
+        gpytorch.settings.fast_computations(
+            covar_root_decomposition=False, log_prob=False, solves=False
+        ),
+        gpytorch.settings.max_cholesky_size(10**7),
+        gpytorch.settings.fast_pred_var(False),
+        gpytorch.settings.skip_posterior_variances(False),
+    ):
+        yield
+
+
+class BatchIndependentGP(gpytorch.models.ExactGP):
+    """GPyTorch ``ExactGP`` with ``batch_shape = [n_outputs]``: one independent GP per output.
+
+    Args:
+        train_x: (n_outputs, N, d) scaled inputs (the same points for every output).
+        train_y: (n_outputs, N) standardised targets.
+        likelihood: ``GaussianLikelihood(batch_shape=[n_outputs])``.
+    """
+
+    def __init__(
+        self,
+        train_x: torch.Tensor,
+        train_y: torch.Tensor,
+        likelihood: gpytorch.likelihoods.GaussianLikelihood,
+    ) -> None:
+        super().__init__(train_x, train_y, likelihood)
+        batch = torch.Size([train_y.shape[0]])
+        self.mean_module = gpytorch.means.ConstantMean(batch_shape=batch)
+        self.covar_module = gpytorch.kernels.ScaleKernel(
+            gpytorch.kernels.RBFKernel(ard_num_dims=train_x.shape[-1], batch_shape=batch),
+            batch_shape=batch,
+        )
+
+    def forward(self, x: torch.Tensor) -> gpytorch.distributions.MultivariateNormal:
+        return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+
+@dataclass(frozen=True)
+class GPFitConfig:
+    """How the GP hyperparameters are fitted.
+
+    Attributes:
+        n_max: at most this many training points (a random subset of the data).
+        iterations: Adam steps on the negative exact marginal log likelihood.
+        learning_rate: Adam step size.
+        seed: seeds the subset choice.
+    """
+
+    n_max: int = 400
+    iterations: int = 60
+    learning_rate: float = 0.1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.n_max < 2 or self.iterations < 0:
+            raise ValueError(
+                f"GPFitConfig needs n_max >= 2 and iterations >= 0, got {self.n_max}, "
+                f"{self.iterations}"
+            )
+        if not (np.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError(f"GPFitConfig.learning_rate must be > 0, got {self.learning_rate}")
+
+
+class IndependentGP:
+    """A fitted 6-output exact GP with a cached posterior.
+
+    Build with :func:`fit_gp` or :meth:`from_state`. Inputs and outputs are in physical units.
+
+    Args:
+        model: the GPyTorch model (train data already scaled and standardised).
+        input_scales: (d,) scales the raw inputs are divided by.
+        target_mean, target_std: (6,) standardisation of the targets.
+    """
+
+    def __init__(
+        self,
+        model: BatchIndependentGP,
+        input_scales: ArrayLike,
+        target_mean: ArrayLike,
+        target_std: ArrayLike,
+    ) -> None:
+        self.model = model.eval()
+        self.likelihood = model.likelihood.eval()
+        self.input_scales = np.asarray(input_scales, dtype=np.float64)
+        self.target_mean = np.asarray(target_mean, dtype=np.float64)
+        self.target_std = np.asarray(target_std, dtype=np.float64)
+        self._cache_posterior()
+
+    @property
+    def n_inputs(self) -> int:
+        """Input dimension ``d``."""
+        return len(self.input_scales)
+
+    @property
+    def n_train(self) -> int:
+        """Number of training points ``N``."""
+        return int(self.model.train_inputs[0].shape[-2])
+
+    def hyperparameters(self) -> dict[str, NDArray[np.float64]]:
+        """Lengthscales (6, d) in scaled units, outputscale (6,), noise (6,), mean (6,)."""
+        covar = self.model.covar_module
+        return {
+            "lengthscale": covar.base_kernel.lengthscale.detach().numpy().reshape(N_JOINTS, -1),
+            "outputscale": covar.outputscale.detach().numpy().reshape(N_JOINTS),
+            "noise": self.likelihood.noise.detach().numpy().reshape(N_JOINTS),
+            "mean": self.model.mean_module.constant.detach().numpy().reshape(N_JOINTS),
+        }
+
+    def _cache_posterior(self) -> None:
+        h = self.hyperparameters()
+        X = self.model.train_inputs[0][0].detach().numpy()
+        Y = self.model.train_targets.detach().numpy()
+        self._X = X / h["lengthscale"][:, None, :]  # (6, N, d), lengthscale-normalised
+        self._outputscale, self._mean = h["outputscale"], h["mean"]
+        K = self._kernel(self._X, self._X) + h["noise"][:, None, None] * np.eye(len(X))
+        self._L = np.linalg.cholesky(K)
+        self._alpha = np.stack(
+            [
+                solve_triangular(L, solve_triangular(L, y - c, lower=True), lower=True, trans=1)
+                for L, y, c in zip(self._L, Y, self._mean, strict=True)
+            ]
+        )
+
+    def _kernel(self, A: NDArray[np.float64], B: NDArray[np.float64]) -> NDArray[np.float64]:
+        sq = (A**2).sum(-1)[:, :, None] + (B**2).sum(-1)[:, None, :] - 2 * A @ B.transpose(0, 2, 1)
+        return np.asarray(self._outputscale[:, None, None] * np.exp(-0.5 * np.maximum(sq, 0.0)))
+
+    def _scaled(self, inputs: ArrayLike) -> NDArray[np.float64]:
+        x = np.asarray(inputs, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != self.n_inputs:
+            raise ValueError(f"inputs must have shape (n, {self.n_inputs}), got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError("GP inputs must be finite")
+        return x / self.input_scales
+
+    def predict(self, inputs: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Posterior mean and standard deviation of the latent function, physical units.
+
+        Args:
+            inputs: (n, d) query points.
+
+        Returns:
+            mean: (n, 6); std: (n, 6).
+        """
+        x = self._scaled(inputs)
+        h_lengthscale = self._lengthscale()
+        Xs = x[None, :, :] / h_lengthscale[:, None, :]  # (6, n, d)
+        Ks = self._kernel(Xs, self._X)  # (6, n, N)
+        mean = self._mean[:, None] + np.einsum("onN,oN->on", Ks, self._alpha)
+        V = np.stack(
+            [solve_triangular(L, k.T, lower=True) for L, k in zip(self._L, Ks, strict=True)]
+        )
+        var = np.maximum(self._outputscale[:, None] - (V**2).sum(axis=1), 0.0)
+        return self._unstandardise(mean.T, np.sqrt(var).T)
+
+    def _lengthscale(self) -> NDArray[np.float64]:
+        ls: NDArray[np.float64] = (
+            self.model.covar_module.base_kernel.lengthscale.detach().numpy().reshape(N_JOINTS, -1)
+        )
+        return ls
+
+    def predict_gpytorch(
+        self, inputs: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Same as :meth:`predict`, computed by GPyTorch with exact settings (the reference)."""
+        x = torch.as_tensor(self._scaled(inputs)).expand(N_JOINTS, -1, -1)
+        with torch.no_grad(), exact_settings():
+            posterior = self.model(x)
+            mean = posterior.mean.numpy().T
+            std = posterior.variance.clamp_min(0.0).sqrt().numpy().T
+        return self._unstandardise(mean, std)
+
+    def _unstandardise(
+        self, mean: NDArray[np.float64], std: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        return self.target_mean + self.target_std * mean, self.target_std * std
+
+    # -- persistence ------------------------------------------------------------------------
+    def state(self) -> dict[str, NDArray[np.float64]]:
+        """Everything needed to rebuild the GP: training data, hyperparameters, scalings."""
+        arrays = {f"param/{k}": v.detach().numpy() for k, v in self.model.state_dict().items()}
+        arrays["train_x"] = self.model.train_inputs[0][0].detach().numpy()
+        arrays["train_y"] = self.model.train_targets.detach().numpy()
+        arrays["input_scales"] = self.input_scales
+        arrays["target_mean"] = self.target_mean
+        arrays["target_std"] = self.target_std
+        return arrays
+
+    @classmethod
+    def from_state(cls, arrays: dict[str, NDArray[Any]]) -> IndependentGP:
+        """Inverse of :meth:`state`."""
+        train_x = torch.as_tensor(arrays["train_x"], dtype=torch.float64)
+        train_y = torch.as_tensor(arrays["train_y"], dtype=torch.float64)
+        model = _build(train_x, train_y)
+        params = {
+            key.removeprefix("param/"): torch.as_tensor(value)
+            for key, value in arrays.items()
+            if key.startswith("param/")
+        }
+        model.load_state_dict(params)
+        return cls(model, arrays["input_scales"], arrays["target_mean"], arrays["target_std"])
+
+
+def _build(train_x: torch.Tensor, train_y: torch.Tensor) -> BatchIndependentGP:
+    likelihood = gpytorch.likelihoods.GaussianLikelihood(
+        batch_shape=torch.Size([N_JOINTS]),
+        noise_constraint=gpytorch.constraints.GreaterThan(1e-6),
+    )
+    model = BatchIndependentGP(train_x.expand(N_JOINTS, -1, -1), train_y, likelihood)
+    return model.double()
+
+
+def fit_gp(
+    inputs: ArrayLike,
+    targets: ArrayLike,
+    input_scales: ArrayLike,
+    config: GPFitConfig | None = None,
+) -> IndependentGP:
+    """Fit a 6-output exact GP to ``targets`` (n, 6) at ``inputs`` (n, d).
+
+    A random subset of at most ``config.n_max`` points is used for the hyperparameters and
+    for prediction. Hyperparameters start at lengthscale 1 (scaled units), outputscale 1 and
+    noise 1e-2 (standardised targets).
+    """
+    config = config if config is not None else GPFitConfig()
+    x = np.asarray(inputs, dtype=np.float64)
+    y = np.asarray(targets, dtype=np.float64)
+    scales = np.asarray(input_scales, dtype=np.float64)
+    if x.ndim != 2 or y.shape != (len(x), N_JOINTS) or scales.shape != (x.shape[1],):
+        raise ValueError(
+            f"fit_gp needs inputs (n, d), targets (n, 6), scales (d,); got {x.shape}, "
+            f"{y.shape}, {scales.shape}"
+        )
+    if len(x) < 2 or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise ValueError(f"fit_gp needs at least 2 finite samples, got {len(x)}")
+    rng = np.random.default_rng(config.seed)
+    subset = rng.permutation(len(x))[: config.n_max]
+    x, y = x[subset], y[subset]
+    mean, std = y.mean(axis=0), np.maximum(y.std(axis=0), 1e-9)
+    train_x = torch.as_tensor(x / scales)
+    train_y = torch.as_tensor(((y - mean) / std).T.copy())
+    model = _build(train_x, train_y)
+    model.likelihood.noise = 1e-2
+    model.train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    mll = gpytorch.mlls.ExactMarginalLogLikelihood(model.likelihood, model)
+    with exact_settings():
+        for _ in range(config.iterations):
+            optimizer.zero_grad()
+            loss = -mll(model(*model.train_inputs), train_y).sum()
+            loss.backward()
+            optimizer.step()
+    return IndependentGP(model, scales, mean, std)

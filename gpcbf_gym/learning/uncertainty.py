@@ -1,0 +1,258 @@
+"""Bounds on the model-error terms of a HOCBF row, from GPs, from the truth, or none.
+
+For a barrier gradient row ``a = grad_b`` (1x6) the second-order condition contains ``a Da(x)`` and
+``a Dm(x) u``. Every uncertainty source returns, per row, bounds of the form
+
+    a Da  >=  drift_lower                  a Dm u  >=  m^T u - rho^T |u|      (rho >= 0)
+
+* :class:`NominalUncertainty`: no error terms (``0, 0, 0``), the model-only filter;
+* :class:`OracleUncertainty`: the true ``a Da`` and ``a Dm`` (``rho = 0``), a reference no real
+  robot has;
+* :class:`GPUncertainty`: paper eqs. 27-31 with ``k_delta`` standard deviations. With the drift GP
+  ``mu_a, sig_a`` at ``x`` and the total GP ``mu_d, sig_d`` at ``z_j = [x, c_j e_j]``, ``c_j > 0``
+  (for ``c_j < 0`` the ``k_delta`` terms swap sign, which gives the same ``m`` and ``rho`` with
+  ``|c_j|`` in ``rho``):
+
+      drift_lower = a mu_a - k_delta |a| sig_a
+      Q_j = (a (mu_d(z_j) - mu_a) - k_delta |a| (sig_d(z_j) + sig_a)) / c_j
+      R_j = (a (mu_d(z_j) - mu_a) + k_delta |a| (sig_d(z_j) + sig_a)) / c_j
+      m = (Q + R) / 2,   rho = (R - Q) / 2
+
+  so that ``sum_j min(Q_j u_j, R_j u_j) = m^T u - rho^T |u|`` (the sound, element-wise reading
+  of the paper's ``min(Qu, Ru)``; NOTES section 3).
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gpcbf_gym.learning.dataset import UncertaintyDataset
+from gpcbf_gym.learning.gp import (
+    STATE_SCALES,
+    TOTAL_SCALES,
+    GPFitConfig,
+    IndependentGP,
+    fit_gp,
+)
+from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
+from gpcbf_gym.robot.model import RobotModel
+from gpcbf_gym.robot.nominal import NominalModel, model_uncertainty
+
+FILE_FORMAT = "gpcbf-gym-uncertainty"
+FILE_VERSION = 1
+
+QUERY_TORQUE_FRACTION = 0.1
+"""Default query torques: ``c_j = 0.1 x torque limit`` when the data reach it (the excited preset
+samples about 0.15 x limit around the policy's torque), else the sampled torque of largest
+magnitude below that (see :func:`default_query_torques`)."""
+
+
+@dataclass(frozen=True)
+class RowBounds:
+    """Bounds on the error terms of ``k`` HOCBF rows (see the module docstring).
+
+    Attributes:
+        drift_lower: (k,) lower bound on ``a Da``, m^2/s^2.
+        m: (k, 6) centre of the ``a Dm`` interval, m^2/s^2 per Nm.
+        rho: (k, 6) half-width of the ``a Dm`` interval (>= 0).
+        sig_a: (6,) drift GP standard deviations at ``x`` (GP mode only), rad/s^2.
+        sig_d: (6, 6) total GP standard deviations, row ``j`` at ``z_j`` (GP mode only).
+    """
+
+    drift_lower: NDArray[np.float64]
+    m: NDArray[np.float64]
+    rho: NDArray[np.float64]
+    sig_a: NDArray[np.float64] | None = None
+    sig_d: NDArray[np.float64] | None = None
+
+
+class UncertaintySource(Protocol):
+    """Anything that bounds the error terms of HOCBF rows ``A`` (k, 6) at a state ``x`` (12,)."""
+
+    mode: str
+
+    def row_bounds(self, x: NDArray[np.float64], A: NDArray[np.float64]) -> RowBounds: ...
+
+
+class NominalUncertainty:
+    """The model-only filter: the nominal model is taken as exact."""
+
+    mode = "nominal"
+
+    def row_bounds(self, x: NDArray[np.float64], A: NDArray[np.float64]) -> RowBounds:
+        k = len(A)
+        return RowBounds(np.zeros(k), np.zeros((k, N_JOINTS)), np.zeros((k, N_JOINTS)))
+
+
+class OracleUncertainty:
+    """The true model error, from the true and nominal models (for reference only)."""
+
+    mode = "oracle"
+
+    def __init__(self, true_robot: RobotModel, nominal: NominalModel) -> None:
+        self.true_robot = true_robot
+        self.nominal = nominal
+
+    def row_bounds(self, x: NDArray[np.float64], A: NDArray[np.float64]) -> RowBounds:
+        Da, Dm = model_uncertainty(self.true_robot, self.nominal, x)
+        return RowBounds(A @ Da, A @ Dm, np.zeros_like(A))
+
+
+@dataclass
+class GPUncertainty:
+    """GP bounds on the drift and input-gain error (paper sections 4.2-4.3).
+
+    Attributes:
+        drift_gp: GP on ``x`` (12,) for ``Da`` (6,).
+        total_gp: GP on ``z = [x, u]`` (18,) for ``Delta = Da + Dm u`` (6,).
+        k_delta: number of standard deviations in the bounds (paper: ``k_delta``; default 2).
+        query_torques: (6,) ``c_j != 0``, Nm; must lie inside the total GP's training torques.
+    """
+
+    drift_gp: IndependentGP
+    total_gp: IndependentGP
+    k_delta: float = 2.0
+    query_torques: NDArray[np.float64] = field(
+        default_factory=lambda: QUERY_TORQUE_FRACTION * TORQUE_LIMITS
+    )
+    mode: str = field(default="gp", init=False)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.k_delta) and self.k_delta >= 0.0):
+            raise ValueError(f"k_delta must be finite and >= 0, got {self.k_delta}")
+        if self.drift_gp.n_inputs != 2 * N_JOINTS or self.total_gp.n_inputs != 3 * N_JOINTS:
+            raise ValueError(
+                "drift_gp must take 12 inputs and total_gp 18, got "
+                f"{self.drift_gp.n_inputs} and {self.total_gp.n_inputs}"
+            )
+        c = np.asarray(self.query_torques, dtype=np.float64)
+        if c.shape != (N_JOINTS,) or not np.all(np.isfinite(c)) or np.any(c == 0.0):
+            raise ValueError(f"query_torques must be 6 finite, non-zero numbers, got {c}")
+        low, high = self.training_torque_range()
+        if np.any(c < low) or np.any(c > high):
+            raise ValueError(
+                f"query torques {c} Nm must lie inside the sampled torque range [{low}, {high}] Nm"
+            )
+        self.query_torques = c
+        self._queries = np.diag(c)
+
+    def training_torque_range(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Smallest and largest training torque (6,) per joint of the total GP, Nm."""
+        return torque_range(self.total_gp)
+
+    def predictions(
+        self, x: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """GP outputs at ``x``: ``mu_a, sig_a`` (6,) and ``mu_d, sig_d`` (6, 6), row j at z_j."""
+        mu_a, sig_a = self.drift_gp.predict(x[None, :])
+        z = np.hstack([np.repeat(x[None, :], N_JOINTS, axis=0), self._queries])
+        mu_d, sig_d = self.total_gp.predict(z)
+        return mu_a[0], sig_a[0], mu_d, sig_d
+
+    def row_bounds(self, x: NDArray[np.float64], A: NDArray[np.float64]) -> RowBounds:
+        mu_a, sig_a, mu_d, sig_d = self.predictions(x)
+        abs_A = np.abs(A)
+        drift_lower = A @ mu_a - self.k_delta * abs_A @ sig_a
+        m = A @ (mu_d - mu_a).T / self.query_torques  # (k, 6): column j from z_j
+        rho = self.k_delta * abs_A @ (sig_d + sig_a).T / np.abs(self.query_torques)
+        return RowBounds(drift_lower, m, rho, sig_a=sig_a, sig_d=sig_d)
+
+    def gain_interval(
+        self, x: NDArray[np.float64], a: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``Q, R`` (6,) with ``Q_j <= (a Dm)_j <= R_j`` for one row ``a`` (6,)."""
+        bounds = self.row_bounds(x, a[None, :])
+        return bounds.m[0] - bounds.rho[0], bounds.m[0] + bounds.rho[0]
+
+    # -- persistence ------------------------------------------------------------------------
+    def save(self, path: str | Path) -> None:
+        """Write weights, standardisation, hyperparameters and training subsets to one file."""
+        arrays: dict[str, Any] = {
+            "format": np.array(FILE_FORMAT),
+            "version": np.array(FILE_VERSION),
+            "meta": np.array(json.dumps({"k_delta": self.k_delta})),
+            "query_torques": self.query_torques,
+        }
+        for name, gp in (("drift", self.drift_gp), ("total", self.total_gp)):
+            arrays.update({f"{name}/{key}": value for key, value in gp.state().items()})
+        with Path(path).open("wb") as handle:
+            np.savez(handle, **arrays)
+
+    @classmethod
+    def load(cls, path: str | Path) -> GPUncertainty:
+        """Read a file written by :meth:`save`.
+
+        Raises:
+            FileNotFoundError: no such file.
+            ValueError: the file is truncated, corrupted, of another format or version.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"no uncertainty model file at {path}")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {key: data[key] for key in data.files}
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
+            raise ValueError(f"{path} is not a readable {FILE_FORMAT} file: {error}") from error
+        if str(arrays.get("format", "")) != FILE_FORMAT:
+            raise ValueError(f"{path} is not a {FILE_FORMAT} file")
+        if int(arrays.get("version", -1)) != FILE_VERSION:
+            raise ValueError(
+                f"{path} has format version {arrays.get('version')}, expected {FILE_VERSION}"
+            )
+        try:
+            meta = json.loads(str(arrays["meta"]))
+            gps = {
+                name: IndependentGP.from_state(
+                    {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(name + "/")}
+                )
+                for name in ("drift", "total")
+            }
+            return cls(gps["drift"], gps["total"], float(meta["k_delta"]), arrays["query_torques"])
+        except (KeyError, RuntimeError, json.JSONDecodeError) as error:
+            raise ValueError(f"{path} is incomplete or corrupted: {error}") from error
+
+
+def fit_uncertainty(
+    dataset: UncertaintyDataset,
+    config: GPFitConfig | None = None,
+    k_delta: float = 2.0,
+    query_torques: ArrayLike | None = None,
+) -> GPUncertainty:
+    """Fit the drift GP and the total GP on ``dataset`` and combine them."""
+    if len(dataset) < 2 or len(dataset.total_x) < 2:
+        raise ValueError(f"need at least 2 samples to fit, got {len(dataset)}")
+    drift = fit_gp(dataset.drift_x, dataset.drift_r, STATE_SCALES, config)
+    total = fit_gp(dataset.total_z, dataset.total_r, TOTAL_SCALES, config)
+    c = default_query_torques(total) if query_torques is None else query_torques
+    return GPUncertainty(drift, total, k_delta, np.asarray(c, dtype=np.float64))
+
+
+def torque_range(total_gp: IndependentGP) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Smallest and largest training torque (6,) per joint of a total GP, Nm."""
+    u = total_gp.model.train_inputs[0][0].detach().numpy()[:, 2 * N_JOINTS :]
+    u = u * total_gp.input_scales[2 * N_JOINTS :]
+    return u.min(axis=0), u.max(axis=0)
+
+
+def default_query_torques(total_gp: IndependentGP) -> NDArray[np.float64]:
+    """``c_j``: the largest-magnitude torque inside the data's range, at most 0.1 x limit.
+
+    Positive when the data reach ``+0.1 x limit``; otherwise the endpoint of the sampled range
+    with the larger magnitude (capped). Raises ``ValueError`` when a joint's data hold only
+    zero torque (its input gain cannot be learned).
+    """
+    low, high = torque_range(total_gp)
+    cap = QUERY_TORQUE_FRACTION * TORQUE_LIMITS
+    positive, negative = np.minimum(high, cap), np.maximum(low, -cap)
+    c = np.where(positive >= -negative, positive, negative)
+    if np.any(np.abs(c) < 1e-9):
+        raise ValueError(f"the data hold no non-zero torque for some joint: range [{low}, {high}]")
+    return np.asarray(c, dtype=np.float64)
