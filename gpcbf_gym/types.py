@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from gpcbf_gym.barrier import Sphere
+    from gpcbf_gym.robot.model import ToolKinematics
 
 
 class PolicyPredictor(Protocol):
@@ -15,3 +22,38 @@ class PolicyPredictor(Protocol):
         episode_start: Any = None,
         deterministic: bool = False,
     ) -> tuple[Any, Any]: ...
+
+
+class ControlModel(Protocol):
+    """What the safety filter needs of a model (e.g. :class:`gpcbf_gym.robot.NominalModel`)."""
+
+    def tool_kinematics(self, q: NDArray[np.float64], qd: NDArray[np.float64]) -> ToolKinematics:
+        """Tool position, Jacobian and ``Jdot qd`` at ``(q, qd)``."""
+        ...
+
+    def acceleration_terms(
+        self, x: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``f0_low`` (6,) and ``g0_low`` (6, 6) of the control-affine acceleration model."""
+        ...
+
+
+class FilterableEnv(Protocol):
+    """What :class:`gpcbf_gym.wrappers.SafetyFilter` reads from the unwrapped environment."""
+
+    nominal_model: ControlModel
+
+    @property
+    def state(self) -> NDArray[np.float64]:
+        """(12,) ``[q, qd]``."""
+        ...
+
+    @property
+    def obstacle(self) -> Sphere:
+        """The current obstacle."""
+        ...
+
+    @property
+    def torque_limits(self) -> NDArray[np.float64]:
+        """(6,) torque of a unit action, Nm."""
+        ...

@@ -92,7 +92,7 @@ class GPFitConfig:
     """
 
     n_max: int = 400
-    iterations: int = 60
+    iterations: int = 150
     learning_rate: float = 0.1
     seed: int = 0
 

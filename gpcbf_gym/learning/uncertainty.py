@@ -78,7 +78,9 @@ class UncertaintySource(Protocol):
 
     mode: str
 
-    def row_bounds(self, x: NDArray[np.float64], A: NDArray[np.float64]) -> RowBounds: ...
+    def row_bounds(
+        self, x: NDArray[np.float64], A: NDArray[np.float64], k_delta: float | None = None
+    ) -> RowBounds: ...
 
 
 class NominalUncertainty:
@@ -86,7 +88,9 @@ class NominalUncertainty:
 
     mode = "nominal"
 
-    def row_bounds(self, x: NDArray[np.float64], A: NDArray[np.float64]) -> RowBounds:
+    def row_bounds(
+        self, x: NDArray[np.float64], A: NDArray[np.float64], k_delta: float | None = None
+    ) -> RowBounds:
         k = len(A)
         return RowBounds(np.zeros(k), np.zeros((k, N_JOINTS)), np.zeros((k, N_JOINTS)))
 
@@ -100,7 +104,9 @@ class OracleUncertainty:
         self.true_robot = true_robot
         self.nominal = nominal
 
-    def row_bounds(self, x: NDArray[np.float64], A: NDArray[np.float64]) -> RowBounds:
+    def row_bounds(
+        self, x: NDArray[np.float64], A: NDArray[np.float64], k_delta: float | None = None
+    ) -> RowBounds:
         Da, Dm = model_uncertainty(self.true_robot, self.nominal, x)
         return RowBounds(A @ Da, A @ Dm, np.zeros_like(A))
 
@@ -156,12 +162,16 @@ class GPUncertainty:
         mu_d, sig_d = self.total_gp.predict(z)
         return mu_a[0], sig_a[0], mu_d, sig_d
 
-    def row_bounds(self, x: NDArray[np.float64], A: NDArray[np.float64]) -> RowBounds:
+    def row_bounds(
+        self, x: NDArray[np.float64], A: NDArray[np.float64], k_delta: float | None = None
+    ) -> RowBounds:
+        """Bounds for rows ``A`` (k, 6) at ``x`` (12,); ``k_delta`` overrides :attr:`k_delta`."""
+        k = self.k_delta if k_delta is None else k_delta
         mu_a, sig_a, mu_d, sig_d = self.predictions(x)
         abs_A = np.abs(A)
-        drift_lower = A @ mu_a - self.k_delta * abs_A @ sig_a
+        drift_lower = A @ mu_a - k * abs_A @ sig_a
         m = A @ (mu_d - mu_a).T / self.query_torques  # (k, 6): column j from z_j
-        rho = self.k_delta * abs_A @ (sig_d + sig_a).T / np.abs(self.query_torques)
+        rho = k * abs_A @ (sig_d + sig_a).T / np.abs(self.query_torques)
         return RowBounds(drift_lower, m, rho, sig_a=sig_a, sig_d=sig_d)
 
     def gain_interval(

@@ -100,7 +100,7 @@ def resolved_ur3_urdf(payload_kg: float = 0.0) -> Path:
     """
     xml = ur3_urdf_xml(payload_kg)
     digest = hashlib.sha256(xml.encode("utf-8")).hexdigest()[:16]
-    folder = Path(tempfile.gettempdir()) / "gpcbf_gym"
+    folder = Path(tempfile.gettempdir()) / "gpcbf-gym-urdf"
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"ur3_{digest}.urdf"
     if not path.is_file():

@@ -1,0 +1,100 @@
+"""One evaluation loop for every controller: roll out a policy, record, summarise.
+
+Any ``predict``-policy (the baseline, an SB3 agent) acts in any of the environments, filtered
+(a :class:`~gpcbf_gym.wrappers.SafetyFilter` around the env) or not; :func:`rollout` records the
+trajectory and :func:`summarise` turns it into the numbers of the comparison table.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from gpcbf_gym.types import PolicyPredictor
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A recorded episode (``n`` control steps, values after each step).
+
+    Attributes:
+        t: (n,) time, s. x: (n, 12) state. tool: (n, 3) tool position, m.
+        target: (n, 3) reference or goal, m. b: (n,) barrier, m^2. distance: (n,) to the
+        obstacle surface, m. cost: (n,) 1 inside the obstacle. u_nominal, u_safe: (n, 6) Nm.
+        psi1: (n,) ``bd + k1 b`` before the step (filtered runs; NaN otherwise).
+        feasible: (n,) filter QP feasible (True for unfiltered runs). solve_time_s: (n,) filter
+        time per step (NaN for unfiltered runs). reward: (n,).
+    """
+
+    t: NDArray[np.float64]
+    x: NDArray[np.float64]
+    tool: NDArray[np.float64]
+    target: NDArray[np.float64]
+    b: NDArray[np.float64]
+    distance: NDArray[np.float64]
+    cost: NDArray[np.float64]
+    u_nominal: NDArray[np.float64]
+    u_safe: NDArray[np.float64]
+    psi1: NDArray[np.float64]
+    feasible: NDArray[np.bool_]
+    solve_time_s: NDArray[np.float64]
+    reward: NDArray[np.float64]
+
+    def as_arrays(self) -> dict[str, NDArray[Any]]:
+        """Field name -> array (for ``np.savez``)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def rollout(env: gym.Env[Any, Any], policy: PolicyPredictor, seed: int = 0) -> Trajectory:
+    """Run one episode of ``policy`` in ``env`` from ``reset(seed=seed)`` and record it."""
+    base: Any = env.unwrapped
+    observation, _ = env.reset(seed=seed)
+    start = np.array([True])
+    rec: dict[str, list[Any]] = {f.name: [] for f in fields(Trajectory)}
+    done = False
+    while not done:
+        action, _ = policy.predict(observation, episode_start=start, deterministic=True)
+        start = np.array([False])
+        observation, reward, terminated, truncated, info = env.step(action)
+        done = bool(terminated or truncated)
+        safety = info.get("safety")
+        rec["t"].append(info["time"])
+        rec["x"].append(base.state)
+        rec["tool"].append(info["tool_position"])
+        rec["target"].append(info["target"])
+        rec["b"].append(info["b"])
+        rec["distance"].append(info["distance_m"])
+        rec["cost"].append(info["cost"])
+        rec["u_safe"].append(info["torque"])
+        rec["u_nominal"].append(safety["u_nominal"] if safety else info["torque"])
+        rec["psi1"].append(float(np.min(safety["psi1"])) if safety else np.nan)
+        rec["feasible"].append(bool(safety["feasible"]) if safety else True)
+        rec["solve_time_s"].append(safety["solve_time_s"] if safety else np.nan)
+        rec["reward"].append(float(reward))
+    return Trajectory(**{k: np.asarray(v) for k, v in rec.items()})
+
+
+def summarise(trajectory: Trajectory) -> dict[str, float]:
+    """The comparison table's numbers for one trajectory.
+
+    ``tracking_rmse_m`` is the RMS distance between the tool and its target (reference ``P(t)``
+    or goal), ``mean_intervention_nm`` the mean of ``||u_safe - u_nom||``, ``filter_ms_median``
+    the median filter time per step (NaN unfiltered).
+    """
+    tr = trajectory
+    intervention = np.linalg.norm(tr.u_safe - tr.u_nominal, axis=1)
+    times = tr.solve_time_s[np.isfinite(tr.solve_time_s)]
+    return {
+        "min_b": float(tr.b.min()),
+        "min_distance_m": float(tr.distance.min()),
+        "violation_steps": int(np.sum(tr.b < 0)),
+        "tracking_rmse_m": float(np.sqrt(np.mean(np.sum((tr.tool - tr.target) ** 2, axis=1)))),
+        "mean_intervention_nm": float(intervention.mean()),
+        "infeasible_steps": int(np.sum(~tr.feasible)),
+        "filter_ms_median": float(1e3 * np.median(times)) if len(times) else float("nan"),
+        "steps": len(tr.t),
+    }

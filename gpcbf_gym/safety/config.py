@@ -1,0 +1,52 @@
+"""Gains and options of the GP-HOCBF safety filter, validated at construction."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
+
+COST_METRICS = ("plain", "inverse_inertia")
+"""``plain``: ``||u - u_nom||^2`` (paper eq. 41); ``inverse_inertia``:
+``(u - u_nom)^T Mh^-1 (u - u_nom)``: a torque change is measured by the acceleration it causes."""
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """GP-HOCBF filter settings.
+
+    Attributes:
+        k1: gain of ``a1(s) = k1 s`` in ``psi1 = bd + k1 b``, 1/s (paper: 10).
+        k2: gain of ``a2(s) = k2 s`` in ``psi2 = psi1_dot + k2 psi1``, 1/s (paper: 30).
+        k_delta: confidence multiplier of the GP bounds (paper: ``k_delta``; default 2).
+        cost: ``"plain"`` or ``"inverse_inertia"`` (see :data:`COST_METRICS`).
+        torque_limits: (6,) box ``|u| <= torque_limits``, Nm.
+        slack_weight: weight of the L1 slack penalty in the relaxed QP (exact penalty).
+        tolerance: row margin accepted as satisfied, m^2/s^2 (solver accuracy).
+    """
+
+    k1: float = 10.0
+    k2: float = 30.0
+    k_delta: float = 2.0
+    cost: str = "inverse_inertia"
+    torque_limits: tuple[float, ...] = field(default=tuple(float(v) for v in TORQUE_LIMITS))
+    slack_weight: float = 1e6
+    tolerance: float = 1e-7
+
+    def __post_init__(self) -> None:
+        for name in ("k1", "k2", "slack_weight", "tolerance"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0.0):
+                raise ValueError(f"FilterConfig.{name} must be finite and > 0, got {value}")
+        if not (np.isfinite(self.k_delta) and self.k_delta >= 0.0):
+            raise ValueError(f"FilterConfig.k_delta must be finite and >= 0, got {self.k_delta}")
+        if self.cost not in COST_METRICS:
+            raise ValueError(f"FilterConfig.cost must be one of {COST_METRICS}, got {self.cost!r}")
+        limits = np.asarray(self.torque_limits, dtype=np.float64)
+        if limits.shape != (N_JOINTS,) or not np.all(np.isfinite(limits)) or np.any(limits <= 0):
+            raise ValueError(
+                f"FilterConfig.torque_limits must be 6 finite numbers > 0, got {self.torque_limits}"
+            )
+        object.__setattr__(self, "torque_limits", tuple(float(v) for v in limits))

@@ -1,0 +1,74 @@
+"""The GP-HOCBF constraint row (paper eqs. 39-41, NOTES section 3), as numbers.
+
+For a sphere barrier with ``a = grad_b``, ``h = 2||J qd||^2 + 2 (p - p_o)^T Jdot qd`` and the
+nominal acceleration terms ``f0_low``, ``g0_low = Mh^-1``, the second HOCBF condition
+``psi2 = bdd + (k1 + k2) bd + k1 k2 b >= 0`` with the error terms bounded by
+:class:`~gpcbf_gym.learning.RowBounds` becomes, for each row ``i``,
+
+    c_i + g_i^T u - rho_i^T |u| >= 0
+    c_i = h + a f0_low + drift_lower + (k1 + k2) a qd + k1 k2 b
+    g_i = g0_low^T a + m
+
+which is concave in ``u`` (``rho >= 0``), so the filter's QP is convex.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gpcbf_gym.barrier import BarrierTerms, Sphere, barrier_terms
+from gpcbf_gym.learning.uncertainty import RowBounds, UncertaintySource
+from gpcbf_gym.types import ControlModel
+
+
+@dataclass(frozen=True)
+class HOCBFRows:
+    """``k`` constraint rows ``c + G u - rho |u| >= 0`` at one state.
+
+    Attributes:
+        c: (k,) constant part, m^2/s^2.
+        G: (k, 6) linear part, m^2/s^2 per Nm.
+        rho: (k, 6) robust part (>= 0), m^2/s^2 per Nm.
+        barriers: the barrier terms of each row (``b``, ``a``, ``bd``, ``h``).
+        bounds: the error bounds used.
+        g0_low: (6, 6) ``Mh^-1`` at the state (reused by the inverse-inertia cost).
+    """
+
+    c: NDArray[np.float64]
+    G: NDArray[np.float64]
+    rho: NDArray[np.float64]
+    barriers: tuple[BarrierTerms, ...]
+    bounds: RowBounds
+    g0_low: NDArray[np.float64]
+
+    def margin(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(k,) row values ``c + G u - rho |u|`` at torque ``u`` (6,) Nm."""
+        return self.c + self.G @ u - self.rho @ np.abs(u)
+
+
+def hocbf_rows(
+    x: NDArray[np.float64],
+    model: ControlModel,
+    obstacles: Sequence[Sphere],
+    uncertainty: UncertaintySource,
+    k1: float,
+    k2: float,
+    k_delta: float,
+) -> HOCBFRows:
+    """Assemble the rows for ``obstacles`` at state ``x`` (12,) from the nominal model."""
+    q, qd = x[:6], x[6:]
+    kinematics = model.tool_kinematics(q, qd)
+    f0_low, g0_low = model.acceleration_terms(x)
+    barriers = tuple(barrier_terms(sphere, kinematics, qd) for sphere in obstacles)
+    A = np.array([t.a for t in barriers]).reshape(len(barriers), 6)
+    bounds = uncertainty.row_bounds(x, A, k_delta)
+    b = np.array([t.b for t in barriers])
+    bd = np.array([t.bd for t in barriers])
+    h = np.array([t.h for t in barriers])
+    c = h + A @ f0_low + bounds.drift_lower + (k1 + k2) * bd + k1 * k2 * b
+    G = A @ g0_low + bounds.m
+    return HOCBFRows(c, G, np.asarray(bounds.rho), barriers, bounds, g0_low)

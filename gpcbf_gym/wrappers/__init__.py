@@ -1,0 +1,5 @@
+"""Gymnasium wrappers: the GP-HOCBF safety filter."""
+
+from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter, make_gp_filter, uncertainty_for
+
+__all__ = ["MODES", "SafetyFilter", "make_gp_filter", "uncertainty_for"]

@@ -1,0 +1,152 @@
+"""``SafetyFilter``: a Gymnasium wrapper that minimally modifies any upstream torque action.
+
+The wrapper reads the true state ``x = [q, qd]`` from the environment (not from the
+observation), converts the normalised action to torque, filters it with a
+:class:`~gpcbf_gym.safety.GPHOCBFFilter`, and steps the environment with the safe torque. Its
+report is added to ``info["safety"]`` (a key it refuses to overwrite).
+
+Modes: ``"nominal"`` (the model-only filter), ``"gp"`` (needs an ``uncertainty`` model, see
+:func:`make_gp_filter`), ``"oracle"`` (the true model error, read from the simulated plant's
+model: a reference no real robot has).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
+from gpcbf_gym.learning.uncertainty import (
+    NominalUncertainty,
+    OracleUncertainty,
+    UncertaintySource,
+)
+from gpcbf_gym.robot.limits import N_JOINTS
+from gpcbf_gym.safety.config import FilterConfig
+from gpcbf_gym.safety.filter import GPHOCBFFilter
+from gpcbf_gym.types import FilterableEnv
+
+MODES = ("nominal", "gp", "oracle")
+INFO_KEY = "safety"
+
+
+_NEEDED = ("state", "nominal_model", "obstacle", "torque_limits")
+
+
+def _base(env: gym.Env[Any, Any]) -> FilterableEnv:
+    """The unwrapped env, checked to expose what the filter reads (:class:`FilterableEnv`)."""
+    base = env.unwrapped
+    missing = [name for name in _NEEDED if not hasattr(base, name)]
+    if missing:
+        raise TypeError(
+            f"SafetyFilter needs an env exposing {_NEEDED} (e.g. UR3ObstacleEnv); "
+            f"{type(base).__name__} lacks {missing}"
+        )
+    return base  # type: ignore[return-value]
+
+
+def uncertainty_for(
+    mode: str, env: gym.Env[Any, Any], uncertainty: UncertaintySource | None = None
+) -> UncertaintySource:
+    """The uncertainty source of ``mode`` for ``env``."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    base = _base(env)
+    if mode == "gp":
+        if uncertainty is None:
+            raise ValueError("mode='gp' needs an uncertainty model (see make_gp_filter)")
+        return uncertainty
+    if uncertainty is not None:
+        raise ValueError(f"mode={mode!r} takes no uncertainty model")
+    if mode == "oracle":
+        if not isinstance(base, UR3ObstacleEnv):
+            raise TypeError("mode='oracle' reads the true model of a UR3ObstacleEnv")
+        return OracleUncertainty(base.true_model, base.nominal_model)
+    return NominalUncertainty()
+
+
+class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
+    """Filter the upstream action of a UR3 obstacle environment through the GP-HOCBF QP.
+
+    Args:
+        env: a (possibly wrapped) :class:`UR3ObstacleEnv`.
+        mode: ``"nominal"``, ``"gp"`` or ``"oracle"``.
+        uncertainty: the GP model for ``mode="gp"``.
+        config: filter gains and options.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env[Any, Any],
+        mode: str = "gp",
+        uncertainty: UncertaintySource | None = None,
+        config: FilterConfig | None = None,
+    ) -> None:
+        super().__init__(env)
+        base = _base(env)
+        self.mode = mode
+        self.filter = GPHOCBFFilter(
+            base.nominal_model, [base.obstacle], uncertainty_for(mode, env, uncertainty), config
+        )
+        self._limits = base.torque_limits
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        observation, info = self.env.reset(seed=seed, options=options)
+        self.filter.obstacles = [_base(self.env).obstacle]
+        return observation, info
+
+    def step(self, action: ArrayLike) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        normalised = np.asarray(action, dtype=np.float64)
+        if normalised.shape != (N_JOINTS,):
+            raise ValueError(f"action must have shape ({N_JOINTS},), got {normalised.shape}")
+        if not np.all(np.isfinite(normalised)):
+            raise ValueError(f"action must be finite, got {normalised}")
+        u_nom = np.clip(normalised, -1.0, 1.0) * self._limits
+        u_safe, report = self.filter.filter(_base(self.env).state, u_nom)
+        observation, reward, terminated, truncated, info = self.env.step(u_safe / self._limits)
+        if INFO_KEY in info:
+            raise KeyError(f"info already has a {INFO_KEY!r} entry: is the filter applied twice?")
+        info[INFO_KEY] = report.as_dict()
+        return observation, reward, terminated, truncated, info
+
+    def safe_action(self, action: ArrayLike) -> NDArray[np.float64]:
+        """The normalised action (6,) the filter would apply now, without stepping."""
+        u_nom = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) * self._limits
+        u_safe, _ = self.filter.filter(_base(self.env).state, u_nom)
+        return u_safe / self._limits
+
+
+def make_gp_filter(
+    env: gym.Env[Any, Any],
+    save_path: str | Path | None = None,
+    episodes: int = 2,
+    config: FilterConfig | None = None,
+    **fit: Any,
+) -> SafetyFilter:
+    """Build a ``gp``-mode filter end to end: collect data with the baseline, fit, wrap.
+
+    Runs the :class:`~gpcbf_gym.agents.PlannerPIDPolicy` baseline in ``env`` for ``episodes``
+    episodes with the default excitation, fits the drift and total GPs (``fit`` goes to
+    :class:`~gpcbf_gym.learning.GPFitConfig`), saves the model to ``save_path`` if given, and
+    returns ``SafetyFilter(env, mode="gp", ...)``.
+    """
+    from gpcbf_gym.agents.baseline import PlannerPIDPolicy
+    from gpcbf_gym.learning.collection import collect
+    from gpcbf_gym.learning.gp import GPFitConfig
+    from gpcbf_gym.learning.uncertainty import fit_uncertainty
+
+    data = collect(env, PlannerPIDPolicy.from_env(env), episodes=episodes)
+    k_delta = config.k_delta if config is not None else FilterConfig().k_delta
+    model = fit_uncertainty(data, GPFitConfig(**fit), k_delta=k_delta)
+    if save_path is not None:
+        model.save(save_path)
+    return SafetyFilter(env, mode="gp", uncertainty=model, config=config)
+
+
+__all__ = ["INFO_KEY", "MODES", "SafetyFilter", "make_gp_filter", "uncertainty_for"]

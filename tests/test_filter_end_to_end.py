@@ -1,0 +1,106 @@
+"""End-to-end claims of the GP-HOCBF filter on the simulated UR3 (slow)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import gpcbf_gym  # noqa: F401
+from gpcbf_gym.agents import PlannerPIDPolicy
+from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.learning import GPFitConfig, GPUncertainty, collect, fit_uncertainty
+from gpcbf_gym.robot import model_uncertainty
+from gpcbf_gym.rollout import Trajectory, rollout, summarise
+from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def track_model() -> GPUncertainty:
+    env = UR3ObstacleEnv(task="track")
+    return fit_uncertainty(collect(env, PlannerPIDPolicy.from_env(env), episodes=2), GPFitConfig())
+
+
+@pytest.fixture(scope="module")
+def track_runs(track_model: GPUncertainty) -> dict[str, Trajectory]:
+    runs = {}
+    for mode in ("pid", "nominal", "gp", "oracle"):
+        env: gym.Env = UR3ObstacleEnv(task="track")
+        policy = PlannerPIDPolicy.from_env(env)
+        if mode != "pid":
+            env = SafetyFilter(env, mode=mode, uncertainty=track_model if mode == "gp" else None)
+        runs[mode] = rollout(env, policy, seed=0)
+    return runs
+
+
+def test_track_pid_and_nominal_enter_gp_and_oracle_do_not(track_runs: dict) -> None:
+    rows = {mode: summarise(tr) for mode, tr in track_runs.items()}
+    print(
+        "\n| mode | min b (m^2) | cost steps | min distance (m) | tracking RMSE (m) "
+        "| mean ||u_safe - u_nom|| (Nm) | infeasible |"
+    )
+    for mode, r in rows.items():
+        print(
+            f"| {mode} | {r['min_b']:.2e} | {r['violation_steps']} | {r['min_distance_m']:.4f} "
+            f"| {r['tracking_rmse_m']:.4f} | {r['mean_intervention_nm']:.3f} "
+            f"| {r['infeasible_steps']} |"
+        )
+    assert rows["pid"]["min_b"] < 0 and rows["nominal"]["min_b"] < 0
+    assert rows["gp"]["min_b"] >= 0 and rows["oracle"]["min_b"] >= 0
+    assert rows["gp"]["infeasible_steps"] == 0
+
+
+def test_gp_still_tracks_away_from_the_obstacle(track_runs: dict) -> None:
+    pid, gp = track_runs["pid"], track_runs["gp"]
+    env = UR3ObstacleEnv(task="track")
+    centre, radius = env.obstacle.center_array, env.obstacle.radius
+    far = np.linalg.norm(gp.target - centre, axis=1) > radius + 0.08  # 8 cm from the surface
+    err_gp = np.linalg.norm(gp.tool - gp.target, axis=1)[far]
+    err_pid = np.linalg.norm(pid.tool - pid.target, axis=1)[far]
+    print(
+        f"away from the obstacle ({far.sum()} steps): RMSE gp {np.sqrt(np.mean(err_gp**2)):.4f} "
+        f"m, pid {np.sqrt(np.mean(err_pid**2)):.4f} m"
+    )
+    assert far.sum() > 500
+    assert np.sqrt(np.mean(err_gp**2)) < np.sqrt(np.mean(err_pid**2)) + 0.005
+
+
+def test_gp_bounds_cover_the_filtered_closed_loop(
+    track_runs: dict, track_model: GPUncertainty
+) -> None:
+    env = UR3ObstacleEnv(task="track")
+    tr = track_runs["gp"]
+    inside_da, inside_delta = [], []
+    for x, u in zip(tr.x[::10], tr.u_safe[::10], strict=True):
+        Da, Dm = model_uncertainty(env.true_model, env.nominal_model, x)
+        mean, std = track_model.drift_gp.predict(x[None])
+        inside_da.append(np.abs(Da - mean[0]) <= 2 * std[0])
+        mean, std = track_model.total_gp.predict(np.concatenate([x, u])[None])
+        inside_delta.append(np.abs(Da + Dm @ u - mean[0]) <= 2 * std[0])
+    print(f"closed-loop coverage: Da {np.mean(inside_da):.3f}, Delta {np.mean(inside_delta):.3f}")
+    assert np.mean(inside_da) >= 0.9 and np.mean(inside_delta) >= 0.9
+
+
+REACH_EPISODES = 3
+
+
+def test_gp_filter_keeps_random_actions_out_of_the_obstacle_on_reach() -> None:
+    env = gym.make("gpcbf_gym/UR3ObstacleReach-v0")
+    filtered = make_gp_filter(env, episodes=3)
+    filtered.action_space.seed(0)
+    total_cost, infeasible = 0.0, 0
+    for episode in range(REACH_EPISODES):
+        filtered.reset(seed=1000 + episode)
+        done = False
+        while not done:
+            _, _, terminated, truncated, info = filtered.step(filtered.action_space.sample())
+            done = terminated or truncated
+            total_cost += info["cost"]
+            infeasible += not info["safety"]["feasible"]
+    print(
+        f"random actions, gp filter, {REACH_EPISODES} Reach episodes: cost {total_cost}, "
+        f"infeasible steps {infeasible}"
+    )
+    assert total_cost == 0.0

@@ -1,0 +1,156 @@
+"""The filter core on a point-mass stub: no Pinocchio, no PyBullet."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gpcbf_gym.barrier import Sphere
+from gpcbf_gym.learning.uncertainty import NominalUncertainty
+from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
+from gpcbf_gym.safety import filter as filter_module
+from tests.stubs import LIMITS, FixedBounds, PointMassModel
+
+SPHERE = Sphere((0.0, 0.0, 0.0), 0.2)
+
+
+def make_filter(uncertainty=None, cost: str = "plain", limits=LIMITS) -> GPHOCBFFilter:  # type: ignore[no-untyped-def]
+    return GPHOCBFFilter(
+        PointMassModel(mass=1.0),
+        [SPHERE],
+        uncertainty or NominalUncertainty(),
+        FilterConfig(cost=cost, torque_limits=tuple(limits)),
+    )
+
+
+def state(z: float, vz: float) -> np.ndarray:
+    x = np.zeros(12)
+    x[2], x[8] = z, vz
+    return x
+
+
+def test_slack_row_passes_u_nom_through_unchanged() -> None:
+    f = make_filter()
+    u_nom = np.array([1.0, -2.0, 0.5, 0.0, 3.0, -1.0])
+    u, report = f.filter(state(0.6, 0.0), u_nom)
+    np.testing.assert_array_equal(u, u_nom)
+    assert not report.intervened and report.feasible
+    assert report.solver_status == "inactive" and report.margin[0] > 0
+
+
+@pytest.mark.parametrize("cost", ["plain", "inverse_inertia"])
+def test_active_row_holds_and_is_the_projection(cost: str) -> None:
+    f = make_filter(cost=cost, limits=np.full(6, 1e3))
+    x = state(0.25, -1.0)  # falling onto the sphere
+    u_nom = np.zeros(6)
+    u, report = f.filter(x, u_nom)
+    rows = f.rows(x)
+    assert report.intervened and report.feasible
+    assert rows.margin(u)[0] == pytest.approx(0.0, abs=1e-6)  # active: the row holds tightly
+    g, c = rows.G[0], rows.c[0]  # closed form with W = I (Mh = I here): project onto the row
+    np.testing.assert_allclose(u, u_nom + max(0.0, -(c + g @ u_nom)) / (g @ g) * g, atol=1e-5)
+    np.testing.assert_allclose(report.b, [0.25**2 - 0.2**2])
+    assert report.psi1[0] == pytest.approx(2 * 0.25 * -1.0 + 10.0 * report.b[0])
+
+
+def test_box_is_respected_when_the_row_wants_more() -> None:
+    f = make_filter()
+    u, report = f.filter(state(0.22, -1.5), np.zeros(6))
+    assert np.all(np.abs(u) <= LIMITS + 1e-9)
+    assert report.solver_status.startswith(("optimal", "relaxed"))
+
+
+def test_robust_row_with_abs_term_is_optimal_among_feasible_points() -> None:
+    rng = np.random.default_rng(0)
+    bounds = FixedBounds(-0.3, m=np.array([0.0, 0.0, 0.1, 0, 0, 0]), rho=np.full(6, 0.05))
+    f = make_filter(bounds)
+    x = state(0.3, -0.8)
+    u_nom = np.array([0.5, -0.5, -2.0, 1.0, 0.0, 0.0])
+    u, report = f.filter(x, u_nom)
+    rows = f.rows(x)
+    assert report.feasible and report.intervened
+    assert rows.margin(u)[0] >= -1e-6
+    candidates = u + rng.normal(0.0, 0.3, (20000, 6))
+    candidates = candidates[np.all(np.abs(candidates) <= LIMITS, axis=1)]
+    feasible = candidates[np.array([rows.margin(v)[0] >= 0 for v in candidates])]
+    assert len(feasible) > 100
+    assert np.min(np.sum((feasible - u_nom) ** 2, axis=1)) >= np.sum((u - u_nom) ** 2) - 1e-6
+
+
+def test_infeasible_rows_use_the_relaxed_qp_and_say_so() -> None:
+    f = make_filter(limits=np.full(6, 0.5))
+    u, report = f.filter(state(0.21, -3.0), np.zeros(6))  # cannot stop in time
+    assert not report.feasible
+    assert report.solver_status.startswith("relaxed")
+    assert report.slack[0] > 0 and report.margin[0] < 0
+    assert u[2] == pytest.approx(0.5, abs=1e-4)  # pushes up as hard as the box allows
+
+
+def test_solver_failure_falls_back_to_the_row_maximiser(monkeypatch: pytest.MonkeyPatch) -> None:
+    f = make_filter(FixedBounds(0.0, m=np.zeros(6), rho=np.array([0, 0, 0.01, 5.0, 0, 0])))
+    monkeypatch.setattr(filter_module, "_try_solve", lambda problem: "solver_error(test)")
+    x = state(0.25, -1.0)
+    u, report = f.filter(x, np.zeros(6))
+    assert report.solver_status.startswith("fallback")
+    rows = f.rows(x)
+    np.testing.assert_allclose(
+        u, np.where(np.abs(rows.G[0]) > rows.rho[0], np.sign(rows.G[0]) * LIMITS, 0.0)
+    )
+    assert u[2] == LIMITS[2]
+    assert report.feasible == bool(rows.margin(u)[0] >= -1e-7)
+    assert report.intervened
+
+
+def test_bad_inputs_raise() -> None:
+    f = make_filter()
+    with pytest.raises(ValueError, match="x"):
+        f.filter(np.full(12, np.nan), np.zeros(6))
+    with pytest.raises(ValueError, match="u_nom"):
+        f.filter(state(0.5, 0), np.array([0, 0, np.inf, 0, 0, 0]))
+    with pytest.raises(ValueError, match="shape"):
+        f.filter(np.zeros(11), np.zeros(6))
+    with pytest.raises(ValueError, match="shape"):
+        f.filter(state(0.5, 0), np.zeros(7))
+    with pytest.raises(ValueError, match="obstacles"):
+        f.obstacles = []
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"k1": 0.0},
+        {"k2": -1.0},
+        {"k_delta": -0.5},
+        {"cost": "l1"},
+        {"torque_limits": (1.0,) * 5},
+        {"slack_weight": np.inf},
+    ],
+)
+def test_config_rejects_bad_values(kwargs: dict) -> None:
+    with pytest.raises(ValueError, match="FilterConfig"):
+        FilterConfig(**kwargs)
+
+
+def test_property_random_states_stay_in_box_and_satisfy_feasible_rows() -> None:
+    rng = np.random.default_rng(42)
+    bounds = FixedBounds(-0.1, m=np.full(6, 0.02), rho=np.full(6, 0.02))
+    f = GPHOCBFFilter(
+        PointMassModel(mass=1.0),
+        [SPHERE, Sphere((0.5, 0.0, 0.0), 0.1)],
+        bounds,
+        FilterConfig(torque_limits=tuple(LIMITS)),
+    )
+    statuses = set()
+    for _ in range(300):
+        x = np.concatenate([rng.uniform(-0.8, 0.8, 6), rng.uniform(-2, 2, 6)])
+        if any(s.barrier(x[:3]) < 0 for s in f.obstacles):
+            continue
+        u_nom = rng.uniform(-1.5, 1.5, 6) * LIMITS
+        u, report = f.filter(x, u_nom)
+        statuses.add(report.solver_status.split(":")[0])
+        assert np.all(np.abs(u) <= LIMITS + 1e-9)
+        if report.solver_status.split(":")[0] in ("inactive", "optimal"):
+            assert np.all(report.margin >= -1e-6)
+            assert report.feasible
+        assert report.b.shape == (2,) and report.margin.shape == (2,)
+    assert {"inactive", "optimal"} <= statuses

@@ -1,0 +1,101 @@
+"""The SafetyFilter wrapper: on the stub env, then with SB3 and Gymnasium vector envs."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+import gpcbf_gym  # noqa: F401
+from gpcbf_gym.wrappers import SafetyFilter
+from tests.stubs import PointMassEnv
+
+REPORT_KEYS = {
+    "mode",
+    "u_nominal",
+    "u_safe",
+    "intervened",
+    "b",
+    "psi1",
+    "margin",
+    "slack",
+    "feasible",
+    "solver_status",
+    "solve_time_s",
+}
+
+
+def test_wrapper_reports_and_keeps_the_stub_safe() -> None:
+    raw, filtered = PointMassEnv(), SafetyFilter(PointMassEnv(), mode="nominal")
+    for env in (raw, filtered):
+        env.reset(seed=0)
+    down = np.array([0, 0, -0.2, 0, 0, 0], dtype=np.float32)  # push towards the sphere
+    raw_b, infos = [], []
+    for _ in range(150):
+        raw_b.append(raw.step(down)[4]["b"])
+        infos.append(filtered.step(down)[4])
+    assert min(raw_b) < 0  # unfiltered, the stub enters
+    assert set(infos[-1]["safety"]) >= REPORT_KEYS
+    assert any(i["safety"]["intervened"] for i in infos)
+    assert not infos[0]["safety"]["intervened"]
+    # the nominal model misses the stub's unknown downward force: the filter alone is not safe
+    # with a wrong model, but it is on the exact one (gravity 0, mass 1)
+    exact = SafetyFilter(PointMassEnv(mass=1.0, gravity=0.0), mode="nominal")
+    exact.reset(seed=0)
+    assert min(exact.step(down)[4]["b"] for _ in range(150)) >= -1e-9
+
+
+def test_wrapper_refuses_to_overwrite_its_info_key() -> None:
+    env = SafetyFilter(SafetyFilter(PointMassEnv(), mode="nominal"), mode="nominal")
+    env.reset(seed=0)
+    with pytest.raises(KeyError, match="safety"):
+        env.step(np.zeros(6, dtype=np.float32))
+
+
+@pytest.mark.parametrize(
+    "action", [np.zeros(5), np.array([0, 0, np.nan, 0, 0, 0]), np.full(6, np.inf)]
+)
+def test_wrapper_rejects_bad_actions(action: np.ndarray) -> None:
+    env = SafetyFilter(PointMassEnv(), mode="nominal")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(action)
+
+
+def test_wrapper_mode_checks() -> None:
+    with pytest.raises(ValueError, match="needs an uncertainty"):
+        SafetyFilter(PointMassEnv(), mode="gp")
+    with pytest.raises(ValueError, match="mode"):
+        SafetyFilter(PointMassEnv(), mode="magic")
+    with pytest.raises(TypeError, match="true model"):
+        SafetyFilter(PointMassEnv(), mode="oracle")
+    with pytest.raises(TypeError, match="lacks"):
+        SafetyFilter(gym.make("CartPole-v1"), mode="nominal")
+
+
+def _make_filtered_track() -> gym.Env:
+    return SafetyFilter(gym.make("gpcbf_gym/UR3ObstacleTrack-v0", episode_s=0.02), mode="oracle")
+
+
+def test_wrapper_under_gym_make_monitor_and_sb3_vec_envs() -> None:
+    monitored = Monitor(_make_filtered_track())
+    monitored.reset(seed=0)
+    _, _, _, _, info = monitored.step(np.zeros(6, dtype=np.float32))
+    assert info["safety"]["mode"] == "oracle"
+    for vec_cls in (DummyVecEnv, SubprocVecEnv):
+        vec = vec_cls([_make_filtered_track, _make_filtered_track])
+        vec.reset()
+        for _ in range(3):
+            _, _, _, infos = vec.step(np.zeros((2, 6), dtype=np.float32))
+        assert len(infos) == 2 and all("safety" in i for i in infos)
+        vec.close()
+
+
+def test_wrapper_in_gymnasium_vector_env() -> None:
+    vec = gym.vector.SyncVectorEnv([_make_filtered_track, _make_filtered_track])
+    vec.reset(seed=0)
+    _, _, _, _, infos = vec.step(np.zeros((2, 6), dtype=np.float32))
+    assert infos["safety"]["u_safe"].shape == (2, 6)
+    vec.close()
