@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/gpcbf-eval --out results
+	$(VENV)/bin/gpcbf-eval --out docs/results
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -43,7 +43,7 @@ def plot_estimates(
         )
         axis.plot(t, mean[:, i], color="tab:blue", lw=1.2, label="GP mean")
         axis.plot(t, truth[:, i], color="tab:red", lw=1.0, ls="--", label="true")
-        axis.set_ylabel(f"${symbol},{i + 1}$ [rad/s$^2$]")
+        axis.set_ylabel(f"$[{symbol}]_{i + 1}$ [rad/s$^2$]")
         axis.set_title(JOINT_NAMES[i], fontsize=9)
         axis.grid(alpha=0.3)
     for axis in axes[-1]:

@@ -1,0 +1,406 @@
+"""``gpcbf-eval``: run Algorithm 1 end to end on a scenario and compare controllers.
+
+For the chosen scenario it (1) collects model-error data with the CBF-planner + PID baseline
+and fits the two GPs (or loads a saved model), (2) runs every controller for ``--episodes``
+episodes (seeds 0..n-1), (3) writes ``results.json``, ``results.csv``, ``results.md`` (the table,
+also printed), ``trajectories.npz`` and the paper's figures 4-7 as PNG into ``--out``.
+
+Controllers: ``pid`` (baseline, unfiltered), ``nominal``, ``gp``, ``oracle`` (baseline + filter
+in that mode) and ``agent:PATH[:MODE]`` (a saved SB3 agent, optionally filtered).
+
+    gpcbf-eval                                     # the default Track scenario
+    gpcbf-eval --smoke --out /tmp/smoke            # a short run for CI
+    python -m gpcbf_gym.evaluate --env gpcbf_gym/UR3ObstacleReach-v0 --episodes 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import importlib.metadata
+import json
+import platform
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from tqdm.auto import tqdm
+
+import gpcbf_gym
+from gpcbf_gym.agents.baseline import PlannerPIDPolicy
+from gpcbf_gym.agents.sb3 import load_agent
+from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
+from gpcbf_gym.figures import plot_barriers, plot_trajectories
+from gpcbf_gym.learning.collection import EXCITATION_PRESETS, collect
+from gpcbf_gym.learning.gp import GPFitConfig
+from gpcbf_gym.learning.plots import plot_estimates
+from gpcbf_gym.learning.uncertainty import GPUncertainty, fit_uncertainty
+from gpcbf_gym.robot.nominal import model_uncertainty
+from gpcbf_gym.rollout import Trajectory, rollout, summarise
+from gpcbf_gym.safety.config import COST_METRICS, FilterConfig
+from gpcbf_gym.types import PolicyPredictor
+from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter
+
+BASELINE_CONTROLLERS = {"pid": None, "nominal": "nominal", "gp": "gp", "oracle": "oracle"}
+TABLE_COLUMNS = (
+    ("min_b", "min b (m²)", "{:.2e}"),
+    ("violation_steps", "steps with b < 0", "{}"),
+    ("min_distance_m", "min distance (m)", "{:.4f}"),
+    ("tracking_rmse_m", "tracking RMSE (m)", "{:.4f}"),
+    ("mean_intervention_nm", "mean ‖u_safe − u_nom‖ (Nm)", "{:.3f}"),
+    ("infeasible_steps", "infeasible steps", "{}"),
+    ("filter_ms_median", "filter ms (median)", "{:.2f}"),
+)
+PACKAGES = (
+    "numpy",
+    "torch",
+    "gpytorch",
+    "cvxpy",
+    "gymnasium",
+    "pybullet",
+    "pin",
+    "stable-baselines3",
+    "example-robot-data",
+)
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """A controller to evaluate: ``policy`` is ``"baseline"`` or a saved agent's path."""
+
+    name: str
+    policy: str
+    mode: str | None
+
+
+def parse_controllers(text: str) -> list[ControllerSpec]:
+    """Parse ``pid,nominal,gp,oracle,agent:PATH[:MODE]``; raise ``ValueError`` on bad items."""
+    specs = []
+    for item in (part.strip() for part in text.split(",") if part.strip()):
+        if item in BASELINE_CONTROLLERS:
+            specs.append(ControllerSpec(item, "baseline", BASELINE_CONTROLLERS[item]))
+        elif item.startswith("agent:"):
+            path, _, mode = item[len("agent:") :].rpartition(":")
+            if mode not in MODES:
+                path, mode = item[len("agent:") :], ""
+            if not path:
+                raise ValueError(f"controller {item!r} needs a path: agent:PATH[:MODE]")
+            name = f"agent:{Path(path).stem}" + (f"+{mode}" if mode else "")
+            specs.append(ControllerSpec(name, path, mode or None))
+        else:
+            raise ValueError(
+                f"unknown controller {item!r}: use pid, nominal, gp, oracle or agent:PATH[:MODE]"
+            )
+    if not specs:
+        raise ValueError("no controller given")
+    return specs
+
+
+def _vector3(text: str) -> tuple[float, float, float]:
+    values = tuple(float(v) for v in text.split(","))
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z, got {text!r}")
+    return values[0], values[1], values[2]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface."""
+    p = argparse.ArgumentParser(prog="gpcbf-eval", description=__doc__.splitlines()[0])
+    p.add_argument(
+        "--env", default="gpcbf_gym/UR3ObstacleTrack-v0", choices=sorted(gpcbf_gym.ENV_IDS)
+    )
+    p.add_argument("--obstacle-center", type=_vector3, default=None, metavar="X,Y,Z")
+    p.add_argument("--obstacle-radius", type=float, default=None, metavar="R")
+    p.add_argument("--mass-scale", type=float, default=0.8)
+    p.add_argument("--coriolis-scale", type=float, default=0.9)
+    p.add_argument("--gravity-scale", type=float, default=0.0)
+    p.add_argument("--payload", type=float, default=0.0, metavar="KG")
+    p.add_argument("--noise", type=float, default=0.0, help="acceleration noise std, rad/s^2")
+    p.add_argument("--seed", type=int, default=0, help="seeds the data collection and GP fit")
+    p.add_argument("--episodes", type=int, default=1, help="evaluation episodes, seeds 0..n-1")
+    p.add_argument("--controllers", default="pid,nominal,gp,oracle")
+    p.add_argument("--out", type=Path, default=Path("results"))
+    p.add_argument("--smoke", action="store_true", help="short horizon and a small GP (for CI)")
+    p.add_argument("--uncertainty", type=Path, default=None, help="reuse a saved GP model")
+    p.add_argument("--data", choices=sorted(EXCITATION_PRESETS), default="excited")
+    p.add_argument("--k-delta", type=float, default=2.0)
+    p.add_argument(
+        "--cost", choices=COST_METRICS, default=FilterConfig().cost, help="the filter's cost metric"
+    )
+    p.add_argument("--n-train", type=int, default=GPFitConfig().n_max)
+    p.add_argument("--collect-episodes", type=int, default=2)
+    return p
+
+
+def _env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    kwargs: dict[str, Any] = {
+        "mass_scale": args.mass_scale,
+        "coriolis_scale": args.coriolis_scale,
+        "gravity_scale": args.gravity_scale,
+        "payload_kg": args.payload,
+        "noise_std": args.noise,
+    }
+    if args.obstacle_center is not None:
+        kwargs["obstacle_center"] = args.obstacle_center
+    if args.obstacle_radius is not None:
+        kwargs["obstacle_radius"] = args.obstacle_radius
+    if args.smoke:
+        kwargs["episode_s"] = 1.6
+    return kwargs
+
+
+def _uncertainty(args: argparse.Namespace, log: dict[str, Any]) -> GPUncertainty:
+    if args.uncertainty is not None:
+        log["uncertainty"] = {"loaded_from": str(args.uncertainty)}
+        return GPUncertainty.load(args.uncertainty)
+    env = gym.make(args.env, **_env_kwargs(args))
+    start = time.perf_counter()
+    episodes = 1 if args.smoke else args.collect_episodes
+    data = collect(
+        env,
+        PlannerPIDPolicy.from_env(env),
+        episodes=episodes,
+        excitation=EXCITATION_PRESETS[args.data],
+        stride=10 if args.smoke else 5,
+        seed=10_000 + args.seed,
+        progress=True,
+    )
+    collect_s = time.perf_counter() - start
+    config = (
+        GPFitConfig(n_max=60, iterations=15, seed=args.seed)
+        if args.smoke
+        else GPFitConfig(n_max=args.n_train, seed=args.seed)
+    )
+    start = time.perf_counter()
+    model = fit_uncertainty(data, config, k_delta=args.k_delta)
+    log["uncertainty"] = {
+        "data": args.data,
+        "samples": len(data),
+        "n_train": min(config.n_max, len(data)),
+        "iterations": config.iterations,
+        "collect_s": collect_s,
+        "fit_s": time.perf_counter() - start,
+        "saved_to": str(args.out / "uncertainty.npz"),
+    }
+    model.save(args.out / "uncertainty.npz")
+    env.close()
+    return model
+
+
+def _policy(spec: ControllerSpec, env: gym.Env[Any, Any]) -> PolicyPredictor:
+    if spec.policy == "baseline":
+        return PlannerPIDPolicy.from_env(env)
+    agent: PolicyPredictor = load_agent(spec.policy)
+    return agent
+
+
+def _coverage(model: GPUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -> dict[str, float]:
+    truth_da, truth_delta, mu_a, sd_a, mu_d, sd_d = _estimates(model, env, tr)
+    return {
+        "Da_in_2std": float(np.mean(np.abs(truth_da - mu_a) <= 2 * sd_a)),
+        "Delta_in_2std": float(np.mean(np.abs(truth_delta - mu_d) <= 2 * sd_d)),
+    }
+
+
+def _estimates(model: GPUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -> tuple[Any, ...]:
+    truths = [model_uncertainty(env.true_model, env.nominal_model, x) for x in tr.x]
+    truth_da = np.array([Da for Da, _ in truths])
+    truth_delta = np.array([Da + Dm @ u for (Da, Dm), u in zip(truths, tr.u_safe, strict=True)])
+    mu_a, sd_a = model.drift_gp.predict(tr.x)
+    mu_d, sd_d = model.total_gp.predict(np.hstack([tr.x, tr.u_safe]))
+    return truth_da, truth_delta, mu_a, sd_a, mu_d, sd_d
+
+
+def _aggregate(episodes: list[dict[str, float]]) -> dict[str, float]:
+    def values(key: str) -> list[float]:
+        return [e[key] for e in episodes]
+
+    return {
+        "min_b": min(values("min_b")),
+        "min_distance_m": min(values("min_distance_m")),
+        "violation_steps": int(sum(values("violation_steps"))),
+        "tracking_rmse_m": float(np.mean(values("tracking_rmse_m"))),
+        "mean_intervention_nm": float(np.mean(values("mean_intervention_nm"))),
+        "infeasible_steps": int(sum(values("infeasible_steps"))),
+        "filter_ms_median": float(np.nanmedian(values("filter_ms_median")))
+        if not all(np.isnan(values("filter_ms_median")))
+        else float("nan"),
+        "episodes": len(episodes),
+    }
+
+
+def markdown_table(results: dict[str, dict[str, Any]]) -> str:
+    """The comparison table in markdown."""
+    lines = [
+        "| controller | " + " | ".join(title for _, title, _ in TABLE_COLUMNS) + " |",
+        "|---" * (len(TABLE_COLUMNS) + 1) + "|",
+    ]
+    for name, row in results.items():
+        cells = [
+            "—" if isinstance(row[k], float) and np.isnan(row[k]) else fmt.format(row[k])
+            for k, _, fmt in TABLE_COLUMNS
+        ]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _versions() -> dict[str, str]:
+    versions = {"gpcbf-gym": gpcbf_gym.__version__, "python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
+def evaluate(args: argparse.Namespace) -> dict[str, Any]:
+    """Run the evaluation described by parsed ``args``; write every output; return the JSON."""
+    started = time.perf_counter()
+    specs = parse_controllers(args.controllers)
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    log: dict[str, Any] = {}
+    needs_gp = any(s.mode == "gp" for s in specs) or args.uncertainty is not None
+    model = _uncertainty(args, log) if needs_gp else None
+    config = FilterConfig(k_delta=args.k_delta, cost=args.cost)
+    runs: dict[str, list[Trajectory]] = {}
+    with tqdm(total=len(specs) * args.episodes, desc="evaluating") as bar:
+        for spec in specs:
+            runs[spec.name] = []
+            for episode in range(args.episodes):
+                env: gym.Env[Any, Any] = gym.make(args.env, **_env_kwargs(args))
+                policy = _policy(spec, env)
+                if spec.mode is not None:
+                    env = SafetyFilter(env, spec.mode, model if spec.mode == "gp" else None, config)
+                runs[spec.name].append(rollout(env, policy, seed=episode))
+                env.close()
+                bar.update()
+    results = {name: _aggregate([summarise(tr) for tr in trs]) for name, trs in runs.items()}
+    per_episode = {name: [summarise(tr) for tr in trs] for name, trs in runs.items()}
+    figures = _write_figures(args, runs, model, log)
+    output = {
+        "scenario": {
+            "env": args.env,
+            **_env_kwargs(args),
+            "episodes": args.episodes,
+            "seed": args.seed,
+            "smoke": args.smoke,
+        },
+        "controllers": results,
+        "per_episode": per_episode,
+        "filter": {
+            "k1": config.k1,
+            "k2": config.k2,
+            "k_delta": config.k_delta,
+            "cost": config.cost,
+        },
+        **log,
+        "figures": figures,
+        "versions": _versions(),
+        "machine": {"cpus": _cpu_count(), "platform": platform.platform()},
+        "wall_time_s": time.perf_counter() - started,
+    }
+    _write_tables(args.out, output, runs)
+    return output
+
+
+def _cpu_count() -> int:
+    import os
+
+    return os.cpu_count() or 1
+
+
+def _write_figures(
+    args: argparse.Namespace,
+    runs: dict[str, list[Trajectory]],
+    model: GPUncertainty | None,
+    log: dict[str, Any],
+) -> list[str]:
+    env = gym.make(args.env, **_env_kwargs(args)).unwrapped
+    assert isinstance(env, UR3ObstacleEnv)
+    observation, _ = env.reset(seed=0)
+    first = {name: trs[0] for name, trs in runs.items()}
+    plan = PlannerPIDPolicy.from_env(env).plan_for(observation)
+    written = []
+    figure = plot_trajectories(first, env.obstacle, plan.tool, plan.reference)
+    figure.savefig(args.out / "fig4_trajectories.png", dpi=110)
+    written.append("fig4_trajectories.png")
+    figure = plot_barriers(first, env.nominal_model, env.obstacle, FilterConfig().k1)
+    figure.savefig(args.out / "fig5_barrier.png", dpi=110)
+    written.append("fig5_barrier.png")
+    if model is not None:
+        name = "gp" if "gp" in first else next(iter(first))
+        tr = first[name]
+        truth_da, truth_delta, mu_a, sd_a, mu_d, sd_d = _estimates(model, env, tr)
+        log.setdefault("uncertainty", {})["coverage_on_" + name] = _coverage(model, env, tr)
+        plot_estimates(
+            tr.t, mu_a, sd_a, truth_da, f"GP estimate of $D_a$ along the {name} run", "D_a"
+        ).savefig(args.out / "fig6_drift_estimates.png", dpi=110)
+        plot_estimates(
+            tr.t,
+            mu_d,
+            sd_d,
+            truth_delta,
+            rf"GP estimate of $\Delta(x, u)$ along the {name} run",
+            r"\Delta",
+        ).savefig(args.out / "fig7_total_estimates.png", dpi=110)
+        written += ["fig6_drift_estimates.png", "fig7_total_estimates.png"]
+    env.close()
+    return written
+
+
+def _write_tables(out: Path, output: dict[str, Any], runs: dict[str, list[Trajectory]]) -> None:
+    (out / "results.json").write_text(json.dumps(output, indent=2, default=_json_default))
+    keys = [k for k, _, _ in TABLE_COLUMNS] + ["episodes"]
+    with (out / "results.csv").open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["controller", *keys])
+        for name, row in output["controllers"].items():
+            writer.writerow([name, *(row[k] for k in keys)])
+    table = markdown_table(output["controllers"])
+    (out / "results.md").write_text(table)
+    arrays: dict[str, Any] = {
+        f"{name}/{episode}/{field}": value
+        for name, trs in runs.items()
+        for episode, tr in enumerate(trs)
+        for field, value in tr.as_arrays().items()
+    }
+    np.savez_compressed(out / "trajectories.npz", **arrays)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point."""
+    args = build_parser().parse_args(argv)
+    try:
+        output = evaluate(args)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"gpcbf-eval: error: {error}", file=sys.stderr)
+        return 2
+    print()
+    print(markdown_table(output["controllers"]))
+    print(
+        f"wrote {args.out}/results.json, results.csv, results.md, trajectories.npz, "
+        f"{', '.join(output['figures'])} in {output['wall_time_s']:.1f} s"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,97 @@
+"""The evaluation script: a smoke run end to end, and its argument handling."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+from gpcbf_gym.evaluate import main, parse_controllers
+
+FIGURES = (
+    "fig4_trajectories.png",
+    "fig5_barrier.png",
+    "fig6_drift_estimates.png",
+    "fig7_total_estimates.png",
+)
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("smoke")
+    assert main(["--smoke", "--out", str(out)]) == 0
+    return out
+
+
+def test_smoke_run_writes_every_output(smoke_run: Path) -> None:
+    for name in (
+        "results.json",
+        "results.csv",
+        "results.md",
+        "trajectories.npz",
+        "uncertainty.npz",
+        *FIGURES,
+    ):
+        assert (smoke_run / name).stat().st_size > 0, name
+    for name in FIGURES:
+        image = imread(smoke_run / name)
+        assert image.ndim == 3 and image.shape[0] > 200 and image.shape[1] > 200
+        assert image.std() > 0.01  # not blank
+
+
+def test_json_agrees_with_the_saved_trajectories(smoke_run: Path) -> None:
+    results = json.loads((smoke_run / "results.json").read_text())
+    assert set(results["controllers"]) == {"pid", "nominal", "gp", "oracle"}
+    assert results["scenario"]["smoke"] is True and "torch" in results["versions"]
+    with np.load(smoke_run / "trajectories.npz") as trajectories:
+        for name, row in results["controllers"].items():
+            b = trajectories[f"{name}/0/b"]
+            assert row["violation_steps"] == int(np.sum(b < 0))
+            assert row["min_b"] == pytest.approx(float(b.min()))
+            distance = trajectories[f"{name}/0/distance"]
+            assert row["min_distance_m"] == pytest.approx(float(distance.min()))
+            feasible = trajectories[f"{name}/0/feasible"]
+            assert row["infeasible_steps"] == int(np.sum(~feasible))
+            du = trajectories[f"{name}/0/u_safe"] - trajectories[f"{name}/0/u_nominal"]
+            assert row["mean_intervention_nm"] == pytest.approx(
+                float(np.linalg.norm(du, axis=1).mean())
+            )
+    csv_lines = (smoke_run / "results.csv").read_text().splitlines()
+    assert csv_lines[0].startswith("controller,min_b") and len(csv_lines) == 5
+    assert (smoke_run / "results.md").read_text().count("\n") == 6
+
+
+def test_parse_controllers() -> None:
+    specs = parse_controllers("pid, gp,agent:runs/ppo/model.zip:oracle,agent:x.zip")
+    assert [s.name for s in specs] == ["pid", "gp", "agent:model+oracle", "agent:x"]
+    assert specs[2].policy == "runs/ppo/model.zip" and specs[2].mode == "oracle"
+    assert specs[3].mode is None
+    with pytest.raises(ValueError, match="unknown controller"):
+        parse_controllers("pid,mpc")
+    with pytest.raises(ValueError, match="no controller"):
+        parse_controllers(" , ")
+
+
+def test_bad_arguments_exit_with_a_message(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert main(["--controllers", "pid,mpc", "--out", str(tmp_path)]) == 2
+    assert "unknown controller" in capsys.readouterr().err
+    assert (
+        main(
+            [
+                "--controllers",
+                "gp",
+                "--uncertainty",
+                str(tmp_path / "none.npz"),
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 2
+    )
+    assert "no uncertainty model" in capsys.readouterr().err
+    assert main(["--controllers", "agent:missing.zip", "--out", str(tmp_path)]) == 2
+    with pytest.raises(SystemExit):
+        main(["--obstacle-center", "1,2"])
