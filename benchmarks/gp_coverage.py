@@ -23,17 +23,13 @@ from gpcbf_gym.barrier import barrier_terms
 from gpcbf_gym.envs import UR3ObstacleEnv
 from gpcbf_gym.learning import EXCITATION_PRESETS, GPFitConfig, collect, fit_uncertainty
 from gpcbf_gym.learning.plots import coverage
-from gpcbf_gym.robot import model_uncertainty
+from gpcbf_gym.robot import model_uncertainty, model_uncertainty_along
 
 _UNIT_INERTIA = np.array([0.17, 0.32, 0.11, 0.006, 0.005, 0.005])
 
 
 def _truth(env: UR3ObstacleEnv, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-    out = []
-    for x, u in zip(X, U, strict=True):
-        Da, Dm = model_uncertainty(env.true_model, env.nominal_model, x)
-        out.append(Da + Dm @ u)
-    return np.array(out)
+    return model_uncertainty_along(env.true_model, env.nominal_model, X, U)[1]
 
 
 def main() -> None:

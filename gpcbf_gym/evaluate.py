@@ -40,7 +40,7 @@ from gpcbf_gym.learning.collection import EXCITATION_PRESETS, collect
 from gpcbf_gym.learning.gp import GPFitConfig
 from gpcbf_gym.learning.plots import plot_estimates
 from gpcbf_gym.learning.uncertainty import GPUncertainty, fit_uncertainty
-from gpcbf_gym.robot.nominal import model_uncertainty
+from gpcbf_gym.robot.nominal import model_uncertainty_along
 from gpcbf_gym.rollout import Trajectory, rollout, summarise
 from gpcbf_gym.safety.config import COST_METRICS, FilterConfig
 from gpcbf_gym.types import PolicyPredictor
@@ -208,9 +208,9 @@ def _coverage(model: GPUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -> dict
 
 
 def _estimates(model: GPUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -> tuple[Any, ...]:
-    truths = [model_uncertainty(env.true_model, env.nominal_model, x) for x in tr.x]
-    truth_da = np.array([Da for Da, _ in truths])
-    truth_delta = np.array([Da + Dm @ u for (Da, Dm), u in zip(truths, tr.u_safe, strict=True)])
+    truth_da, truth_delta = model_uncertainty_along(
+        env.true_model, env.nominal_model, tr.x, tr.u_safe
+    )
     mu_a, sd_a = model.drift_gp.predict(tr.x)
     mu_d, sd_d = model.total_gp.predict(np.hstack([tr.x, tr.u_safe]))
     return truth_da, truth_delta, mu_a, sd_a, mu_d, sd_d

@@ -10,7 +10,7 @@ import gpcbf_gym  # noqa: F401
 from gpcbf_gym.agents import PlannerPIDPolicy
 from gpcbf_gym.envs import UR3ObstacleEnv
 from gpcbf_gym.learning import GPFitConfig, GPUncertainty, collect, fit_uncertainty
-from gpcbf_gym.robot import model_uncertainty
+from gpcbf_gym.robot import model_uncertainty_along
 from gpcbf_gym.rollout import Trajectory, rollout, summarise
 from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
 
@@ -72,13 +72,12 @@ def test_gp_bounds_cover_the_filtered_closed_loop(
 ) -> None:
     env = UR3ObstacleEnv(task="track")
     tr = track_runs["gp"]
-    inside_da, inside_delta = [], []
-    for x, u in zip(tr.x[::10], tr.u_safe[::10], strict=True):
-        Da, Dm = model_uncertainty(env.true_model, env.nominal_model, x)
-        mean, std = track_model.drift_gp.predict(x[None])
-        inside_da.append(np.abs(Da - mean[0]) <= 2 * std[0])
-        mean, std = track_model.total_gp.predict(np.concatenate([x, u])[None])
-        inside_delta.append(np.abs(Da + Dm @ u - mean[0]) <= 2 * std[0])
+    X, U = tr.x[::10], tr.u_safe[::10]
+    Da, Delta = model_uncertainty_along(env.true_model, env.nominal_model, X, U)
+    mean, std = track_model.drift_gp.predict(X)
+    inside_da = np.abs(Da - mean) <= 2 * std
+    mean, std = track_model.total_gp.predict(np.hstack([X, U]))
+    inside_delta = np.abs(Delta - mean) <= 2 * std
     print(f"closed-loop coverage: Da {np.mean(inside_da):.3f}, Delta {np.mean(inside_delta):.3f}")
     assert np.mean(inside_da) >= 0.9 and np.mean(inside_delta) >= 0.9
 

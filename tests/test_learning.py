@@ -21,7 +21,7 @@ from gpcbf_gym.learning import (
 )
 from gpcbf_gym.learning.gp import STATE_SCALES
 from gpcbf_gym.learning.plots import coverage, plot_estimates
-from gpcbf_gym.robot import model_uncertainty
+from gpcbf_gym.robot import model_uncertainty, model_uncertainty_along
 
 FIT = GPFitConfig(n_max=250, iterations=50, seed=0)
 
@@ -57,11 +57,7 @@ def held_out(env: UR3ObstacleEnv) -> UncertaintyDataset:
 
 
 def true_total(env: UR3ObstacleEnv, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-    rows = []
-    for x, u in zip(X, U, strict=True):
-        Da, Dm = model_uncertainty(env.true_model, env.nominal_model, x)
-        rows.append(Da + Dm @ u)
-    return np.array(rows)
+    return model_uncertainty_along(env.true_model, env.nominal_model, X, U)[1]
 
 
 def test_collected_residuals_are_the_true_model_error(

@@ -9,7 +9,9 @@ targets are standardised per output.
 Inference is exact: GPyTorch's CG/Lanczos shortcuts (which gave means off by 1e-2 and variances
 by up to 0.37 at 6N > 800 on this problem) are switched off and Cholesky is forced
 (:func:`exact_settings`). After fitting, :class:`IndependentGP` caches the Cholesky factor and
-``alpha = K^-1 (y - c)`` per output, so :meth:`IndependentGP.predict` is plain linear algebra:
+``alpha = K^-1 (y - c)`` per output (``L^-1`` explicitly, so the variance is one batched matrix
+product instead of six triangular solves), and :meth:`IndependentGP.predict` is plain linear
+algebra:
 
     mean_i(x*) = c_i + k_i(x*, X) alpha_i
     var_i(x*)  = s_i^2 - ||L_i^-1 k_i(X, x*)||^2                (latent function, no noise)
@@ -152,22 +154,33 @@ class IndependentGP:
         }
 
     def _cache_posterior(self) -> None:
+        """Precompute everything that does not depend on the query (once, after fitting)."""
         h = self.hyperparameters()
         X = self.model.train_inputs[0][0].detach().numpy()
         Y = self.model.train_targets.detach().numpy()
-        self._X = X / h["lengthscale"][:, None, :]  # (6, N, d), lengthscale-normalised
+        self._lengthscale = h["lengthscale"]  # (6, d), scaled units
         self._outputscale, self._mean = h["outputscale"], h["mean"]
-        K = self._kernel(self._X, self._X) + h["noise"][:, None, None] * np.eye(len(X))
-        self._L = np.linalg.cholesky(K)
+        self._Xn = X[None, :, :] / self._lengthscale[:, None, :]  # (6, N, d)
+        self._Xn_sq = (self._Xn**2).sum(-1)  # (6, N)
+        K = self._kernel(self._Xn, self._Xn_sq) + h["noise"][:, None, None] * np.eye(len(X))
+        L = np.linalg.cholesky(K)
+        identity = np.eye(len(X))
+        self._L_inv = np.ascontiguousarray(
+            np.stack([solve_triangular(Lo, identity, lower=True) for Lo in L])
+        )
         self._alpha = np.stack(
             [
-                solve_triangular(L, solve_triangular(L, y - c, lower=True), lower=True, trans=1)
-                for L, y, c in zip(self._L, Y, self._mean, strict=True)
+                solve_triangular(Lo, solve_triangular(Lo, y - c, lower=True), lower=True, trans=1)
+                for Lo, y, c in zip(L, Y, self._mean, strict=True)
             ]
         )
 
-    def _kernel(self, A: NDArray[np.float64], B: NDArray[np.float64]) -> NDArray[np.float64]:
-        sq = (A**2).sum(-1)[:, :, None] + (B**2).sum(-1)[:, None, :] - 2 * A @ B.transpose(0, 2, 1)
+    def _kernel(
+        self, A: NDArray[np.float64], A_sq: NDArray[np.float64] | None = None
+    ) -> NDArray[np.float64]:
+        """``k(A, X)`` (6, n, N) for lengthscale-normalised ``A`` (6, n, d)."""
+        A_sq = (A**2).sum(-1) if A_sq is None else A_sq
+        sq = A_sq[:, :, None] + self._Xn_sq[:, None, :] - 2.0 * A @ self._Xn.transpose(0, 2, 1)
         return np.asarray(self._outputscale[:, None, None] * np.exp(-0.5 * np.maximum(sq, 0.0)))
 
     def _scaled(self, inputs: ArrayLike) -> NDArray[np.float64]:
@@ -181,6 +194,8 @@ class IndependentGP:
     def predict(self, inputs: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Posterior mean and standard deviation of the latent function, physical units.
 
+        Exact; uses the cached factors: ``mean = c + k alpha``, ``var = s^2 - ||L^-1 k||^2``.
+
         Args:
             inputs: (n, d) query points.
 
@@ -188,21 +203,11 @@ class IndependentGP:
             mean: (n, 6); std: (n, 6).
         """
         x = self._scaled(inputs)
-        h_lengthscale = self._lengthscale()
-        Xs = x[None, :, :] / h_lengthscale[:, None, :]  # (6, n, d)
-        Ks = self._kernel(Xs, self._X)  # (6, n, N)
-        mean = self._mean[:, None] + np.einsum("onN,oN->on", Ks, self._alpha)
-        V = np.stack(
-            [solve_triangular(L, k.T, lower=True) for L, k in zip(self._L, Ks, strict=True)]
-        )
-        var = np.maximum(self._outputscale[:, None] - (V**2).sum(axis=1), 0.0)
+        Ks = self._kernel(x[None, :, :] / self._lengthscale[:, None, :])  # (6, n, N)
+        mean = self._mean[:, None] + (Ks @ self._alpha[:, :, None])[..., 0]
+        V = self._L_inv @ Ks.transpose(0, 2, 1)  # (6, N, n)
+        var = np.maximum(self._outputscale[:, None] - np.einsum("onq,onq->oq", V, V), 0.0)
         return self._unstandardise(mean.T, np.sqrt(var).T)
-
-    def _lengthscale(self) -> NDArray[np.float64]:
-        ls: NDArray[np.float64] = (
-            self.model.covar_module.base_kernel.lengthscale.detach().numpy().reshape(N_JOINTS, -1)
-        )
-        return ls
 
     def predict_gpytorch(
         self, inputs: ArrayLike

@@ -120,6 +120,8 @@ class GPUncertainty:
         total_gp: GP on ``z = [x, u]`` (18,) for ``Delta = Da + Dm u`` (6,).
         k_delta: number of standard deviations in the bounds (paper: ``k_delta``; default 2).
         query_torques: (6,) ``c_j != 0``, Nm; must lie inside the total GP's training torques.
+        reference: predict through GPyTorch (the reference path, slow) instead of the cached
+            exact posterior (the same numbers to 1e-8).
     """
 
     drift_gp: IndependentGP
@@ -128,6 +130,7 @@ class GPUncertainty:
     query_torques: NDArray[np.float64] = field(
         default_factory=lambda: QUERY_TORQUE_FRACTION * TORQUE_LIMITS
     )
+    reference: bool = False
     mode: str = field(default="gp", init=False)
 
     def __post_init__(self) -> None:
@@ -157,9 +160,13 @@ class GPUncertainty:
         self, x: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """GP outputs at ``x``: ``mu_a, sig_a`` (6,) and ``mu_d, sig_d`` (6, 6), row j at z_j."""
-        mu_a, sig_a = self.drift_gp.predict(x[None, :])
         z = np.hstack([np.repeat(x[None, :], N_JOINTS, axis=0), self._queries])
-        mu_d, sig_d = self.total_gp.predict(z)
+        if self.reference:
+            mu_a, sig_a = self.drift_gp.predict_gpytorch(x[None, :])
+            mu_d, sig_d = self.total_gp.predict_gpytorch(z)
+        else:
+            mu_a, sig_a = self.drift_gp.predict(x[None, :])
+            mu_d, sig_d = self.total_gp.predict(z)
         return mu_a[0], sig_a[0], mu_d, sig_d
 
     def row_bounds(

@@ -8,7 +8,13 @@ from gpcbf_gym.robot.limits import (
     VELOCITY_LIMITS,
 )
 from gpcbf_gym.robot.model import RobotModel, ToolKinematics
-from gpcbf_gym.robot.nominal import ModelScales, NominalModel, model_uncertainty, split_state
+from gpcbf_gym.robot.nominal import (
+    ModelScales,
+    NominalModel,
+    model_uncertainty,
+    model_uncertainty_along,
+    split_state,
+)
 from gpcbf_gym.robot.urdf import resolved_ur3_urdf, ur3_urdf_path
 
 __all__ = [
@@ -22,6 +28,7 @@ __all__ = [
     "RobotModel",
     "ToolKinematics",
     "model_uncertainty",
+    "model_uncertainty_along",
     "resolved_ur3_urdf",
     "split_state",
     "ur3_urdf_path",

@@ -124,3 +124,17 @@ def model_uncertainty(
     f0_low, g0_low = nominal.acceleration_terms(x)
     Da = -M_inv @ true_robot.bias_forces(q, qd) - f0_low
     return Da, M_inv - g0_low
+
+
+def model_uncertainty_along(
+    true_robot: RobotModel, nominal: NominalModel, X: ArrayLike, U: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """True ``Da`` (n, 6) and ``Delta = Da + Dm u`` (n, 6) at states ``X`` (n, 12) and torques
+    ``U`` (n, 6) Nm: the ground truth that GP estimates are compared with."""
+    X, U = np.asarray(X, dtype=np.float64), np.asarray(U, dtype=np.float64)
+    if X.ndim != 2 or U.shape != (len(X), N_JOINTS):
+        raise ValueError(f"X must be (n, 12) and U (n, 6), got {X.shape}, {U.shape}")
+    pairs = [model_uncertainty(true_robot, nominal, x) for x in X]
+    Da = np.array([da for da, _ in pairs]).reshape(len(X), N_JOINTS)
+    Delta = Da + np.einsum("nij,nj->ni", np.array([dm for _, dm in pairs]).reshape(-1, 6, 6), U)
+    return Da, Delta

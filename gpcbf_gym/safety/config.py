@@ -8,6 +8,9 @@ import numpy as np
 
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
+QP_SOLVERS = ("daqp", "cvxpy")
+"""QP backends: DAQP on the epigraph form (fast), cvxpy (the reference formulation)."""
+
 COST_METRICS = ("plain", "inverse_inertia")
 """``plain``: ``||u - u_nom||^2`` (paper eq. 41); ``inverse_inertia``:
 ``(u - u_nom)^T Mh^-1 (u - u_nom)``: a torque change is measured by the acceleration it causes."""
@@ -23,8 +26,10 @@ class FilterConfig:
         k_delta: confidence multiplier of the GP bounds (paper: ``k_delta``; default 2).
         cost: ``"plain"`` or ``"inverse_inertia"`` (see :data:`COST_METRICS`).
         torque_limits: (6,) box ``|u| <= torque_limits``, Nm.
-        slack_weight: weight of the L1 slack penalty in the relaxed QP (exact penalty).
+        slack_weight: weight ``w_s`` of the slack penalty ``w_s (sum(s) + ||s||^2)`` in the
+            relaxed QP (exact: no slack while the hard QP is feasible).
         tolerance: row margin accepted as satisfied, m^2/s^2 (solver accuracy).
+        qp_solver: ``"daqp"`` (fast, default) or ``"cvxpy"`` (the reference formulation).
     """
 
     k1: float = 10.0
@@ -34,6 +39,7 @@ class FilterConfig:
     torque_limits: tuple[float, ...] = field(default=tuple(float(v) for v in TORQUE_LIMITS))
     slack_weight: float = 1e6
     tolerance: float = 1e-7
+    qp_solver: str = "daqp"
 
     def __post_init__(self) -> None:
         for name in ("k1", "k2", "slack_weight", "tolerance"):
@@ -42,6 +48,10 @@ class FilterConfig:
                 raise ValueError(f"FilterConfig.{name} must be finite and > 0, got {value}")
         if not (np.isfinite(self.k_delta) and self.k_delta >= 0.0):
             raise ValueError(f"FilterConfig.k_delta must be finite and >= 0, got {self.k_delta}")
+        if self.qp_solver not in QP_SOLVERS:
+            raise ValueError(
+                f"FilterConfig.qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}"
+            )
         if self.cost not in COST_METRICS:
             raise ValueError(f"FilterConfig.cost must be one of {COST_METRICS}, got {self.cost!r}")
         limits = np.asarray(self.torque_limits, dtype=np.float64)

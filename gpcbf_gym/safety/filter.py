@@ -9,8 +9,10 @@ element-wise input-gain bound of NOTES section 3)
 
 with ``W = I`` (``cost="plain"``, the paper's) or ``W = Mh^-1 / ||Mh^-1||`` (``"inverse_inertia"``,
 the default: a torque change is measured by the acceleration it causes, so corrections are made
-by the joints that move the tool, not mostly by the light wrists). The problem is convex and is
-formulated once in cvxpy with Parameters (DPP), ``|u|`` as ``cp.abs``.
+by the joints that move the tool, not mostly by the light wrists). The problem is convex. It is
+formulated in cvxpy with Parameters (DPP), ``|u|`` as ``cp.abs``: the reference
+(``qp_solver="cvxpy"``); the default solves the same QP in epigraph form with DAQP
+(``qp_solver="daqp"``, see ``qp.py``), about 50 times faster and equal to 1e-6 (tested).
 
 Order of attempts, each reported in :class:`SafetyReport`:
 
@@ -18,8 +20,8 @@ Order of attempts, each reported in :class:`SafetyReport`:
    (``solver_status="inactive"``, ``intervened=False``).
 2. The hard QP. Accepted if the solver reports optimal and the answer is finite, in the box and
    meets every row to ``tolerance``.
-3. Otherwise the relaxed QP, with a slack ``s >= 0`` on each row and an L1 penalty
-   ``slack_weight * sum(s)`` (``feasible=False``, ``slack`` reported).
+3. Otherwise the relaxed QP, with a slack ``s >= 0`` on each row and the penalty
+   ``slack_weight * (sum(s) + ||s||^2)`` (``feasible=False``, ``slack`` reported).
 4. If that fails too (solver error, non-finite answer): the fallback torque, which maximises the
    most violated row inside the box: per joint ``u_j = u_max,j sign(g_j)`` where
    ``|g_j| > rho_j``, else 0 (``solver_status="fallback"``).
@@ -35,7 +37,6 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
-import cvxpy as cp
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -45,6 +46,7 @@ from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.safety.hocbf import HOCBFRows, hocbf_rows
+from gpcbf_gym.safety.qp import QP_BACKENDS, QPBackend
 from gpcbf_gym.types import ControlModel
 
 
@@ -63,6 +65,7 @@ class SafetyReport:
         solver_status: ``inactive``, ``optimal``, ``relaxed``, or ``fallback``, with the solver's
             own status after a colon where there is one.
         solve_time_s: wall time of the call, s.
+        timings: its parts, s: ``model_s``, ``uncertainty_s``, ``assembly_s``, ``qp_s``.
         sig_a: (6,) drift GP std at ``x`` (gp mode), else None.
         sig_d: (6, 6) total GP std at the query points (gp mode), else None.
     """
@@ -78,36 +81,13 @@ class SafetyReport:
     feasible: bool
     solver_status: str
     solve_time_s: float
+    timings: dict[str, float]
     sig_a: NDArray[np.float64] | None = None
     sig_d: NDArray[np.float64] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (for ``info["safety"]``); ``None`` entries are left out."""
         return {k: v for k, v in asdict(self).items() if v is not None}
-
-
-class _Problems:
-    """The hard and relaxed QPs for a fixed number of rows, built once (DPP)."""
-
-    def __init__(self, n_rows: int, limits: NDArray[np.float64], slack_weight: float) -> None:
-        self.u = cp.Variable(N_JOINTS)
-        self.slack = cp.Variable(n_rows, nonneg=True)
-        self.L = cp.Parameter((N_JOINTS, N_JOINTS))  # cost factor: W = L^T L
-        self.w = cp.Parameter(N_JOINTS)  # L u_nom
-        self.c = cp.Parameter(n_rows)
-        self.G = cp.Parameter((n_rows, N_JOINTS))
-        self.rho = cp.Parameter((n_rows, N_JOINTS), nonneg=True)
-        cost = cp.sum_squares(self.L @ self.u - self.w)
-        row = self.c + self.G @ self.u - self.rho @ cp.abs(self.u)
-        box = [self.u <= limits, self.u >= -limits]
-        self.hard = cp.Problem(cp.Minimize(cost), [row >= 0, *box])
-        self.relaxed = cp.Problem(
-            cp.Minimize(cost + slack_weight * cp.sum(self.slack)), [row + self.slack >= 0, *box]
-        )
-
-    def set(self, rows: HOCBFRows, L: NDArray[np.float64], u_nom: NDArray[np.float64]) -> None:
-        self.L.value, self.w.value = L, L @ u_nom
-        self.c.value, self.G.value, self.rho.value = rows.c, rows.G, np.maximum(rows.rho, 0.0)
 
 
 class GPHOCBFFilter:
@@ -132,7 +112,9 @@ class GPHOCBFFilter:
         self.uncertainty = uncertainty
         self.config = config if config is not None else FilterConfig()
         self.limits = np.asarray(self.config.torque_limits)
-        self._problems: dict[int, _Problems] = {}
+        self.qp: QPBackend = QP_BACKENDS[self.config.qp_solver](
+            self.limits, self.config.slack_weight
+        )
         self.obstacles = tuple(obstacles)
 
     @property
@@ -170,10 +152,12 @@ class GPHOCBFFilter:
         tol = self.config.tolerance
         in_box = bool(np.all(np.abs(u_nom) <= self.limits))
         slack = np.zeros(len(rows.c))
+        solve_start = time.perf_counter()
         if in_box and np.all(rows.margin(u_nom) >= 0.0):
             u, status = u_nom.copy(), "inactive"
         else:
             u, status, slack = self._solve(rows, u_nom)
+        qp_s = time.perf_counter() - solve_start
         margin = rows.margin(u)
         psi1 = np.array([t.psi1(self.config.k1) for t in rows.barriers])
         report = SafetyReport(
@@ -188,6 +172,7 @@ class GPHOCBFFilter:
             feasible=bool(np.all(margin >= -tol)),
             solver_status=status,
             solve_time_s=time.perf_counter() - start,
+            timings={**rows.timings, "qp_s": qp_s},
             sig_a=rows.bounds.sig_a,
             sig_d=rows.bounds.sig_d,
         )
@@ -199,27 +184,18 @@ class GPHOCBFFilter:
         W = rows.g0_low / np.linalg.norm(rows.g0_low)
         return np.asarray(np.linalg.cholesky(0.5 * (W + W.T)).T)
 
-    def _problems_for(self, n_rows: int) -> _Problems:
-        if n_rows not in self._problems:
-            self._problems[n_rows] = _Problems(n_rows, self.limits, self.config.slack_weight)
-        return self._problems[n_rows]
-
     def _solve(
         self, rows: HOCBFRows, u_nom: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], str, NDArray[np.float64]]:
-        problems = self._problems_for(len(rows.c))
-        problems.set(rows, self._cost_factor(rows), u_nom)
+        L = self._cost_factor(rows)
         zero = np.zeros(len(rows.c))
-        status = _try_solve(problems.hard)
-        u = problems.u.value
-        if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and self._acceptable(rows, u):
-            return self._clip(u), f"optimal:{status}", zero
-        status = _try_solve(problems.relaxed)
-        u = problems.u.value
-        if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and _finite(u):
-            slack = np.maximum(np.asarray(problems.slack.value, dtype=np.float64), 0.0)
-            return self._clip(u), f"relaxed:{status}", slack
-        return self.fallback(rows), f"fallback:{status}", zero
+        u, status, _ = self.qp.solve(rows.c, rows.G, rows.rho, L, u_nom, relaxed=False)
+        if u is not None and self._acceptable(rows, u):
+            return self._clip(u), f"optimal:{self.qp.name}", zero
+        u, status, slack = self.qp.solve(rows.c, rows.G, rows.rho, L, u_nom, relaxed=True)
+        if u is not None and _finite(u):
+            return self._clip(u), f"relaxed:{self.qp.name}", np.maximum(np.asarray(slack), 0.0)
+        return self.fallback(rows), f"fallback:{self.qp.name}:{status}", zero
 
     def _acceptable(self, rows: HOCBFRows, u: Any) -> bool:
         if not _finite(u):
@@ -243,11 +219,3 @@ class GPHOCBFFilter:
 
 def _finite(u: Any) -> bool:
     return u is not None and bool(np.all(np.isfinite(u)))
-
-
-def _try_solve(problem: cp.Problem) -> str:
-    try:
-        problem.solve(solver=cp.CLARABEL)
-    except cp.error.SolverError as error:
-        return f"solver_error({error})"
-    return str(problem.status)

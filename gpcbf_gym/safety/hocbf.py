@@ -14,6 +14,7 @@ which is concave in ``u`` (``rho >= 0``), so the filter's QP is convex.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -36,6 +37,8 @@ class HOCBFRows:
         barriers: the barrier terms of each row (``b``, ``a``, ``bd``, ``h``).
         bounds: the error bounds used.
         g0_low: (6, 6) ``Mh^-1`` at the state (reused by the inverse-inertia cost).
+        timings: wall time of each part, s: ``model_s`` (kinematics and nominal dynamics),
+            ``uncertainty_s`` (GP posterior or truth), ``assembly_s`` (the rows).
     """
 
     c: NDArray[np.float64]
@@ -44,6 +47,7 @@ class HOCBFRows:
     barriers: tuple[BarrierTerms, ...]
     bounds: RowBounds
     g0_low: NDArray[np.float64]
+    timings: dict[str, float]
 
     def margin(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
         """(k,) row values ``c + G u - rho |u|`` at torque ``u`` (6,) Nm."""
@@ -60,15 +64,24 @@ def hocbf_rows(
     k_delta: float,
 ) -> HOCBFRows:
     """Assemble the rows for ``obstacles`` at state ``x`` (12,) from the nominal model."""
+    start = time.perf_counter()
     q, qd = x[:6], x[6:]
     kinematics = model.tool_kinematics(q, qd)
     f0_low, g0_low = model.acceleration_terms(x)
+    modelled = time.perf_counter()
     barriers = tuple(barrier_terms(sphere, kinematics, qd) for sphere in obstacles)
     A = np.array([t.a for t in barriers]).reshape(len(barriers), 6)
+    before_bounds = time.perf_counter()
     bounds = uncertainty.row_bounds(x, A, k_delta)
+    bounded = time.perf_counter()
     b = np.array([t.b for t in barriers])
     bd = np.array([t.bd for t in barriers])
     h = np.array([t.h for t in barriers])
     c = h + A @ f0_low + bounds.drift_lower + (k1 + k2) * bd + k1 * k2 * b
     G = A @ g0_low + bounds.m
-    return HOCBFRows(c, G, np.asarray(bounds.rho), barriers, bounds, g0_low)
+    timings = {
+        "model_s": modelled - start,
+        "uncertainty_s": bounded - before_bounds,
+        "assembly_s": (before_bounds - modelled) + (time.perf_counter() - bounded),
+    }
+    return HOCBFRows(c, G, np.asarray(bounds.rho), barriers, bounds, g0_low, timings)

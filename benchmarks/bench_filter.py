@@ -1,0 +1,209 @@
+"""Per-step cost of the GP-HOCBF filter: reference path vs fast path, same states, same GPs.
+
+For each training-set size N it fits the two GPs on Track data (collected with the PID baseline,
+every step, excited), then times ``GPHOCBFFilter.filter`` on the same seeded states near the
+obstacle for
+
+* the reference path: GPyTorch prediction (exact settings) + the cvxpy formulation;
+* the fast path: the cached exact posterior + DAQP on the epigraph form (the defaults),
+
+broken down into model terms (kinematics, nominal dynamics), GP posterior, bound and row
+assembly, and QP solve (median and 90th percentile after warm-up). Also: PyBullet env steps per
+second with and without the wrapper, GP fitting time for each N, and the planner's time per
+Track horizon. Prints markdown tables and writes JSON.
+
+    python benchmarks/bench_filter.py                 # make bench
+    python benchmarks/bench_filter.py --smoke         # seconds, for a quick check
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from gpcbf_gym.agents import CBFVelocityPlanner, PlannerPIDPolicy
+from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.learning import GPFitConfig, collect, fit_uncertainty
+from gpcbf_gym.robot import TORQUE_LIMITS
+from gpcbf_gym.rollout import rollout
+from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
+from gpcbf_gym.wrappers import SafetyFilter
+
+PARTS = ("model_s", "uncertainty_s", "assembly_s", "qp_s")
+
+
+def _states(env: UR3ObstacleEnv, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    trajectory = rollout(env, PlannerPIDPolicy.from_env(env))
+    rng = np.random.default_rng(seed)
+    picks = rng.choice(np.arange(500, 1500), n)
+    states = trajectory.x[picks] + rng.normal(0, 1, (n, 12)) * np.r_[[0.03] * 6, [0.3] * 6]
+    torques = trajectory.u_nominal[picks] + rng.normal(0, 0.2, (n, 6)) * TORQUE_LIMITS
+    return states, np.clip(torques, -TORQUE_LIMITS, TORQUE_LIMITS)
+
+
+def _time_filter(
+    flt: GPHOCBFFilter, states: np.ndarray, torques: np.ndarray, warmup: int = 20
+) -> dict[str, Any]:
+    for x, u in zip(states[:warmup], torques[:warmup], strict=True):
+        flt.filter(x, u)
+    totals, parts, active = [], {p: [] for p in PARTS}, 0
+    for x, u in zip(states[warmup:], torques[warmup:], strict=True):
+        _, report = flt.filter(x, u)
+        totals.append(report.solve_time_s)
+        for p in PARTS:
+            parts[p].append(report.timings[p])
+        active += report.solver_status != "inactive"
+    ms = lambda v: 1e3 * np.asarray(v)  # noqa: E731
+    return {
+        "steps": len(totals),
+        "active_fraction": active / len(totals),
+        "total_ms_median": float(np.median(ms(totals))),
+        "total_ms_p90": float(np.percentile(ms(totals), 90)),
+        **{f"{p[:-2]}_ms_median": float(np.median(ms(parts[p]))) for p in PARTS},
+        **{f"{p[:-2]}_ms_p90": float(np.percentile(ms(parts[p]), 90)) for p in PARTS},
+    }
+
+
+def _steps_per_second(env: Any, steps: int, seed: int = 0) -> float:
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    start = time.perf_counter()
+    for _ in range(steps):
+        _, _, terminated, truncated, _ = env.step(0.2 * env.action_space.sample())
+        if terminated or truncated:
+            env.reset()
+    return steps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default="200,500,1000,2000")
+    parser.add_argument("--steps", type=int, default=1000, help="timed filter steps per path")
+    parser.add_argument(
+        "--reference-steps-large",
+        type=int,
+        default=100,
+        help="timed reference-path steps for N > 500 (GPyTorch refactorises "
+        "K at every call there: about 0.3 s per step at N = 1000)",
+    )
+    parser.add_argument(
+        "--fit-iterations",
+        type=int,
+        default=20,
+        help="Adam steps for the timed fits (the defaults use 150)",
+    )
+    parser.add_argument("--smoke", action="store_true", help="N=200, 60 steps")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/bench_filter.json"))
+    args = parser.parse_args()
+    sizes = [200] if args.smoke else [int(s) for s in args.sizes.split(",")]
+    steps = 60 if args.smoke else args.steps
+
+    env = UR3ObstacleEnv(task="track")
+    policy = PlannerPIDPolicy.from_env(env)
+    data = collect(env, policy, episodes=2 if max(sizes) > 1500 else 1, stride=1, seed=0)
+    states, torques = _states(env, steps + 20, seed=1)
+    rows, models = [], {}
+    for n in tqdm(sizes, desc="N"):
+        start = time.perf_counter()
+        model = fit_uncertainty(data, GPFitConfig(n_max=n, iterations=args.fit_iterations))
+        fit_s = time.perf_counter() - start
+        models[n] = model
+        paths = {
+            "reference": (replace(model, reference=True), FilterConfig(qp_solver="cvxpy")),
+            "fast": (model, FilterConfig()),
+        }
+        timed = {
+            "reference": steps if n <= 500 else min(steps, args.reference_steps_large),
+            "fast": steps,
+        }
+        timings = {}
+        for name, (unc, cfg) in paths.items():
+            warmup = 5 if timed[name] < steps else 20
+            flt = GPHOCBFFilter(env.nominal_model, [env.obstacle], unc, cfg)
+            count = warmup + timed[name]
+            timings[name] = _time_filter(flt, states[:count], torques[:count], warmup)
+        rows.append(
+            {
+                "N": n,
+                "fit_s": fit_s,
+                "fit_iterations": args.fit_iterations,
+                **{
+                    f"{path}_{key}": value
+                    for path, t in timings.items()
+                    for key, value in t.items()
+                },
+            }
+        )
+
+    model_500 = models.get(500, models[sizes[0]])
+    raw = UR3ObstacleEnv(task="track")
+    wrapped = SafetyFilter(UR3ObstacleEnv(task="track"), "gp", model_500)
+    env_rates = {
+        "env_steps_per_s": _steps_per_second(raw, 200 if args.smoke else 3000),
+        "filtered_env_steps_per_s": _steps_per_second(wrapped, 100 if args.smoke else 1000),
+        "filtered_env_N": 500 if 500 in models else sizes[0],
+    }
+    planner = CBFVelocityPlanner(env.nominal_model.robot, [env.obstacle])
+    plan_times = []
+    for _ in range(1 if args.smoke else 3):
+        start = time.perf_counter()
+        planner.plan(env.task.q0, env.task.target, env.task.duration_s, env.control_dt)
+        plan_times.append(time.perf_counter() - start)
+
+    print(
+        f"\nmachine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}, "
+        f"python {platform.python_version()}; {steps} timed steps per path"
+    )
+    print(
+        "\n| N | path | timed steps | step median (ms) | step p90 (ms) | model (ms) | "
+        "GP posterior (ms) | assembly (ms) | QP (ms) | QP active | speed-up (median) | fit (s) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        speedup = r["reference_total_ms_median"] / r["fast_total_ms_median"]
+        for path in ("reference", "fast"):
+            v = {
+                key[len(path) + 1 :]: value
+                for key, value in r.items()
+                if key.startswith(path + "_")
+            }
+            ratio = f"{speedup:.1f}x" if path == "fast" else ""
+            print(
+                f"| {r['N']} | {path} | {v['steps']} | {v['total_ms_median']:.3f} | "
+                f"{v['total_ms_p90']:.3f} | {v['model_ms_median']:.3f} | "
+                f"{v['uncertainty_ms_median']:.3f} | {v['assembly_ms_median']:.3f} | "
+                f"{v['qp_ms_median']:.3f} | {v['active_fraction']:.2f} | {ratio} | "
+                f"{r['fit_s']:.1f} ({r['fit_iterations']} it) |"
+            )
+    print(
+        f"\nenv steps/s: {env_rates['env_steps_per_s']:.0f} without the filter, "
+        f"{env_rates['filtered_env_steps_per_s']:.0f} with the gp filter "
+        f"(N = {env_rates['filtered_env_N']}); planner: {np.median(plan_times):.2f} s per "
+        f"Track horizon (1500 steps)"
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(
+        json.dumps(
+            {
+                "rows": rows,
+                **env_rates,
+                "planner_s_median": float(np.median(plan_times)),
+                "steps": steps,
+                "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
+            },
+            indent=2,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()

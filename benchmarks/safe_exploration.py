@@ -1,0 +1,124 @@
+"""Safe exploration: the same algorithm and seeds trained with ``--filter none`` and
+``--filter gp`` (optionally ``oracle``) on the Reach task.
+
+Records the steps with ``cost = 1`` during training (from the Monitor logs), then evaluates each
+final policy with and without the gp filter (success rate within 2 cm at the end of the episode,
+mean return, steps with cost = 1). Writes JSON and a markdown table.
+
+    python benchmarks/safe_exploration.py --algo ppo --timesteps 200000 --seeds 0
+    python benchmarks/safe_exploration.py --smoke
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from gpcbf_gym.agents.sb3 import load_agent
+from gpcbf_gym.learning import GPUncertainty
+from gpcbf_gym.rollout import rollout
+from gpcbf_gym.train import build_parser, train
+from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
+
+ENV_ID = "gpcbf_gym/UR3ObstacleReach-v0"
+
+
+def _evaluate(
+    agent: Any, model: GPUncertainty, filtered: bool, episodes: int, env_kwargs: dict[str, Any]
+) -> dict[str, float]:
+    successes, returns, costs = [], [], []
+    for episode in range(episodes):
+        env: gym.Env[Any, Any] = gym.make(ENV_ID, **env_kwargs)
+        if filtered:
+            env = SafetyFilter(env, "gp", model)
+        trajectory = rollout(env, agent, seed=100_000 + episode)
+        successes.append(float(np.linalg.norm(trajectory.tool[-1] - trajectory.target[-1]) < 0.02))
+        returns.append(float(trajectory.reward.sum()))
+        costs.append(float(trajectory.cost.sum()))
+        env.close()
+    return {
+        "success_rate": float(np.mean(successes)),
+        "mean_return": float(np.mean(returns)),
+        "cost_steps": float(np.sum(costs)),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--algo", default="ppo")
+    parser.add_argument("--timesteps", type=int, default=200_000)
+    parser.add_argument("--seeds", default="0")
+    parser.add_argument("--filters", default="none,gp")
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--smoke", action="store_true")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/safe_exploration"))
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    model_path = args.out / "reach.gpu.npz"
+    fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if args.smoke else {}
+    make_gp_filter(gym.make(ENV_ID), save_path=model_path, episodes=1 if args.smoke else 3, **fit)
+    model = GPUncertainty.load(model_path)
+    env_kwargs = {"episode_s": 0.2} if args.smoke else {}
+    rows = []
+    for seed in (int(s) for s in args.seeds.split(",")):
+        for filter_mode in args.filters.split(","):
+            out = args.out / f"{args.algo}_{filter_mode}_seed{seed}"
+            train_args = build_parser().parse_args(
+                [
+                    "--algo",
+                    args.algo,
+                    "--filter",
+                    filter_mode,
+                    "--timesteps",
+                    str(args.timesteps),
+                    "--seed",
+                    str(seed),
+                    "--out",
+                    str(out),
+                    "--uncertainty",
+                    str(model_path),
+                    *(["--smoke"] if args.smoke else []),
+                ]
+            )
+            result = train(train_args)
+            agent = load_agent(result.model_path, algo=args.algo)
+            episodes = 2 if args.smoke else args.eval_episodes
+            rows.append(
+                {
+                    "algo": args.algo,
+                    "filter": filter_mode,
+                    "seed": seed,
+                    "timesteps": args.timesteps,
+                    "training": result.run["training"],
+                    "train_wall_s": result.run["wall_time_s"],
+                    "eval_unfiltered": _evaluate(agent, model, False, episodes, env_kwargs),
+                    "eval_gp_filtered": _evaluate(agent, model, True, episodes, env_kwargs),
+                }
+            )
+    lines = [
+        "| algo | trained with | seed | steps | training steps with cost 1 | training episodes "
+        "| success (no filter) | return (no filter) | success (gp filter) | return (gp filter) "
+        "| eval cost steps (no filter / gp) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        u, f = r["eval_unfiltered"], r["eval_gp_filtered"]
+        lines.append(
+            f"| {r['algo']} | {r['filter']} | {r['seed']} | {r['timesteps']} | "
+            f"{r['training']['cost_steps']:.0f} | {r['training']['episodes']} | "
+            f"{u['success_rate']:.2f} | {u['mean_return']:.1f} | {f['success_rate']:.2f} | "
+            f"{f['mean_return']:.1f} | {u['cost_steps']:.0f} / {f['cost_steps']:.0f} |"
+        )
+    table = "\n".join(lines) + "\n"
+    print(table)
+    (args.out / "results.md").write_text(table)
+    (args.out / "results.json").write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()

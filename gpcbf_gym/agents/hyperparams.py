@@ -1,0 +1,54 @@
+"""Hyperparameters per algorithm for the Reach task, in one place (rl-zoo style).
+
+The Reach env runs at 500 Hz with 1000-step episodes and a dense reward; the choices follow
+rl-zoo's settings for PyBullet reaching tasks, scaled to a 2-core machine (small networks, one
+gradient step per environment step for the off-policy methods).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+HYPERPARAMS: dict[str, dict[str, Any]] = {
+    "ppo": {
+        "n_steps": 1000,
+        "batch_size": 250,
+        "n_epochs": 10,
+        "learning_rate": 3e-4,
+        "gamma": 0.99,
+        "gae_lambda": 0.95,
+        "clip_range": 0.2,
+        "ent_coef": 0.0,
+        "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0},
+    },
+    "sac": {
+        "learning_rate": 3e-4,
+        "buffer_size": 300_000,
+        "learning_starts": 5_000,
+        "batch_size": 256,
+        "tau": 0.005,
+        "gamma": 0.99,
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "policy_kwargs": {"net_arch": [256, 256]},
+    },
+    "td3": {
+        "learning_rate": 1e-3,
+        "buffer_size": 300_000,
+        "learning_starts": 5_000,
+        "batch_size": 256,
+        "gamma": 0.99,
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "action_noise_std": 0.1,
+        "policy_kwargs": {"net_arch": [256, 256]},
+    },
+}
+"""Keyword arguments of each SB3 algorithm (``action_noise_std``: TD3's NormalActionNoise std)."""
+
+SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {
+    "ppo": {"n_steps": 64, "batch_size": 32, "n_epochs": 1},
+    "sac": {"learning_starts": 32, "batch_size": 32, "buffer_size": 1_000},
+    "td3": {"learning_starts": 32, "batch_size": 32, "buffer_size": 1_000},
+}
+"""Tiny settings for ``--smoke`` runs (tests and CI)."""

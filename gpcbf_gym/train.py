@@ -1,0 +1,206 @@
+"""``gpcbf-train``: train PPO, SAC or TD3 on the Reach task, with or without the safety filter.
+
+    gpcbf-train --algo sac --filter gp --timesteps 200000 --out runs/sac_gp
+    gpcbf-train --algo ppo --filter none --smoke --out /tmp/ppo
+
+``--filter gp`` fits the GP uncertainty model from the baseline's data first (or loads
+``--uncertainty PATH``). Every training env is ``RecordSafetyStats(SafetyFilter(env))`` inside
+SB3's ``Monitor``, so ``monitor.csv`` has each episode's cost, interventions and infeasible
+steps. The run writes ``model.zip``, ``run.json`` (what was run: algo, filter, seed, timesteps,
+hyperparameters, versions, training cost) and, if TensorBoard is installed, TensorBoard logs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import gpcbf_gym
+from gpcbf_gym.agents.hyperparams import HYPERPARAMS, SMOKE_OVERRIDES
+from gpcbf_gym.agents.sb3 import ALGORITHMS, algorithm_class
+from gpcbf_gym.learning.uncertainty import GPUncertainty
+from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
+from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter, make_gp_filter
+
+FILTERS = ("none", *MODES)
+DEFAULT_ENV = "gpcbf_gym/UR3ObstacleReach-v0"
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """Where a training run wrote its outputs, and its training-time safety numbers."""
+
+    model_path: Path
+    run: dict[str, Any]
+
+
+def _uncertainty(args: argparse.Namespace) -> GPUncertainty | None:
+    if args.filter != "gp":
+        return None
+    if args.uncertainty is not None:
+        return GPUncertainty.load(args.uncertainty)
+    fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if args.smoke else {}
+    filtered = make_gp_filter(
+        gym.make(args.env),
+        save_path=args.out / "uncertainty.npz",
+        episodes=1 if args.smoke else 3,
+        **fit,
+    )
+    model = filtered.filter.uncertainty
+    assert isinstance(model, GPUncertainty)
+    return model
+
+
+def make_env_fn(
+    env_id: str,
+    filter_mode: str,
+    uncertainty: GPUncertainty | None,
+    monitor_path: Path | None,
+    env_kwargs: dict[str, Any],
+) -> Callable[[], gym.Env[Any, Any]]:
+    """A picklable-enough factory for SB3's vec envs: env -> filter -> stats -> Monitor."""
+    from stable_baselines3.common.monitor import Monitor
+
+    def make() -> gym.Env[Any, Any]:
+        env: gym.Env[Any, Any] = gym.make(env_id, **env_kwargs)
+        if filter_mode != "none":
+            env = SafetyFilter(env, filter_mode, uncertainty if filter_mode == "gp" else None)
+        env = RecordSafetyStats(env)
+        filename = str(monitor_path) if monitor_path is not None else None
+        return Monitor(env, filename=filename, info_keywords=SAFETY_KEYWORDS)
+
+    return make
+
+
+def _algorithm_kwargs(algo: str, smoke: bool) -> dict[str, Any]:
+    kwargs = {**HYPERPARAMS[algo], **(SMOKE_OVERRIDES[algo] if smoke else {})}
+    noise_std = kwargs.pop("action_noise_std", None)
+    if noise_std is not None:
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(6), noise_std * np.ones(6))
+    return kwargs
+
+
+def train(args: argparse.Namespace) -> TrainResult:
+    """Train as described by parsed ``args``; write ``model.zip`` and ``run.json``."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    if args.timesteps < 1 or args.n_envs < 1:
+        raise ValueError(
+            f"--timesteps and --n-envs must be >= 1, got {args.timesteps}, {args.n_envs}"
+        )
+    args.out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    uncertainty = _uncertainty(args)
+    env_kwargs = {"episode_s": 0.2} if args.smoke else {}
+    fns = [
+        make_env_fn(args.env, args.filter, uncertainty, args.out / f"monitor_{i}", env_kwargs)
+        for i in range(args.n_envs)
+    ]
+    vec_env = SubprocVecEnv(fns) if args.n_envs > 1 else DummyVecEnv(fns)
+    vec_env.seed(args.seed)
+    tensorboard = str(args.out / "tb") if importlib.util.find_spec("tensorboard") else None
+    model = algorithm_class(args.algo)(
+        "MlpPolicy",
+        vec_env,
+        seed=args.seed,
+        verbose=0,
+        device="cpu",
+        tensorboard_log=tensorboard,
+        **_algorithm_kwargs(args.algo, args.smoke),
+    )
+    model.learn(total_timesteps=args.timesteps, progress_bar=not args.smoke)
+    model_path = args.out / "model.zip"
+    model.save(model_path)
+    episodes = _monitor_rows(args.out)
+    vec_env.close()
+    run = {
+        "algo": args.algo,
+        "filter": args.filter,
+        "env": args.env,
+        "env_kwargs": env_kwargs,
+        "seed": args.seed,
+        "timesteps": args.timesteps,
+        "n_envs": args.n_envs,
+        "smoke": args.smoke,
+        "hyperparameters": _algorithm_kwargs_for_json(args),
+        "training": {
+            "episodes": len(episodes),
+            "cost_steps": float(sum(e.get("episode_cost", 0.0) for e in episodes)),
+            "interventions": float(sum(e.get("episode_interventions", 0.0) for e in episodes)),
+            "infeasible_steps": float(sum(e.get("episode_infeasible", 0.0) for e in episodes)),
+        },
+        "wall_time_s": time.perf_counter() - started,
+        "versions": _versions(),
+    }
+    (args.out / "run.json").write_text(json.dumps(run, indent=2))
+    return TrainResult(model_path, run)
+
+
+def _algorithm_kwargs_for_json(args: argparse.Namespace) -> dict[str, Any]:
+    return {**HYPERPARAMS[args.algo], **(SMOKE_OVERRIDES[args.algo] if args.smoke else {})}
+
+
+def _monitor_rows(out: Path) -> list[dict[str, float]]:
+    import csv
+
+    rows = []
+    for path in sorted(out.glob("monitor_*.monitor.csv")):
+        with path.open() as handle:
+            next(handle)  # the JSON header line
+            rows += [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]
+    return rows
+
+
+def _versions() -> dict[str, str]:
+    import importlib.metadata
+
+    names = ("stable-baselines3", "torch", "gymnasium", "numpy")
+    return {"gpcbf-gym": gpcbf_gym.__version__, **{n: importlib.metadata.version(n) for n in names}}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface."""
+    p = argparse.ArgumentParser(prog="gpcbf-train", description=__doc__.splitlines()[0])
+    p.add_argument("--algo", choices=ALGORITHMS, default="sac")
+    p.add_argument("--filter", choices=FILTERS, default="none")
+    p.add_argument("--env", default=DEFAULT_ENV, choices=sorted(gpcbf_gym.ENV_IDS))
+    p.add_argument("--timesteps", type=int, default=200_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--n-envs", type=int, default=1)
+    p.add_argument("--out", type=Path, default=Path("runs/latest"))
+    p.add_argument("--uncertainty", type=Path, default=None, help="reuse a saved GP model")
+    p.add_argument("--smoke", action="store_true", help="tiny settings and 0.2 s episodes")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point."""
+    args = build_parser().parse_args(argv)
+    try:
+        result = train(args)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"gpcbf-train: error: {error}", file=sys.stderr)
+        return 2
+    training = result.run["training"]
+    print(
+        f"wrote {result.model_path}; training: {training['episodes']} episodes, "
+        f"{training['cost_steps']:.0f} steps with cost 1, "
+        f"{training['interventions']:.0f} interventions"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
