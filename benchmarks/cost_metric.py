@@ -19,7 +19,7 @@ from tqdm.auto import tqdm
 from gpcbf_gym.agents import PlannerPIDPolicy
 from gpcbf_gym.envs import UR3ObstacleEnv
 from gpcbf_gym.learning import GPFitConfig, collect, fit_uncertainty
-from gpcbf_gym.rollout import rollout, summarise
+from gpcbf_gym.rollout import joint_rmse, rollout, summarise
 from gpcbf_gym.safety import COST_METRICS, FilterConfig
 from gpcbf_gym.wrappers import SafetyFilter
 
@@ -52,9 +52,6 @@ def main() -> None:
             filtered = SafetyFilter(env, "gp", model, FilterConfig(cost=cost))
             trajectory = rollout(filtered, policy, seed=0)
             plan = policy.plan_for(env.reset(seed=0)[0])
-            joint_dev = (
-                trajectory.x[:, :6] - plan.q[np.minimum(np.arange(1, len(plan) + 1), len(plan) - 1)]
-            )
             wrist_share = np.abs(trajectory.u_safe - trajectory.u_nominal)[:, 3:].sum() / max(
                 np.abs(trajectory.u_safe - trajectory.u_nominal).sum(), 1e-12
             )
@@ -63,7 +60,7 @@ def main() -> None:
                     **variant,
                     "cost": cost,
                     **summarise(trajectory),
-                    "joint_rmse_rad": float(np.sqrt(np.mean(joint_dev**2))),
+                    "joint_rmse_rad": joint_rmse(trajectory, plan.q),
                     "wrist_share_of_correction": float(wrist_share),
                 }
             )

@@ -10,12 +10,10 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
 from gpcbf_gym.agents import PIDGains, PlannerPIDPolicy
 from gpcbf_gym.agents.pid import _UNIT_INERTIA
 from gpcbf_gym.envs import UR3ObstacleEnv
-from gpcbf_gym.rollout import rollout, summarise
+from gpcbf_gym.rollout import joint_rmse, rollout, summarise
 
 
 def main() -> None:
@@ -33,13 +31,10 @@ def main() -> None:
         policy = PlannerPIDPolicy.from_env(env, gains=gains)
         trajectory = rollout(env, policy, seed=0)
         plan = policy.plan_for(env.reset(seed=0)[0])
-        q_error = (
-            trajectory.x[:, :6] - plan.q[np.minimum(np.arange(1, len(plan) + 1), len(plan) - 1)]
-        )
         rows.append(
             {
                 "omega_n": omega,
-                "joint_rmse_rad": float(np.sqrt(np.mean(q_error**2))),
+                "joint_rmse_rad": joint_rmse(trajectory, plan.q),
                 **summarise(trajectory),
             }
         )

@@ -38,6 +38,7 @@ def test_gp_fast_path_equals_gpytorch(setup: tuple) -> None:
             np.testing.assert_allclose(fast / scale, ref / scale, atol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("torque_scale", [1.0, 0.05])
 def test_filter_fast_path_equals_reference(setup: tuple, torque_scale: float) -> None:
     """Full torque box (inactive and active rows), and a tight box where the hard QP is often

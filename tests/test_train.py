@@ -28,6 +28,7 @@ def reach_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
 def test_train_with_gp_filter_save_load_predict(
     algo: str, reach_model: Path, tmp_path: Path
