@@ -99,3 +99,14 @@ def test_wrapper_in_gymnasium_vector_env() -> None:
     _, _, _, _, infos = vec.step(np.zeros((2, 6), dtype=np.float32))
     assert infos["safety"]["u_safe"].shape == (2, 6)
     vec.close()
+
+
+def test_safe_action_previews_what_step_applies() -> None:
+    env = SafetyFilter(PointMassEnv(), mode="nominal")
+    env.reset(seed=0)
+    down = np.array([0, 0, -0.5, 0, 0, 0], dtype=np.float32)
+    for _ in range(40):
+        preview = env.safe_action(down)
+        info = env.step(down)[4]
+        np.testing.assert_allclose(preview * env.unwrapped.torque_limits, info["safety"]["u_safe"])
+    assert info["safety"]["intervened"]

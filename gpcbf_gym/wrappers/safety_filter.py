@@ -88,6 +88,7 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
     ) -> None:
         super().__init__(env)
         base = _base(env)
+        self._plant = base  # what the filter reads; the unwrapped env does not change
         self.mode = mode
         self.filter = GPHOCBFFilter(
             base.nominal_model, [base.obstacle], uncertainty_for(mode, env, uncertainty), config
@@ -98,7 +99,7 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
         observation, info = self.env.reset(seed=seed, options=options)
-        self.filter.obstacles = [_base(self.env).obstacle]
+        self.filter.obstacles = [self._plant.obstacle]
         return observation, info
 
     def step(self, action: ArrayLike) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -108,7 +109,7 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         if not np.all(np.isfinite(normalised)):
             raise ValueError(f"action must be finite, got {normalised}")
         u_nom = np.clip(normalised, -1.0, 1.0) * self._limits
-        u_safe, report = self.filter.filter(_base(self.env).state, u_nom)
+        u_safe, report = self.filter.filter(self._plant.state, u_nom)
         observation, reward, terminated, truncated, info = self.env.step(u_safe / self._limits)
         if INFO_KEY in info:
             raise KeyError(f"info already has a {INFO_KEY!r} entry: is the filter applied twice?")
@@ -118,7 +119,7 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
     def safe_action(self, action: ArrayLike) -> NDArray[np.float64]:
         """The normalised action (6,) the filter would apply now, without stepping."""
         u_nom = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) * self._limits
-        u_safe, _ = self.filter.filter(_base(self.env).state, u_nom)
+        u_safe, _ = self.filter.filter(self._plant.state, u_nom)
         return u_safe / self._limits
 
 
