@@ -55,19 +55,26 @@ def main() -> None:
     parser.add_argument("--seeds", default="0")
     parser.add_argument("--filters", default="none,gp")
     parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--env-kwargs", default="{}", help="gym.make options as JSON")
     parser.add_argument("--smoke", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/safe_exploration"))
+    parser.add_argument("--tag", default="", help="suffix of the result files")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    model_path = args.out / "reach.gpu.npz"
+    model_path = args.out / f"reach{args.tag}.gpu.npz"
     fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if args.smoke else {}
-    make_gp_filter(gym.make(ENV_ID), save_path=model_path, episodes=1 if args.smoke else 3, **fit)
+    make_gp_filter(
+        gym.make(ENV_ID, **json.loads(args.env_kwargs)),
+        save_path=model_path,
+        episodes=1 if args.smoke else 3,
+        **fit,
+    )
     model = GPUncertainty.load(model_path)
-    env_kwargs = {"episode_s": 0.2} if args.smoke else {}
+    env_kwargs = {**json.loads(args.env_kwargs), **({"episode_s": 0.2} if args.smoke else {})}
     rows = []
     for seed in (int(s) for s in args.seeds.split(",")):
         for filter_mode in args.filters.split(","):
-            out = args.out / f"{args.algo}_{filter_mode}_seed{seed}"
+            out = args.out / f"{args.algo}_{filter_mode}_seed{seed}{args.tag}"
             train_args = build_parser().parse_args(
                 [
                     "--algo",
@@ -116,8 +123,8 @@ def main() -> None:
         )
     table = "\n".join(lines) + "\n"
     print(table)
-    (args.out / "results.md").write_text(table)
-    (args.out / "results.json").write_text(json.dumps(rows, indent=2))
+    (args.out / f"results{args.tag}.md").write_text(table)
+    (args.out / f"results{args.tag}.json").write_text(json.dumps(rows, indent=2))
 
 
 if __name__ == "__main__":

@@ -103,7 +103,7 @@ def train(args: argparse.Namespace) -> TrainResult:
     args.out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     uncertainty = _uncertainty(args)
-    env_kwargs = {"episode_s": 0.2} if args.smoke else {}
+    env_kwargs = {**args.env_kwargs, **({"episode_s": 0.2} if args.smoke else {})}
     fns = [
         make_env_fn(args.env, args.filter, uncertainty, args.out / f"monitor_{i}", env_kwargs)
         for i in range(args.n_envs)
@@ -170,6 +170,16 @@ def _versions() -> dict[str, str]:
     return {"gpcbf-gym": gpcbf_gym.__version__, **{n: importlib.metadata.version(n) for n in names}}
 
 
+def _json_object(text: str) -> dict[str, Any]:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise argparse.ArgumentTypeError(f"not JSON: {error}") from error
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
     p = argparse.ArgumentParser(prog="gpcbf-train", description=__doc__.splitlines()[0])
@@ -181,6 +191,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-envs", type=int, default=1)
     p.add_argument("--out", type=Path, default=Path("runs/latest"))
     p.add_argument("--uncertainty", type=Path, default=None, help="reuse a saved GP model")
+    p.add_argument(
+        "--env-kwargs",
+        type=_json_object,
+        default={},
+        help='gym.make options as JSON, e.g. \'{"control_hz": 100, "physics_substeps": 5}\'',
+    )
     p.add_argument("--smoke", action="store_true", help="tiny settings and 0.2 s episodes")
     return p
 

@@ -68,6 +68,8 @@ def test_train_rejects_bad_arguments(tmp_path: Path) -> None:
     assert main(["--timesteps", "0", "--out", str(tmp_path)]) == 2
     with pytest.raises(SystemExit):
         main(["--algo", "dqn"])
+    with pytest.raises(SystemExit):
+        main(["--env-kwargs", "[1, 2]"])
 
 
 def test_load_agent_errors(tmp_path: Path) -> None:
