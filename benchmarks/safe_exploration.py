@@ -89,6 +89,8 @@ def main() -> None:
                     str(out),
                     "--uncertainty",
                     str(model_path),
+                    "--env-kwargs",
+                    args.env_kwargs,
                     *(["--smoke"] if args.smoke else []),
                 ]
             )
