@@ -24,6 +24,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 
 import gpcbf_gym
 from gpcbf_gym.agents.hyperparams import HYPERPARAMS, SMOKE_OVERRIDES
@@ -102,6 +103,10 @@ def train(args: argparse.Namespace) -> TrainResult:
         )
     args.out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
+    # Small SB3 networks gain nothing from more torch threads, and torch's OpenMP threads fight
+    # the filter's BLAS threads: measured here, 2 threads gave 4.3 ms per SAC update and 3.8 ms
+    # per filtered step, 1 thread 2.0 ms and 2.0 ms.
+    torch.set_num_threads(args.torch_threads)
     uncertainty = _uncertainty(args)
     env_kwargs = {**args.env_kwargs, **({"episode_s": 0.2} if args.smoke else {})}
     fns = [
@@ -133,6 +138,7 @@ def train(args: argparse.Namespace) -> TrainResult:
         "seed": args.seed,
         "timesteps": args.timesteps,
         "n_envs": args.n_envs,
+        "torch_threads": args.torch_threads,
         "smoke": args.smoke,
         "hyperparameters": _algorithm_kwargs_for_json(args),
         "training": {
@@ -197,6 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
         default={},
         help='gym.make options as JSON, e.g. \'{"control_hz": 100, "physics_substeps": 5}\'',
     )
+    p.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads")
     p.add_argument("--smoke", action="store_true", help="tiny settings and 0.2 s episodes")
     return p
 
