@@ -104,8 +104,8 @@ def train(args: argparse.Namespace) -> TrainResult:
     args.out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     # Small SB3 networks gain nothing from more torch threads, and torch's OpenMP threads fight
-    # the filter's BLAS threads: measured here, 2 threads gave 4.3 ms per SAC update and 3.8 ms
-    # per filtered step, 1 thread 2.0 ms and 2.0 ms.
+    # the filter's BLAS threads (benchmarks/torch_threads.py: 2 threads doubled both the SAC
+    # update and the filtered step on 2 cores).
     torch.set_num_threads(args.torch_threads)
     uncertainty = _uncertainty(args)
     env_kwargs = {**args.env_kwargs, **({"episode_s": 0.2} if args.smoke else {})}
