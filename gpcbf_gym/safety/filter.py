@@ -12,7 +12,8 @@ the default: a torque change is measured by the acceleration it causes, so corre
 by the joints that move the tool, not mostly by the light wrists). The problem is convex. It is
 formulated in cvxpy with Parameters (DPP), ``|u|`` as ``cp.abs``: the reference
 (``qp_solver="cvxpy"``); the default solves the same QP in epigraph form with DAQP
-(``qp_solver="daqp"``, see ``qp.py``), about 50 times faster and equal to 1e-6 (tested).
+(``qp_solver="daqp"``, see ``qp.py``), about 10 times faster (``make bench``) and equal to
+1e-6 (tested).
 
 Order of attempts, each reported in :class:`SafetyReport`:
 
@@ -178,30 +179,27 @@ class GPHOCBFFilter:
         )
         return u, report
 
-    def _cost_factor(self, rows: HOCBFRows) -> NDArray[np.float64]:
+    def _cost_weight(self, rows: HOCBFRows) -> NDArray[np.float64]:
+        """``W`` (6, 6): identity, or the symmetrised ``Mh^-1`` normalised to unit norm."""
         if self.config.cost == "plain":
             return np.eye(N_JOINTS)
         W = rows.g0_low / np.linalg.norm(rows.g0_low)
-        return np.asarray(np.linalg.cholesky(0.5 * (W + W.T)).T)
+        return np.asarray(0.5 * (W + W.T))
 
     def _solve(
         self, rows: HOCBFRows, u_nom: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], str, NDArray[np.float64]]:
-        L = self._cost_factor(rows)
+        W = self._cost_weight(rows)
         zero = np.zeros(len(rows.c))
-        u, status, _ = self.qp.solve(rows.c, rows.G, rows.rho, L, u_nom, relaxed=False)
-        if u is not None and self._acceptable(rows, u):
-            return self._clip(u), f"optimal:{self.qp.name}", zero
-        u, status, slack = self.qp.solve(rows.c, rows.G, rows.rho, L, u_nom, relaxed=True)
+        u, status, _ = self.qp.solve(rows.c, rows.G, rows.rho, W, u_nom, relaxed=False)
+        if u is not None and _finite(u):
+            u = self._clip(u)
+            if np.all(rows.margin(u) >= -self.config.tolerance):
+                return u, f"optimal:{self.qp.name}", zero
+        u, status, slack = self.qp.solve(rows.c, rows.G, rows.rho, W, u_nom, relaxed=True)
         if u is not None and _finite(u):
             return self._clip(u), f"relaxed:{self.qp.name}", np.maximum(np.asarray(slack), 0.0)
         return self.fallback(rows), f"fallback:{self.qp.name}:{status}", zero
-
-    def _acceptable(self, rows: HOCBFRows, u: Any) -> bool:
-        if not _finite(u):
-            return False
-        u = self._clip(u)
-        return bool(np.all(rows.margin(u) >= -self.config.tolerance))
 
     def _clip(self, u: Any) -> NDArray[np.float64]:
         return np.clip(np.asarray(u, dtype=np.float64), -self.limits, self.limits)

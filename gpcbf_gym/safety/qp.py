@@ -1,6 +1,6 @@
 """Two solvers for the filter's QP: cvxpy (the readable reference) and DAQP (the hot path).
 
-Both solve, for ``k`` rows and cost factor ``W = L^T L``,
+Both solve, for ``k`` rows and a positive definite cost weight ``W`` (6, 6),
 
     hard:     min (u - u_nom)^T W (u - u_nom)
               s.t. c + G u - rho |u| >= 0,  |u| <= u_max
@@ -47,7 +47,7 @@ class QPBackend(Protocol):
         c: NDArray[np.float64],
         G: NDArray[np.float64],
         rho: NDArray[np.float64],
-        L: NDArray[np.float64],
+        W: NDArray[np.float64],
         u_nom: NDArray[np.float64],
         relaxed: bool,
     ) -> tuple[NDArray[np.float64] | None, str, NDArray[np.float64] | None]:
@@ -69,7 +69,7 @@ class CvxpyQP:
         c: NDArray[np.float64],
         G: NDArray[np.float64],
         rho: NDArray[np.float64],
-        L: NDArray[np.float64],
+        W: NDArray[np.float64],
         u_nom: NDArray[np.float64],
         relaxed: bool,
     ) -> tuple[NDArray[np.float64] | None, str, NDArray[np.float64] | None]:
@@ -77,6 +77,7 @@ class CvxpyQP:
         if k not in self._problems:
             self._problems[k] = _CvxpyProblems(k, self.limits, self.slack_weight)
         problems = self._problems[k]
+        L = np.linalg.cholesky(W).T  # W = L^T L: the cost as a sum of squares (DPP)
         problems.L.value, problems.w.value = L, L @ u_nom
         problems.c.value, problems.G.value, problems.rho.value = c, G, np.maximum(rho, 0.0)
         problem = problems.relaxed if relaxed else problems.hard
@@ -123,14 +124,13 @@ class DaqpQP:
         c: NDArray[np.float64],
         G: NDArray[np.float64],
         rho: NDArray[np.float64],
-        L: NDArray[np.float64],
+        W: NDArray[np.float64],
         u_nom: NDArray[np.float64],
         relaxed: bool,
     ) -> tuple[NDArray[np.float64] | None, str, NDArray[np.float64] | None]:
         k, n = len(c), N_JOINTS
         n_slack = k if relaxed else 0
         n_var = 2 * n + n_slack
-        W = L.T @ L
         H = np.zeros((n_var, n_var))
         H[:n, :n] = 2.0 * W
         H[n : 2 * n, n : 2 * n] = 2.0 * _EPS * np.eye(n)
