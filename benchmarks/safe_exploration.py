@@ -5,7 +5,7 @@ Records the steps with ``cost = 1`` during training (from the Monitor logs), the
 final policy with and without the gp filter (success rate within 2 cm at the end of the episode,
 mean return, steps with cost = 1). Writes JSON and a markdown table.
 
-    python benchmarks/safe_exploration.py --algo ppo --timesteps 200000 --seeds 0
+    python benchmarks/safe_exploration.py --algo sac --timesteps 100000 --seeds 0
     python benchmarks/safe_exploration.py --smoke
 """
 
@@ -19,17 +19,22 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from gpcbf_gym.agents.sb3 import load_agent
+from gpcbf_gym.agents.sb3 import load_controller
 from gpcbf_gym.learning import GPUncertainty
 from gpcbf_gym.rollout import rollout
 from gpcbf_gym.train import build_parser, train
+from gpcbf_gym.types import PolicyPredictor
 from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
 
 ENV_ID = "gpcbf_gym/UR3ObstacleReach-v0"
 
 
 def _evaluate(
-    agent: Any, model: GPUncertainty, filtered: bool, episodes: int, env_kwargs: dict[str, Any]
+    agent: PolicyPredictor,
+    model: GPUncertainty,
+    filtered: bool,
+    episodes: int,
+    env_kwargs: dict[str, Any],
 ) -> dict[str, float]:
     successes, returns, costs = [], [], []
     for episode in range(episodes):
@@ -50,8 +55,10 @@ def _evaluate(
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--algo", default="ppo")
-    parser.add_argument("--timesteps", type=int, default=200_000)
+    parser.add_argument("--algo", default="sac")
+    parser.add_argument("--timesteps", type=int, default=100_000, help="agent steps")
+    parser.add_argument("--action", default="velocity", help="gpcbf-train --action")
+    parser.add_argument("--action-repeat", default="10", help="gpcbf-train --action-repeat")
     parser.add_argument("--seeds", default="0")
     parser.add_argument("--filters", default="none,gp")
     parser.add_argument("--eval-episodes", type=int, default=10)
@@ -91,11 +98,16 @@ def main() -> None:
                     str(model_path),
                     "--env-kwargs",
                     args.env_kwargs,
+                    "--action",
+                    args.action,
+                    "--action-repeat",
+                    args.action_repeat,
                     *(["--smoke"] if args.smoke else []),
                 ]
             )
             result = train(train_args)
-            agent = load_agent(result.model_path, algo=args.algo)
+            control_dt = 1.0 / float(json.loads(args.env_kwargs).get("control_hz", 500.0))
+            agent = load_controller(result.model_path, control_dt, algo=args.algo)
             episodes = 2 if args.smoke else args.eval_episodes
             rows.append(
                 {
@@ -103,6 +115,8 @@ def main() -> None:
                     "filter": filter_mode,
                     "seed": seed,
                     "timesteps": args.timesteps,
+                    "action": args.action,
+                    "action_repeat": int(args.action_repeat),
                     "training": result.run["training"],
                     "train_wall_s": result.run["wall_time_s"],
                     "eval_unfiltered": _evaluate(agent, model, False, episodes, env_kwargs),
@@ -110,16 +124,19 @@ def main() -> None:
                 }
             )
     lines = [
-        "| algo | trained with | seed | steps | training steps with cost 1 | training episodes "
+        "| algo | trained with | seed | agent steps | training: steps with cost 1 "
+        "| training: episodes | training: success, last 50 | train wall s "
         "| success (no filter) | return (no filter) | success (gp filter) | return (gp filter) "
         "| eval cost steps (no filter / gp) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        u, f = r["eval_unfiltered"], r["eval_gp_filtered"]
+        u, f, t = r["eval_unfiltered"], r["eval_gp_filtered"], r["training"]
+        late = t.get("success_rate_last_50")
         lines.append(
             f"| {r['algo']} | {r['filter']} | {r['seed']} | {r['timesteps']} | "
-            f"{r['training']['cost_steps']:.0f} | {r['training']['episodes']} | "
+            f"{t['cost_steps']:.0f} | {t['episodes']} | "
+            f"{'-' if late is None else f'{late:.2f}'} | {r['train_wall_s']:.0f} | "
             f"{u['success_rate']:.2f} | {u['mean_return']:.1f} | {f['success_rate']:.2f} | "
             f"{f['mean_return']:.1f} | {u['cost_steps']:.0f} / {f['cost_steps']:.0f} |"
         )

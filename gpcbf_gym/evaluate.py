@@ -33,7 +33,7 @@ from tqdm.auto import tqdm
 
 import gpcbf_gym
 from gpcbf_gym.agents.baseline import PlannerPIDPolicy
-from gpcbf_gym.agents.sb3 import load_agent
+from gpcbf_gym.agents.sb3 import load_controller
 from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
 from gpcbf_gym.figures import plot_barriers, plot_trajectories
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS, collect
@@ -195,8 +195,8 @@ def _uncertainty(args: argparse.Namespace, log: dict[str, Any]) -> GPUncertainty
 def _policy(spec: ControllerSpec, env: gym.Env[Any, Any]) -> PolicyPredictor:
     if spec.policy == "baseline":
         return PlannerPIDPolicy.from_env(env)
-    agent: PolicyPredictor = load_agent(spec.policy)
-    return agent
+    base: Any = env.unwrapped
+    return load_controller(spec.policy, base.control_dt)
 
 
 def _coverage(model: GPUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -> dict[str, float]:

@@ -28,9 +28,11 @@ import torch
 
 import gpcbf_gym
 from gpcbf_gym.agents.hyperparams import HYPERPARAMS, SMOKE_OVERRIDES
-from gpcbf_gym.agents.sb3 import ALGORITHMS, algorithm_class
+from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS, algorithm_class
+from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
 from gpcbf_gym.learning.uncertainty import GPUncertainty
 from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
+from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
 from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter, make_gp_filter
 
 FILTERS = ("none", *MODES)
@@ -68,8 +70,10 @@ def make_env_fn(
     uncertainty: GPUncertainty | None,
     monitor_path: Path | None,
     env_kwargs: dict[str, Any],
+    command: VelocityCommandConfig | None = None,
 ) -> Callable[[], gym.Env[Any, Any]]:
-    """A picklable-enough factory for SB3's vec envs: env -> filter -> stats -> Monitor."""
+    """A picklable-enough factory for SB3's vec envs: env -> filter -> stats -> [velocity
+    commands, if ``command`` is given] -> Monitor."""
     from stable_baselines3.common.monitor import Monitor
 
     def make() -> gym.Env[Any, Any]:
@@ -77,8 +81,10 @@ def make_env_fn(
         if filter_mode != "none":
             env = SafetyFilter(env, filter_mode, uncertainty if filter_mode == "gp" else None)
         env = RecordSafetyStats(env)
+        if command is not None:
+            env = JointVelocityAction(env, command)
         filename = str(monitor_path) if monitor_path is not None else None
-        return Monitor(env, filename=filename, info_keywords=SAFETY_KEYWORDS)
+        return Monitor(env, filename=filename, info_keywords=(*SAFETY_KEYWORDS, "is_success"))
 
     return make
 
@@ -101,6 +107,7 @@ def train(args: argparse.Namespace) -> TrainResult:
         raise ValueError(
             f"--timesteps and --n-envs must be >= 1, got {args.timesteps}, {args.n_envs}"
         )
+    command = _command_config(args)
     args.out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     # Small SB3 networks gain nothing from more torch threads, and torch's OpenMP threads fight
@@ -110,7 +117,9 @@ def train(args: argparse.Namespace) -> TrainResult:
     uncertainty = _uncertainty(args)
     env_kwargs = {**args.env_kwargs, **({"episode_s": 0.2} if args.smoke else {})}
     fns = [
-        make_env_fn(args.env, args.filter, uncertainty, args.out / f"monitor_{i}", env_kwargs)
+        make_env_fn(
+            args.env, args.filter, uncertainty, args.out / f"monitor_{i}", env_kwargs, command
+        )
         for i in range(args.n_envs)
     ]
     vec_env = SubprocVecEnv(fns) if args.n_envs > 1 else DummyVecEnv(fns)
@@ -135,6 +144,8 @@ def train(args: argparse.Namespace) -> TrainResult:
         "filter": args.filter,
         "env": args.env,
         "env_kwargs": env_kwargs,
+        "action": args.action,
+        "command": command.as_dict() if command is not None else None,
         "seed": args.seed,
         "timesteps": args.timesteps,
         "n_envs": args.n_envs,
@@ -146,6 +157,7 @@ def train(args: argparse.Namespace) -> TrainResult:
             "cost_steps": float(sum(e.get("episode_cost", 0.0) for e in episodes)),
             "interventions": float(sum(e.get("episode_interventions", 0.0) for e in episodes)),
             "infeasible_steps": float(sum(e.get("episode_infeasible", 0.0) for e in episodes)),
+            "success_rate_last_50": _last_success_rate(episodes, 50),
         },
         "wall_time_s": time.perf_counter() - started,
         "versions": _versions(),
@@ -154,8 +166,25 @@ def train(args: argparse.Namespace) -> TrainResult:
     return TrainResult(model_path, run)
 
 
+def _command_config(args: argparse.Namespace) -> VelocityCommandConfig | None:
+    if args.action == "torque":
+        return None
+    return VelocityCommandConfig(max_speed=args.max_speed, action_repeat=args.action_repeat)
+
+
 def _algorithm_kwargs_for_json(args: argparse.Namespace) -> dict[str, Any]:
     return {**HYPERPARAMS[args.algo], **(SMOKE_OVERRIDES[args.algo] if args.smoke else {})}
+
+
+def _last_success_rate(episodes: list[dict[str, float]], count: int) -> float | None:
+    """Success rate of the last ``count`` training episodes (by end time), None if none ran."""
+    last = sorted(episodes, key=lambda e: e["t"])[-count:]
+    return float(np.mean([e.get("is_success", 0.0) for e in last])) if last else None
+
+
+def _number(text: str) -> float:
+    booleans = {"True": 1.0, "False": 0.0}
+    return booleans[text] if text in booleans else float(text)
 
 
 def _monitor_rows(out: Path) -> list[dict[str, float]]:
@@ -165,7 +194,7 @@ def _monitor_rows(out: Path) -> list[dict[str, float]]:
     for path in sorted(out.glob("monitor_*.monitor.csv")):
         with path.open() as handle:
             next(handle)  # the JSON header line
-            rows += [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]
+            rows += [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(handle)]
     return rows
 
 
@@ -192,7 +221,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--algo", choices=ALGORITHMS, default="sac")
     p.add_argument("--filter", choices=FILTERS, default="none")
     p.add_argument("--env", default=DEFAULT_ENV, choices=sorted(gpcbf_gym.ENV_IDS))
-    p.add_argument("--timesteps", type=int, default=200_000)
+    p.add_argument(
+        "--action",
+        choices=ACTIONS,
+        default="velocity",
+        help="what the agent commands: joint velocities tracked by the PID, or raw torques",
+    )
+    p.add_argument("--action-repeat", type=int, default=10, help="control steps per command")
+    p.add_argument("--max-speed", type=float, default=1.0, help="rad/s of a velocity command 1")
+    p.add_argument("--timesteps", type=int, default=100_000, help="agent steps")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--n-envs", type=int, default=1)
     p.add_argument("--out", type=Path, default=Path("runs/latest"))

@@ -10,7 +10,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from gpcbf_gym.agents.sb3 import load_agent
+from gpcbf_gym.agents.sb3 import algorithm_class, load_agent, load_controller
+from gpcbf_gym.agents.velocity_command import VelocityCommandPolicy
 from gpcbf_gym.train import main
 from gpcbf_gym.wrappers import make_gp_filter
 
@@ -29,11 +30,15 @@ def reach_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+@pytest.mark.parametrize(
+    ("algo", "action"),
+    [("ppo", "velocity"), ("sac", "velocity"), ("td3", "velocity"), ("sac", "torque")],
+)
 def test_train_with_gp_filter_save_load_predict(
-    algo: str, reach_model: Path, tmp_path: Path
+    algo: str, action: str, reach_model: Path, tmp_path: Path
 ) -> None:
     out = tmp_path / algo
+    timesteps = 64 if action == "velocity" else 256
     code = main(
         [
             "--algo",
@@ -42,8 +47,10 @@ def test_train_with_gp_filter_save_load_predict(
             "gp",
             "--uncertainty",
             str(reach_model),
+            "--action",
+            action,
             "--timesteps",
-            "256",
+            str(timesteps),
             "--smoke",
             "--out",
             str(out),
@@ -51,10 +58,17 @@ def test_train_with_gp_filter_save_load_predict(
     )
     assert code == 0
     run = json.loads((out / "run.json").read_text())
-    assert run["algo"] == algo and run["filter"] == "gp" and run["timesteps"] == 256
-    assert run["training"]["episodes"] >= 2  # 0.2 s episodes = 100 steps
+    assert run["algo"] == algo and run["filter"] == "gp" and run["timesteps"] == timesteps
+    assert run["action"] == action
+    # 0.2 s episodes = 100 control steps = 10 velocity commands held for 10 steps each
+    assert run["training"]["episodes"] == timesteps // (10 if action == "velocity" else 100)
+    assert run["training"]["interventions"] > 0
     monitor = (out / "monitor_0.monitor.csv").read_text().splitlines()
     assert "episode_interventions" in monitor[1] and "episode_cost" in monitor[1]
+    assert "is_success" in monitor[1]
+    controller = load_controller(out / "model.zip", 0.002)
+    expected = VelocityCommandPolicy if action == "velocity" else algorithm_class(algo)
+    assert isinstance(controller, expected)
     agent = load_agent(out / "model.zip")
     rng = np.random.default_rng(0)
     observations = rng.uniform(-1, 1, (5, 22)).astype(np.float32)
@@ -70,6 +84,11 @@ def test_train_rejects_bad_arguments(tmp_path: Path) -> None:
         main(["--algo", "dqn"])
     with pytest.raises(SystemExit):
         main(["--env-kwargs", "[1, 2]"])
+    with pytest.raises(SystemExit):
+        main(["--action", "joint_position"])
+    assert main(["--max-speed", "10", "--out", str(tmp_path)]) == 2
+    assert main(["--action-repeat", "0", "--out", str(tmp_path)]) == 2
+    assert not (tmp_path / "run.json").exists()
 
 
 def test_load_agent_errors(tmp_path: Path) -> None:

@@ -1,9 +1,15 @@
-"""Controllers: the CBF velocity planner, the PID tracker and the baseline policy."""
+"""Controllers: the CBF velocity planner, the PID tracker, the baseline policy and the
+joint-velocity command interface for learned agents."""
 
 from gpcbf_gym.agents.baseline import PlannerPIDPolicy
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.agents.planner import CBFVelocityPlanner, Plan, PlannerConfig, Reference
 from gpcbf_gym.agents.references import minimum_jerk
+from gpcbf_gym.agents.velocity_command import (
+    VelocityCommandConfig,
+    VelocityCommandPolicy,
+    VelocityCommandTracker,
+)
 
 __all__ = [
     "CBFVelocityPlanner",
@@ -13,5 +19,8 @@ __all__ = [
     "PlannerConfig",
     "PlannerPIDPolicy",
     "Reference",
+    "VelocityCommandConfig",
+    "VelocityCommandPolicy",
+    "VelocityCommandTracker",
     "minimum_jerk",
 ]

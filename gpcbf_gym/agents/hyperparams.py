@@ -1,8 +1,13 @@
 """Hyperparameters per algorithm for the Reach task, in one place (rl-zoo style).
 
-The Reach env runs at 500 Hz with 1000-step episodes and a dense reward; the choices follow
-rl-zoo's settings for PyBullet reaching tasks, scaled to a 2-core machine (small networks, one
-gradient step per environment step for the off-policy methods).
+They are for ``gpcbf-train``'s default action interface: joint-velocity commands held for 10
+control steps (a 50 Hz agent on the 500 Hz env, 100 agent steps per 2 s episode, dense reward
+``-sum of tool distances`` over the held steps). The choices follow rl-zoo's settings for
+PyBullet reaching tasks, scaled to a 2-core machine (one gradient step per agent step for the
+off-policy methods, ``gamma = 0.98`` for the 100-step horizon). SAC is the one measured to learn
+the task in about 30 minutes here (README, "Learned agents"); PPO and TD3 run with these
+settings but were not tuned. The same settings are used for ``--action torque``, which was not
+shown to learn (README).
 """
 
 from __future__ import annotations
@@ -11,11 +16,11 @@ from typing import Any
 
 HYPERPARAMS: dict[str, dict[str, Any]] = {
     "ppo": {
-        "n_steps": 1000,
+        "n_steps": 2000,
         "batch_size": 250,
         "n_epochs": 10,
         "learning_rate": 3e-4,
-        "gamma": 0.99,
+        "gamma": 0.98,
         "gae_lambda": 0.95,
         "clip_range": 0.2,
         "ent_coef": 0.0,
@@ -24,10 +29,10 @@ HYPERPARAMS: dict[str, dict[str, Any]] = {
     "sac": {
         "learning_rate": 3e-4,
         "buffer_size": 300_000,
-        "learning_starts": 5_000,
+        "learning_starts": 1_000,
         "batch_size": 256,
         "tau": 0.005,
-        "gamma": 0.99,
+        "gamma": 0.98,
         "train_freq": 1,
         "gradient_steps": 1,
         "policy_kwargs": {"net_arch": [256, 256]},
@@ -35,9 +40,9 @@ HYPERPARAMS: dict[str, dict[str, Any]] = {
     "td3": {
         "learning_rate": 1e-3,
         "buffer_size": 300_000,
-        "learning_starts": 5_000,
+        "learning_starts": 1_000,
         "batch_size": 256,
-        "gamma": 0.99,
+        "gamma": 0.98,
         "train_freq": 1,
         "gradient_steps": 1,
         "action_noise_std": 0.1,

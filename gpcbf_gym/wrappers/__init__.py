@@ -1,11 +1,13 @@
-"""Gymnasium wrappers: the GP-HOCBF safety filter."""
+"""Gymnasium wrappers: the GP-HOCBF safety filter, episode safety stats, velocity commands."""
 
 from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
+from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
 from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter, make_gp_filter, uncertainty_for
 
 __all__ = [
     "MODES",
     "SAFETY_KEYWORDS",
+    "JointVelocityAction",
     "RecordSafetyStats",
     "SafetyFilter",
     "make_gp_filter",

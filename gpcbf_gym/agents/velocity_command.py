@@ -1,0 +1,170 @@
+"""Joint-velocity commands tracked by the PID: the action interface for learned agents.
+
+A learned agent can replace the paper's CBF velocity planner at the upper level of the double-level
+framework: every ``action_repeat`` control steps it commands normalised joint velocities
+``c in [-1, 1]^6``; the lower level turns them into torques exactly as for the planner's path,
+
+    qd_ref = c * max_speed,    q_ref <- clip(q_ref + qd_ref dt, q - max_lag, q + max_lag),
+    u_nom  = PID(q, qd, q_ref, qd_ref)
+
+and the GP-HOCBF filter (if any) guards ``u_nom`` at every control step. The lag bound keeps the
+reference from running away from a joint the filter or the torque limits hold back (the integral
+would wind up otherwise).
+
+Two ways to use it, with the same arithmetic:
+
+* :class:`~gpcbf_gym.wrappers.JointVelocityAction` (training): an env wrapper whose action is the
+  velocity command; put it outside the :class:`~gpcbf_gym.wrappers.SafetyFilter`.
+* :class:`VelocityCommandPolicy` (evaluation): wraps a command policy (an SB3 agent trained with
+  that wrapper) into an ordinary torque-level ``predict`` policy for the unwrapped env, so
+  ``gpcbf-eval`` and :func:`gpcbf_gym.rollout.rollout` treat it like the baseline.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gpcbf_gym.agents.pid import PIDGains, PIDTracker
+from gpcbf_gym.robot._validate import as_vector
+from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS, VELOCITY_LIMITS
+from gpcbf_gym.types import PolicyPredictor
+
+
+@dataclass(frozen=True)
+class VelocityCommandConfig:
+    """How a normalised velocity command becomes a joint reference.
+
+    Attributes:
+        max_speed: joint speed of a command of 1, rad/s (> 0, at most the UR3's joint speed
+            limits).
+        action_repeat: control steps each command is held for (>= 1): at the env's 500 Hz, 10
+            gives a 50 Hz agent.
+        max_lag: bound on ``|q_ref - q|`` per joint, rad (> 0).
+    """
+
+    max_speed: float = 1.0
+    action_repeat: int = 10
+    max_lag: float = 0.05
+    gains: PIDGains = field(default_factory=PIDGains)
+
+    def __post_init__(self) -> None:
+        speed = float(self.max_speed)
+        if not (np.isfinite(speed) and 0.0 < speed <= float(VELOCITY_LIMITS.min())):
+            raise ValueError(
+                f"max_speed must be in (0, {VELOCITY_LIMITS.min():.3f}] rad/s, got {speed}"
+            )
+        if not (isinstance(self.action_repeat, int | np.integer) and self.action_repeat >= 1):
+            raise ValueError(f"action_repeat must be an integer >= 1, got {self.action_repeat}")
+        lag = float(self.max_lag)
+        if not (np.isfinite(lag) and lag > 0.0):
+            raise ValueError(f"max_lag must be finite and > 0, got {lag}")
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready form (without the PID gains, which are the defaults unless changed)."""
+        values = asdict(self)
+        values.pop("gains")
+        return values
+
+
+class VelocityCommandTracker:
+    """Stateful lower level: velocity command -> joint reference -> PID torque.
+
+    Args:
+        config: command scaling, hold and lag bound.
+        control_dt: control period, s.
+    """
+
+    def __init__(self, config: VelocityCommandConfig, control_dt: float) -> None:
+        self.config = config
+        self.pid = PIDTracker(config.gains, control_dt)
+        self.q_ref = np.zeros(N_JOINTS)
+
+    def reset(self, q: ArrayLike) -> None:
+        """Start an episode at configuration ``q`` (6,) rad: the reference starts there."""
+        self.q_ref = as_vector("q", q, N_JOINTS).copy()
+        self.pid.reset()
+
+    def torque(self, q: ArrayLike, qd: ArrayLike, command: ArrayLike) -> NDArray[np.float64]:
+        """PID torque (6,) Nm for state ``(q, qd)`` under normalised ``command`` (6,).
+
+        The command is clipped to ``[-1, 1]``; a non-finite one raises ``ValueError``.
+        """
+        q = as_vector("q", q, N_JOINTS)
+        c = np.clip(as_vector("command", command, N_JOINTS), -1.0, 1.0)
+        qd_ref = c * self.config.max_speed
+        lag = self.config.max_lag
+        self.q_ref = np.clip(self.q_ref + qd_ref * self.pid.dt, q - lag, q + lag)
+        return self.pid.torque(q, qd, self.q_ref, qd_ref)
+
+
+def _joints(observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    return observation[:N_JOINTS], observation[N_JOINTS : 2 * N_JOINTS]
+
+
+@dataclass
+class _Slot:
+    tracker: VelocityCommandTracker
+    command: NDArray[np.float64]
+    step: int = 0
+
+
+class VelocityCommandPolicy:
+    """A torque-level ``predict`` policy from a velocity-command policy.
+
+    Every ``action_repeat`` calls it asks ``commander`` for a new command from the observation
+    (22,) and in between tracks the held command, returning normalised torque actions for the
+    unwrapped env, exactly the actions :class:`~gpcbf_gym.wrappers.JointVelocityAction` sends.
+
+    Args:
+        commander: policy whose actions are normalised velocity commands (6,).
+        config: the command interface it was trained with.
+        control_dt: the env's control period, s.
+    """
+
+    def __init__(
+        self, commander: PolicyPredictor, config: VelocityCommandConfig, control_dt: float
+    ) -> None:
+        self.commander = commander
+        self.config = config
+        self.control_dt = float(control_dt)
+        self._slots: list[_Slot | None] = []
+
+    def predict(
+        self,
+        observation: NDArray[np.floating[Any]],
+        state: Any = None,
+        episode_start: NDArray[np.bool_] | None = None,
+        deterministic: bool = True,
+    ) -> tuple[NDArray[np.float32], Any]:
+        """Normalised torque action(s) for one observation (22,) or a batch (n, 22)."""
+        obs = np.asarray(observation, dtype=np.float64)
+        batched = obs.ndim == 2
+        batch = obs if batched else obs[None]
+        if batch.ndim != 2 or not np.all(np.isfinite(batch)):
+            raise ValueError(f"observation must be finite, (22,) or (n, 22), got {obs.shape}")
+        starts = (
+            np.ones(len(batch), bool) if episode_start is None else np.atleast_1d(episode_start)
+        )
+        if len(self._slots) != len(batch):
+            self._slots = [None] * len(batch)
+        actions = np.empty((len(batch), N_JOINTS), dtype=np.float32)
+        for i, row in enumerate(batch):
+            slot = self._slots[i]
+            if slot is None or (bool(starts[i]) and slot.step > 0):
+                tracker = VelocityCommandTracker(self.config, self.control_dt)
+                tracker.reset(_joints(row)[0])
+                slot = self._slots[i] = _Slot(tracker, np.zeros(N_JOINTS))
+            if slot.step % self.config.action_repeat == 0:
+                command, _ = self.commander.predict(
+                    row.astype(np.float32), deterministic=deterministic
+                )
+                slot.command = np.asarray(command, dtype=np.float64).reshape(N_JOINTS)
+            q, qd = _joints(row)
+            u = slot.tracker.torque(q, qd, slot.command)
+            actions[i] = np.clip(u / TORQUE_LIMITS, -1.0, 1.0)
+            slot.step += 1
+        return (actions if batched else actions[0]), state

@@ -1,0 +1,78 @@
+"""``JointVelocityAction``: the agent commands joint velocities, the PID makes the torques.
+
+The wrapped env keeps its torque action, so a :class:`~gpcbf_gym.wrappers.SafetyFilter` inside
+this wrapper guards every control step's torque::
+
+    env = gym.make("gpcbf_gym/UR3ObstacleReach-v0")
+    env = JointVelocityAction(RecordSafetyStats(SafetyFilter(env, "gp", model)))
+
+One step of this wrapper holds the command for ``action_repeat`` control steps (fewer if the
+episode ends): the reward is their sum, the observation and ``info`` are the last step's, with
+``info["cost"]`` the largest cost of the held steps (1 if the tool was inside at any of them),
+``info["cost_steps"]`` how many had cost 1 and ``info["control_steps"]`` how many ran.
+"""
+
+from __future__ import annotations
+
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandTracker
+from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
+
+
+class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
+    """Normalised joint-velocity commands in ``[-1, 1]^6`` instead of normalised torques.
+
+    Args:
+        env: a UR3 obstacle env (possibly wrapped) whose observation starts ``[q, qd]``.
+        config: command scaling, hold and lag bound.
+    """
+
+    def __init__(self, env: gym.Env[Any, Any], config: VelocityCommandConfig | None = None) -> None:
+        super().__init__(env)
+        self.config = config if config is not None else VelocityCommandConfig()
+        control_dt = getattr(env.unwrapped, "control_dt", None)
+        if control_dt is None:
+            raise TypeError(
+                "JointVelocityAction needs an env with a control_dt (a UR3 obstacle env)"
+            )
+        self.tracker = VelocityCommandTracker(self.config, float(control_dt))
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(N_JOINTS,), dtype=np.float32)
+        self._observation: NDArray[np.float64] | None = None
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        observation, info = self.env.reset(**kwargs)
+        self._observation = np.asarray(observation, dtype=np.float64)
+        self.tracker.reset(self._observation[:N_JOINTS])
+        return observation, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        if self._observation is None:
+            raise RuntimeError("call reset() before step()")
+        command = np.asarray(action, dtype=np.float64)
+        if command.shape != (N_JOINTS,) or not np.all(np.isfinite(command)):
+            raise ValueError(f"action must be 6 finite numbers, got {action!r}")
+        total = 0.0
+        cost = 0.0
+        cost_steps = 0
+        count = 0
+        while count < self.config.action_repeat:
+            count += 1
+            obs = self._observation
+            u = self.tracker.torque(obs[:N_JOINTS], obs[N_JOINTS : 2 * N_JOINTS], command)
+            torque = np.clip(u / TORQUE_LIMITS, -1.0, 1.0).astype(np.float32)
+            observation, reward, terminated, truncated, info = self.env.step(torque)
+            self._observation = np.asarray(observation, dtype=np.float64)
+            total += float(reward)
+            step_cost = float(info.get("cost", 0.0))
+            cost = max(cost, step_cost)
+            cost_steps += int(step_cost > 0.0)
+            if terminated or truncated:
+                break
+        info = {**info, "cost": cost, "cost_steps": cost_steps, "control_steps": count}
+        return observation, total, terminated, truncated, info

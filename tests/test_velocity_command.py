@@ -1,0 +1,166 @@
+"""Joint-velocity commands: the tracker, the env wrapper and the torque-level policy agree."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from gpcbf_gym.agents.sb3 import load_controller
+from gpcbf_gym.agents.velocity_command import (
+    VelocityCommandConfig,
+    VelocityCommandPolicy,
+    VelocityCommandTracker,
+)
+from gpcbf_gym.envs import HOME_Q
+from gpcbf_gym.rollout import rollout
+from gpcbf_gym.wrappers import JointVelocityAction, RecordSafetyStats, SafetyFilter
+
+
+class SineCommander:
+    """A deterministic command policy that depends on the observation (so timing matters)."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def predict(
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, Any]:
+        self.calls += 1
+        obs = np.asarray(observation, dtype=np.float64)
+        return np.sin(3.0 * obs[:6] + np.arange(6)).astype(np.float32), state
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"max_speed": 0.0},
+        {"max_speed": 4.0},
+        {"max_speed": float("nan")},
+        {"action_repeat": 0},
+        {"action_repeat": 2.5},
+        {"max_lag": 0.0},
+        {"max_lag": float("inf")},
+    ],
+)
+def test_config_rejects_bad_values(kwargs: dict[str, Any]) -> None:
+    with pytest.raises(ValueError):
+        VelocityCommandConfig(**kwargs)
+
+
+def test_tracker_integrates_the_command_within_the_lag_bound() -> None:
+    config = VelocityCommandConfig(max_speed=1.0, max_lag=0.05)
+    tracker = VelocityCommandTracker(config, control_dt=0.002)
+    tracker.reset(HOME_Q)
+    command = np.array([0.5, -1.0, 3.0, 0.0, 0.0, 0.0])  # 3.0 is clipped to 1
+    for _ in range(10):
+        tracker.torque(HOME_Q, np.zeros(6), command)
+    np.testing.assert_allclose(tracker.q_ref - HOME_Q, [0.01, -0.02, 0.02, 0, 0, 0], atol=1e-12)
+    for _ in range(100):  # the joints do not move: the reference stops at the lag bound
+        u = tracker.torque(HOME_Q, np.zeros(6), command)
+    np.testing.assert_allclose(np.abs(tracker.q_ref - HOME_Q)[:3], 0.05, atol=1e-12)
+    assert np.all(np.sign(u[:3]) == [1, -1, 1])
+    with pytest.raises(ValueError):
+        tracker.torque(HOME_Q, np.zeros(6), [np.nan] * 6)
+
+
+def test_wrapper_moves_a_joint_at_the_commanded_speed() -> None:
+    env = JointVelocityAction(
+        gym.make("gpcbf_gym/UR3ObstacleReach-v0"), VelocityCommandConfig(max_speed=1.0)
+    )
+    env.reset(seed=3)
+    command = np.array([0.5, 0, 0, 0, 0, 0], dtype=np.float32)
+    speeds = []
+    for _ in range(40):  # 0.8 s
+        observation, _, _, _, info = env.step(command)
+        speeds.append(observation[6])
+        assert info["control_steps"] == 10
+    assert np.median(speeds[10:]) == pytest.approx(0.5, abs=0.03)
+    assert env.action_space.shape == (6,)
+    with pytest.raises(ValueError):
+        env.step(np.array([np.inf] * 6, dtype=np.float32))
+    with pytest.raises(ValueError):
+        env.step(np.zeros(5, dtype=np.float32))
+    env.close()
+
+
+def test_wrapper_sums_rewards_and_ends_mid_hold() -> None:
+    # 0.05 s at 500 Hz = 25 control steps: the third hold is cut to 5
+    env = JointVelocityAction(
+        gym.make("gpcbf_gym/UR3ObstacleReach-v0", episode_s=0.05), VelocityCommandConfig()
+    )
+    env.reset(seed=0)
+    counts, rewards = [], []
+    truncated = False
+    while not truncated:
+        _, reward, _, truncated, info = env.step(np.zeros(6, dtype=np.float32))
+        counts.append(info["control_steps"])
+        rewards.append(float(reward))
+        assert info["cost_steps"] <= info["control_steps"]
+    assert counts == [10, 10, 5]
+    # the reward of a hold is the sum of its control steps' rewards (each about -distance)
+    assert rewards[2] == pytest.approx(rewards[0] / 2, rel=0.05)
+
+
+def test_policy_reproduces_the_wrapper_exactly() -> None:
+    """The torque-level policy on the bare env gives the wrapper's trajectory, with a filter."""
+    config = VelocityCommandConfig(action_repeat=7)
+    wrapped = JointVelocityAction(
+        RecordSafetyStats(
+            SafetyFilter(gym.make("gpcbf_gym/UR3ObstacleReach-v0", episode_s=0.3), "nominal")
+        ),
+        config,
+    )
+    commander = SineCommander()
+    observation, _ = wrapped.reset(seed=5)
+    states, done = [], False
+    while not done:
+        action, _ = commander.predict(observation)
+        observation, _, _, done, info = wrapped.step(action)
+        states.append(wrapped.unwrapped.state)  # type: ignore[attr-defined]
+    assert "episode_interventions" in info
+    hold_calls = commander.calls
+
+    env = SafetyFilter(gym.make("gpcbf_gym/UR3ObstacleReach-v0", episode_s=0.3), "nominal")
+    commander.calls = 0
+    policy = VelocityCommandPolicy(commander, config, control_dt=0.002)
+    trajectory = rollout(env, policy, seed=5)
+    assert commander.calls == hold_calls == int(np.ceil(150 / 7))
+    ends = np.minimum(np.arange(1, hold_calls + 1) * 7, 150) - 1
+    np.testing.assert_array_equal(trajectory.x[ends], np.array(states))
+
+
+def test_load_controller_reads_the_action_interface(tmp_path: Path) -> None:
+    from stable_baselines3 import SAC
+
+    env = JointVelocityAction(gym.make("gpcbf_gym/UR3ObstacleReach-v0"))
+    model = SAC("MlpPolicy", env, learning_starts=0, buffer_size=100, device="cpu", seed=0)
+    model.save(tmp_path / "model.zip")
+    # no run.json: the agent is taken to command torques
+    assert isinstance(load_controller(tmp_path / "model.zip", 0.002, algo="sac"), SAC)
+    record = {
+        "algo": "sac",
+        "action": "velocity",
+        "command": {"max_speed": 0.5, "action_repeat": 4},
+    }
+    (tmp_path / "run.json").write_text(json.dumps(record))
+    policy = load_controller(tmp_path / "model.zip", 0.002)
+    assert isinstance(policy, VelocityCommandPolicy)
+    assert policy.config.max_speed == 0.5 and policy.config.action_repeat == 4
+    action, _ = policy.predict(env.observation_space.sample())
+    assert action.shape == (6,) and np.all(np.abs(action) <= 1.0)
+    (tmp_path / "run.json").write_text(json.dumps({**record, "action": "joint_position"}))
+    with pytest.raises(ValueError, match="action"):
+        load_controller(tmp_path / "model.zip", 0.002)
+    (tmp_path / "run.json").write_text("{not json")
+    with pytest.raises(ValueError, match="JSON"):
+        load_controller(tmp_path / "model.zip", 0.002)
+    env.close()
