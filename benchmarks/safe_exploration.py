@@ -3,7 +3,10 @@
 
 Records the steps with ``cost = 1`` during training (from the Monitor logs), then evaluates each
 final policy with and without the gp filter (success rate within 2 cm at the end of the episode,
-mean return, steps with cost = 1). Writes JSON and a markdown table.
+mean return, steps with cost = 1). Each run writes ``row.json`` in its folder; the table
+(markdown and JSON) is made from every ``row.json`` of the algorithm and tag, so runs can be
+started as parallel invocations (one per filter or seed; the first fits the GP model, the others
+reuse it) and ``--report`` rebuilds the table.
 
     python benchmarks/safe_exploration.py --algo sac --timesteps 100000 --seeds 0
     python benchmarks/safe_exploration.py --smoke
@@ -53,6 +56,37 @@ def _evaluate(
     }
 
 
+def _table(rows: list[dict[str, Any]]) -> str:
+    lines = [
+        "| algo | trained with | seed | agent steps | training: steps with cost 1 "
+        "| training: episodes | training: success, last 50 | train wall s "
+        "| success (no filter) | return (no filter) | success (gp filter) | return (gp filter) "
+        "| eval cost steps (no filter / gp) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in sorted(rows, key=lambda r: (r["algo"], r["seed"], r["filter"])):
+        u, f, t = r["eval_unfiltered"], r["eval_gp_filtered"], r["training"]
+        late = t.get("success_rate_last_50")
+        lines.append(
+            f"| {r['algo']} | {r['filter']} | {r['seed']} | {r['timesteps']} | "
+            f"{t['cost_steps']:.0f} | {t['episodes']} | "
+            f"{'-' if late is None else f'{late:.2f}'} | {r['train_wall_s']:.0f} | "
+            f"{u['success_rate']:.2f} | {u['mean_return']:.1f} | {f['success_rate']:.2f} | "
+            f"{f['mean_return']:.1f} | {u['cost_steps']:.0f} / {f['cost_steps']:.0f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _gp_model(path: Path, env_kwargs: dict[str, Any], smoke: bool) -> GPUncertainty:
+    """The gp filter's model: fitted from the baseline's data once, then reused from ``path``."""
+    if not path.is_file():
+        fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if smoke else {}
+        make_gp_filter(
+            gym.make(ENV_ID, **env_kwargs), save_path=path, episodes=1 if smoke else 3, **fit
+        )
+    return GPUncertainty.load(path)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algo", default="sac")
@@ -66,51 +100,39 @@ def main() -> None:
     parser.add_argument("--smoke", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/safe_exploration"))
     parser.add_argument("--tag", default="", help="suffix of the result files")
+    parser.add_argument(
+        "--report", action="store_true", help="only rebuild the table from the runs' row.json"
+    )
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    model_path = args.out / f"reach{args.tag}.gpu.npz"
-    fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if args.smoke else {}
-    make_gp_filter(
-        gym.make(ENV_ID, **json.loads(args.env_kwargs)),
-        save_path=model_path,
-        episodes=1 if args.smoke else 3,
-        **fit,
-    )
-    model = GPUncertainty.load(model_path)
-    env_kwargs = {**json.loads(args.env_kwargs), **({"episode_s": 0.2} if args.smoke else {})}
-    rows = []
-    for seed in (int(s) for s in args.seeds.split(",")):
-        for filter_mode in args.filters.split(","):
-            out = args.out / f"{args.algo}_{filter_mode}_seed{seed}{args.tag}"
-            train_args = build_parser().parse_args(
-                [
-                    "--algo",
-                    args.algo,
-                    "--filter",
-                    filter_mode,
-                    "--timesteps",
-                    str(args.timesteps),
-                    "--seed",
-                    str(seed),
-                    "--out",
-                    str(out),
-                    "--uncertainty",
-                    str(model_path),
-                    "--env-kwargs",
-                    args.env_kwargs,
-                    "--action",
-                    args.action,
-                    "--action-repeat",
-                    args.action_repeat,
-                    *(["--smoke"] if args.smoke else []),
-                ]
-            )
-            result = train(train_args)
-            control_dt = 1.0 / float(json.loads(args.env_kwargs).get("control_hz", 500.0))
-            agent = load_controller(result.model_path, control_dt, algo=args.algo)
-            episodes = 2 if args.smoke else args.eval_episodes
-            rows.append(
-                {
+    make_kwargs = json.loads(args.env_kwargs)
+    pattern = f"{args.algo}_*_seed*{args.tag}/row.json"
+    if not args.report:
+        model = _gp_model(args.out / f"reach{args.tag}.gpu.npz", make_kwargs, args.smoke)
+        env_kwargs = {**make_kwargs, **({"episode_s": 0.2} if args.smoke else {})}
+        control_dt = 1.0 / float(make_kwargs.get("control_hz", 500.0))
+        for seed in (int(s) for s in args.seeds.split(",")):
+            for filter_mode in args.filters.split(","):
+                out = args.out / f"{args.algo}_{filter_mode}_seed{seed}{args.tag}"
+                train_args = build_parser().parse_args(
+                    [
+                        *("--algo", args.algo, "--filter", filter_mode),
+                        *("--timesteps", str(args.timesteps), "--seed", str(seed)),
+                        *(
+                            "--out",
+                            str(out),
+                            "--uncertainty",
+                            str(args.out / f"reach{args.tag}.gpu.npz"),
+                        ),
+                        *("--env-kwargs", args.env_kwargs, "--action", args.action),
+                        *("--action-repeat", args.action_repeat),
+                        *(["--smoke"] if args.smoke else []),
+                    ]
+                )
+                result = train(train_args)
+                agent = load_controller(result.model_path, control_dt, algo=args.algo)
+                episodes = 2 if args.smoke else args.eval_episodes
+                row = {
                     "algo": args.algo,
                     "filter": filter_mode,
                     "seed": seed,
@@ -122,25 +144,9 @@ def main() -> None:
                     "eval_unfiltered": _evaluate(agent, model, False, episodes, env_kwargs),
                     "eval_gp_filtered": _evaluate(agent, model, True, episodes, env_kwargs),
                 }
-            )
-    lines = [
-        "| algo | trained with | seed | agent steps | training: steps with cost 1 "
-        "| training: episodes | training: success, last 50 | train wall s "
-        "| success (no filter) | return (no filter) | success (gp filter) | return (gp filter) "
-        "| eval cost steps (no filter / gp) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        u, f, t = r["eval_unfiltered"], r["eval_gp_filtered"], r["training"]
-        late = t.get("success_rate_last_50")
-        lines.append(
-            f"| {r['algo']} | {r['filter']} | {r['seed']} | {r['timesteps']} | "
-            f"{t['cost_steps']:.0f} | {t['episodes']} | "
-            f"{'-' if late is None else f'{late:.2f}'} | {r['train_wall_s']:.0f} | "
-            f"{u['success_rate']:.2f} | {u['mean_return']:.1f} | {f['success_rate']:.2f} | "
-            f"{f['mean_return']:.1f} | {u['cost_steps']:.0f} / {f['cost_steps']:.0f} |"
-        )
-    table = "\n".join(lines) + "\n"
+                (out / "row.json").write_text(json.dumps(row, indent=2))
+    rows = [json.loads(p.read_text()) for p in sorted(args.out.glob(pattern))]
+    table = _table(rows)
     print(table)
     (args.out / f"results{args.tag}.md").write_text(table)
     (args.out / f"results{args.tag}.json").write_text(json.dumps(rows, indent=2))
