@@ -176,6 +176,25 @@ def test_save_load_round_trip(
         np.testing.assert_array_equal(got, want)
 
 
+def test_save_replaces_atomically(
+    uncertainty: GPUncertainty, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "model.npz"
+    path.write_bytes(b"an older file")
+    uncertainty.save(path)
+    assert [p.name for p in tmp_path.iterdir()] == ["model.npz"]  # no partial file left
+    saved = path.read_bytes()
+
+    def disk_full(*args: object, **kwargs: object) -> None:
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(np, "savez", disk_full)
+    with pytest.raises(OSError, match="No space"):
+        uncertainty.save(path)
+    assert path.read_bytes() == saved  # the failed write lost nothing
+    assert [p.name for p in tmp_path.iterdir()] == ["model.npz"]
+
+
 def test_bad_files_raise(uncertainty: GPUncertainty, tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError):
         GPUncertainty.load(tmp_path / "missing.npz")

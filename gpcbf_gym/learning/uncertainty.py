@@ -25,6 +25,7 @@ For a barrier gradient row ``a = grad_b`` (1x6) the second-order condition conta
 from __future__ import annotations
 
 import json
+import os
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -190,7 +191,8 @@ class GPUncertainty:
 
     # -- persistence ------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
-        """Write weights, standardisation, hyperparameters and training subsets to one file."""
+        """Write weights, standardisation, hyperparameters and training subsets to one file
+        (atomically: written beside ``path``, then renamed)."""
         arrays: dict[str, Any] = {
             "format": np.array(FILE_FORMAT),
             "version": np.array(FILE_VERSION),
@@ -199,8 +201,16 @@ class GPUncertainty:
         }
         for name, gp in (("drift", self.drift_gp), ("total", self.total_gp)):
             arrays.update({f"{name}/{key}": value for key, value in gp.state().items()})
-        with Path(path).open("wb") as handle:
-            np.savez(handle, **arrays)
+        path = Path(path)
+        # write beside the target, then rename: a reader never sees a half-written file and a
+        # failed write leaves the old one intact
+        partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
+        try:
+            with partial.open("wb") as handle:
+                np.savez(handle, **arrays)
+            os.replace(partial, path)
+        finally:
+            partial.unlink(missing_ok=True)
 
     @classmethod
     def load(cls, path: str | Path) -> GPUncertainty:
