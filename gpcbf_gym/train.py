@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -100,20 +101,39 @@ def _algorithm_kwargs(algo: str, smoke: bool) -> dict[str, Any]:
 
 
 def train(args: argparse.Namespace) -> TrainResult:
-    """Train as described by parsed ``args``; write ``model.zip`` and ``run.json``."""
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    """Train as described by parsed ``args``; write ``model.zip`` and ``run.json``.
+
+    Runs with ``args.torch_threads`` torch threads and ``args.blas_threads`` BLAS threads
+    (numpy's, which the filter uses); the BLAS limit is also exported to the environment so
+    that ``SubprocVecEnv`` workers start with it.
+    """
+    from threadpoolctl import threadpool_limits
 
     if args.timesteps < 1 or args.n_envs < 1:
         raise ValueError(
             f"--timesteps and --n-envs must be >= 1, got {args.timesteps}, {args.n_envs}"
         )
+    if args.torch_threads < 1 or args.blas_threads < 1:
+        raise ValueError(
+            f"--torch-threads and --blas-threads must be >= 1, got {args.torch_threads}, "
+            f"{args.blas_threads}"
+        )
     command = _command_config(args)
-    args.out.mkdir(parents=True, exist_ok=True)
-    started = time.perf_counter()
     # Small SB3 networks gain nothing from more torch threads, and torch's OpenMP threads fight
     # the filter's BLAS threads (benchmarks/torch_threads.py: 2 threads doubled both the SAC
-    # update and the filtered step on 2 cores).
+    # update and the filtered step on 2 cores); two BLAS threads per process made a filtered
+    # step 4x slower when two runs shared the 2 cores (README, "Learned agents").
     torch.set_num_threads(args.torch_threads)
+    os.environ["OPENBLAS_NUM_THREADS"] = os.environ["OMP_NUM_THREADS"] = str(args.blas_threads)
+    with threadpool_limits(limits=args.blas_threads, user_api="blas"):
+        return _train(args, command)
+
+
+def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> TrainResult:
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
     uncertainty = _uncertainty(args)
     env_kwargs = {**args.env_kwargs, **({"episode_s": 0.2} if args.smoke else {})}
     fns = [
@@ -150,6 +170,7 @@ def train(args: argparse.Namespace) -> TrainResult:
         "timesteps": args.timesteps,
         "n_envs": args.n_envs,
         "torch_threads": args.torch_threads,
+        "blas_threads": args.blas_threads,
         "smoke": args.smoke,
         "hyperparameters": _algorithm_kwargs_for_json(args),
         "training": {
@@ -241,6 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
         help='gym.make options as JSON, e.g. \'{"control_hz": 100, "physics_substeps": 5}\'',
     )
     p.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads")
+    p.add_argument("--blas-threads", type=int, default=1, help="numpy BLAS threads (threadpoolctl)")
     p.add_argument("--smoke", action="store_true", help="tiny settings and 0.2 s episodes")
     return p
 

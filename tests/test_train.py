@@ -88,6 +88,7 @@ def test_train_rejects_bad_arguments(tmp_path: Path) -> None:
         main(["--action", "joint_position"])
     assert main(["--max-speed", "10", "--out", str(tmp_path)]) == 2
     assert main(["--action-repeat", "0", "--out", str(tmp_path)]) == 2
+    assert main(["--blas-threads", "0", "--out", str(tmp_path)]) == 2
     assert not (tmp_path / "run.json").exists()
 
 
