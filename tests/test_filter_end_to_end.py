@@ -10,8 +10,9 @@ import gpcbf_gym  # noqa: F401
 from gpcbf_gym.agents import PlannerPIDPolicy
 from gpcbf_gym.envs import UR3ObstacleEnv
 from gpcbf_gym.learning import GPFitConfig, GPUncertainty, collect, fit_uncertainty
-from gpcbf_gym.robot import model_uncertainty_along
+from gpcbf_gym.robot import VELOCITY_LIMITS, model_uncertainty_along
 from gpcbf_gym.rollout import Trajectory, rollout, summarise
+from gpcbf_gym.safety import FilterConfig
 from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
 
 pytestmark = pytest.mark.slow
@@ -103,3 +104,25 @@ def test_gp_filter_keeps_random_actions_out_of_the_obstacle_on_reach() -> None:
         f"infeasible steps {infeasible}"
     )
     assert total_cost == 0.0
+
+
+def _max_joint_speed_ratio(config: FilterConfig | None, steps: int = 400) -> float:
+    env = SafetyFilter(gym.make("gpcbf_gym/UR3ObstacleReach-v0"), "oracle", config=config)
+    env.action_space.seed(0)
+    env.reset(seed=7)
+    ratio = 0.0
+    for _ in range(steps):
+        env.step(env.action_space.sample())
+        qd = env.unwrapped.state[6:]  # type: ignore[attr-defined]
+        ratio = max(ratio, float(np.max(np.abs(qd) / VELOCITY_LIMITS)))
+    env.close()
+    return ratio
+
+
+def test_joint_speed_rows_keep_random_torques_within_the_speed_limits() -> None:
+    """Random torques spin the wrists far past the UR3's limits; the speed rows stop that."""
+    unguarded = _max_joint_speed_ratio(None)
+    guarded = _max_joint_speed_ratio(FilterConfig(joint_speed_limits=tuple(VELOCITY_LIMITS)))
+    print(f"max |qd| / limit under random torques: {unguarded:.2f} without, {guarded:.3f} with")
+    assert unguarded > 2.0
+    assert guarded <= 1.01

@@ -153,3 +153,52 @@ def test_property_random_states_stay_in_box_and_satisfy_feasible_rows() -> None:
             assert report.feasible
         assert report.b.shape == (2,) and report.margin.shape == (2,)
     assert {"inactive", "optimal"} <= statuses
+
+
+def test_joint_speed_rows_bound_the_speed_after_one_step() -> None:
+    limits = np.array([1.0, 2.0, 3.0, 1.0, 1.0, 1.0])
+    drift = np.array([0.5, 0.0, 0.0, 0.0, -1.0, 0.0])
+    f = GPHOCBFFilter(
+        PointMassModel(mass=2.0, drift=drift),
+        [SPHERE],
+        NominalUncertainty(),
+        FilterConfig(
+            torque_limits=tuple(LIMITS), joint_speed_limits=tuple(limits), speed_decay=0.5
+        ),
+        control_dt=0.01,
+    )
+    x = state(0.6, 0.0)
+    x[6:] = [0.9, -1.5, 0.0, 0.2, 0.3, -1.1]
+    qd = x[6:]
+    rows = f.rows(x)
+    assert rows.n_obstacle_rows == 1 and len(rows.c) == 13
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        u = rng.uniform(-1, 1, 6) * LIMITS
+        step = 0.01 * (drift + u / 2.0)  # qd_next - qd
+        np.testing.assert_allclose(rows.margin(u)[1:7], 0.5 * (limits - qd) - step, atol=1e-12)
+        np.testing.assert_allclose(rows.margin(u)[7:], 0.5 * (limits + qd) + step, atol=1e-12)
+    # joint 5 is over its limit and speeding up: the filter must brake it
+    u, report = f.filter(x, np.array([0.0, 0.0, 0.0, 0.0, 0.0, -10.0]))
+    assert report.intervened and report.margin.shape == (13,)
+    assert u[5] > 0.0
+    # from rest, the next speed stays within half the headroom whatever u_nom asks
+    x[6:] = 0.0
+    u, report = f.filter(x, LIMITS.copy())
+    assert report.feasible and np.all(0.01 * (drift + u / 2.0) <= 0.5 * limits + 1e-9)
+    with pytest.raises(ValueError, match="control_dt"):
+        GPHOCBFFilter(
+            PointMassModel(),
+            [SPHERE],
+            NominalUncertainty(),
+            FilterConfig(joint_speed_limits=tuple(limits)),
+        )
+
+
+@pytest.mark.parametrize("speeds", [(1.0,) * 5, (1.0, 1.0, 1.0, 1.0, 1.0, 0.0), (np.nan,) * 6])
+def test_joint_speed_limits_are_validated(speeds: tuple[float, ...]) -> None:
+    with pytest.raises(ValueError, match="joint_speed_limits"):
+        FilterConfig(joint_speed_limits=speeds)
+    for decay in (0.0, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="speed_decay"):
+            FilterConfig(speed_decay=decay)

@@ -30,6 +30,12 @@ class FilterConfig:
             relaxed QP (exact: no slack while the hard QP is feasible).
         tolerance: row margin accepted as satisfied, m^2/s^2 (solver accuracy).
         qp_solver: ``"daqp"`` (fast, default) or ``"cvxpy"`` (the reference formulation).
+        joint_speed_limits: (6,) rad/s: add two sampled-data rows per joint keeping
+            ``|qd_j| <= joint_speed_limits[j]`` (see ``hocbf.py``; the filter then needs the
+            control period); ``None`` (default, the paper's filter): no speed rows.
+            :data:`~gpcbf_gym.robot.VELOCITY_LIMITS` are the UR3's.
+        speed_decay: fraction of the remaining speed headroom one control step may use, in
+            ``(0, 1]``.
     """
 
     k1: float = 10.0
@@ -40,6 +46,8 @@ class FilterConfig:
     slack_weight: float = 1e6
     tolerance: float = 1e-7
     qp_solver: str = "daqp"
+    joint_speed_limits: tuple[float, ...] | None = None
+    speed_decay: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("k1", "k2", "slack_weight", "tolerance"):
@@ -60,3 +68,14 @@ class FilterConfig:
                 f"FilterConfig.torque_limits must be 6 finite numbers > 0, got {self.torque_limits}"
             )
         object.__setattr__(self, "torque_limits", tuple(float(v) for v in limits))
+        if not (np.isfinite(self.speed_decay) and 0.0 < self.speed_decay <= 1.0):
+            raise ValueError(f"FilterConfig.speed_decay must be in (0, 1], got {self.speed_decay}")
+        if self.joint_speed_limits is not None:
+            speeds = np.asarray(self.joint_speed_limits, dtype=np.float64)
+            valid = speeds.shape == (N_JOINTS,) and np.all(np.isfinite(speeds))
+            if not valid or np.any(speeds <= 0):
+                raise ValueError(
+                    "FilterConfig.joint_speed_limits must be None or 6 finite numbers > 0, "
+                    f"got {self.joint_speed_limits}"
+                )
+            object.__setattr__(self, "joint_speed_limits", tuple(float(v) for v in speeds))

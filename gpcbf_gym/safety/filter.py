@@ -5,6 +5,7 @@ element-wise input-gain bound of NOTES section 3)
 
     min_u   (u - u_nom)^T W (u - u_nom)
     s.t.    c_i + g_i^T u - rho_i^T |u| >= 0       for every obstacle i   (see ``hocbf.py``)
+                                                   [and every joint, with joint_speed_limits]
             -u_max <= u <= u_max
 
 with ``W = I`` (``cost="plain"``, the paper's) or ``W = Mh^-1 / ||Mh^-1||`` (``"inverse_inertia"``,
@@ -59,9 +60,10 @@ class SafetyReport:
         mode: the uncertainty source's mode (``nominal``, ``gp``, ``oracle``).
         u_nominal, u_safe: (6,) torques.
         intervened: whether ``u_safe`` differs from ``u_nominal``.
-        b: (k,) barrier values, m^2. psi1: (k,) ``bd + k1 b``, m^2/s.
-        margin: (k,) row values at ``u_safe``, m^2/s^2 (>= 0 when the row holds).
-        slack: (k,) slack used by the relaxed QP (zeros otherwise).
+        b: (k,) barrier values of the ``k`` obstacles, m^2. psi1: (k,) ``bd + k1 b``, m^2/s.
+        margin: (r,) row values at ``u_safe`` (>= 0 when the row holds): the ``k`` obstacle rows,
+            m^2/s^2, then the 12 joint-speed rows if configured (upper then lower), rad/s.
+        slack: (r,) slack used by the relaxed QP (zeros otherwise).
         feasible: whether ``u_safe`` satisfies every row.
         solver_status: ``inactive``, ``optimal``, ``relaxed``, or ``fallback``, with the solver's
             own status after a colon where there is one.
@@ -100,6 +102,8 @@ class GPHOCBFFilter:
         obstacles: spheres the tool must stay out of (one row each).
         uncertainty: bounds on the model error (nominal, GP or oracle source).
         config: gains and options.
+        control_dt: control period, s (each torque is held that long); needed only with
+            ``config.joint_speed_limits``.
     """
 
     def __init__(
@@ -108,6 +112,7 @@ class GPHOCBFFilter:
         obstacles: Sequence[Sphere],
         uncertainty: UncertaintySource,
         config: FilterConfig | None = None,
+        control_dt: float | None = None,
     ) -> None:
         self.model = model
         self.uncertainty = uncertainty
@@ -117,6 +122,13 @@ class GPHOCBFFilter:
             self.limits, self.config.slack_weight
         )
         self.obstacles = tuple(obstacles)
+        speeds = self.config.joint_speed_limits
+        self._speed_limits = None if speeds is None else np.asarray(speeds)
+        if control_dt is not None and not (np.isfinite(control_dt) and control_dt > 0.0):
+            raise ValueError(f"control_dt must be finite and > 0, got {control_dt}")
+        if speeds is not None and control_dt is None:
+            raise ValueError("joint_speed_limits need the control period: pass control_dt")
+        self.control_dt = 0.0 if control_dt is None else float(control_dt)
 
     @property
     def obstacles(self) -> tuple[Sphere, ...]:
@@ -138,7 +150,18 @@ class GPHOCBFFilter:
     def rows(self, x: NDArray[np.float64]) -> HOCBFRows:
         """The constraint rows at ``x`` (12,)."""
         c = self.config
-        return hocbf_rows(x, self.model, self._obstacles, self.uncertainty, c.k1, c.k2, c.k_delta)
+        return hocbf_rows(
+            x,
+            self.model,
+            self._obstacles,
+            self.uncertainty,
+            c.k1,
+            c.k2,
+            c.k_delta,
+            self._speed_limits,
+            self.control_dt,
+            c.speed_decay,
+        )
 
     def filter(self, x: ArrayLike, u_nom: ArrayLike) -> tuple[NDArray[np.float64], SafetyReport]:
         """Safe torque (6,) Nm for state ``x`` (12,) and nominal torque ``u_nom`` (6,) Nm.

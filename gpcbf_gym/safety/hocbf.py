@@ -10,6 +10,19 @@ nominal acceleration terms ``f0_low``, ``g0_low = Mh^-1``, the second HOCBF cond
     g_i = g0_low^T a + m
 
 which is concave in ``u`` (``rho >= 0``), so the filter's QP is convex.
+
+Optional joint-speed rows (``speed_limits``), sampled-data by design: the continuous-time
+condition on ``v_j^2 - qd_j^2`` says nothing at ``qd_j = 0``, and the UR3's wrists (no rotor
+inertia in the URDF) reach several times their speed limit within one 2 ms step. Instead, the
+speed after one control period ``dt``, ``qd_j + dt qdd_j``, must not use more than a fraction
+``gamma`` of the remaining headroom, from both sides:
+
+    gamma (v_j - qd_j) - dt qdd_j >= 0,    gamma (v_j + qd_j) + dt qdd_j >= 0
+
+rows of the same form with directions ``a = -dt e_j`` and ``a = +dt e_j`` in joint-acceleration
+space, bounded by the same uncertainty source (units: rad/s).
+
+Rows are ordered: one per obstacle, then one per joint.
 """
 
 from __future__ import annotations
@@ -37,6 +50,8 @@ class HOCBFRows:
         barriers: the barrier terms of each row (``b``, ``a``, ``bd``, ``h``).
         bounds: the error bounds used.
         g0_low: (6, 6) ``Mh^-1`` at the state (reused by the inverse-inertia cost).
+        n_obstacle_rows: how many of the ``k`` rows are obstacle rows (the first ones); the
+            rest are joint-speed rows.
         timings: wall time of each part, s: ``model_s`` (kinematics and nominal dynamics),
             ``uncertainty_s`` (GP posterior or truth), ``assembly_s`` (the rows).
     """
@@ -48,6 +63,11 @@ class HOCBFRows:
     bounds: RowBounds
     g0_low: NDArray[np.float64]
     timings: dict[str, float]
+    n_obstacle_rows: int = -1
+
+    def __post_init__(self) -> None:
+        if self.n_obstacle_rows < 0:
+            object.__setattr__(self, "n_obstacle_rows", len(self.barriers))
 
     def margin(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
         """(k,) row values ``c + G u - rho |u|`` at torque ``u`` (6,) Nm."""
@@ -62,8 +82,13 @@ def hocbf_rows(
     k1: float,
     k2: float,
     k_delta: float,
+    speed_limits: NDArray[np.float64] | None = None,
+    control_dt: float = 0.002,
+    speed_decay: float = 0.5,
 ) -> HOCBFRows:
-    """Assemble the rows for ``obstacles`` at state ``x`` (12,) from the nominal model."""
+    """Assemble the rows for ``obstacles`` at state ``x`` (12,) from the nominal model, and two
+    joint-speed rows per joint if ``speed_limits`` (6,) rad/s are given (control period
+    ``control_dt`` s, headroom fraction ``speed_decay``; see the module docstring)."""
     start = time.perf_counter()
     q, qd = x[:6], x[6:]
     kinematics = model.tool_kinematics(q, qd)
@@ -71,17 +96,25 @@ def hocbf_rows(
     modelled = time.perf_counter()
     barriers = tuple(barrier_terms(sphere, kinematics, qd) for sphere in obstacles)
     A = np.array([t.a for t in barriers]).reshape(len(barriers), 6)
-    before_bounds = time.perf_counter()
-    bounds = uncertainty.row_bounds(x, A, k_delta)
-    bounded = time.perf_counter()
     b = np.array([t.b for t in barriers])
     bd = np.array([t.bd for t in barriers])
     h = np.array([t.h for t in barriers])
-    c = h + A @ f0_low + bounds.drift_lower + (k1 + k2) * bd + k1 * k2 * b
+    c_model = h + A @ f0_low + (k1 + k2) * bd + k1 * k2 * b
+    if speed_limits is not None:
+        step = control_dt * np.eye(6)
+        A_speed = np.vstack([-step, step])
+        headroom = np.concatenate([speed_limits - qd, speed_limits + qd])
+        c_speed = speed_decay * headroom + A_speed @ f0_low
+        A = np.vstack([A, A_speed])
+        c_model = np.concatenate([c_model, c_speed])
+    before_bounds = time.perf_counter()
+    bounds = uncertainty.row_bounds(x, A, k_delta)
+    bounded = time.perf_counter()
+    c = c_model + bounds.drift_lower
     G = A @ g0_low + bounds.m
     timings = {
         "model_s": modelled - start,
         "uncertainty_s": bounded - before_bounds,
         "assembly_s": (before_bounds - modelled) + (time.perf_counter() - bounded),
     }
-    return HOCBFRows(c, G, np.asarray(bounds.rho), barriers, bounds, g0_low, timings)
+    return HOCBFRows(c, G, np.asarray(bounds.rho), barriers, bounds, g0_low, timings, len(barriers))

@@ -91,7 +91,11 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         self._plant = base  # what the filter reads; the unwrapped env does not change
         self.mode = mode
         self.filter = GPHOCBFFilter(
-            base.nominal_model, [base.obstacle], uncertainty_for(mode, env, uncertainty), config
+            base.nominal_model,
+            [base.obstacle],
+            uncertainty_for(mode, env, uncertainty),
+            config,
+            control_dt=getattr(base, "control_dt", None),
         )
         self._limits = base.torque_limits
 
