@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 
 import gpcbf_gym  # noqa: F401
-from gpcbf_gym.agents import PlannerPIDPolicy
+from gpcbf_gym.agents import PlannerPIDPolicy, VelocityCommandConfig, VelocityCommandPolicy
 from gpcbf_gym.envs import UR3ObstacleEnv
 from gpcbf_gym.learning import GPFitConfig, GPUncertainty, collect, fit_uncertainty
 from gpcbf_gym.robot import VELOCITY_LIMITS, model_uncertainty_along
 from gpcbf_gym.rollout import Trajectory, rollout, summarise
 from gpcbf_gym.safety import FilterConfig
 from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
+from tests.stubs import ResolvedRateCommander
 
 pytestmark = pytest.mark.slow
 
@@ -86,9 +87,17 @@ def test_gp_bounds_cover_the_filtered_closed_loop(
 REACH_EPISODES = 3
 
 
-def test_gp_filter_keeps_random_actions_out_of_the_obstacle_on_reach() -> None:
-    env = gym.make("gpcbf_gym/UR3ObstacleReach-v0")
-    filtered = make_gp_filter(env, episodes=3)
+@pytest.fixture(scope="module")
+def reach_model(tmp_path_factory: pytest.TempPathFactory) -> GPUncertainty:
+    path = tmp_path_factory.mktemp("reach") / "reach.gpu.npz"
+    make_gp_filter(gym.make("gpcbf_gym/UR3ObstacleReach-v0"), save_path=path, episodes=3)
+    return GPUncertainty.load(path)
+
+
+def test_gp_filter_keeps_random_actions_out_of_the_obstacle_on_reach(
+    reach_model: GPUncertainty,
+) -> None:
+    filtered = SafetyFilter(gym.make("gpcbf_gym/UR3ObstacleReach-v0"), "gp", reach_model)
     filtered.action_space.seed(0)
     total_cost, infeasible = 0.0, 0
     for episode in range(REACH_EPISODES):
@@ -126,3 +135,34 @@ def test_joint_speed_rows_keep_random_torques_within_the_speed_limits() -> None:
     print(f"max |qd| / limit under random torques: {unguarded:.2f} without, {guarded:.3f} with")
     assert unguarded > 2.0
     assert guarded <= 1.01
+
+
+def _commanded_reach(mode: str, model: GPUncertainty | None, seeds: range) -> tuple[float, int]:
+    """Total cost steps and successes of the straight-at-the-goal velocity commander."""
+    policy = VelocityCommandPolicy(ResolvedRateCommander(), VelocityCommandConfig(), 0.002)
+    cost, successes = 0.0, 0
+    for seed in seeds:
+        env: gym.Env = gym.make("gpcbf_gym/UR3ObstacleReach-v0")
+        if mode != "none":
+            env = SafetyFilter(env, mode, model)
+        trajectory = rollout(env, policy, seed=seed)
+        cost += float(trajectory.cost.sum())
+        successes += int(np.linalg.norm(trajectory.tool[-1] - trajectory.target[-1]) < 0.02)
+        env.close()
+    return cost, successes
+
+
+def test_gp_filter_steers_a_velocity_commander_around_the_obstacle(
+    reach_model: GPUncertainty,
+) -> None:
+    """Velocity commands straight at the goal: unfiltered they cut through the sphere; behind
+    the gp filter (guarding the PID's torques) the tool goes around it and still arrives."""
+    seeds = range(5)
+    cost_none, reached_none = _commanded_reach("none", None, seeds)
+    cost_gp, reached_gp = _commanded_reach("gp", reach_model, seeds)
+    print(
+        f"straight-line commander, 5 Reach episodes: cost steps {cost_none:.0f} unfiltered "
+        f"({reached_none} reached), {cost_gp:.0f} with the gp filter ({reached_gp} reached)"
+    )
+    assert cost_none > 0 and reached_none == 5
+    assert cost_gp == 0.0 and reached_gp >= 4
