@@ -86,26 +86,3 @@ class PointMassEnv(gym.Env[np.ndarray, np.ndarray]):
         self._x[:6] += self.dt * self._x[6:]
         b = self.obstacle.barrier(self._x[:3])
         return self.state, 0.0, False, False, {"b": b, "cost": float(b < 0)}
-
-
-class ResolvedRateCommander:
-    """A velocity-command policy that drives the tool straight at the goal (through the
-    obstacle if it is in the way): ``clip(gain J^+ (goal - p), -1, 1)`` from the observation."""
-
-    def __init__(self, gain: float = 8.0) -> None:
-        from gpcbf_gym.robot import RobotModel
-
-        self.robot = RobotModel()
-        self.gain = gain
-
-    def predict(
-        self,
-        observation: Any,
-        state: Any = None,
-        episode_start: Any = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, Any]:
-        obs = np.asarray(observation, dtype=np.float64)
-        jacobian = self.robot.tool_jacobian(obs[:6])
-        command = self.gain * np.linalg.pinv(jacobian) @ (obs[15:18] - obs[12:15])
-        return np.clip(command, -1.0, 1.0).astype(np.float32), state

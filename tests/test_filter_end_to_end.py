@@ -7,14 +7,18 @@ import numpy as np
 import pytest
 
 import gpcbf_gym  # noqa: F401
-from gpcbf_gym.agents import PlannerPIDPolicy, VelocityCommandConfig, VelocityCommandPolicy
+from gpcbf_gym.agents import (
+    PlannerPIDPolicy,
+    ResolvedRateCommander,
+    VelocityCommandConfig,
+    VelocityCommandPolicy,
+)
 from gpcbf_gym.envs import UR3ObstacleEnv
 from gpcbf_gym.learning import GPFitConfig, GPUncertainty, collect, fit_uncertainty
 from gpcbf_gym.robot import VELOCITY_LIMITS, model_uncertainty_along
 from gpcbf_gym.rollout import Trajectory, rollout, summarise
 from gpcbf_gym.safety import FilterConfig
 from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
-from tests.stubs import ResolvedRateCommander
 
 pytestmark = pytest.mark.slow
 

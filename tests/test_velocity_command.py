@@ -164,3 +164,27 @@ def test_load_controller_reads_the_action_interface(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="JSON"):
         load_controller(tmp_path / "model.zip", 0.002)
     env.close()
+
+
+def test_resolved_rate_commander_points_the_tool_at_the_goal() -> None:
+    from gpcbf_gym.agents import ResolvedRateCommander
+    from gpcbf_gym.robot import RobotModel
+
+    commander = ResolvedRateCommander(gain=1.0)
+    observation = np.zeros(22, dtype=np.float32)
+    observation[:6] = HOME_Q
+    p = RobotModel().tool_position(HOME_Q)
+    observation[12:15] = p
+    observation[15:18] = p + np.array([0.05, -0.02, 0.03])
+    command, _ = commander.predict(observation)
+    tool_velocity = RobotModel().tool_jacobian(HOME_Q) @ command
+    np.testing.assert_allclose(tool_velocity, [0.05, -0.02, 0.03], atol=1e-5)
+    batch, _ = commander.predict(np.stack([observation, observation]))
+    assert batch.shape == (2, 6)
+    far = observation.copy()
+    far[15:18] += 5.0
+    assert np.max(np.abs(ResolvedRateCommander().predict(far)[0])) == 1.0  # clipped
+    with pytest.raises(ValueError):
+        commander.predict(np.full(22, np.nan))
+    with pytest.raises(ValueError):
+        ResolvedRateCommander(gain=0.0)

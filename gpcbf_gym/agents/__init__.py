@@ -5,6 +5,7 @@ from gpcbf_gym.agents.baseline import PlannerPIDPolicy
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.agents.planner import CBFVelocityPlanner, Plan, PlannerConfig, Reference
 from gpcbf_gym.agents.references import minimum_jerk
+from gpcbf_gym.agents.resolved_rate import ResolvedRateCommander
 from gpcbf_gym.agents.velocity_command import (
     VelocityCommandConfig,
     VelocityCommandPolicy,
@@ -19,6 +20,7 @@ __all__ = [
     "PlannerConfig",
     "PlannerPIDPolicy",
     "Reference",
+    "ResolvedRateCommander",
     "VelocityCommandConfig",
     "VelocityCommandPolicy",
     "VelocityCommandTracker",

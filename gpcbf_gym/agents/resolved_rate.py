@@ -1,0 +1,55 @@
+"""A scripted velocity-command policy: drive the tool straight at the goal.
+
+``ResolvedRateCommander`` is resolved-rate control from the observation alone,
+``c = clip(gain J(q)^+ (goal - p), -1, 1)``, with the (exact) kinematics of a
+:class:`~gpcbf_gym.robot.RobotModel`. It knows nothing of the obstacle, so it cuts through the
+sphere whenever the sphere lies on the way: a reference "agent" for the joint-velocity interface
+(:class:`~gpcbf_gym.wrappers.JointVelocityAction`, or wrapped in a
+:class:`~gpcbf_gym.agents.velocity_command.VelocityCommandPolicy`) that shows what the filter
+must do, with no training.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gpcbf_gym.robot.limits import N_JOINTS
+from gpcbf_gym.robot.model import RobotModel
+
+
+class ResolvedRateCommander:
+    """Straight-at-the-goal joint-velocity commands (normalised, (6,)) from an observation (22,).
+
+    Args:
+        gain: tool-error gain, 1/s per unit command (with ``max_speed`` 1 rad/s, a command of 1
+            is 1 rad/s).
+        robot: kinematics (default: the UR3 without payload).
+    """
+
+    def __init__(self, gain: float = 8.0, robot: RobotModel | None = None) -> None:
+        if not (np.isfinite(gain) and gain > 0.0):
+            raise ValueError(f"gain must be finite and > 0, got {gain}")
+        self.gain = float(gain)
+        self.robot = robot if robot is not None else RobotModel()
+
+    def predict(
+        self,
+        observation: NDArray[np.floating[Any]],
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[NDArray[np.float32], Any]:
+        """Command (6,) for one observation (22,), or (n, 6) for a batch (n, 22)."""
+        obs = np.asarray(observation, dtype=np.float64)
+        batch = obs if obs.ndim == 2 else obs[None]
+        if batch.ndim != 2 or batch.shape[1] < 18 or not np.all(np.isfinite(batch)):
+            raise ValueError(f"observation must be finite, (22,) or (n, 22), got {obs.shape}")
+        commands = np.empty((len(batch), N_JOINTS), dtype=np.float32)
+        for i, row in enumerate(batch):
+            jacobian = self.robot.tool_jacobian(row[:N_JOINTS])
+            command = self.gain * np.linalg.pinv(jacobian) @ (row[15:18] - row[12:15])
+            commands[i] = np.clip(command, -1.0, 1.0)
+        return (commands if obs.ndim == 2 else commands[0]), state
