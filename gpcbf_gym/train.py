@@ -32,6 +32,8 @@ from gpcbf_gym.agents.hyperparams import HYPERPARAMS, SMOKE_OVERRIDES
 from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS, algorithm_class
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
 from gpcbf_gym.learning.uncertainty import GPUncertainty
+from gpcbf_gym.robot.limits import VELOCITY_LIMITS
+from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
 from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter, make_gp_filter
@@ -72,6 +74,7 @@ def make_env_fn(
     monitor_path: Path | None,
     env_kwargs: dict[str, Any],
     command: VelocityCommandConfig | None = None,
+    filter_config: FilterConfig | None = None,
 ) -> Callable[[], gym.Env[Any, Any]]:
     """A picklable-enough factory for SB3's vec envs: env -> filter -> stats -> [velocity
     commands, if ``command`` is given] -> Monitor."""
@@ -80,7 +83,8 @@ def make_env_fn(
     def make() -> gym.Env[Any, Any]:
         env: gym.Env[Any, Any] = gym.make(env_id, **env_kwargs)
         if filter_mode != "none":
-            env = SafetyFilter(env, filter_mode, uncertainty if filter_mode == "gp" else None)
+            model = uncertainty if filter_mode == "gp" else None
+            env = SafetyFilter(env, filter_mode, model, filter_config)
         env = RecordSafetyStats(env)
         if command is not None:
             env = JointVelocityAction(env, command)
@@ -138,7 +142,13 @@ def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> T
     env_kwargs = {**args.env_kwargs, **({"episode_s": 0.2} if args.smoke else {})}
     fns = [
         make_env_fn(
-            args.env, args.filter, uncertainty, args.out / f"monitor_{i}", env_kwargs, command
+            args.env,
+            args.filter,
+            uncertainty,
+            args.out / f"monitor_{i}",
+            env_kwargs,
+            command,
+            _filter_config(args),
         )
         for i in range(args.n_envs)
     ]
@@ -165,6 +175,7 @@ def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> T
         "env": args.env,
         "env_kwargs": env_kwargs,
         "action": args.action,
+        "joint_speed_limits": args.joint_speed_limits,
         "command": command.as_dict() if command is not None else None,
         "seed": args.seed,
         "timesteps": args.timesteps,
@@ -185,6 +196,11 @@ def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> T
     }
     (args.out / "run.json").write_text(json.dumps(run, indent=2))
     return TrainResult(model_path, run)
+
+
+def _filter_config(args: argparse.Namespace) -> FilterConfig:
+    speeds = tuple(float(v) for v in VELOCITY_LIMITS) if args.joint_speed_limits else None
+    return FilterConfig(joint_speed_limits=speeds)
 
 
 def _command_config(args: argparse.Namespace) -> VelocityCommandConfig | None:
@@ -249,6 +265,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="what the agent commands: joint velocities tracked by the PID, or raw torques",
     )
     p.add_argument("--action-repeat", type=int, default=10, help="control steps per command")
+    p.add_argument(
+        "--joint-speed-limits",
+        action="store_true",
+        help="add the filter's joint-speed rows at the UR3's limits (useful with --action torque)",
+    )
     p.add_argument("--max-speed", type=float, default=1.0, help="rad/s of a velocity command 1")
     p.add_argument("--timesteps", type=int, default=100_000, help="agent steps")
     p.add_argument("--seed", type=int, default=0)

@@ -54,12 +54,14 @@ def test_train_with_gp_filter_save_load_predict(
             "--smoke",
             "--out",
             str(out),
+            *(["--joint-speed-limits"] if action == "torque" else []),
         ]
     )
     assert code == 0
     run = json.loads((out / "run.json").read_text())
     assert run["algo"] == algo and run["filter"] == "gp" and run["timesteps"] == timesteps
     assert run["action"] == action
+    assert run["joint_speed_limits"] == (action == "torque")
     # 0.2 s episodes = 100 control steps = 10 velocity commands held for 10 steps each
     assert run["training"]["episodes"] == timesteps // (10 if action == "velocity" else 100)
     assert run["training"]["interventions"] > 0
