@@ -146,6 +146,8 @@ def main() -> None:
                 }
                 (out / "row.json").write_text(json.dumps(row, indent=2))
     rows = [json.loads(p.read_text()) for p in sorted(args.out.glob(pattern))]
+    if not rows:
+        raise SystemExit(f"no {pattern} under {args.out}: nothing to report (kept old tables)")
     table = _table(rows)
     print(table)
     (args.out / f"results{args.tag}.md").write_text(table)
