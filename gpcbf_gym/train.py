@@ -1,13 +1,18 @@
 """``gpcbf-train``: train PPO, SAC or TD3 on the Reach task, with or without the safety filter.
 
-    gpcbf-train --algo sac --filter gp --timesteps 200000 --out runs/sac_gp
+    gpcbf-train --algo sac --filter gp --timesteps 100000 --out runs/sac_gp
     gpcbf-train --algo ppo --filter none --smoke --out /tmp/ppo
+    gpcbf-train --algo sac --action torque --filter gp --joint-speed-limits --out runs/torque
 
 ``--filter gp`` fits the GP uncertainty model from the baseline's data first (or loads
-``--uncertainty PATH``). Every training env is ``RecordSafetyStats(SafetyFilter(env))`` inside
-SB3's ``Monitor``, so ``monitor.csv`` has each episode's cost, interventions and infeasible
-steps. The run writes ``model.zip``, ``run.json`` (what was run: algo, filter, seed, timesteps,
-hyperparameters, versions, training cost) and, if TensorBoard is installed, TensorBoard logs.
+``--uncertainty PATH``). By default (``--action velocity``) the agent commands joint velocities
+every ``--action-repeat`` control steps and the PID turns them into the torques the filter
+guards: every training env is ``Monitor(JointVelocityAction(RecordSafetyStats(SafetyFilter(env))))``
+(``--action torque`` drops the ``JointVelocityAction``), so ``monitor.csv`` has each episode's
+cost, interventions and infeasible control steps and its success. ``--timesteps`` counts agent
+steps. The run writes ``model.zip``, ``run.json`` (what was run: algo, filter, action interface,
+seed, timesteps, hyperparameters, versions, training cost) and, if TensorBoard is installed,
+TensorBoard logs.
 """
 
 from __future__ import annotations
