@@ -130,8 +130,8 @@ def train(args: argparse.Namespace) -> TrainResult:
     command = _command_config(args)
     # Small SB3 networks gain nothing from more torch threads, and torch's OpenMP threads fight
     # the filter's BLAS threads (benchmarks/torch_threads.py: 2 threads doubled both the SAC
-    # update and the filtered step on 2 cores); two BLAS threads per process made a filtered
-    # step 4x slower when two runs shared the 2 cores (README, "Learned agents").
+    # update and the filtered step on 2 cores); numpy's default of a BLAS thread per core in
+    # each process oversubscribes the cores when two runs share them.
     torch.set_num_threads(args.torch_threads)
     os.environ["OPENBLAS_NUM_THREADS"] = os.environ["OMP_NUM_THREADS"] = str(args.blas_threads)
     with threadpool_limits(limits=args.blas_threads, user_api="blas"):
