@@ -5,8 +5,8 @@ control steps (a 50 Hz agent on the 500 Hz env, 100 agent steps per 2 s episode,
 ``-sum of tool distances`` over the held steps). The choices follow rl-zoo's settings for
 PyBullet reaching tasks, scaled to a 2-core machine (one gradient step per agent step for the
 off-policy methods, ``gamma = 0.98`` for the 100-step horizon). SAC is the one measured: 100k
-agent steps (31 min unfiltered on this machine, beside a second run) reached the goal in 60 % of
-the evaluation episodes and 74 % of the last 50 training episodes (README, "Safe exploration").
+agent steps (31-40 min unfiltered on this machine, beside a second run) reached the goal in 60 %
+and 80 % of the evaluation episodes of two seeds (README, "Safe exploration").
 PPO and TD3 run with these settings but were not tuned or measured. The same settings are used
 for ``--action torque``, which was not shown to learn (README).
 """
