@@ -100,9 +100,11 @@ class VelocityCommandTracker:
         self.q_ref = np.clip(self.q_ref + qd_ref * self.pid.dt, q - lag, q + lag)
         return self.pid.torque(q, qd, self.q_ref, qd_ref)
 
-
-def _joints(observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    return observation[:N_JOINTS], observation[N_JOINTS : 2 * N_JOINTS]
+    def action(self, observation: ArrayLike, command: ArrayLike) -> NDArray[np.float32]:
+        """The env's normalised torque action (6,) for an observation starting ``[q, qd]``."""
+        obs = np.asarray(observation, dtype=np.float64)
+        u = self.torque(obs[:N_JOINTS], obs[N_JOINTS : 2 * N_JOINTS], command)
+        return np.clip(u / TORQUE_LIMITS, -1.0, 1.0).astype(np.float32)
 
 
 @dataclass
@@ -156,15 +158,13 @@ class VelocityCommandPolicy:
             slot = self._slots[i]
             if slot is None or (bool(starts[i]) and slot.step > 0):
                 tracker = VelocityCommandTracker(self.config, self.control_dt)
-                tracker.reset(_joints(row)[0])
+                tracker.reset(row[:N_JOINTS])
                 slot = self._slots[i] = _Slot(tracker, np.zeros(N_JOINTS))
             if slot.step % self.config.action_repeat == 0:
                 command, _ = self.commander.predict(
                     row.astype(np.float32), deterministic=deterministic
                 )
                 slot.command = np.asarray(command, dtype=np.float64).reshape(N_JOINTS)
-            q, qd = _joints(row)
-            u = slot.tracker.torque(q, qd, slot.command)
-            actions[i] = np.clip(u / TORQUE_LIMITS, -1.0, 1.0)
+            actions[i] = slot.tracker.action(row, slot.command)
             slot.step += 1
         return (actions if batched else actions[0]), state

@@ -50,8 +50,6 @@ class HOCBFRows:
         barriers: the barrier terms of each row (``b``, ``a``, ``bd``, ``h``).
         bounds: the error bounds used.
         g0_low: (6, 6) ``Mh^-1`` at the state (reused by the inverse-inertia cost).
-        n_obstacle_rows: how many of the ``k`` rows are obstacle rows (the first ones); the
-            rest are joint-speed rows.
         timings: wall time of each part, s: ``model_s`` (kinematics and nominal dynamics),
             ``uncertainty_s`` (GP posterior or truth), ``assembly_s`` (the rows).
     """
@@ -63,11 +61,12 @@ class HOCBFRows:
     bounds: RowBounds
     g0_low: NDArray[np.float64]
     timings: dict[str, float]
-    n_obstacle_rows: int = -1
 
-    def __post_init__(self) -> None:
-        if self.n_obstacle_rows < 0:
-            object.__setattr__(self, "n_obstacle_rows", len(self.barriers))
+    @property
+    def n_obstacle_rows(self) -> int:
+        """How many of the ``k`` rows are obstacle rows (the first ones); the rest are
+        joint-speed rows."""
+        return len(self.barriers)
 
     def margin(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
         """(k,) row values ``c + G u - rho |u|`` at torque ``u`` (6,) Nm."""
@@ -117,4 +116,4 @@ def hocbf_rows(
         "uncertainty_s": bounded - before_bounds,
         "assembly_s": (before_bounds - modelled) + (time.perf_counter() - bounded),
     }
-    return HOCBFRows(c, G, np.asarray(bounds.rho), barriers, bounds, g0_low, timings, len(barriers))
+    return HOCBFRows(c, G, np.asarray(bounds.rho), barriers, bounds, g0_low, timings)

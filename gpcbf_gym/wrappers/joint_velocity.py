@@ -22,7 +22,7 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandTracker
-from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
+from gpcbf_gym.robot.limits import N_JOINTS
 
 
 class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
@@ -63,9 +63,7 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         count = 0
         while count < self.config.action_repeat:
             count += 1
-            obs = self._observation
-            u = self.tracker.torque(obs[:N_JOINTS], obs[N_JOINTS : 2 * N_JOINTS], command)
-            torque = np.clip(u / TORQUE_LIMITS, -1.0, 1.0).astype(np.float32)
+            torque = self.tracker.action(self._observation, command)
             observation, reward, terminated, truncated, info = self.env.step(torque)
             self._observation = np.asarray(observation, dtype=np.float64)
             total += float(reward)
