@@ -60,9 +60,13 @@ def test_filter_fast_path_equals_reference(setup: tuple, torque_scale: float) ->
         u_fast, report_fast = fast.filter(x, u_nom)
         u_ref, report_ref = reference.filter(x, u_nom)
         kind = report_fast.solver_status.split(":")[0]
-        assert kind == report_ref.solver_status.split(":")[0], report_fast.solver_status
         statuses.append(kind)
+        # what is promised: the same torques, the same feasibility, and "infeasible" only when
+        # a certificate proves it (not a solver's status string)
         np.testing.assert_allclose(u_fast, u_ref, atol=1e-6, err_msg=kind)
+        assert report_fast.feasible == report_ref.feasible, (kind, report_ref.solver_status)
+        if not report_fast.feasible:
+            assert report_fast.certificate is not None and report_fast.certificate["infeasible"]
         np.testing.assert_allclose(report_fast.sig_a, report_ref.sig_a, rtol=1e-6, atol=1e-9)
     counts = {k: statuses.count(k) for k in set(statuses)}
     print(f"fast vs reference on {len(states)} states, box x{torque_scale}: {counts}")

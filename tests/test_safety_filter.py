@@ -8,6 +8,7 @@ import pytest
 from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.learning.uncertainty import NominalUncertainty
 from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
+from gpcbf_gym.safety.qp import QPResult
 from tests.stubs import LIMITS, FixedBounds, PointMassModel
 
 SPHERE = Sphere((0.0, 0.0, 0.0), 0.2)
@@ -87,7 +88,9 @@ def test_infeasible_rows_use_the_relaxed_qp_and_say_so() -> None:
 
 def test_solver_failure_falls_back_to_the_row_maximiser(monkeypatch: pytest.MonkeyPatch) -> None:
     f = make_filter(FixedBounds(0.0, m=np.zeros(6), rho=np.array([0, 0, 0.01, 5.0, 0, 0])))
-    monkeypatch.setattr(f.qp, "solve", lambda *args, **kwargs: (None, "solver_error(test)", None))
+    failed = QPResult(None, "solver_error(test)")
+    monkeypatch.setattr(f.qp, "solve", lambda *args, **kwargs: failed)
+    monkeypatch.setattr(f.backup_qp, "solve", lambda *args, **kwargs: failed)
     x = state(0.25, -1.0)
     u, report = f.filter(x, np.zeros(6))
     assert report.solver_status.startswith("fallback")

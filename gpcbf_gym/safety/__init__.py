@@ -1,4 +1,5 @@
-"""The GP-HOCBF safety filter core: constraint rows, QP, fallback (no Gymnasium, no simulator)."""
+"""The GP-HOCBF safety filter core: constraint rows, QP, feasibility certificate, fallback (no
+Gymnasium, no simulator)."""
 
 from gpcbf_gym.safety.config import COST_METRICS, FilterConfig
 from gpcbf_gym.safety.filter import GPHOCBFFilter, SafetyReport

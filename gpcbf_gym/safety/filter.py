@@ -16,17 +16,25 @@ formulated in cvxpy with Parameters (DPP), ``|u|`` as ``cp.abs``: the reference
 (``qp_solver="daqp"``, see ``qp.py``), about 10 times faster (``make bench``) and equal to
 1e-6 (tested).
 
-Order of attempts, each reported in :class:`SafetyReport`:
+Order of attempts, each reported in :class:`SafetyReport`. Whether the rows can be met at all is
+decided by a certificate (``certificate.py``), never by a solver's status flag alone; every
+answer is checked against the rows before it is called feasible.
 
 1. ``u_nom`` inside the box and satisfying every row: it is the optimum; returned as is
    (``solver_status="inactive"``, ``intervened=False``).
-2. The hard QP. Accepted if the solver reports optimal and the answer is finite, in the box and
-   meets every row to ``tolerance``.
-3. Otherwise the relaxed QP, with a slack ``s >= 0`` on each row and the penalty
-   ``slack_weight * (sum(s) + ||s||^2)`` (``feasible=False``, ``slack`` reported).
-4. If that fails too (solver error, non-finite answer): the fallback torque, which maximises the
-   most violated row inside the box: per joint ``u_j = u_max,j sign(g_j)`` where
-   ``|g_j| > rho_j``, else 0 (``solver_status="fallback"``).
+2. The hard QP on the configured backend, in its well-scaled form (``qp.py``), its answer made
+   exact by the KKT polish (``kkt.py``). Accepted if finite, in the box and meeting every row to
+   ``tolerance`` (``"optimal:<backend>"``).
+3. Otherwise the feasibility certificate. If it does not prove the rows infeasible: the hard QP
+   on the other backend (``"optimal:<other>"``); if that fails too, the point of the segment
+   from the first answer (or the clipped ``u_nom``) to the certificate's feasible point that is
+   closest to the former and meets every row (``"feasible_point"``: safe, not minimal).
+4. Rows proven infeasible (``certificate["upper"] < 0``): the relaxed QP, with a slack
+   ``s >= 0`` on each row and the penalty ``slack_weight * (sum(s) + ||s||^2)``
+   (``"relaxed:<backend>"``, ``feasible=False``, ``slack`` reported).
+5. If both backends fail on the relaxed QP as well: the certificate's point, which maximises the
+   worst (scaled) row inside the box (``"fallback"``); for one row,
+   ``u_j = u_max,j sign(g_j)`` where ``|g_j| > rho_j``, else 0.
 
 The filter computes from the nominal model, the obstacles, an uncertainty source and the state:
 never from a simulator.
@@ -46,9 +54,11 @@ from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.learning.uncertainty import UncertaintySource
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS
+from gpcbf_gym.safety.certificate import FeasibilityCertificate, certify
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.safety.hocbf import HOCBFRows, hocbf_rows
-from gpcbf_gym.safety.qp import QP_BACKENDS, QPBackend
+from gpcbf_gym.safety.kkt import polish
+from gpcbf_gym.safety.qp import QP_BACKENDS, QPBackend, RobustQP, ScaledQP, scale
 from gpcbf_gym.types import ControlModel
 
 
@@ -65,12 +75,16 @@ class SafetyReport:
             m^2/s^2, then the 12 joint-speed rows if configured (upper then lower), rad/s.
         slack: (r,) slack used by the relaxed QP (zeros otherwise).
         feasible: whether ``u_safe`` satisfies every row.
-        solver_status: ``inactive``, ``optimal``, ``relaxed``, or ``fallback``, with the solver's
-            own status after a colon where there is one.
+        solver_status: ``inactive``, ``optimal``, ``feasible_point``, ``relaxed`` or
+            ``fallback``, with the backend (and a failed solver's own status) after colons.
         solve_time_s: wall time of the call, s.
         timings: its parts, s: ``model_s``, ``uncertainty_s``, ``assembly_s``, ``qp_s``.
         sig_a: (6,) drift GP std at ``x`` (gp mode), else None.
         sig_d: (6, 6) total GP std at the query points (gp mode), else None.
+        certificate: when the first hard QP was not accepted, the feasibility certificate
+            (:meth:`FeasibilityCertificate.as_dict`: ``lower``/``upper`` bounds on the best
+            worst scaled row in the box, ``infeasible``, ``method``, ``point``, ``weights``);
+            else None (``feasible=True`` is then certified by ``u_safe`` itself).
     """
 
     mode: str
@@ -87,6 +101,7 @@ class SafetyReport:
     timings: dict[str, float]
     sig_a: NDArray[np.float64] | None = None
     sig_d: NDArray[np.float64] | None = None
+    certificate: dict[str, Any] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (for ``info["safety"]``); ``None`` entries are left out."""
@@ -118,9 +133,10 @@ class GPHOCBFFilter:
         self.uncertainty = uncertainty
         self.config = config if config is not None else FilterConfig()
         self.limits = np.asarray(self.config.torque_limits)
-        self.qp: QPBackend = QP_BACKENDS[self.config.qp_solver](
-            self.limits, self.config.slack_weight
-        )
+        weight = self.config.slack_weight
+        self.qp: QPBackend = QP_BACKENDS[self.config.qp_solver](weight)
+        other = next(name for name in QP_BACKENDS if name != self.config.qp_solver)
+        self.backup_qp: QPBackend = QP_BACKENDS[other](weight)
         self.obstacles = tuple(obstacles)
         speeds = self.config.joint_speed_limits
         self._speed_limits = None if speeds is None else np.asarray(speeds)
@@ -175,12 +191,12 @@ class GPHOCBFFilter:
         rows = self.rows(x)
         tol = self.config.tolerance
         in_box = bool(np.all(np.abs(u_nom) <= self.limits))
-        slack = np.zeros(len(rows.c))
         solve_start = time.perf_counter()
         if in_box and np.all(rows.margin(u_nom) >= 0.0):
-            u, status = u_nom.copy(), "inactive"
+            outcome = _Outcome(u_nom.copy(), "inactive", np.zeros(len(rows.c)))
         else:
-            u, status, slack = self._solve(rows, u_nom)
+            outcome = self._solve(rows, u_nom)
+        u = outcome.u
         qp_s = time.perf_counter() - solve_start
         margin = rows.margin(u)
         psi1 = np.array([t.psi1(self.config.k1) for t in rows.barriers])
@@ -192,13 +208,14 @@ class GPHOCBFFilter:
             b=np.array([t.b for t in rows.barriers]),
             psi1=psi1,
             margin=margin,
-            slack=slack,
+            slack=outcome.slack,
             feasible=bool(np.all(margin >= -tol)),
-            solver_status=status,
+            solver_status=outcome.status,
             solve_time_s=time.perf_counter() - start,
             timings={**rows.timings, "qp_s": qp_s},
             sig_a=rows.bounds.sig_a,
             sig_d=rows.bounds.sig_d,
+            certificate=None if outcome.certificate is None else outcome.certificate.as_dict(),
         )
         return u, report
 
@@ -209,33 +226,93 @@ class GPHOCBFFilter:
         W = rows.g0_low / np.linalg.norm(rows.g0_low)
         return np.asarray(0.5 * (W + W.T))
 
-    def _solve(
-        self, rows: HOCBFRows, u_nom: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], str, NDArray[np.float64]]:
-        W = self._cost_weight(rows)
+    def _solve(self, rows: HOCBFRows, u_nom: NDArray[np.float64]) -> _Outcome:
+        """Steps 2-5 of the module docstring."""
+        problem = RobustQP(rows.c, rows.G, rows.rho, self._cost_weight(rows), u_nom, self.limits)
+        scaled = scale(problem)
         zero = np.zeros(len(rows.c))
-        u, status, _ = self.qp.solve(rows.c, rows.G, rows.rho, W, u_nom, relaxed=False)
-        if u is not None and _finite(u):
-            u = self._clip(u)
-            if np.all(rows.margin(u) >= -self.config.tolerance):
-                return u, f"optimal:{self.qp.name}", zero
-        u, status, slack = self.qp.solve(rows.c, rows.G, rows.rho, W, u_nom, relaxed=True)
-        if u is not None and _finite(u):
-            return self._clip(u), f"relaxed:{self.qp.name}", np.maximum(np.asarray(slack), 0.0)
-        return self.fallback(rows), f"fallback:{self.qp.name}:{status}", zero
+        first = self._hard(self.qp, scaled, problem)
+        if first.accepted is not None:
+            return _Outcome(first.accepted, f"optimal:{self.qp.name}", zero)
+        certificate = certify(scaled)
+        if not certificate.infeasible:
+            second = self._hard(self.backup_qp, scaled, problem)
+            if second.accepted is not None:
+                return _Outcome(
+                    second.accepted, f"optimal:{self.backup_qp.name}", zero, certificate
+                )
+            if self._meets_rows(problem, certificate.point):
+                start = first.candidate if first.candidate is not None else self._clip(u_nom)
+                u = _closest_feasible_on_segment(problem, start, certificate.point, self._tol)
+                return _Outcome(u, "feasible_point", zero, certificate)
+        failures = []
+        for backend in (self.qp, self.backup_qp):
+            result = backend.solve(scaled, relaxed=True)
+            if result.u is not None and _finite(result.u) and result.slack is not None:
+                slack = np.maximum(result.slack, 0.0)
+                return _Outcome(self._clip(result.u), f"relaxed:{backend.name}", slack, certificate)
+            failures.append(f"{backend.name}:{result.status}")
+        return _Outcome(certificate.point, f"fallback:{':'.join(failures)}", zero, certificate)
+
+    def _hard(self, backend: QPBackend, scaled: ScaledQP, problem: RobustQP) -> _Attempt:
+        """One backend on the hard QP, polished; accepted if in the box and meeting the rows."""
+        result = backend.solve(scaled, relaxed=False)
+        if result.u is None or not _finite(result.u):
+            return _Attempt(None, None)
+        exact = polish(scaled, np.clip(result.u / self.limits, -1.0, 1.0))
+        u = self._clip(result.u if exact is None else exact * self.limits)
+        return _Attempt(u, u if self._meets_rows(problem, u) else None)
+
+    @property
+    def _tol(self) -> float:
+        return self.config.tolerance
+
+    def _meets_rows(self, problem: RobustQP, u: NDArray[np.float64]) -> bool:
+        return bool(np.all(problem.margin(u) >= -self._tol))
 
     def _clip(self, u: Any) -> NDArray[np.float64]:
         return np.clip(np.asarray(u, dtype=np.float64), -self.limits, self.limits)
 
     def fallback(self, rows: HOCBFRows) -> NDArray[np.float64]:
-        """Torque (6,) Nm that maximises the most violated row inside the box.
+        """Torque (6,) Nm that maximises the worst scaled row inside the box (the
+        certificate's point); for one row ``c + g^T u - rho^T |u|``, separable in ``u``, it is
+        ``u_j = u_max,j sign(g_j)`` where ``|g_j| > rho_j`` and ``u_j = 0`` elsewhere."""
+        problem = RobustQP(
+            rows.c, rows.G, rows.rho, np.eye(N_JOINTS), np.zeros(N_JOINTS), self.limits
+        )
+        return certify(scale(problem)).point
 
-        The row ``c + g^T u - rho^T |u|`` is separable in ``u``: its maximum over the box is at
-        ``u_j = u_max,j sign(g_j)`` where ``|g_j| > rho_j`` and ``u_j = 0`` elsewhere.
-        """
-        worst = int(np.argmin(rows.margin(np.zeros(N_JOINTS))))
-        g, rho = rows.G[worst], rows.rho[worst]
-        return np.where(np.abs(g) > rho, np.sign(g) * self.limits, 0.0)
+
+@dataclass(frozen=True)
+class _Attempt:
+    candidate: NDArray[np.float64] | None  # the solver's answer, polished and clipped
+    accepted: NDArray[np.float64] | None  # the same if it meets every row
+
+
+@dataclass(frozen=True)
+class _Outcome:
+    u: NDArray[np.float64]
+    status: str
+    slack: NDArray[np.float64]
+    certificate: FeasibilityCertificate | None = None
+
+
+def _closest_feasible_on_segment(
+    problem: RobustQP, start: NDArray[np.float64], end: NDArray[np.float64], tol: float
+) -> NDArray[np.float64]:
+    """The point ``start + t (end - start)`` with the smallest ``t`` in [0, 1] that meets every
+    row (``end`` does). The rows are concave, so the feasible ``t`` form an interval ending at 1:
+    bisection."""
+    low, high = 0.0, 1.0
+    if np.all(problem.margin(start) >= -tol):
+        return start
+    for _ in range(60):
+        middle = 0.5 * (low + high)
+        if np.all(problem.margin(start + middle * (end - start)) >= -tol):
+            high = middle
+        else:
+            low = middle
+    return start + high * (end - start)
 
 
 def _finite(u: Any) -> bool:

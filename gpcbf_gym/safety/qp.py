@@ -1,25 +1,34 @@
-"""Two solvers for the filter's QP: cvxpy (the readable reference) and DAQP (the hot path).
+"""The filter's QP, its well-scaled form, and two solvers for it: cvxpy (the readable reference)
+and DAQP (the hot path).
 
-Both solve, for ``k`` rows and a positive definite cost weight ``W`` (6, 6),
+For ``k`` rows and a positive definite cost weight ``W`` (6, 6), :class:`RobustQP` is
 
     hard:     min (u - u_nom)^T W (u - u_nom)
               s.t. c + G u - rho |u| >= 0,  |u| <= u_max
     relaxed:  min (u - u_nom)^T W (u - u_nom) + w_s (sum(s) + ||s||^2)
               s.t. c + G u - rho |u| + s >= 0,  s >= 0,  |u| <= u_max
 
+Both backends solve the same **scaled** problem (:func:`scale`), so that their answers agree and
+no input is harder than another: torques in units of the box, ``v = u / u_max`` (``|v| <= 1``);
+each row divided by its scale ``r_i = max(|c_i|, sum_j (|G_ij| + rho_ij) u_max_j)``; the cost
+weight ``D W D`` (``D = diag(u_max)``) normalised to unit norm and divided by
+``sigma = max(1, ||v_nom||_inf)``, so that an ``u_nom`` of 1e6 Nm gives a linear term of the same
+size as one of 1 Nm (the minimiser is unchanged: the cost is only multiplied by a positive
+number). The slack ``s`` is in scaled row units; it is reported in the rows' own units.
+
 The L1 part makes the penalty exact (no slack when the hard QP is feasible and ``w_s`` is large);
 the L2 part keeps the relaxed QP well conditioned (DAQP cycled on the pure L1 form).
 
-cvxpy writes ``|u|`` as ``cp.abs`` (DPP, built once). DAQP gets the standard epigraph form with
-``t >= |u|`` as two rows ``t - u >= 0``, ``t + u >= 0`` and ``-rho t`` in the barrier rows. The
-``t`` block of the Hessian is ``2 eps I`` with a tiny ``eps`` (DAQP needs a positive
-definite Hessian). It does not move the solution: at the optimum ``t = |u|`` (a larger ``t`` only
-shrinks the row's margin, and ``eps`` breaks the tie where ``rho_j = 0``), and ``eps ||t||^2`` is
-below 1e-9 relative to the cost; the test suite checks agreement with cvxpy to 1e-6.
+cvxpy writes ``|v|`` as ``cp.abs`` (DPP, built once). DAQP gets the epigraph form with
+``t >= |v|`` (two rows ``t - v >= 0``, ``t + v >= 0``, and ``-rho t`` in the barrier rows), for
+the joints with some ``rho_j > 0`` only. The ``t`` block of the Hessian is ``2 eps I`` with a tiny
+``eps`` (DAQP needs a positive definite Hessian); the answer it moves by up to ~1e-6 Nm is made
+exact afterwards by :func:`~gpcbf_gym.safety.kkt.polish`, for both backends.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol
 
 import cvxpy as cp
@@ -37,21 +46,97 @@ _EPS = 1e-10
 _DAQP_OPTIMAL = (1, 2)  # optimal, optimal with soft-constraint violations (not used here)
 
 
+@dataclass(frozen=True)
+class RobustQP:
+    """One filter QP (see the module docstring), in the rows' own units.
+
+    Attributes:
+        c: (k,) constant part of the rows. G: (k, 6) linear part, per Nm. rho: (k, 6) robust part
+            (>= 0), per Nm.
+        W: (6, 6) positive definite cost weight. u_nom: (6,) nominal torque, Nm.
+        limits: (6,) box ``|u| <= limits``, Nm.
+    """
+
+    c: NDArray[np.float64]
+    G: NDArray[np.float64]
+    rho: NDArray[np.float64]
+    W: NDArray[np.float64]
+    u_nom: NDArray[np.float64]
+    limits: NDArray[np.float64]
+
+    def margin(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(k,) row values ``c + G u - rho |u|`` at torque ``u`` (6,) Nm."""
+        return self.c + self.G @ u - self.rho @ np.abs(u)
+
+    @property
+    def row_scales(self) -> NDArray[np.float64]:
+        """(k,) ``r_i = max(|c_i|, sum_j (|G_ij| + rho_ij) u_max_j)`` (> 0): the size of row
+        ``i`` over the box."""
+        spread = (np.abs(self.G) + self.rho) @ self.limits
+        return np.maximum(np.maximum(np.abs(self.c), spread), 1e-300)
+
+
+@dataclass(frozen=True)
+class ScaledQP:
+    """:class:`RobustQP` in box units (see :func:`scale`); ``|v| <= 1``.
+
+    Attributes:
+        c: (k,) ``c_i / r_i``. G: (k, 6) ``G_ij u_max_j / r_i``. rho: (k, 6) likewise.
+        H: (6, 6) cost Hessian ``2 D W D / (||D W D|| sigma)``. f: (6,) linear term
+            ``-H v_nom``. v_nom: (6,) ``u_nom / u_max``.
+        row_scales: (k,) ``r``. limits: (6,) ``u_max``, Nm.
+    """
+
+    c: NDArray[np.float64]
+    G: NDArray[np.float64]
+    rho: NDArray[np.float64]
+    H: NDArray[np.float64]
+    f: NDArray[np.float64]
+    v_nom: NDArray[np.float64]
+    row_scales: NDArray[np.float64]
+    limits: NDArray[np.float64]
+
+    def margin(self, v: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(k,) scaled row values at ``v`` (6,)."""
+        return self.c + self.G @ v - self.rho @ np.abs(v)
+
+
+def scale(problem: RobustQP) -> ScaledQP:
+    """The well-scaled form both backends solve (module docstring)."""
+    r, lim = problem.row_scales, problem.limits
+    Wv = problem.W * lim[:, None] * lim[None, :]
+    Wv = 0.5 * (Wv + Wv.T) / np.linalg.norm(Wv)
+    v_nom = problem.u_nom / lim
+    H = 2.0 * Wv / max(1.0, float(np.max(np.abs(v_nom))))
+    return ScaledQP(
+        c=problem.c / r,
+        G=problem.G * lim[None, :] / r[:, None],
+        rho=np.maximum(problem.rho, 0.0) * lim[None, :] / r[:, None],
+        H=H,
+        f=-H @ v_nom,
+        v_nom=v_nom,
+        row_scales=r,
+        limits=lim,
+    )
+
+
+@dataclass(frozen=True)
+class QPResult:
+    """A backend's answer: ``u`` (6,) Nm, None when the solver found none; ``status`` its own
+    word; ``slack`` (k,) in the rows' units (relaxed QP only)."""
+
+    u: NDArray[np.float64] | None
+    status: str
+    slack: NDArray[np.float64] | None = None
+
+
 class QPBackend(Protocol):
-    """Solves the hard or the relaxed filter QP."""
+    """Solves the hard or the relaxed scaled filter QP."""
 
     name: str
 
-    def solve(
-        self,
-        c: NDArray[np.float64],
-        G: NDArray[np.float64],
-        rho: NDArray[np.float64],
-        W: NDArray[np.float64],
-        u_nom: NDArray[np.float64],
-        relaxed: bool,
-    ) -> tuple[NDArray[np.float64] | None, str, NDArray[np.float64] | None]:
-        """``(u, status, slack)``; ``u`` is None when the solver found no solution."""
+    def solve(self, problem: ScaledQP, relaxed: bool) -> QPResult:
+        """The answer in Nm (``v * u_max``)."""
         ...
 
 
@@ -60,50 +145,46 @@ class CvxpyQP:
 
     name = "cvxpy"
 
-    def __init__(self, limits: NDArray[np.float64], slack_weight: float) -> None:
-        self.limits, self.slack_weight = limits, slack_weight
+    def __init__(self, slack_weight: float) -> None:
+        self.slack_weight = slack_weight
         self._problems: dict[int, _CvxpyProblems] = {}
 
-    def solve(
-        self,
-        c: NDArray[np.float64],
-        G: NDArray[np.float64],
-        rho: NDArray[np.float64],
-        W: NDArray[np.float64],
-        u_nom: NDArray[np.float64],
-        relaxed: bool,
-    ) -> tuple[NDArray[np.float64] | None, str, NDArray[np.float64] | None]:
-        k = len(c)
+    def solve(self, problem: ScaledQP, relaxed: bool) -> QPResult:
+        k = len(problem.c)
         if k not in self._problems:
-            self._problems[k] = _CvxpyProblems(k, self.limits, self.slack_weight)
+            self._problems[k] = _CvxpyProblems(k, self.slack_weight)
         problems = self._problems[k]
-        L = np.linalg.cholesky(W).T  # W = L^T L: the cost as a sum of squares (DPP)
-        problems.L.value, problems.w.value = L, L @ u_nom
-        problems.c.value, problems.G.value, problems.rho.value = c, G, np.maximum(rho, 0.0)
-        problem = problems.relaxed if relaxed else problems.hard
+        L = np.linalg.cholesky(0.5 * problem.H).T  # H / 2 = L^T L (DPP: no quad_form of a
+        # Parameter); no constant term, so a large v_nom adds no large number to the cost
+        problems.L.value, problems.f.value = L, problem.f
+        problems.c.value, problems.G.value, problems.rho.value = problem.c, problem.G, problem.rho
+        cvx_problem = problems.relaxed if relaxed else problems.hard
         try:
-            problem.solve(solver=cp.CLARABEL, **_CLARABEL_TOLERANCES)
+            cvx_problem.solve(solver=cp.CLARABEL, **_CLARABEL_TOLERANCES)
         except cp.error.SolverError as error:
-            return None, f"solver_error({error})", None
-        status = str(problem.status)
-        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or problems.u.value is None:
-            return None, status, None
-        slack = np.asarray(problems.slack.value, dtype=np.float64) if relaxed else None
-        return np.asarray(problems.u.value, dtype=np.float64), status, slack
+            return QPResult(None, f"solver_error({error})")
+        status = str(cvx_problem.status)
+        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or problems.v.value is None:
+            return QPResult(None, status)
+        v = np.asarray(problems.v.value, dtype=np.float64)
+        slack = None
+        if relaxed:
+            slack = np.asarray(problems.slack.value, dtype=np.float64) * problem.row_scales
+        return QPResult(v * problem.limits, status, slack)
 
 
 class _CvxpyProblems:
-    def __init__(self, n_rows: int, limits: NDArray[np.float64], slack_weight: float) -> None:
-        self.u = cp.Variable(N_JOINTS)
+    def __init__(self, n_rows: int, slack_weight: float) -> None:
+        self.v = cp.Variable(N_JOINTS)
         self.slack = cp.Variable(n_rows, nonneg=True)
-        self.L = cp.Parameter((N_JOINTS, N_JOINTS))  # cost factor: W = L^T L
-        self.w = cp.Parameter(N_JOINTS)  # L u_nom
+        self.L = cp.Parameter((N_JOINTS, N_JOINTS))  # cost factor: H / 2 = L^T L
+        self.f = cp.Parameter(N_JOINTS)  # linear term
         self.c = cp.Parameter(n_rows)
         self.G = cp.Parameter((n_rows, N_JOINTS))
         self.rho = cp.Parameter((n_rows, N_JOINTS), nonneg=True)
-        cost = cp.sum_squares(self.L @ self.u - self.w)
-        row = self.c + self.G @ self.u - self.rho @ cp.abs(self.u)
-        box = [self.u <= limits, self.u >= -limits]
+        cost = cp.sum_squares(self.L @ self.v) + self.f @ self.v  # 0.5 v^T H v + f^T v
+        row = self.c + self.G @ self.v - self.rho @ cp.abs(self.v)
+        box = [self.v <= 1.0, self.v >= -1.0]
         self.hard = cp.Problem(cp.Minimize(cost), [row >= 0, *box])
         self.relaxed = cp.Problem(
             cp.Minimize(cost + slack_weight * (cp.sum(self.slack) + cp.sum_squares(self.slack))),
@@ -116,45 +197,41 @@ class DaqpQP:
 
     name = "daqp"
 
-    def __init__(self, limits: NDArray[np.float64], slack_weight: float) -> None:
-        self.limits, self.slack_weight = limits, slack_weight
+    def __init__(self, slack_weight: float) -> None:
+        self.slack_weight = slack_weight
 
-    def solve(
-        self,
-        c: NDArray[np.float64],
-        G: NDArray[np.float64],
-        rho: NDArray[np.float64],
-        W: NDArray[np.float64],
-        u_nom: NDArray[np.float64],
-        relaxed: bool,
-    ) -> tuple[NDArray[np.float64] | None, str, NDArray[np.float64] | None]:
-        k, n = len(c), N_JOINTS
-        n_slack = k if relaxed else 0
-        n_var = 2 * n + n_slack
+    def solve(self, problem: ScaledQP, relaxed: bool) -> QPResult:
+        k, n = len(problem.c), N_JOINTS
+        robust = np.flatnonzero(np.any(problem.rho > 0.0, axis=0))  # joints that need t_j
+        n_t, n_slack = len(robust), (k if relaxed else 0)
+        n_var = n + n_t + n_slack
         H = np.zeros((n_var, n_var))
-        H[:n, :n] = 2.0 * W
-        H[n : 2 * n, n : 2 * n] = 2.0 * _EPS * np.eye(n)
-        H[2 * n :, 2 * n :] = 2.0 * self.slack_weight * np.eye(n_slack)
+        H[:n, :n] = problem.H
+        H[n : n + n_t, n : n + n_t] = 2.0 * _EPS * np.eye(n_t)
+        H[n + n_t :, n + n_t :] = 2.0 * self.slack_weight * np.eye(n_slack)
         f = np.zeros(n_var)
-        f[:n] = -2.0 * W @ u_nom
-        f[2 * n :] = self.slack_weight
-        eye = np.eye(n)
-        A = np.zeros((k + 2 * n, n_var))
-        A[:k, :n], A[:k, n : 2 * n] = G, -np.maximum(rho, 0.0)
+        f[:n] = problem.f
+        f[n + n_t :] = self.slack_weight
+        A = np.zeros((k + 2 * n_t, n_var))
+        A[:k, :n], A[:k, n : n + n_t] = problem.G, -problem.rho[:, robust]
         if relaxed:
-            A[:k, 2 * n :] = np.eye(k)
-        A[k : k + n, :n], A[k : k + n, n : 2 * n] = -eye, eye
-        A[k + n :, :n], A[k + n :, n : 2 * n] = eye, eye
-        lower = np.concatenate([-self.limits, np.zeros(n), np.zeros(n_slack), -c, np.zeros(2 * n)])
+            A[:k, n + n_t :] = np.eye(k)
+        picks = np.eye(n)[robust]  # (n_t, 6): v_j for the robust joints
+        A[k : k + n_t, :n], A[k : k + n_t, n : n + n_t] = -picks, np.eye(n_t)
+        A[k + n_t :, :n], A[k + n_t :, n : n + n_t] = picks, np.eye(n_t)
+        lower = np.concatenate(
+            [-np.ones(n), np.zeros(n_t), np.zeros(n_slack), -problem.c, np.zeros(2 * n_t)]
+        )
         upper = np.concatenate(
-            [self.limits, self.limits, np.full(n_slack, _INF), np.full(k + 2 * n, _INF)]
+            [np.ones(n), np.ones(n_t), np.full(n_slack, _INF), np.full(k + 2 * n_t, _INF)]
         )
         x, _, exitflag, _ = daqp.solve(H, f, A, upper, lower, np.zeros(len(upper), np.int32))
         status = f"daqp_exitflag_{exitflag}"
         if exitflag not in _DAQP_OPTIMAL or not np.all(np.isfinite(x)):
-            return None, status, None
+            return QPResult(None, status)
         x = np.asarray(x, dtype=np.float64)
-        return x[:n], "optimal", (x[2 * n :] if relaxed else None)
+        slack = x[n + n_t :] * problem.row_scales if relaxed else None
+        return QPResult(x[:n] * problem.limits, "optimal", slack)
 
 
 QP_BACKENDS: dict[str, type[DaqpQP] | type[CvxpyQP]] = {"daqp": DaqpQP, "cvxpy": CvxpyQP}
