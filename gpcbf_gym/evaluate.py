@@ -20,7 +20,6 @@ import csv
 import importlib.metadata
 import json
 import platform
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -34,6 +33,7 @@ from tqdm.auto import tqdm
 import gpcbf_gym
 from gpcbf_gym.agents.baseline import PlannerPIDPolicy
 from gpcbf_gym.agents.sb3 import load_controller
+from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
 from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
 from gpcbf_gym.figures import plot_barriers, plot_trajectories
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS, collect
@@ -390,9 +390,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         output = evaluate(args)
-    except (ValueError, FileNotFoundError) as error:
-        print(f"gpcbf-eval: error: {error}", file=sys.stderr)
-        return 2
+    except USER_ERRORS as error:
+        return report_user_error("gpcbf-eval", error)
     print()
     print(markdown_table(output["controllers"]))
     print(

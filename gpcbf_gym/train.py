@@ -21,7 +21,6 @@ import argparse
 import importlib.util
 import json
 import os
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -36,6 +35,7 @@ import gpcbf_gym
 from gpcbf_gym.agents.hyperparams import HYPERPARAMS, SMOKE_OVERRIDES
 from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS, algorithm_class
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
+from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
 from gpcbf_gym.learning.uncertainty import GPUncertainty
 from gpcbf_gym.robot.limits import VELOCITY_LIMITS
 from gpcbf_gym.safety.config import FilterConfig
@@ -298,9 +298,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         result = train(args)
-    except (ValueError, FileNotFoundError) as error:
-        print(f"gpcbf-train: error: {error}", file=sys.stderr)
-        return 2
+    except USER_ERRORS as error:
+        return report_user_error("gpcbf-train", error)
     training = result.run["training"]
     print(
         f"wrote {result.model_path}; training: {training['episodes']} episodes, "

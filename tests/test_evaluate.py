@@ -95,3 +95,14 @@ def test_bad_arguments_exit_with_a_message(tmp_path: Path, capsys: pytest.Captur
     assert main(["--controllers", "agent:missing.zip", "--out", str(tmp_path)]) == 2
     with pytest.raises(SystemExit):
         main(["--obstacle-center", "1,2"])
+
+
+def test_an_invalid_model_file_is_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """A version tag stored as an array used to end gpcbf-eval with a TypeError traceback."""
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, format=np.array("gpcbf-gym-uncertainty"), version=np.array([1, 1]))
+    code = main(["--controllers", "gp", "--uncertainty", str(bad), "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "version" in err, err

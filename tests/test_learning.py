@@ -282,3 +282,45 @@ def test_plot_has_six_panels_and_saves(tmp_path: Path) -> None:
     assert len(figure.axes) == 6
     figure.savefig(tmp_path / "fig.png")
     assert (tmp_path / "fig.png").stat().st_size > 10_000
+
+
+def _corrupt(arrays: dict, key: str, value: object) -> dict:
+    return {**arrays, key: np.asarray(value)}
+
+
+@pytest.mark.parametrize(
+    ("key", "make", "field"),
+    [
+        ("drift/target_std", lambda a: np.full(6, np.nan), "target_std"),
+        ("drift/target_std", lambda a: -a, "target_std"),
+        ("total/target_mean", lambda a: np.full(6, np.nan), "target_mean"),
+        ("total/input_scales", lambda a: np.zeros_like(a), "input_scales"),
+        ("total/input_scales", lambda a: a[:5], "input_scales"),
+        ("drift/train_x", lambda a: np.where(a == a.flat[0], np.inf, a), "train_x"),
+        ("drift/train_y", lambda a: a.astype(str), "train_y"),
+        ("query_torques", lambda a: a.astype(complex), "query_torques"),
+        ("query_torques", lambda a: np.ones(6, bool), "query_torques"),
+        (
+            "total/param/covar_module.base_kernel.raw_lengthscale",
+            lambda a: a * np.nan,
+            "lengthscale",
+        ),
+        ("drift/param/likelihood.noise_covar.raw_noise", lambda a: a[:3], "hyperparameters"),
+        ("version", lambda a: np.array([1, 1]), "version"),
+        ("version", lambda a: np.array("1"), "version"),
+        ("meta", lambda a: np.array('{"k_delta": "two"}'), "k_delta"),
+    ],
+)
+def test_invalid_model_fields_are_rejected_by_name(
+    uncertainty: GPUncertainty, tmp_path: Path, key: str, make: object, field: str
+) -> None:
+    """Before validation a negative std was accepted (and inverted the robust bound), a version
+    tag stored as an array raised TypeError."""
+    good = tmp_path / "good.npz"
+    uncertainty.save(good)
+    with np.load(good) as archive:
+        arrays = {k: archive[k] for k in archive.files}
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **_corrupt(arrays, key, make(arrays[key])))  # type: ignore[operator]
+    with pytest.raises(ValueError, match=field):
+        GPUncertainty.load(bad)

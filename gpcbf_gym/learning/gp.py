@@ -115,8 +115,14 @@ class IndependentGP:
 
     Args:
         model: the GPyTorch model (train data already scaled and standardised).
-        input_scales: (d,) scales the raw inputs are divided by.
-        target_mean, target_std: (6,) standardisation of the targets.
+        input_scales: (d,) scales the raw inputs are divided by (finite, > 0).
+        target_mean, target_std: (6,) standardisation of the targets (finite; std > 0).
+
+    Raises:
+        ValueError: naming the field, if an input, a hyperparameter or the training data has the
+            wrong shape or type, is not finite, or is not positive where it must be (scales,
+            std, lengthscales, outputscale, noise), or if the kernel matrix is not positive
+            definite.
     """
 
     def __init__(
@@ -128,10 +134,24 @@ class IndependentGP:
     ) -> None:
         self.model = model.eval()
         self.likelihood = model.likelihood.eval()
-        self.input_scales = np.asarray(input_scales, dtype=np.float64)
-        self.target_mean = np.asarray(target_mean, dtype=np.float64)
-        self.target_std = np.asarray(target_std, dtype=np.float64)
+        n_inputs = int(model.train_inputs[0].shape[-1])
+        self.input_scales = checked_array("input_scales", input_scales, (n_inputs,), positive=True)
+        self.target_mean = checked_array("target_mean", target_mean, (N_JOINTS,))
+        self.target_std = checked_array("target_std", target_std, (N_JOINTS,), positive=True)
+        self._check_model()
         self._cache_posterior()
+
+    def _check_model(self) -> None:
+        train_x = self.model.train_inputs[0][0].detach().numpy()
+        checked_array("train_x", train_x, (self.n_train, self.n_inputs))
+        checked_array(
+            "train_y", self.model.train_targets.detach().numpy(), (N_JOINTS, self.n_train)
+        )
+        h = self.hyperparameters()
+        checked_array("lengthscale", h["lengthscale"], (N_JOINTS, self.n_inputs), positive=True)
+        for name in ("outputscale", "noise"):
+            checked_array(name, h[name], (N_JOINTS,), positive=True)
+        checked_array("mean", h["mean"], (N_JOINTS,))
 
     @property
     def n_inputs(self) -> int:
@@ -163,7 +183,10 @@ class IndependentGP:
         self._Xn = X[None, :, :] / self._lengthscale[:, None, :]  # (6, N, d)
         self._Xn_sq = (self._Xn**2).sum(-1)  # (6, N)
         K = self._kernel(self._Xn, self._Xn_sq) + h["noise"][:, None, None] * np.eye(len(X))
-        L = np.linalg.cholesky(K)
+        try:
+            L = np.linalg.cholesky(K)
+        except np.linalg.LinAlgError as error:
+            raise ValueError(f"the GP kernel matrix is not positive definite: {error}") from error
         identity = np.eye(len(X))
         self._L_inv = np.ascontiguousarray(
             np.stack([solve_triangular(Lo, identity, lower=True) for Lo in L])
@@ -238,17 +261,65 @@ class IndependentGP:
 
     @classmethod
     def from_state(cls, arrays: dict[str, NDArray[Any]]) -> IndependentGP:
-        """Inverse of :meth:`state`."""
-        train_x = torch.as_tensor(arrays["train_x"], dtype=torch.float64)
-        train_y = torch.as_tensor(arrays["train_y"], dtype=torch.float64)
-        model = _build(train_x, train_y)
+        """Inverse of :meth:`state`.
+
+        Raises:
+            ValueError: naming the field, for a missing, mistyped, misshapen, non-finite or
+                non-positive array (see the class docstring).
+        """
+        missing = {"train_x", "train_y", "input_scales", "target_mean", "target_std"} - set(arrays)
+        if missing:
+            raise ValueError(f"missing fields {sorted(missing)}")
+        train_x = checked_array("train_x", arrays["train_x"])
+        train_y = checked_array("train_y", arrays["train_y"])
+        if train_x.ndim != 2 or train_y.shape != (N_JOINTS, len(train_x)) or len(train_x) < 1:
+            raise ValueError(
+                f"train_x must be (N, d) and train_y (6, N), got {train_x.shape} and "
+                f"{train_y.shape}"
+            )
+        model = _build(torch.as_tensor(train_x), torch.as_tensor(train_y))
         params = {
-            key.removeprefix("param/"): torch.as_tensor(value)
+            key.removeprefix("param/"): torch.as_tensor(_checked_parameter(key, value))
             for key, value in arrays.items()
             if key.startswith("param/")
         }
-        model.load_state_dict(params)
+        try:
+            model.load_state_dict(params)
+        except RuntimeError as error:
+            raise ValueError(f"hyperparameters do not fit the model: {error}") from error
         return cls(model, arrays["input_scales"], arrays["target_mean"], arrays["target_std"])
+
+
+def checked_array(
+    name: str, value: Any, shape: tuple[int, ...] | None = None, positive: bool = False
+) -> NDArray[np.float64]:
+    """``value`` as a finite float64 array (of ``shape`` if given; ``> 0`` if ``positive``).
+
+    Raises:
+        ValueError: naming ``name``, for a non-numeric (bool, string, complex, object) value or
+            a wrong shape, a non-finite entry, or a non-positive one when ``positive``.
+    """
+    array = np.asarray(value)
+    if array.dtype.kind not in "iuf":
+        raise ValueError(f"{name} must be real numbers, got dtype {array.dtype}")
+    array = array.astype(np.float64)
+    if shape is not None and array.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got {array}")
+    if positive and np.any(array <= 0.0):
+        raise ValueError(f"{name} must be > 0, got {array}")
+    return array
+
+
+def _checked_parameter(key: str, value: Any) -> NDArray[np.float64]:
+    """A raw GPyTorch parameter (finite) or constraint bound (may be infinite, not NaN)."""
+    if "_constraint." not in key:
+        return checked_array(key, value)
+    array = np.asarray(value)
+    if array.dtype.kind not in "iuf" or np.any(np.isnan(array)):
+        raise ValueError(f"{key} must be real numbers (not NaN), got {array}")
+    return array.astype(np.float64)
 
 
 def _build(train_x: torch.Tensor, train_y: torch.Tensor) -> BatchIndependentGP:

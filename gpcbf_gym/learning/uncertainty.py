@@ -40,6 +40,7 @@ from gpcbf_gym.learning.gp import (
     TOTAL_SCALES,
     GPFitConfig,
     IndependentGP,
+    checked_array,
     fit_gp,
 )
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
@@ -228,23 +229,34 @@ class GPUncertainty:
                 arrays = {key: data[key] for key in data.files}
         except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
             raise ValueError(f"{path} is not a readable {FILE_FORMAT} file: {error}") from error
-        if str(arrays.get("format", "")) != FILE_FORMAT:
+        tag, version = arrays.get("format"), arrays.get("version")
+        if not (isinstance(tag, np.ndarray) and tag.shape == () and str(tag) == FILE_FORMAT):
             raise ValueError(f"{path} is not a {FILE_FORMAT} file")
-        if int(arrays.get("version", -1)) != FILE_VERSION:
-            raise ValueError(
-                f"{path} has format version {arrays.get('version')}, expected {FILE_VERSION}"
-            )
+        if not (
+            isinstance(version, np.ndarray)
+            and version.shape == ()
+            and version.dtype.kind in "iu"
+            and int(version) == FILE_VERSION
+        ):
+            raise ValueError(f"{path} has format version {version!r}, expected {FILE_VERSION}")
         try:
             meta = json.loads(str(arrays["meta"]))
-            gps = {
-                name: IndependentGP.from_state(
-                    {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(name + "/")}
-                )
-                for name in ("drift", "total")
-            }
-            return cls(gps["drift"], gps["total"], float(meta["k_delta"]), arrays["query_torques"])
-        except (KeyError, RuntimeError, json.JSONDecodeError) as error:
-            raise ValueError(f"{path} is incomplete or corrupted: {error}") from error
+            k_delta = meta["k_delta"] if isinstance(meta, dict) else None
+            if isinstance(k_delta, bool) or not isinstance(k_delta, int | float):
+                raise ValueError(f"meta k_delta must be a number, got {k_delta!r}")
+            gps = {}
+            for name in ("drift", "total"):
+                state = {
+                    k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(name + "/")
+                }
+                try:
+                    gps[name] = IndependentGP.from_state(state)
+                except ValueError as error:
+                    raise ValueError(f"{name} GP: {error}") from error
+            query = checked_array("query_torques", arrays["query_torques"], (N_JOINTS,))
+            return cls(gps["drift"], gps["total"], float(k_delta), query)
+        except (KeyError, RuntimeError, ValueError, json.JSONDecodeError) as error:
+            raise ValueError(f"{path} is incomplete or invalid: {error}") from error
 
 
 def fit_uncertainty(

@@ -1,0 +1,18 @@
+"""How the command-line tools report a user's error: one line on stderr, exit status 2."""
+
+from __future__ import annotations
+
+import sys
+
+USER_ERRORS: tuple[type[Exception], ...] = (ValueError, OSError)
+"""Bad values, unreadable or missing files (``FileNotFoundError``, ``PermissionError``, ...)."""
+
+EXIT_USER_ERROR = 2
+"""The exit status for a user's error, as argparse uses for a bad command line."""
+
+
+def report_user_error(prog: str, error: Exception) -> int:
+    """Print ``prog: error: <message>`` as one line on stderr; return :data:`EXIT_USER_ERROR`."""
+    message = " ".join(str(error).split()) or type(error).__name__
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    return EXIT_USER_ERROR
