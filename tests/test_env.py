@@ -177,6 +177,10 @@ def test_out_of_range_actions_are_clipped_and_reported(track_env: gym.Env) -> No
         (np.zeros((2, 6)), "shape"),
         (np.array([0, 0, np.nan, 0, 0, 0]), "finite"),
         (np.array([0, np.inf, 0, 0, 0, 0]), "finite"),
+        (np.ones(6, bool), "real numbers"),  # used to apply the full torque limits
+        (np.array(["0.5"] * 6), "real numbers"),
+        (np.zeros(6, complex), "real numbers"),
+        (np.array([0.1, None, 0, 0, 0, 0], dtype=object), "real numbers"),
     ],
 )
 def test_bad_actions_raise(track_env: gym.Env, action: np.ndarray, message: str) -> None:
@@ -201,7 +205,9 @@ def test_bad_actions_raise(track_env: gym.Env, action: np.ndarray, message: str)
         ({"episode_s": 0.0}, "episode_s"),
         ({"task": "fly"}, "task"),
         ({"render_mode": "ascii"}, "render_mode"),
-        ({"obstacle_center": (0.0, 0.0)}, "Sphere"),
+        ({"obstacle_center": (0.0, 0.0)}, "obstacle_center"),
+        ({"obstacle_center": (0.0, np.nan, 0.0)}, "obstacle_center"),
+        ({"obstacle_radius": True}, "obstacle_radius"),
     ],
 )
 def test_invalid_options_raise_at_construction(kwargs: dict, message: str) -> None:
@@ -227,4 +233,57 @@ def test_options_reach_the_models() -> None:
     assert env.obstacle.radius == 0.03 and env.obstacle.center == (0.3, 0.1, 0.15)
     assert env.nominal_model.scales.mass == 0.7 and env.nominal_model.scales.gravity == 0.5
     assert env.control_dt == pytest.approx(0.004) and env.sim.physics_dt == pytest.approx(0.002)
+    env.close()
+
+
+def test_reset_options_set_this_episodes_obstacle() -> None:
+    env = UR3ObstacleEnv(task="track")
+    default = env.obstacle
+    obs, _ = env.reset(
+        seed=0, options={"obstacle_center": (0.3, 0.1, 0.12), "obstacle_radius": 0.04}
+    )
+    assert env.obstacle.center == (0.3, 0.1, 0.12) and env.obstacle.radius == 0.04
+    np.testing.assert_allclose(obs[18:22], [0.3, 0.1, 0.12, 0.04], rtol=1e-6)
+    env.reset(options={"obstacle_radius": 0.02})  # the other field stays the env's own
+    assert env.obstacle.center == default.center and env.obstacle.radius == 0.02
+    env.reset()
+    assert env.obstacle == default  # options hold for one episode
+    reach = UR3ObstacleEnv(task="reach")
+    reach.reset(seed=1, options={"obstacle_center": (0.0, 0.0, 2.0), "obstacle_radius": 0.05})
+    assert reach.obstacle.center == (0.0, 0.0, 2.0)
+    reach.reset(seed=1)
+    assert reach.obstacle.center != (0.0, 0.0, 2.0)  # sampled again
+    env.close()
+    reach.close()
+
+
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        ({"obstacle_radius": -1}, "obstacle_radius"),  # used to be silently ignored
+        ({"obstacle_radius": np.nan}, "obstacle_radius"),
+        ({"obstacle_center": (0.0, 0.0)}, "obstacle_center"),
+        ({"goal": (0.1, 0.2, 0.3)}, "unknown reset options"),
+        ({"obstacle_centre": (0.1, 0.2, 0.3)}, "unknown reset options"),
+    ],
+)
+def test_bad_reset_options_raise_and_change_nothing(options: dict, message: str) -> None:
+    env = UR3ObstacleEnv(task="track")
+    env.reset(seed=0)
+    env.step(np.full(6, 0.1))
+    x_before, obstacle = env.state, env.obstacle
+    with pytest.raises(ValueError, match=message):
+        env.reset(options=options)
+    np.testing.assert_array_equal(env.state, x_before)
+    assert env.obstacle == obstacle
+    env.close()
+
+
+def test_reach_reset_options_need_both_fields_and_a_possible_episode() -> None:
+    env = UR3ObstacleEnv(task="reach")
+    with pytest.raises(ValueError, match="both"):
+        env.reset(options={"obstacle_radius": 0.05})
+    home_tool = env.true_model.tool_position(env.task.q0)
+    with pytest.raises(ValueError, match="no reach episode"):  # used to be a RuntimeError
+        env.reset(seed=0, options={"obstacle_center": tuple(home_tool), "obstacle_radius": 1.0})
     env.close()

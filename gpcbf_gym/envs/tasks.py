@@ -40,8 +40,13 @@ class Task(ABC):
     obstacle: Sphere
 
     @abstractmethod
-    def reset(self, rng: np.random.Generator) -> None:
-        """Sample (or re-set) the episode's start configuration, obstacle and target."""
+    def reset(self, rng: np.random.Generator, obstacle: Sphere | None = None) -> None:
+        """Sample (or re-set) the episode's start configuration, obstacle and target;
+        ``obstacle`` replaces the task's obstacle for this episode only.
+
+        Raises:
+            ValueError: if no episode can be drawn with ``obstacle``.
+        """
 
     @abstractmethod
     def target(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -83,10 +88,13 @@ class TrackTask(Task):
         default = Sphere(
             tuple(self.p0 - np.array([0.0, 0.0, self.obstacle_depth_m])), self.obstacle_radius_m
         )
-        self.obstacle = obstacle if obstacle is not None else default
+        self.default_obstacle = obstacle if obstacle is not None else default
+        self.obstacle = self.default_obstacle
 
-    def reset(self, rng: np.random.Generator) -> None:
-        """The scenario is fixed: nothing is sampled."""
+    def reset(self, rng: np.random.Generator, obstacle: Sphere | None = None) -> None:
+        """The scenario is fixed: nothing is sampled; ``obstacle`` (this episode only) or the
+        task's."""
+        self.obstacle = obstacle if obstacle is not None else self.default_obstacle
 
     def target(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         s = (t - self.hold_s) / self.move_s
@@ -133,20 +141,24 @@ class ReachTask(Task):
         self.goal = robot.tool_position(HOME_Q)
         self.obstacle = obstacle if obstacle is not None else Sphere((0.0, 0.0, -1.0), 0.05)
 
-    def reset(self, rng: np.random.Generator) -> None:
+    def reset(self, rng: np.random.Generator, obstacle: Sphere | None = None) -> None:
+        fixed = obstacle if obstacle is not None else self.fixed_obstacle
         for _ in range(1000):
             q0 = HOME_Q + rng.uniform(-1.0, 1.0, 6) * self.joint_spread
             q_goal = HOME_Q + rng.uniform(-1.0, 1.0, 6) * self.joint_spread
             start, goal = self.robot.tool_position(q0), self.robot.tool_position(q_goal)
             if goal[2] < 0.05 or np.linalg.norm(goal - start) < self.min_travel_m:
                 continue
-            obstacle = self.fixed_obstacle or self._sample_obstacle(rng, start, goal)
-            if min(obstacle.surface_distance(start), obstacle.surface_distance(goal)) > (
+            sphere = fixed if fixed is not None else self._sample_obstacle(rng, start, goal)
+            if min(sphere.surface_distance(start), sphere.surface_distance(goal)) > (
                 self.clearance_m
             ):
-                self.q0, self.goal, self.obstacle = q0, goal, obstacle
+                self.q0, self.goal, self.obstacle = q0, goal, sphere
                 return
-        raise RuntimeError("could not sample a reach episode with the obstacle clear of its ends")
+        raise ValueError(
+            f"no reach episode has start and goal {self.clearance_m} m clear of the obstacle "
+            f"{fixed} in 1000 draws: move it or make it smaller"
+        )
 
     def _sample_obstacle(
         self, rng: np.random.Generator, start: NDArray[np.float64], goal: NDArray[np.float64]

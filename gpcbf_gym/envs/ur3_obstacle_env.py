@@ -10,6 +10,16 @@ Action: normalised joint torque in ``[-1, 1]^6``, scaled by
 ``[q (6) rad, qd (6) rad/s, tool position (3) m, target (3) m, obstacle centre (3) m,
 obstacle radius (1) m]``.
 
+``reset(options=...)`` takes per-episode options (domain randomisation at reset), validated like
+the constructor's arguments; any other key is rejected:
+
+* ``obstacle_center`` (3,) m and ``obstacle_radius`` m: this episode's obstacle (Track: either
+  alone keeps the other at the env's own value; Reach: both together, in place of the sampled
+  one).
+
+Actions must be real numbers (bool, string, complex and object arrays raise ``ValueError``), as
+must the torques passed to :meth:`measure_acceleration`.
+
 What a safety filter needs is exposed without any PyBullet call: :attr:`state` ``x = [q, qd]``,
 :attr:`time`, :attr:`nominal_model`, :attr:`obstacle`, and :meth:`measure_acceleration`, which
 measures ``qdd`` at the current state for a given torque without changing the episode.
@@ -32,6 +42,9 @@ from gpcbf_gym.robot.limits import N_JOINTS, POSITION_LIMITS, TORQUE_LIMITS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.nominal import ModelScales, NominalModel
 
+RESET_OPTIONS = ("obstacle_center", "obstacle_radius")
+"""The keys :meth:`UR3ObstacleEnv.reset` accepts in ``options``."""
+
 MAX_JOINT_SPEED = 100.0
 """PyBullet's default joint speed cap, rad/s; the observation bound on ``qd``."""
 
@@ -45,6 +58,22 @@ def _observation_space() -> spaces.Box:
     high = np.concatenate([q, qd, w, [_WORKSPACE_M]]).astype(np.float32)
     low = np.concatenate([-q, -qd, -w, [0.0]]).astype(np.float32)
     return spaces.Box(low=low, high=high, dtype=np.float32)
+
+
+def _real_array(name: str, value: ArrayLike) -> NDArray[np.float64]:
+    """``value`` as float64 if it holds real numbers (integers or floats), else ``ValueError``:
+    a bool, string, complex or object array is a caller's mistake, not an action."""
+    array = np.asarray(value)
+    if array.dtype.kind not in "iuf":
+        raise ValueError(f"{name} must be real numbers, got dtype {array.dtype}: {array!r}")
+    return array.astype(np.float64)
+
+
+def _real_scalar(name: str, value: Any) -> float:
+    array = _real_array(name, value)
+    if array.shape != ():
+        raise ValueError(f"{name} must be a number, got shape {array.shape}")
+    return float(array)
 
 
 def _positive(name: str, value: float) -> float:
@@ -109,6 +138,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.nominal_model = NominalModel(
             RobotModel(), ModelScales(mass_scale, coriolis_scale, gravity_scale)
         )
+        self.task_name = task
         self.task: Task = TASKS[task](
             self.nominal_model.robot, self._obstacle_option(task, obstacle_center, obstacle_radius)
         )
@@ -128,19 +158,26 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     @staticmethod
     def _obstacle_option(
-        task: str, center: ArrayLike | None, radius: float | None
+        task: str, center: ArrayLike | None, radius: float | None, default: Sphere | None = None
     ) -> Sphere | None:
+        """The sphere from a centre and a radius, either taken from ``default`` (or the task's
+        default) when not given; None when neither is given."""
         if center is None and radius is None:
             return None
         if radius is not None:
-            _positive("obstacle_radius", radius)
+            radius = _positive("obstacle_radius", _real_scalar("obstacle_radius", radius))
+        if center is not None:
+            center = _real_array("obstacle_center", center)
+            if center.shape != (3,) or not np.all(np.isfinite(center)):
+                raise ValueError(f"obstacle_center must be 3 finite numbers in m, got {center}")
         if center is None or radius is None:
             if task == "reach":
                 raise ValueError("the reach task needs both obstacle_center and obstacle_radius")
-            defaults = TASKS[task](RobotModel(), None).obstacle
-            center = defaults.center if center is None else center
+            defaults = default if default is not None else TASKS[task](RobotModel(), None).obstacle
+            center = defaults.center_array if center is None else center
             radius = defaults.radius if radius is None else radius
-        return Sphere(tuple(np.asarray(center, dtype=np.float64)), float(radius))
+        x, y, z = (float(v) for v in np.asarray(center))
+        return Sphere((x, y, z), float(radius))
 
     # -- what a filter reads --------------------------------------------------------------
     @property
@@ -197,7 +234,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     @staticmethod
     def _checked_torque(u: ArrayLike) -> NDArray[np.float64]:
-        u = np.asarray(u, dtype=np.float64)
+        u = _real_array("torque", u)
         if u.shape != (N_JOINTS,) or not np.all(np.isfinite(u)):
             raise ValueError(f"torque must be 6 finite numbers in Nm, got {u!r}")
         return u
@@ -206,19 +243,37 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        obstacle = self._episode_obstacle(options)
         super().reset(seed=seed)
         self._noise_rng = np.random.default_rng(self.np_random.integers(2**63))
-        self.task.reset(self.np_random)
+        self.task.reset(self.np_random, obstacle)
         self._step_count = 0
         self.robot.set_state(self.task.q0, np.zeros(N_JOINTS))
         self._sync_markers()
         observation, info = self._observe(np.zeros(N_JOINTS))
         return observation, info
 
+    def _episode_obstacle(self, options: dict[str, Any] | None) -> Sphere | None:
+        """The obstacle ``options`` ask for (module docstring), or None for the task's own."""
+        if options is None:
+            return None
+        if not isinstance(options, dict):
+            raise ValueError(f"options must be a dict or None, got {type(options).__name__}")
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        if unknown:
+            raise ValueError(f"unknown reset options {unknown}; accepted: {list(RESET_OPTIONS)}")
+        default = getattr(self.task, "default_obstacle", None)
+        return self._obstacle_option(
+            self.task_name,
+            options.get("obstacle_center"),
+            options.get("obstacle_radius"),
+            default,
+        )
+
     def step(
         self, action: ArrayLike
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
-        normalised = np.asarray(action, dtype=np.float64)
+        normalised = _real_array("action", action)
         if normalised.shape != (N_JOINTS,):
             raise ValueError(f"action must have shape ({N_JOINTS},), got {normalised.shape}")
         if not np.all(np.isfinite(normalised)):
