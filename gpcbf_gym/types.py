@@ -11,6 +11,9 @@ if TYPE_CHECKING:
     from gpcbf_gym.barrier import Sphere
     from gpcbf_gym.robot.model import ToolKinematics
 
+OBSERVATION_SIZE = 22
+"""Length of the environments' observation (see :mod:`gpcbf_gym.envs.ur3_obstacle_env`)."""
+
 
 class PolicyPredictor(Protocol):
     """stable-baselines3's policy protocol: anything with ``predict`` (SB3 models, baselines)."""

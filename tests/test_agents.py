@@ -240,3 +240,26 @@ def test_baseline_replans_on_reset_and_batches() -> None:
     with pytest.raises(ValueError, match="finite"):
         policy.predict(np.full(22, np.nan))
     env.close()
+
+
+def test_predict_without_episode_start_continues_the_episode() -> None:
+    """``action, _ = policy.predict(obs)`` in a plain loop used to re-plan and reset the PID on
+    every call (about 1 s per step, and another controller)."""
+    env = gym.make("gpcbf_gym/UR3ObstacleReach-v0", episode_s=0.05)
+    plain, marked = PlannerPIDPolicy.from_env(env), PlannerPIDPolicy.from_env(env)
+    obs, _ = env.reset(seed=3)
+    first = None
+    for k in range(10):
+        action, _ = plain.predict(obs)
+        expected, _ = marked.predict(obs, episode_start=np.array([k == 0]))
+        np.testing.assert_array_equal(action, expected)
+        first = first or plain._episodes[0]
+        assert plain._episodes[0] is first  # the same plan and PID, stepped on
+        obs, *_ = env.step(action)
+    assert first is not None and first.step == 10
+    plain.reset()  # an explicit reset starts a new episode
+    plain.predict(obs)
+    assert plain._episodes[0] is not first and plain._episodes[0].step == 1  # type: ignore[union-attr]
+    with pytest.raises(ValueError, match="episode_start"):
+        plain.predict(np.stack([obs, obs]), episode_start=np.array([True]))
+    env.close()

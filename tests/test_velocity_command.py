@@ -188,3 +188,20 @@ def test_resolved_rate_commander_points_the_tool_at_the_goal() -> None:
         commander.predict(np.full(22, np.nan))
     with pytest.raises(ValueError):
         ResolvedRateCommander(gain=0.0)
+
+
+def test_policy_without_episode_start_holds_its_command_and_continues() -> None:
+    """Without ``episode_start`` every call used to start a new episode: a new command and a
+    reset reference each control step."""
+    env = gym.make("gpcbf_gym/UR3ObstacleReach-v0", episode_s=0.05)
+    commander = SineCommander()
+    policy = VelocityCommandPolicy(commander, VelocityCommandConfig(action_repeat=5), 0.002)
+    observation, _ = env.reset(seed=0)
+    for _ in range(12):
+        action, _ = policy.predict(observation)
+        observation, *_ = env.step(action)
+    assert commander.calls == 3  # steps 0, 5 and 10 asked for a command
+    policy.reset()
+    policy.predict(observation)
+    assert commander.calls == 4
+    env.close()

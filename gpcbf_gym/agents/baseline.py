@@ -5,10 +5,12 @@
 environment's normalised action, so ``stable_baselines3.common.evaluation.evaluate_policy`` and
 this project's evaluation loop treat it exactly like a trained agent.
 
-On every new episode (``episode_start``, or the first call) it re-plans from the observed start
-configuration and obstacle: on the Track task it follows the task's reference ``P(t)``; on the
-Reach task it plans a minimum-jerk tool path from the observed tool position to the observed
-goal. Between re-plans it steps through the plan one control period per call.
+On every new episode (the first call, ``episode_start=True``, or after :meth:`reset`; see
+:mod:`~gpcbf_gym.agents.episodes`) it plans from the observed start configuration and obstacle:
+on the Track task it follows the task's reference ``P(t)``; on the Reach task it plans a
+minimum-jerk tool path from the observed tool position to the observed goal. Otherwise, also
+when ``episode_start`` is not given, it steps through the current plan one control period per
+call.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
+from gpcbf_gym.agents.episodes import EpisodeSlots
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.agents.planner import CBFVelocityPlanner, Plan, PlannerConfig, Reference
 from gpcbf_gym.agents.references import minimum_jerk
@@ -28,9 +31,7 @@ from gpcbf_gym.envs.tasks import TrackTask
 from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 from gpcbf_gym.robot.model import RobotModel
-
-OBSERVATION_SIZE = 22
-"""Length of the environments' observation (see :mod:`gpcbf_gym.envs.ur3_obstacle_env`)."""
+from gpcbf_gym.types import OBSERVATION_SIZE
 
 
 @dataclass
@@ -70,7 +71,14 @@ class PlannerPIDPolicy:
         self.reach_move_s = float(reach_move_s)
         self.planner_config = planner_config if planner_config is not None else PlannerConfig()
         self.gains = gains if gains is not None else PIDGains()
-        self._episodes: list[_Episode | None] = []
+        self._episodes = EpisodeSlots(self._start_episode, OBSERVATION_SIZE)
+
+    def reset(self) -> None:
+        """Forget the current episodes: the next call plans anew."""
+        self._episodes.reset()
+
+    def _start_episode(self, observation: NDArray[np.float64]) -> _Episode:
+        return _Episode(self.plan_for(observation), PIDTracker(self.gains, self.control_dt))
 
     @classmethod
     def from_env(cls, env: gym.Env[Any, Any], **kwargs: Any) -> PlannerPIDPolicy:
@@ -104,30 +112,12 @@ class PlannerPIDPolicy:
         deterministic: bool = True,
     ) -> tuple[NDArray[np.float32], tuple[NDArray[np.float64], ...] | None]:
         """Normalised torque action(s) for one observation (22,) or a batch (n, 22)."""
-        obs = np.asarray(observation, dtype=np.float64)
-        batched = obs.ndim == 2
-        batch = obs if batched else obs[None]
-        if batch.ndim != 2 or batch.shape[1] != OBSERVATION_SIZE:
-            raise ValueError(
-                f"observation must be ({OBSERVATION_SIZE},) or (n, 22), got {obs.shape}"
-            )
-        if not np.all(np.isfinite(batch)):
-            raise ValueError("observation must be finite")
-        starts = (
-            np.ones(len(batch), bool) if episode_start is None else np.atleast_1d(episode_start)
-        )
-        if len(self._episodes) != len(batch):
-            self._episodes = [None] * len(batch)
-        actions = np.array([self._act(i, row, bool(starts[i])) for i, row in enumerate(batch)])
+        batch, batched = self._episodes.batch(observation)
+        episodes = self._episodes.slots(batch, episode_start)
+        actions = np.array([self._act(e, row) for e, row in zip(episodes, batch, strict=True)])
         return (actions if batched else actions[0]), state
 
-    def _act(
-        self, index: int, obs: NDArray[np.float64], episode_start: bool
-    ) -> NDArray[np.float32]:
-        episode = self._episodes[index]
-        if episode is None or (episode_start and episode.step > 0):
-            episode = _Episode(self.plan_for(obs), PIDTracker(self.gains, self.control_dt))
-            self._episodes[index] = episode
+    def _act(self, episode: _Episode, obs: NDArray[np.float64]) -> NDArray[np.float32]:
         k = min(episode.step, len(episode.plan) - 1)
         u = episode.tracker.torque(
             obs[:N_JOINTS], obs[N_JOINTS : 2 * N_JOINTS], episode.plan.q[k], episode.plan.qd[k]

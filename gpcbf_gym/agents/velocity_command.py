@@ -28,10 +28,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gpcbf_gym.agents.episodes import EpisodeSlots
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS, VELOCITY_LIMITS
-from gpcbf_gym.types import PolicyPredictor
+from gpcbf_gym.types import OBSERVATION_SIZE, PolicyPredictor
 
 
 @dataclass(frozen=True)
@@ -120,6 +121,8 @@ class VelocityCommandPolicy:
     Every ``action_repeat`` calls it asks ``commander`` for a new command from the observation
     (22,) and in between tracks the held command, returning normalised torque actions for the
     unwrapped env, exactly the actions :class:`~gpcbf_gym.wrappers.JointVelocityAction` sends.
+    Episodes start as for every stateful policy here (:mod:`~gpcbf_gym.agents.episodes`): on
+    the first call, ``episode_start=True`` or after :meth:`reset`; otherwise they continue.
 
     Args:
         commander: policy whose actions are normalised velocity commands (6,).
@@ -133,7 +136,16 @@ class VelocityCommandPolicy:
         self.commander = commander
         self.config = config
         self.control_dt = float(control_dt)
-        self._slots: list[_Slot | None] = []
+        self._slots = EpisodeSlots(self._start_episode, OBSERVATION_SIZE)
+
+    def reset(self) -> None:
+        """Forget the current episodes: the next call starts new ones."""
+        self._slots.reset()
+
+    def _start_episode(self, observation: NDArray[np.float64]) -> _Slot:
+        tracker = VelocityCommandTracker(self.config, self.control_dt)
+        tracker.reset(observation[:N_JOINTS])
+        return _Slot(tracker, np.zeros(N_JOINTS))
 
     def predict(
         self,
@@ -143,23 +155,10 @@ class VelocityCommandPolicy:
         deterministic: bool = True,
     ) -> tuple[NDArray[np.float32], Any]:
         """Normalised torque action(s) for one observation (22,) or a batch (n, 22)."""
-        obs = np.asarray(observation, dtype=np.float64)
-        batched = obs.ndim == 2
-        batch = obs if batched else obs[None]
-        if batch.ndim != 2 or not np.all(np.isfinite(batch)):
-            raise ValueError(f"observation must be finite, (22,) or (n, 22), got {obs.shape}")
-        starts = (
-            np.ones(len(batch), bool) if episode_start is None else np.atleast_1d(episode_start)
-        )
-        if len(self._slots) != len(batch):
-            self._slots = [None] * len(batch)
+        batch, batched = self._slots.batch(observation)
+        slots = self._slots.slots(batch, episode_start)
         actions = np.empty((len(batch), N_JOINTS), dtype=np.float32)
-        for i, row in enumerate(batch):
-            slot = self._slots[i]
-            if slot is None or (bool(starts[i]) and slot.step > 0):
-                tracker = VelocityCommandTracker(self.config, self.control_dt)
-                tracker.reset(row[:N_JOINTS])
-                slot = self._slots[i] = _Slot(tracker, np.zeros(N_JOINTS))
+        for i, (slot, row) in enumerate(zip(slots, batch, strict=True)):
             if slot.step % self.config.action_repeat == 0:
                 command, _ = self.commander.predict(
                     row.astype(np.float32), deterministic=deterministic
