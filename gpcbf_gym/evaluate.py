@@ -36,10 +36,13 @@ from gpcbf_gym.agents.sb3 import load_controller
 from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
 from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
 from gpcbf_gym.figures import plot_barriers, plot_trajectories
+from gpcbf_gym.learning.affine_gp import AffineGPFitConfig
+from gpcbf_gym.learning.affine_uncertainty import fit_affine_uncertainty
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS, collect
 from gpcbf_gym.learning.gp import GPFitConfig
+from gpcbf_gym.learning.model_file import load_uncertainty
 from gpcbf_gym.learning.plots import plot_estimates
-from gpcbf_gym.learning.uncertainty import GPUncertainty, fit_uncertainty
+from gpcbf_gym.learning.uncertainty import LearnedUncertainty, fit_uncertainty
 from gpcbf_gym.robot.nominal import model_uncertainty_along
 from gpcbf_gym.rollout import Trajectory, rollout, summarise
 from gpcbf_gym.safety.config import COST_METRICS, FilterConfig
@@ -54,6 +57,7 @@ TABLE_COLUMNS = (
     ("tracking_rmse_m", "tracking RMSE (m)", "{:.4f}"),
     ("mean_intervention_nm", "mean ‖u_safe − u_nom‖ (Nm)", "{:.3f}"),
     ("infeasible_steps", "infeasible steps", "{}"),
+    ("success", "success", "{:.2f}"),
     ("filter_ms_median", "filter ms (median)", "{:.2f}"),
 )
 PACKAGES = (
@@ -133,6 +137,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--cost", choices=COST_METRICS, default=FilterConfig().cost, help="the filter's cost metric"
     )
     p.add_argument("--n-train", type=int, default=GPFitConfig().n_max)
+    p.add_argument(
+        "--gp-model",
+        choices=GP_MODELS,
+        default="interval",
+        help="interval: the paper's drift and total GPs with query torques; affine: one GP "
+        "with the affine compound kernel (exact input-gain posterior). Default interval",
+    )
     p.add_argument("--collect-episodes", type=int, default=2)
     return p
 
@@ -154,10 +165,16 @@ def _env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     return kwargs
 
 
-def _uncertainty(args: argparse.Namespace, log: dict[str, Any]) -> GPUncertainty:
+GP_MODELS = ("interval", "affine")
+"""``--gp-model``: :class:`~gpcbf_gym.learning.GPUncertainty` or
+:class:`~gpcbf_gym.learning.AffineGPUncertainty`."""
+
+
+def _uncertainty(args: argparse.Namespace, log: dict[str, Any]) -> LearnedUncertainty:
     if args.uncertainty is not None:
         log["uncertainty"] = {"loaded_from": str(args.uncertainty)}
-        return GPUncertainty.load(args.uncertainty)
+        loaded: LearnedUncertainty = load_uncertainty(args.uncertainty)
+        return loaded
     env = gym.make(args.env, **_env_kwargs(args))
     start = time.perf_counter()
     episodes = 1 if args.smoke else args.collect_episodes
@@ -171,18 +188,21 @@ def _uncertainty(args: argparse.Namespace, log: dict[str, Any]) -> GPUncertainty
         progress=True,
     )
     collect_s = time.perf_counter() - start
-    config = (
-        GPFitConfig(n_max=60, iterations=15, seed=args.seed)
-        if args.smoke
-        else GPFitConfig(n_max=args.n_train, seed=args.seed)
-    )
+    n_max, iterations = (60, 15) if args.smoke else (args.n_train, GPFitConfig().iterations)
     start = time.perf_counter()
-    model = fit_uncertainty(data, config, k_delta=args.k_delta)
+    model: LearnedUncertainty
+    if args.gp_model == "affine":
+        fit = AffineGPFitConfig(n_max=n_max, iterations=iterations, seed=args.seed)
+        model = fit_affine_uncertainty(data, fit, k_delta=args.k_delta)
+    else:
+        config = GPFitConfig(n_max=n_max, iterations=iterations, seed=args.seed)
+        model = fit_uncertainty(data, config, k_delta=args.k_delta)
     log["uncertainty"] = {
+        "model": args.gp_model,
         "data": args.data,
         "samples": len(data),
-        "n_train": min(config.n_max, len(data)),
-        "iterations": config.iterations,
+        "n_train": min(n_max, len(data)),
+        "iterations": iterations,
         "collect_s": collect_s,
         "fit_s": time.perf_counter() - start,
         "saved_to": str(args.out / "uncertainty.npz"),
@@ -199,7 +219,7 @@ def _policy(spec: ControllerSpec, env: gym.Env[Any, Any]) -> PolicyPredictor:
     return load_controller(spec.policy, base.control_dt)
 
 
-def _coverage(model: GPUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -> dict[str, float]:
+def _coverage(model: LearnedUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -> dict[str, float]:
     truth_da, truth_delta, mu_a, sd_a, mu_d, sd_d = _estimates(model, env, tr)
     return {
         "Da_in_2std": float(np.mean(np.abs(truth_da - mu_a) <= 2 * sd_a)),
@@ -207,13 +227,11 @@ def _coverage(model: GPUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -> dict
     }
 
 
-def _estimates(model: GPUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -> tuple[Any, ...]:
+def _estimates(model: LearnedUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -> tuple[Any, ...]:
     truth_da, truth_delta = model_uncertainty_along(
         env.true_model, env.nominal_model, tr.x, tr.u_safe
     )
-    mu_a, sd_a = model.drift_gp.predict(tr.x)
-    mu_d, sd_d = model.total_gp.predict(np.hstack([tr.x, tr.u_safe]))
-    return truth_da, truth_delta, mu_a, sd_a, mu_d, sd_d
+    return (truth_da, truth_delta, *model.predict_error(tr.x, tr.u_safe))
 
 
 def _aggregate(episodes: list[dict[str, float]]) -> dict[str, float]:
@@ -227,11 +245,18 @@ def _aggregate(episodes: list[dict[str, float]]) -> dict[str, float]:
         "tracking_rmse_m": float(np.mean(values("tracking_rmse_m"))),
         "mean_intervention_nm": float(np.mean(values("mean_intervention_nm"))),
         "infeasible_steps": int(sum(values("infeasible_steps"))),
+        "success": _nanmean(values("success")),
         "filter_ms_median": float(np.nanmedian(values("filter_ms_median")))
         if not all(np.isnan(values("filter_ms_median")))
         else float("nan"),
         "episodes": len(episodes),
     }
+
+
+def _nanmean(values: list[float]) -> float:
+    """The mean of the finite values; NaN when there are none (a task without success)."""
+    finite = [v for v in values if np.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
 
 
 def markdown_table(results: dict[str, dict[str, Any]]) -> str:
@@ -320,7 +345,7 @@ def _cpu_count() -> int:
 def _write_figures(
     args: argparse.Namespace,
     runs: dict[str, list[Trajectory]],
-    model: GPUncertainty | None,
+    model: LearnedUncertainty | None,
     log: dict[str, Any],
 ) -> list[str]:
     env = gym.make(args.env, **_env_kwargs(args)).unwrapped

@@ -27,7 +27,9 @@ class Trajectory:
         obstacle surface, m. cost: (n,) 1 inside the obstacle. u_nominal, u_safe: (n, 6) Nm.
         psi1: (n,) ``bd + k1 b`` before the step (filtered runs; NaN otherwise).
         feasible: (n,) filter QP feasible (True for unfiltered runs). solve_time_s: (n,) filter
-        time per step (NaN for unfiltered runs). reward: (n,).
+        time per step (NaN for unfiltered runs). reward: (n,). success: (n,) 1.0 where the
+        task reports success (Reach: the tool within the success radius of the goal), 0.0
+        where not, NaN for tasks that report none (Track).
     """
 
     t: NDArray[np.float64]
@@ -43,6 +45,7 @@ class Trajectory:
     feasible: NDArray[np.bool_]
     solve_time_s: NDArray[np.float64]
     reward: NDArray[np.float64]
+    success: NDArray[np.float64]
 
     def as_arrays(self) -> dict[str, NDArray[Any]]:
         """Field name -> array (for ``np.savez``)."""
@@ -55,6 +58,7 @@ def rollout(env: gym.Env[Any, Any], policy: PolicyPredictor, seed: int = 0) -> T
     observation, _ = env.reset(seed=seed)
     start = np.array([True])
     rec: dict[str, list[Any]] = {f.name: [] for f in fields(Trajectory)}
+    reports_success = bool(getattr(getattr(base, "task", None), "reports_success", False))
     done = False
     while not done:
         action, _ = policy.predict(observation, episode_start=start, deterministic=True)
@@ -75,6 +79,7 @@ def rollout(env: gym.Env[Any, Any], policy: PolicyPredictor, seed: int = 0) -> T
         rec["feasible"].append(bool(safety["feasible"]) if safety else True)
         rec["solve_time_s"].append(safety["solve_time_s"] if safety else np.nan)
         rec["reward"].append(float(reward))
+        rec["success"].append(float(info.get("is_success", False)) if reports_success else np.nan)
     return Trajectory(**{k: np.asarray(v) for k, v in rec.items()})
 
 
@@ -83,7 +88,8 @@ def summarise(trajectory: Trajectory) -> dict[str, float]:
 
     ``tracking_rmse_m`` is the RMS distance between the tool and its target (reference ``P(t)``
     or goal), ``mean_intervention_nm`` the mean of ``||u_safe - u_nom||``, ``filter_ms_median``
-    the median filter time per step (NaN unfiltered).
+    the median filter time per step (NaN unfiltered), ``success`` whether the task reports
+    success at the last step (NaN where it reports none).
     """
     tr = trajectory
     intervention = np.linalg.norm(tr.u_safe - tr.u_nominal, axis=1)
@@ -96,6 +102,7 @@ def summarise(trajectory: Trajectory) -> dict[str, float]:
         "mean_intervention_nm": float(intervention.mean()),
         "infeasible_steps": int(np.sum(~tr.feasible)),
         "filter_ms_median": float(1e3 * np.median(times)) if len(times) else float("nan"),
+        "success": float(tr.success[-1]),
         "steps": len(tr.t),
     }
 

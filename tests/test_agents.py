@@ -21,6 +21,7 @@ from gpcbf_gym.agents.planner import Plan
 from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.envs import HOME_Q, TrackTask, UR3ObstacleEnv
 from gpcbf_gym.robot import TORQUE_LIMITS, RobotModel
+from gpcbf_gym.rollout import rollout, summarise
 
 
 @pytest.fixture(scope="module")
@@ -262,4 +263,16 @@ def test_predict_without_episode_start_continues_the_episode() -> None:
     assert plain._episodes[0] is not first and plain._episodes[0].step == 1  # type: ignore[union-attr]
     with pytest.raises(ValueError, match="episode_start"):
         plain.predict(np.stack([obs, obs]), episode_start=np.array([True]))
+    env.close()
+
+
+@pytest.mark.parametrize(("env_id", "reported"), [("Reach", True), ("Track", False)])
+def test_rollout_records_success_where_the_task_reports_it(env_id: str, reported: bool) -> None:
+    env = gym.make(f"gpcbf_gym/UR3Obstacle{env_id}-v0", episode_s=0.02)
+    trajectory = rollout(env, PlannerPIDPolicy.from_env(env), seed=0)
+    summary = summarise(trajectory)
+    if reported:
+        assert set(np.unique(trajectory.success)) <= {0.0, 1.0} and summary["success"] == 0.0
+    else:
+        assert np.all(np.isnan(trajectory.success)) and np.isnan(summary["success"])
     env.close()

@@ -38,6 +38,8 @@ class Task(ABC):
     duration_s: float
     q0: NDArray[np.float64]
     obstacle: Sphere
+    reports_success: bool = False
+    """Whether :meth:`is_success` means anything (Reach: at the goal; Track: never reported)."""
 
     @abstractmethod
     def reset(self, rng: np.random.Generator, obstacle: Sphere | None = None) -> None:
@@ -173,6 +175,8 @@ class ReachTask(Task):
     def reward(self, p: NDArray[np.float64], t: float, action: NDArray[np.float64]) -> float:
         """``-||p - goal||`` (m) minus ``0.01 * mean(action^2)``."""
         return -float(np.linalg.norm(p - self.goal)) - 0.01 * float(np.mean(action**2))
+
+    reports_success = True
 
     def is_success(self, p: NDArray[np.float64], t: float) -> bool:
         return bool(np.linalg.norm(p - self.goal) < self.success_m)

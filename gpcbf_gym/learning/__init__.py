@@ -1,8 +1,11 @@
 """Learning the model error: data collection, exact GPs, and bounds for the safety filter."""
 
+from gpcbf_gym.learning.affine_gp import AffineGP, AffineGPFitConfig, fit_affine_gp
+from gpcbf_gym.learning.affine_uncertainty import AffineGPUncertainty, fit_affine_uncertainty
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS, Excitation, collect, residual
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.gp import GPFitConfig, IndependentGP, fit_gp
+from gpcbf_gym.learning.model_file import load_uncertainty
 from gpcbf_gym.learning.uncertainty import (
     GPUncertainty,
     NominalUncertainty,
@@ -14,6 +17,9 @@ from gpcbf_gym.learning.uncertainty import (
 
 __all__ = [
     "EXCITATION_PRESETS",
+    "AffineGP",
+    "AffineGPFitConfig",
+    "AffineGPUncertainty",
     "Excitation",
     "GPFitConfig",
     "GPUncertainty",
@@ -24,7 +30,10 @@ __all__ = [
     "UncertaintyDataset",
     "UncertaintySource",
     "collect",
+    "fit_affine_gp",
+    "fit_affine_uncertainty",
     "fit_gp",
     "fit_uncertainty",
+    "load_uncertainty",
     "residual",
 ]

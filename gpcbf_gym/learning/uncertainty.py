@@ -24,9 +24,6 @@ For a barrier gradient row ``a = grad_b`` (1x6) the second-order condition conta
 
 from __future__ import annotations
 
-import json
-import os
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -43,12 +40,10 @@ from gpcbf_gym.learning.gp import (
     checked_array,
     fit_gp,
 )
+from gpcbf_gym.learning.model_file import prefixed, read_model_file, write_model_file
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.nominal import NominalModel, model_uncertainty
-
-FILE_FORMAT = "gpcbf-gym-uncertainty"
-FILE_VERSION = 1
 
 QUERY_TORQUE_FRACTION = 0.1
 """Default query torques: ``c_j = 0.1 x torque limit`` when the data reach it (the excited preset
@@ -65,7 +60,9 @@ class RowBounds:
         m: (k, 6) centre of the ``a Dm`` interval, m^2/s^2 per Nm.
         rho: (k, 6) half-width of the ``a Dm`` interval (>= 0).
         sig_a: (6,) drift GP standard deviations at ``x`` (GP mode only), rad/s^2.
-        sig_d: (6, 6) total GP standard deviations, row ``j`` at ``z_j`` (GP mode only).
+        sig_d: (6, 6) total GP standard deviations, row ``j`` at ``z_j`` (interval GP only).
+        sig_dm: (6, 6) posterior std of ``Dm`` (output ``i``, torque ``j``), rad/s^2 per Nm
+            (affine GP only).
     """
 
     drift_lower: NDArray[np.float64]
@@ -73,6 +70,7 @@ class RowBounds:
     rho: NDArray[np.float64]
     sig_a: NDArray[np.float64] | None = None
     sig_d: NDArray[np.float64] | None = None
+    sig_dm: NDArray[np.float64] | None = None
 
 
 class UncertaintySource(Protocol):
@@ -83,6 +81,21 @@ class UncertaintySource(Protocol):
     def row_bounds(
         self, x: NDArray[np.float64], A: NDArray[np.float64], k_delta: float | None = None
     ) -> RowBounds: ...
+
+
+class LearnedUncertainty(UncertaintySource, Protocol):
+    """A learned source that can be saved and asked for its estimate of the model error."""
+
+    k_delta: float
+
+    def save(self, path: str | Path) -> None: ...
+
+    def predict_error(
+        self, X: NDArray[np.float64], U: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], ...]:
+        """``mu_a, sd_a, mu_d, sd_d`` (n, 6): posterior mean and std of ``Da(x)`` and of
+        ``Delta(x, u)`` at states ``X`` (n, 12) under torques ``U`` (n, 6) Nm."""
+        ...
 
 
 class NominalUncertainty:
@@ -183,6 +196,14 @@ class GPUncertainty:
         rho = k * abs_A @ (sig_d + sig_a).T / np.abs(self.query_torques)
         return RowBounds(drift_lower, m, rho, sig_a=sig_a, sig_d=sig_d)
 
+    def predict_error(
+        self, X: NDArray[np.float64], U: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], ...]:
+        """See :class:`LearnedUncertainty`: the drift GP at ``x``, the total GP at ``[x, u]``."""
+        mu_a, sd_a = self.drift_gp.predict(X)
+        mu_d, sd_d = self.total_gp.predict(np.hstack([X, U]))
+        return mu_a, sd_a, mu_d, sd_d
+
     def gain_interval(
         self, x: NDArray[np.float64], a: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -193,25 +214,11 @@ class GPUncertainty:
     # -- persistence ------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
         """Write weights, standardisation, hyperparameters and training subsets to one file
-        (atomically: written beside ``path``, then renamed)."""
-        arrays: dict[str, Any] = {
-            "format": np.array(FILE_FORMAT),
-            "version": np.array(FILE_VERSION),
-            "meta": np.array(json.dumps({"k_delta": self.k_delta})),
-            "query_torques": self.query_torques,
-        }
+        (kind ``"interval"``, atomically; see :mod:`~gpcbf_gym.learning.model_file`)."""
+        arrays: dict[str, Any] = {"query_torques": self.query_torques}
         for name, gp in (("drift", self.drift_gp), ("total", self.total_gp)):
             arrays.update({f"{name}/{key}": value for key, value in gp.state().items()})
-        path = Path(path)
-        # write beside the target, then rename: a reader never sees a half-written file and a
-        # failed write leaves the old one intact
-        partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
-        try:
-            with partial.open("wb") as handle:
-                np.savez(handle, **arrays)
-            os.replace(partial, path)
-        finally:
-            partial.unlink(missing_ok=True)
+        write_model_file(path, "interval", self.k_delta, arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> GPUncertainty:
@@ -219,43 +226,22 @@ class GPUncertainty:
 
         Raises:
             FileNotFoundError: no such file.
-            ValueError: the file is truncated, corrupted, of another format or version.
+            ValueError: the file is truncated, corrupted, of another format, version or kind,
+                or an array is invalid (the message names it).
         """
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"no uncertainty model file at {path}")
+        kind, k_delta, arrays = read_model_file(path)
+        if kind != "interval":
+            raise ValueError(f"{path} holds an {kind!r} model: use load_uncertainty")
         try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {key: data[key] for key in data.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
-            raise ValueError(f"{path} is not a readable {FILE_FORMAT} file: {error}") from error
-        tag, version = arrays.get("format"), arrays.get("version")
-        if not (isinstance(tag, np.ndarray) and tag.shape == () and str(tag) == FILE_FORMAT):
-            raise ValueError(f"{path} is not a {FILE_FORMAT} file")
-        if not (
-            isinstance(version, np.ndarray)
-            and version.shape == ()
-            and version.dtype.kind in "iu"
-            and int(version) == FILE_VERSION
-        ):
-            raise ValueError(f"{path} has format version {version!r}, expected {FILE_VERSION}")
-        try:
-            meta = json.loads(str(arrays["meta"]))
-            k_delta = meta["k_delta"] if isinstance(meta, dict) else None
-            if isinstance(k_delta, bool) or not isinstance(k_delta, int | float):
-                raise ValueError(f"meta k_delta must be a number, got {k_delta!r}")
             gps = {}
             for name in ("drift", "total"):
-                state = {
-                    k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(name + "/")
-                }
                 try:
-                    gps[name] = IndependentGP.from_state(state)
+                    gps[name] = IndependentGP.from_state(prefixed(arrays, name))
                 except ValueError as error:
                     raise ValueError(f"{name} GP: {error}") from error
             query = checked_array("query_torques", arrays["query_torques"], (N_JOINTS,))
-            return cls(gps["drift"], gps["total"], float(k_delta), query)
-        except (KeyError, RuntimeError, ValueError, json.JSONDecodeError) as error:
+            return cls(gps["drift"], gps["total"], k_delta, query)
+        except (KeyError, RuntimeError, ValueError) as error:
             raise ValueError(f"{path} is incomplete or invalid: {error}") from error
 
 

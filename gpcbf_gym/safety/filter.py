@@ -80,7 +80,8 @@ class SafetyReport:
         solve_time_s: wall time of the call, s.
         timings: its parts, s: ``model_s``, ``uncertainty_s``, ``assembly_s``, ``qp_s``.
         sig_a: (6,) drift GP std at ``x`` (gp mode), else None.
-        sig_d: (6, 6) total GP std at the query points (gp mode), else None.
+        sig_d: (6, 6) total GP std at the query points (interval GP), else None.
+        sig_dm: (6, 6) posterior std of ``Dm`` (affine GP), rad/s^2 per Nm, else None.
         certificate: when the first hard QP was not accepted, the feasibility certificate
             (:meth:`FeasibilityCertificate.as_dict`: ``lower``/``upper`` bounds on the best
             worst scaled row in the box, ``infeasible``, ``method``, ``point``, ``weights``);
@@ -101,6 +102,7 @@ class SafetyReport:
     timings: dict[str, float]
     sig_a: NDArray[np.float64] | None = None
     sig_d: NDArray[np.float64] | None = None
+    sig_dm: NDArray[np.float64] | None = None
     certificate: dict[str, Any] | None = None
 
     def as_dict(self) -> dict[str, Any]:
@@ -215,6 +217,7 @@ class GPHOCBFFilter:
             timings={**rows.timings, "qp_s": qp_s},
             sig_a=rows.bounds.sig_a,
             sig_d=rows.bounds.sig_d,
+            sig_dm=rows.bounds.sig_dm,
             certificate=None if outcome.certificate is None else outcome.certificate.as_dict(),
         )
         return u, report

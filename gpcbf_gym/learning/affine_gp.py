@@ -1,0 +1,401 @@
+"""The exact posterior of the input-gain error: a GP with the affine dot-product compound kernel.
+
+Per output ``i`` (the six joint accelerations) the model error is affine in the torque,
+
+    Delta_i(x, u) = Da_i(x) + Dm_i(x) u = y^T f_i(x),     y = [1, u_1 / s_1, ..., u_6 / s_6]
+
+with ``s`` a quarter of the torque limits and seven independent GPs ``f_ij`` on the state
+(constant mean on ``f_i0`` only, ARD RBF kernels ``k_ij``), so the GP on ``(x, u)`` has the
+kernel (Castaneda et al. 2021, "Pointwise feasibility of Gaussian process-based safety-critical
+control under model uncertainty"; NOTES section 9)
+
+    k_i((x, y), (x', y')) = sum_j y_j y'_j k_ij(x, x').
+
+It is fitted on both kinds of samples at once (``u = 0``: ``Da``; ``u != 0``: ``Delta``) by the
+exact marginal likelihood. The posterior of the seven coefficients at a state, given the
+training data ``(x_a, y_a, r_a)``, ``A = K + sigma_i^2 I`` and ``c_ij = [y_aj k_ij(x, x_a)]_a``,
+is Gaussian,
+
+    mu_ij(x) = c_ij^T A^-1 (r - m_i),     S_i,jl(x) = delta_jl k_ij(x, x) - c_ij^T A^-1 c_il,
+
+so ``Delta_i(x, u)`` has mean ``y^T mu_i`` (affine in ``u``) and variance ``y^T S_i y``
+(quadratic in ``u``), one posterior for every torque: no finite difference over query torques.
+:meth:`AffineGP.posterior` returns it in physical units (coefficients of ``[1, u]``, ``u`` in Nm).
+
+Calibration (the issue's prototype was overconfident on held-out episodes when the noise sat at
+its floor and the lengthscales grew to hundreds of scaled units, turning the posterior nearly
+parametric): lengthscales are capped (``max_lengthscale``, scaled units: 1 rad, 1 rad/s) and the
+noise has a floor (``noise_floor``, standardised variance) of the order of the simulator's
+one-step acceleration error; ``benchmarks/gp_coverage.py`` reports coverage on held-out states.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gpytorch
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import solve_triangular
+
+from gpcbf_gym.learning.gp import (
+    STATE_SCALES,
+    _checked_parameter,
+    checked_array,
+    exact_settings,
+)
+from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
+
+N_COEFFICIENTS = N_JOINTS + 1
+"""Coefficients of ``y = [1, u / s]``: the drift and one input gain per torque."""
+
+TORQUE_SCALES = 0.25 * TORQUE_LIMITS
+"""(6,) ``s``: torques enter the kernel as ``u / s`` (a quarter of the limits, Nm)."""
+
+
+@dataclass(frozen=True)
+class AffineGPFitConfig:
+    """How the affine-kernel GP is fitted.
+
+    Attributes:
+        n_max: at most this many training points for the posterior (a random subset of drift and
+            total samples).
+        n_hyper: the first this many of them fit the hyperparameters (the marginal likelihood's
+            cost grows with the cube of the count; the posterior then conditions on all
+            ``n_max`` with those hyperparameters).
+        iterations: Adam steps on the negative exact marginal log likelihood.
+        learning_rate: Adam step size.
+        max_lengthscale: cap on every lengthscale, scaled units (> 0).
+        noise_floor: lower bound on the noise variance, standardised units (> 0).
+        seed: seeds the subset choice.
+    """
+
+    n_max: int = 400
+    n_hyper: int = 200
+    iterations: int = 100
+    learning_rate: float = 0.1
+    max_lengthscale: float = 2.0
+    noise_floor: float = 1e-4
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.n_max < 2 or self.n_hyper < 2 or self.iterations < 0:
+            raise ValueError(
+                "AffineGPFitConfig needs n_max >= 2, n_hyper >= 2 and iterations >= 0, got "
+                f"{self.n_max}, {self.n_hyper}, {self.iterations}"
+            )
+        for name in ("learning_rate", "max_lengthscale", "noise_floor"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"AffineGPFitConfig.{name} must be finite and > 0, got {value}")
+
+
+@dataclass(frozen=True)
+class AffinePosterior:
+    """The posterior of ``Delta_i(x, u) = beta_i^T [1, u]`` at one state (physical units).
+
+    Attributes:
+        mean: (6, 7) posterior mean of ``beta_i``: ``[Da_i rad/s^2, Dm_i1..6 rad/s^2 per Nm]``.
+        cov: (6, 7, 7) posterior covariance of ``beta_i`` (outputs independent).
+    """
+
+    mean: NDArray[np.float64]
+    cov: NDArray[np.float64]
+
+    def row(self, a: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Mean (k, 7) and covariance (k, 7, 7) of ``a Delta = beta_a^T [1, u]`` for rows ``a``
+        (k, 6): ``beta_a = sum_i a_i beta_i``, ``cov_a = sum_i a_i^2 cov_i``."""
+        return a @ self.mean, np.einsum("ki,ijl->kjl", a**2, self.cov)
+
+
+class AffineCompoundKernel(gpytorch.kernels.Kernel):
+    """``k_i(z, z') = sum_j y_j y'_j k_ij(x, x')`` for ``z = [x (d), y (7)]``; batch ``[6]``.
+
+    Args:
+        n_state: ``d``, the state's dimension.
+        batch_shape: ``[6]``, one kernel per output.
+        max_lengthscale: upper bound of the lengthscale constraint.
+    """
+
+    def __init__(self, n_state: int, batch_shape: torch.Size, max_lengthscale: float) -> None:
+        super().__init__(batch_shape=batch_shape)
+        self.n_state = n_state
+        inner = torch.Size([*batch_shape, N_COEFFICIENTS])
+        self.components = gpytorch.kernels.ScaleKernel(
+            gpytorch.kernels.RBFKernel(
+                ard_num_dims=n_state,
+                batch_shape=inner,
+                lengthscale_constraint=gpytorch.constraints.Interval(1e-2, max_lengthscale),
+            ),
+            batch_shape=inner,
+        )
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        """``[6]``: the inner kernels' extra coefficient dimension is summed out."""
+        return self._batch_shape
+
+    @batch_shape.setter
+    def batch_shape(self, value: torch.Size) -> None:
+        self._batch_shape = value
+
+    def forward(
+        self, x1: torch.Tensor, x2: torch.Tensor, diag: bool = False, **params: Any
+    ) -> torch.Tensor:
+        d = self.n_state
+        # states (..., 1, n, d) against every coefficient's kernel; y (..., 7, n)
+        s1, y1 = x1[..., :d].unsqueeze(-3), x1[..., d:].transpose(-1, -2)
+        s2, y2 = x2[..., :d].unsqueeze(-3), x2[..., d:].transpose(-1, -2)
+        if diag:
+            K = self.components(s1, s2, diag=True)  # (..., 7, n)
+            return (K * y1 * y2).sum(-2)
+        K = self.components(s1, s2).to_dense()  # (..., 7, n, m)
+        return (K * y1.unsqueeze(-1) * y2.unsqueeze(-2)).sum(-3)
+
+
+class BatchAffineGP(gpytorch.models.ExactGP):
+    """Canonical ``ExactGP`` with the affine compound kernel, ``batch_shape = [6]``.
+
+    Args:
+        train_x: (6, N, 19) ``[x / state scales, 1, u / s]``, the same for every output.
+        train_y: (6, N) standardised residuals.
+        likelihood: ``GaussianLikelihood(batch_shape=[6])``.
+        max_lengthscale: lengthscale cap, scaled units.
+    """
+
+    def __init__(
+        self,
+        train_x: torch.Tensor,
+        train_y: torch.Tensor,
+        likelihood: gpytorch.likelihoods.GaussianLikelihood,
+        max_lengthscale: float,
+    ) -> None:
+        super().__init__(train_x, train_y, likelihood)
+        batch = torch.Size([train_y.shape[0]])
+        self.mean_module = gpytorch.means.ConstantMean(batch_shape=batch)
+        n_state = train_x.shape[-1] - N_COEFFICIENTS
+        self.covar_module = AffineCompoundKernel(n_state, batch, max_lengthscale)
+
+    def forward(self, x: torch.Tensor) -> gpytorch.distributions.MultivariateNormal:
+        # the constant mean belongs to the drift coefficient (y_0 = 1 everywhere)
+        return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+
+def affine_inputs(x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+    """(n, 19) kernel inputs ``[x / state scales, 1, u / s]`` for states (n, 12), torques (n, 6)."""
+    x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    u = np.atleast_2d(np.asarray(u, dtype=np.float64))
+    return np.hstack([x / STATE_SCALES, np.ones((len(x), 1)), u / TORQUE_SCALES])
+
+
+class AffineGP:
+    """A fitted affine-kernel GP with a cached exact posterior (see the module docstring).
+
+    Build with :func:`fit_affine_gp` or :meth:`from_state`.
+
+    Args:
+        model: the GPyTorch model (inputs from :func:`affine_inputs`, standardised targets).
+        target_mean, target_std: (6,) standardisation of the residuals (std > 0).
+        max_lengthscale: the cap the model was built with.
+
+    Raises:
+        ValueError: naming the field, for a misshapen, non-finite or non-positive array, or a
+            kernel matrix that is not positive definite.
+    """
+
+    def __init__(
+        self,
+        model: BatchAffineGP,
+        target_mean: ArrayLike,
+        target_std: ArrayLike,
+        max_lengthscale: float,
+    ) -> None:
+        self.model = model.eval()
+        self.likelihood = model.likelihood.eval()
+        self.target_mean = checked_array("target_mean", target_mean, (N_JOINTS,))
+        self.target_std = checked_array("target_std", target_std, (N_JOINTS,), positive=True)
+        self.max_lengthscale = float(max_lengthscale)
+        self._cache_posterior()
+
+    @property
+    def n_train(self) -> int:
+        """Number of training points ``N``."""
+        return int(self.model.train_inputs[0].shape[-2])
+
+    def hyperparameters(self) -> dict[str, NDArray[np.float64]]:
+        """Lengthscales (6, 7, 12), outputscales (6, 7), noise (6,), mean (6,)."""
+        comp = self.model.covar_module.components
+        return {
+            "lengthscale": comp.base_kernel.lengthscale.detach().numpy().reshape(N_JOINTS, 7, -1),
+            "outputscale": comp.outputscale.detach().numpy().reshape(N_JOINTS, N_COEFFICIENTS),
+            "noise": self.likelihood.noise.detach().numpy().reshape(N_JOINTS),
+            "mean": self.model.mean_module.constant.detach().numpy().reshape(N_JOINTS),
+        }
+
+    def _cache_posterior(self) -> None:
+        h = self.hyperparameters()
+        Z = checked_array("train_x", self.model.train_inputs[0][0].detach().numpy())
+        R = checked_array("train_y", self.model.train_targets.detach().numpy(), (6, len(Z)))
+        checked_array("lengthscale", h["lengthscale"], positive=True)
+        for name in ("outputscale", "noise"):
+            checked_array(name, h[name], positive=True)
+        d = Z.shape[1] - N_COEFFICIENTS
+        self._lengthscale, self._outputscale, self._mean = (
+            h["lengthscale"],
+            h["outputscale"],
+            h["mean"],
+        )
+        self._Xn = Z[None, None, :, :d] / self._lengthscale[:, :, None, :]  # (6, 7, N, d)
+        self._Xn_sq = (self._Xn**2).sum(-1)  # (6, 7, N)
+        self._Y = Z[:, d:].T  # (7, N)
+        K = self._component_kernels(self._Xn, self._Xn_sq)  # (6, 7, N, N)
+        A = np.einsum("ijab,ja,jb->iab", K, self._Y, self._Y)
+        A = A + h["noise"][:, None, None] * np.eye(len(Z))
+        try:
+            L = np.linalg.cholesky(A)
+        except np.linalg.LinAlgError as error:
+            raise ValueError(f"the GP kernel matrix is not positive definite: {error}") from error
+        eye = np.eye(len(Z))
+        self._L_inv = np.ascontiguousarray(
+            np.stack([solve_triangular(Lo, eye, lower=True) for Lo in L])
+        )
+        centred = R - self._mean[:, None]
+        whitened = np.einsum("iab,ib->ia", self._L_inv, centred)  # L^-1 (r - m)
+        self._alpha = np.einsum("iba,ib->ia", self._L_inv, whitened)  # A^-1 (r - m)
+
+    def _component_kernels(
+        self, Q: NDArray[np.float64], Q_sq: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """``k_ij(q, X)`` (6, 7, n, N) for lengthscale-normalised queries ``Q`` (6, 7, n, d)."""
+        sq = Q_sq[..., :, None] + self._Xn_sq[..., None, :] - 2.0 * Q @ self._Xn.swapaxes(-1, -2)
+        return np.asarray(self._outputscale[:, :, None, None] * np.exp(-0.5 * np.maximum(sq, 0.0)))
+
+    def posterior(self, x: ArrayLike) -> AffinePosterior:
+        """The exact posterior of ``beta_i`` at state ``x`` (12,), physical units.
+
+        Raises:
+            ValueError: if ``x`` is not 12 finite numbers.
+        """
+        x = checked_array("x", x, (2 * N_JOINTS,)) / STATE_SCALES
+        Q = x[None, None, None, :] / self._lengthscale[:, :, None, :]  # (6, 7, 1, d)
+        k = self._component_kernels(Q, (Q**2).sum(-1))[:, :, 0, :]  # (6, 7, N)
+        C = k * self._Y[None]  # (6, 7, N): c_ij
+        mean = np.einsum("ijn,in->ij", C, self._alpha)
+        mean[:, 0] += self._mean
+        V = np.einsum("imn,ijn->imj", self._L_inv, C)  # (6, N, 7)
+        cov = np.einsum("ij,jl->ijl", self._outputscale, np.eye(N_COEFFICIENTS)) - np.einsum(
+            "imj,iml->ijl", V, V
+        )
+        scale = np.concatenate([[1.0], 1.0 / TORQUE_SCALES])  # y = T [1, u]
+        std = self.target_std
+        mean = std[:, None] * mean * scale[None, :]
+        mean[:, 0] += self.target_mean
+        cov = (std**2)[:, None, None] * cov * np.outer(scale, scale)[None]
+        return AffinePosterior(mean, 0.5 * (cov + cov.swapaxes(-1, -2)))
+
+    def predict_gpytorch(
+        self, x: ArrayLike, u: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Mean and std (n, 6) of ``Delta(x, u)`` through GPyTorch (exact settings): the
+        reference for :meth:`posterior`."""
+        z = torch.as_tensor(affine_inputs(x, u)).expand(N_JOINTS, -1, -1)
+        with torch.no_grad(), exact_settings():
+            out = self.model(z)
+            mean = out.mean.numpy().T
+            std = out.variance.clamp_min(0.0).sqrt().numpy().T
+        return self.target_mean + self.target_std * mean, self.target_std * std
+
+    # -- persistence ------------------------------------------------------------------------
+    def state(self) -> dict[str, NDArray[np.float64]]:
+        """Everything needed to rebuild the GP."""
+        arrays = {f"param/{k}": v.detach().numpy() for k, v in self.model.state_dict().items()}
+        arrays["train_x"] = self.model.train_inputs[0][0].detach().numpy()
+        arrays["train_y"] = self.model.train_targets.detach().numpy()
+        arrays["target_mean"] = self.target_mean
+        arrays["target_std"] = self.target_std
+        arrays["max_lengthscale"] = np.array(self.max_lengthscale)
+        return arrays
+
+    @classmethod
+    def from_state(cls, arrays: dict[str, NDArray[Any]]) -> AffineGP:
+        """Inverse of :meth:`state`.
+
+        Raises:
+            ValueError: naming the field, for a missing or invalid array.
+        """
+        needed = {"train_x", "train_y", "target_mean", "target_std", "max_lengthscale"}
+        missing = needed - set(arrays)
+        if missing:
+            raise ValueError(f"missing fields {sorted(missing)}")
+        train_x = checked_array("train_x", arrays["train_x"])
+        train_y = checked_array("train_y", arrays["train_y"])
+        if train_x.ndim != 2 or train_x.shape[1] != 2 * N_JOINTS + N_COEFFICIENTS:
+            raise ValueError(f"train_x must have shape (N, 19), got {train_x.shape}")
+        if train_y.shape != (N_JOINTS, len(train_x)):
+            raise ValueError(f"train_y must have shape (6, {len(train_x)}), got {train_y.shape}")
+        cap = float(checked_array("max_lengthscale", arrays["max_lengthscale"], (), positive=True))
+        model = _build(torch.as_tensor(train_x), torch.as_tensor(train_y), cap, 1e-12)
+        params = {
+            key.removeprefix("param/"): torch.as_tensor(_checked_parameter(key, value))
+            for key, value in arrays.items()
+            if key.startswith("param/")
+        }
+        try:
+            model.load_state_dict(params)
+        except RuntimeError as error:
+            raise ValueError(f"hyperparameters do not fit the model: {error}") from error
+        return cls(model, arrays["target_mean"], arrays["target_std"], cap)
+
+
+def _build(
+    train_x: torch.Tensor, train_y: torch.Tensor, max_lengthscale: float, noise_floor: float
+) -> BatchAffineGP:
+    likelihood = gpytorch.likelihoods.GaussianLikelihood(
+        batch_shape=torch.Size([N_JOINTS]),
+        noise_constraint=gpytorch.constraints.GreaterThan(noise_floor),
+    )
+    model = BatchAffineGP(train_x.expand(N_JOINTS, -1, -1), train_y, likelihood, max_lengthscale)
+    return model.double()
+
+
+def fit_affine_gp(
+    x: ArrayLike, u: ArrayLike, r: ArrayLike, config: AffineGPFitConfig | None = None
+) -> AffineGP:
+    """Fit to residuals ``r`` (n, 6) measured at states ``x`` (n, 12) under torques ``u`` (n, 6)
+    Nm (``u = 0`` rows are drift samples).
+
+    Raises:
+        ValueError: for misshapen or non-finite data, or fewer than 2 samples.
+    """
+    config = config if config is not None else AffineGPFitConfig()
+    x, u, r = (np.asarray(v, dtype=np.float64) for v in (x, u, r))
+    n = len(x)
+    if x.shape != (n, 2 * N_JOINTS) or u.shape != (n, N_JOINTS) or r.shape != (n, N_JOINTS):
+        raise ValueError(
+            f"fit_affine_gp needs x (n, 12), u (n, 6), r (n, 6); got {x.shape}, {u.shape}, "
+            f"{r.shape}"
+        )
+    if n < 2 or not all(np.all(np.isfinite(v)) for v in (x, u, r)):
+        raise ValueError(f"fit_affine_gp needs at least 2 finite samples, got {n}")
+    subset = np.random.default_rng(config.seed).permutation(n)[: config.n_max]
+    x, u, r = x[subset], u[subset], r[subset]
+    mean, std = r.mean(axis=0), np.maximum(r.std(axis=0), 1e-9)
+    train_x = torch.as_tensor(affine_inputs(x, u))
+    train_y = torch.as_tensor(((r - mean) / std).T.copy())
+    hyper = min(config.n_hyper, len(x))
+    model = _build(train_x[:hyper], train_y[:, :hyper], config.max_lengthscale, config.noise_floor)
+    model.likelihood.noise = max(1e-2, 10 * config.noise_floor)
+    model.train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    mll = gpytorch.mlls.ExactMarginalLogLikelihood(model.likelihood, model)
+    with exact_settings():
+        for _ in range(config.iterations):
+            optimizer.zero_grad()
+            loss = -mll(model(*model.train_inputs), train_y[:, :hyper]).sum()
+            loss.backward()
+            optimizer.step()
+    full = _build(train_x, train_y, config.max_lengthscale, config.noise_floor)
+    full.load_state_dict(model.state_dict())  # the hyperparameters; the data are all n_max
+    return AffineGP(full, mean, std, config.max_lengthscale)

@@ -1,0 +1,113 @@
+"""Row bounds from the exact posterior of ``a Delta(x, u)`` (the affine-kernel GP).
+
+For a row ``a`` (6,) the posterior of ``a Delta(x, u) = beta_a^T [1, u]`` is Gaussian with mean
+``beta_a^T [1, u]`` and variance ``[1, u]^T S_a [1, u]`` (:class:`~gpcbf_gym.learning.affine_gp.
+AffinePosterior`): one posterior for every torque, from both kinds of samples. The chance
+constraint at ``k_delta`` standard deviations is the second-order cone
+``beta_a^T [1, u] - k_delta ||S_a^1/2 [1, u]|| >= ...``; this source bounds it from inside by
+the triangle inequality on standard deviations (``std(sum_j y_j e_j) <= sum_j |y_j| std(e_j)``),
+
+    a Delta(x, u)  >=  beta_a0 - k_delta sqrt(S_a,00)  +  beta_a,u^T u  -  k_delta s_a^T |u|,
+    s_a,j = sqrt(S_a,jj),
+
+which is the filter's row form (``drift_lower``, ``m``, ``rho``), so the fast QP path, the
+certificate and the polish apply unchanged. It is never tighter than the exact cone (at most
+``sqrt(7)`` wider) and, unlike the interval bound of :class:`~gpcbf_gym.learning.GPUncertainty`,
+divides no GP error by a query torque and sums no per-output bounds: the outputs combine
+exactly (``S_a = sum_i a_i^2 S_i``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gpcbf_gym.learning.affine_gp import AffineGP, AffineGPFitConfig, fit_affine_gp
+from gpcbf_gym.learning.dataset import UncertaintyDataset
+from gpcbf_gym.learning.model_file import prefixed, read_model_file, write_model_file
+from gpcbf_gym.learning.uncertainty import RowBounds
+
+
+@dataclass
+class AffineGPUncertainty:
+    """Bounds on the drift and input-gain error from one affine-kernel GP.
+
+    Attributes:
+        gp: the fitted :class:`~gpcbf_gym.learning.affine_gp.AffineGP`.
+        k_delta: standard deviations in the bounds (>= 0).
+    """
+
+    gp: AffineGP
+    k_delta: float = 2.0
+    mode: str = field(default="gp", init=False)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.k_delta) and self.k_delta >= 0.0):
+            raise ValueError(f"k_delta must be finite and >= 0, got {self.k_delta}")
+
+    def row_bounds(
+        self, x: NDArray[np.float64], A: NDArray[np.float64], k_delta: float | None = None
+    ) -> RowBounds:
+        """Bounds for rows ``A`` (k, 6) at ``x`` (12,); ``k_delta`` overrides :attr:`k_delta`."""
+        k = self.k_delta if k_delta is None else k_delta
+        posterior = self.gp.posterior(x)
+        beta, cov = posterior.row(A)
+        std = np.sqrt(np.maximum(np.einsum("kjj->kj", cov), 0.0))  # (k, 7)
+        per_output = np.sqrt(np.maximum(np.einsum("ijj->ij", posterior.cov), 0.0))  # (6, 7)
+        return RowBounds(
+            drift_lower=beta[:, 0] - k * std[:, 0],
+            m=beta[:, 1:],
+            rho=k * std[:, 1:],
+            sig_a=per_output[:, 0],
+            sig_dm=per_output[:, 1:],
+        )
+
+    def predict_error(
+        self, X: NDArray[np.float64], U: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], ...]:
+        """Mean and std (n, 6) of ``Da`` and of ``Delta(x, u)`` along states ``X`` (n, 12) and
+        torques ``U`` (n, 6) Nm (the exact posterior at each state)."""
+        out = np.zeros((4, len(X), 6))
+        for n, (x, u) in enumerate(zip(X, U, strict=True)):
+            post = self.gp.posterior(x)
+            y = np.concatenate([[1.0], u])
+            out[0, n], out[1, n] = post.mean[:, 0], np.sqrt(np.maximum(post.cov[:, 0, 0], 0))
+            var = np.einsum("j,ijl,l->i", y, post.cov, y)
+            out[2, n], out[3, n] = post.mean @ y, np.sqrt(np.maximum(var, 0.0))
+        return out[0], out[1], out[2], out[3]
+
+    def save(self, path: str | Path) -> None:
+        """Write the GP to one file (kind ``"affine"``, atomically)."""
+        arrays = {f"gp/{key}": value for key, value in self.gp.state().items()}
+        write_model_file(path, "affine", self.k_delta, arrays)
+
+    @classmethod
+    def load(cls, path: str | Path) -> AffineGPUncertainty:
+        """Read a file written by :meth:`save`.
+
+        Raises:
+            FileNotFoundError: no such file.
+            ValueError: the file is unreadable, of another format, version or kind, or an array
+                is invalid (the message names it).
+        """
+        kind, k_delta, arrays = read_model_file(path)
+        if kind != "affine":
+            raise ValueError(f"{path} holds an {kind!r} model: use load_uncertainty")
+        try:
+            return cls(AffineGP.from_state(prefixed(arrays, "gp")), k_delta)
+        except (KeyError, RuntimeError, ValueError) as error:
+            raise ValueError(f"{path} is incomplete or invalid: affine GP: {error}") from error
+
+
+def fit_affine_uncertainty(
+    dataset: UncertaintyDataset, config: AffineGPFitConfig | None = None, k_delta: float = 2.0
+) -> AffineGPUncertainty:
+    """Fit the affine-kernel GP on both kinds of samples of ``dataset``: ``(x, 0, Da)`` and
+    ``(x, u, Delta)``."""
+    x = np.vstack([dataset.drift_x, dataset.total_x])
+    u = np.vstack([np.zeros_like(dataset.drift_r), dataset.total_u])
+    r = np.vstack([dataset.drift_r, dataset.total_r])
+    return AffineGPUncertainty(fit_affine_gp(x, u, r, config), k_delta)
