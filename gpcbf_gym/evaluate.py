@@ -46,6 +46,7 @@ from gpcbf_gym.learning.uncertainty import LearnedUncertainty, fit_uncertainty
 from gpcbf_gym.robot.nominal import model_uncertainty_along
 from gpcbf_gym.rollout import Trajectory, rollout, summarise
 from gpcbf_gym.safety.config import COST_METRICS, FilterConfig
+from gpcbf_gym.safety.diagnosis import CAUSES
 from gpcbf_gym.types import PolicyPredictor
 from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter
 
@@ -57,6 +58,7 @@ TABLE_COLUMNS = (
     ("tracking_rmse_m", "tracking RMSE (m)", "{:.4f}"),
     ("mean_intervention_nm", "mean ‖u_safe − u_nom‖ (Nm)", "{:.3f}"),
     ("infeasible_steps", "infeasible steps", "{}"),
+    ("infeasible_causes", "infeasible: drift σ / input gain / both / box", "{}"),
     ("success", "success", "{:.2f}"),
     ("filter_ms_median", "filter ms (median)", "{:.2f}"),
 )
@@ -234,7 +236,7 @@ def _estimates(model: LearnedUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -
     return (truth_da, truth_delta, *model.predict_error(tr.x, tr.u_safe))
 
 
-def _aggregate(episodes: list[dict[str, float]]) -> dict[str, float]:
+def _aggregate(episodes: list[dict[str, float]]) -> dict[str, Any]:
     def values(key: str) -> list[float]:
         return [e[key] for e in episodes]
 
@@ -246,6 +248,8 @@ def _aggregate(episodes: list[dict[str, float]]) -> dict[str, float]:
         "mean_intervention_nm": float(np.mean(values("mean_intervention_nm"))),
         "infeasible_steps": int(sum(values("infeasible_steps"))),
         "success": _nanmean(values("success")),
+        **{f"infeasible_{c}": int(sum(values(f"infeasible_{c}"))) for c in CAUSES},
+        "infeasible_causes": "/".join(str(int(sum(values(f"infeasible_{c}")))) for c in CAUSES),
         "filter_ms_median": float(np.nanmedian(values("filter_ms_median")))
         if not all(np.isnan(values("filter_ms_median")))
         else float("nan"),

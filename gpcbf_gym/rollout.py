@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
+from gpcbf_gym.safety.diagnosis import CAUSES
 from gpcbf_gym.types import PolicyPredictor
 
 
@@ -29,7 +30,9 @@ class Trajectory:
         feasible: (n,) filter QP feasible (True for unfiltered runs). solve_time_s: (n,) filter
         time per step (NaN for unfiltered runs). reward: (n,). success: (n,) 1.0 where the
         task reports success (Reach: the tool within the success radius of the goal), 0.0
-        where not, NaN for tasks that report none (Track).
+        where not, NaN for tasks that report none (Track). infeasible_cause: (n,) what made
+        the rows infeasible at that step (``info["safety"]["infeasibility"]["cause"]``, see
+        :mod:`gpcbf_gym.safety.diagnosis`), ``""`` where they were not.
     """
 
     t: NDArray[np.float64]
@@ -46,6 +49,7 @@ class Trajectory:
     solve_time_s: NDArray[np.float64]
     reward: NDArray[np.float64]
     success: NDArray[np.float64]
+    infeasible_cause: NDArray[np.str_]
 
     def as_arrays(self) -> dict[str, NDArray[Any]]:
         """Field name -> array (for ``np.savez``)."""
@@ -80,6 +84,8 @@ def rollout(env: gym.Env[Any, Any], policy: PolicyPredictor, seed: int = 0) -> T
         rec["solve_time_s"].append(safety["solve_time_s"] if safety else np.nan)
         rec["reward"].append(float(reward))
         rec["success"].append(float(info.get("is_success", False)) if reports_success else np.nan)
+        why = safety.get("infeasibility") if safety else None
+        rec["infeasible_cause"].append(str(why["cause"]) if why else "")
     return Trajectory(**{k: np.asarray(v) for k, v in rec.items()})
 
 
@@ -89,7 +95,8 @@ def summarise(trajectory: Trajectory) -> dict[str, float]:
     ``tracking_rmse_m`` is the RMS distance between the tool and its target (reference ``P(t)``
     or goal), ``mean_intervention_nm`` the mean of ``||u_safe - u_nom||``, ``filter_ms_median``
     the median filter time per step (NaN unfiltered), ``success`` whether the task reports
-    success at the last step (NaN where it reports none).
+    success at the last step (NaN where it reports none), ``infeasible_<cause>`` the infeasible
+    steps per cause (:data:`~gpcbf_gym.safety.diagnosis.CAUSES`).
     """
     tr = trajectory
     intervention = np.linalg.norm(tr.u_safe - tr.u_nominal, axis=1)
@@ -103,6 +110,7 @@ def summarise(trajectory: Trajectory) -> dict[str, float]:
         "infeasible_steps": int(np.sum(~tr.feasible)),
         "filter_ms_median": float(1e3 * np.median(times)) if len(times) else float("nan"),
         "success": float(tr.success[-1]),
+        **{f"infeasible_{c}": int(np.sum(tr.infeasible_cause == c)) for c in CAUSES},
         "steps": len(tr.t),
     }
 

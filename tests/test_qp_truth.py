@@ -5,6 +5,7 @@ both backends give the same torques."""
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -199,3 +200,37 @@ def test_property_the_report_never_lies(
     assert fast.feasible == ref.feasible
     if fast.feasible:
         np.testing.assert_allclose(u_fast, u_ref, atol=1e-6 * box)
+
+
+class SpreadBounds(FixedBounds):
+    """FixedBounds whose drift bound lies ``spread`` below its estimate."""
+
+    def __init__(self, drift_lower: float, rho: float, spread: float) -> None:
+        super().__init__(drift_lower, m=np.zeros(6), rho=np.full(6, rho))
+        self.spread = spread
+
+    def row_bounds(self, x: np.ndarray, A: np.ndarray, k_delta: float | None = None):  # type: ignore[no-untyped-def]
+        bounds = super().row_bounds(x, A, k_delta)
+        return replace(bounds, drift_spread=np.full(len(A), self.spread))
+
+
+@pytest.mark.parametrize(
+    ("source", "cause"),
+    [
+        (FixedBounds(0.0, m=np.zeros(6), rho=np.zeros(6)), "torque_box"),
+        (SpreadBounds(-40.0, rho=0.0, spread=40.0), "drift_sigma"),
+        (SpreadBounds(-4.0, rho=0.9, spread=0.0), "input_gain"),
+    ],
+)
+def test_infeasible_rows_name_the_bound_that_takes_the_margin(source: object, cause: str) -> None:
+    """Falling onto the sphere with a small box: the mean model alone is feasible except in the
+    first case, so the drift spread or the input-gain width is what takes the margin."""
+    limits = np.full(6, 2.0)
+    f = GPHOCBFFilter(
+        PointMassModel(mass=1.0), [SPHERE], source, FilterConfig(torque_limits=tuple(limits))
+    )
+    x = state(0.3, -0.5) if cause != "torque_box" else state(0.21, -3.0)
+    _, report = f.filter(x, np.zeros(6))
+    assert not report.feasible and report.infeasibility is not None
+    assert report.infeasibility["cause"] == cause, report.infeasibility
+    assert report.infeasibility["shortfall"] > 0

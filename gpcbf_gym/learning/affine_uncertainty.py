@@ -63,6 +63,7 @@ class AffineGPUncertainty:
             rho=k * std[:, 1:],
             sig_a=per_output[:, 0],
             sig_dm=per_output[:, 1:],
+            drift_spread=k * std[:, 0],
         )
 
     def predict_error(

@@ -63,6 +63,8 @@ class RowBounds:
         sig_d: (6, 6) total GP standard deviations, row ``j`` at ``z_j`` (interval GP only).
         sig_dm: (6, 6) posterior std of ``Dm`` (output ``i``, torque ``j``), rad/s^2 per Nm
             (affine GP only).
+        drift_spread: (k,) how far ``drift_lower`` lies below the drift's estimate (the
+            ``k_delta`` standard deviations), m^2/s^2; None: 0 (no uncertainty in the drift).
     """
 
     drift_lower: NDArray[np.float64]
@@ -71,6 +73,7 @@ class RowBounds:
     sig_a: NDArray[np.float64] | None = None
     sig_d: NDArray[np.float64] | None = None
     sig_dm: NDArray[np.float64] | None = None
+    drift_spread: NDArray[np.float64] | None = None
 
 
 class UncertaintySource(Protocol):
@@ -191,10 +194,11 @@ class GPUncertainty:
         k = self.k_delta if k_delta is None else k_delta
         mu_a, sig_a, mu_d, sig_d = self.predictions(x)
         abs_A = np.abs(A)
-        drift_lower = A @ mu_a - k * abs_A @ sig_a
+        spread = k * abs_A @ sig_a
+        drift_lower = A @ mu_a - spread
         m = A @ (mu_d - mu_a).T / self.query_torques  # (k, 6): column j from z_j
         rho = k * abs_A @ (sig_d + sig_a).T / np.abs(self.query_torques)
-        return RowBounds(drift_lower, m, rho, sig_a=sig_a, sig_d=sig_d)
+        return RowBounds(drift_lower, m, rho, sig_a=sig_a, sig_d=sig_d, drift_spread=spread)
 
     def predict_error(
         self, X: NDArray[np.float64], U: NDArray[np.float64]

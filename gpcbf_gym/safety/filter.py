@@ -56,6 +56,7 @@ from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.safety.certificate import FeasibilityCertificate, certify
 from gpcbf_gym.safety.config import FilterConfig
+from gpcbf_gym.safety.diagnosis import diagnose
 from gpcbf_gym.safety.hocbf import HOCBFRows, hocbf_rows
 from gpcbf_gym.safety.kkt import polish
 from gpcbf_gym.safety.qp import QP_BACKENDS, QPBackend, RobustQP, ScaledQP, scale
@@ -104,6 +105,7 @@ class SafetyReport:
     sig_d: NDArray[np.float64] | None = None
     sig_dm: NDArray[np.float64] | None = None
     certificate: dict[str, Any] | None = None
+    infeasibility: dict[str, Any] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (for ``info["safety"]``); ``None`` entries are left out."""
@@ -219,6 +221,7 @@ class GPHOCBFFilter:
             sig_d=rows.bounds.sig_d,
             sig_dm=rows.bounds.sig_dm,
             certificate=None if outcome.certificate is None else outcome.certificate.as_dict(),
+            infeasibility=outcome.infeasibility,
         )
         return u, report
 
@@ -248,14 +251,18 @@ class GPHOCBFFilter:
                 start = first.candidate if first.candidate is not None else self._clip(u_nom)
                 u = _closest_feasible_on_segment(problem, start, certificate.point, self._tol)
                 return _Outcome(u, "feasible_point", zero, certificate)
+        spread = rows.bounds.drift_spread
+        why = diagnose(scaled, certificate, zero if spread is None else spread)
         failures = []
         for backend in (self.qp, self.backup_qp):
             result = backend.solve(scaled, relaxed=True)
             if result.u is not None and _finite(result.u) and result.slack is not None:
                 slack = np.maximum(result.slack, 0.0)
-                return _Outcome(self._clip(result.u), f"relaxed:{backend.name}", slack, certificate)
+                status = f"relaxed:{backend.name}"
+                return _Outcome(self._clip(result.u), status, slack, certificate, why)
             failures.append(f"{backend.name}:{result.status}")
-        return _Outcome(certificate.point, f"fallback:{':'.join(failures)}", zero, certificate)
+        status = f"fallback:{':'.join(failures)}"
+        return _Outcome(certificate.point, status, zero, certificate, why)
 
     def _hard(self, backend: QPBackend, scaled: ScaledQP, problem: RobustQP) -> _Attempt:
         """One backend on the hard QP, polished; accepted if in the box and meeting the rows."""
@@ -298,6 +305,7 @@ class _Outcome:
     status: str
     slack: NDArray[np.float64]
     certificate: FeasibilityCertificate | None = None
+    infeasibility: dict[str, Any] | None = None
 
 
 def _closest_feasible_on_segment(
