@@ -21,7 +21,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from gpcbf_gym.agents import ResolvedRateCommander, VelocityCommandConfig, VelocityCommandPolicy
-from gpcbf_gym.learning import GPUncertainty
+from gpcbf_gym.learning.uncertainty import LearnedUncertainty
 from gpcbf_gym.rollout import rollout, summarise
 from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
 
@@ -30,7 +30,7 @@ MODES = ("none", "nominal", "gp", "oracle")
 
 
 def _run(
-    mode: str, model: GPUncertainty, episodes: int, env_kwargs: dict[str, Any]
+    mode: str, model: LearnedUncertainty, episodes: int, env_kwargs: dict[str, Any]
 ) -> dict[str, Any]:
     policy = VelocityCommandPolicy(ResolvedRateCommander(), VelocityCommandConfig(), 0.002)
     summaries, successes = [], []
@@ -66,7 +66,6 @@ def main() -> None:
     fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if args.smoke else {}
     filtered = make_gp_filter(gym.make(ENV_ID), episodes=1 if args.smoke else 3, **fit)
     model = filtered.filter.uncertainty
-    assert isinstance(model, GPUncertainty)
     rows = [_run(mode, model, episodes, env_kwargs) for mode in tqdm(MODES, desc="modes")]
     lines = [
         "| filter | episodes | steps with cost 1 | episodes entered | min distance (mm) "

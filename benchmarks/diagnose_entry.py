@@ -22,7 +22,7 @@ import torch
 
 import gpcbf_gym  # noqa: F401
 from gpcbf_gym.agents.sb3 import load_controller
-from gpcbf_gym.learning import GPUncertainty
+from gpcbf_gym.learning import load_uncertainty
 from gpcbf_gym.robot import VELOCITY_LIMITS
 from gpcbf_gym.rollout import rollout
 from gpcbf_gym.safety import FilterConfig
@@ -40,7 +40,7 @@ def main() -> None:
     )
     args = parser.parse_args()
     torch.set_num_threads(1)
-    model = GPUncertainty.load(args.uncertainty)
+    model = load_uncertainty(args.uncertainty)
     env_kwargs = json.loads(args.env_kwargs)
     agent = load_controller(args.agent, 1.0 / float(env_kwargs.get("control_hz", 500.0)))
     speeds = tuple(float(v) for v in VELOCITY_LIMITS) if args.joint_speed_limits else None

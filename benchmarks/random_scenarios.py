@@ -79,7 +79,7 @@ def _run(job: tuple[list[str], str]) -> dict[str, Any]:
     argv, out = job
     path = Path(out) / "results.json"
     if path.is_file():
-        return dict(json.loads(path.read_text())["controllers"])
+        return _essentials(json.loads(path.read_text()))
     import torch
     from threadpoolctl import threadpool_limits
 
@@ -87,7 +87,19 @@ def _run(job: tuple[list[str], str]) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     with threadpool_limits(1):
-        return dict(evaluate(build_parser().parse_args([*argv, "--out", out]))["controllers"])
+        return _essentials(evaluate(build_parser().parse_args([*argv, "--out", out])))
+
+
+def _essentials(output: dict[str, Any]) -> dict[str, Any]:
+    """The per-controller numbers, and for gp runs the held-out row coverage on its own runs."""
+    controllers = dict(output["controllers"])
+    coverage = output.get("uncertainty", {}).get("coverage_on_gp", {})
+    if "gp" in controllers:
+        controllers["gp"] = {
+            **controllers["gp"],
+            "row_coverage": coverage.get("row_lower_bound_holds", np.nan),
+        }
+    return controllers
 
 
 def scenario_row(scenario: dict[str, Any], runs: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -98,6 +110,7 @@ def scenario_row(scenario: dict[str, Any], runs: dict[str, dict[str, Any]]) -> d
         row["controllers"][name] = {
             **{k: r[k] for k in ("violation_steps", "min_distance_m", "infeasible_steps")},
             **{k: r[k] for k in ("tracking_rmse_m", "mean_intervention_nm", "success")},
+            "row_coverage": r.get("row_coverage", np.nan),
             "rmse_ratio": r["tracking_rmse_m"] / nominal["tracking_rmse_m"],
             "intervention_ratio": r["mean_intervention_nm"]
             / max(oracle["mean_intervention_nm"], 1e-9),
@@ -127,6 +140,7 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             "rmse_ratio_worst": float(np.max(get("rmse_ratio"))),
             "intervention_ratio_median": float(np.median(get("intervention_ratio"))),
             "intervention_ratio_worst": float(np.max(get("intervention_ratio"))),
+            "row_coverage_worst": float(np.min(get("row_coverage"))),
         }
     return out
 
@@ -174,17 +188,19 @@ def markdown(summaries: dict[str, dict[str, dict[str, Any]]]) -> str:
             "",
             "| controller | scenarios with a step inside | steps inside | worst min distance (mm)"
             " | infeasible steps (scenarios) | success | RMSE / nominal (median, worst)"
-            " | correction / oracle (median, worst) |",
-            "|---|---|---|---|---|---|---|---|",
+            " | correction / oracle (median, worst) | row bound holds (worst) |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for name, s in rows.items():
             success = "—" if s["success"] is None else f"{s['success']:.2f}"
+            worst = s["row_coverage_worst"]
+            coverage = "—" if not np.isfinite(worst) else f"{worst:.3f}"
             lines.append(
                 f"| {name} | {s['scenarios_inside']} / {s['scenarios']} | {s['steps_inside']} | "
                 f"{1e3 * s['worst_min_distance_m']:.1f} | {s['infeasible_steps']} "
                 f"({s['scenarios_infeasible']}) | {success} | {s['rmse_ratio_median']:.2f}, "
                 f"{s['rmse_ratio_worst']:.2f} | {s['intervention_ratio_median']:.2f}, "
-                f"{s['intervention_ratio_worst']:.2f} |"
+                f"{s['intervention_ratio_worst']:.2f} | {coverage} |"
             )
         lines.append("")
     return "\n".join(lines)

@@ -23,7 +23,8 @@ import gymnasium as gym
 import numpy as np
 
 from gpcbf_gym.agents.sb3 import load_controller
-from gpcbf_gym.learning import GPUncertainty
+from gpcbf_gym.learning import load_uncertainty
+from gpcbf_gym.learning.uncertainty import LearnedUncertainty
 from gpcbf_gym.rollout import rollout
 from gpcbf_gym.train import build_parser, train
 from gpcbf_gym.types import PolicyPredictor
@@ -34,7 +35,7 @@ ENV_ID = "gpcbf_gym/UR3ObstacleReach-v0"
 
 def _evaluate(
     agent: PolicyPredictor,
-    model: GPUncertainty,
+    model: LearnedUncertainty,
     filtered: bool,
     episodes: int,
     env_kwargs: dict[str, Any],
@@ -77,14 +78,14 @@ def _table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _gp_model(path: Path, env_kwargs: dict[str, Any], smoke: bool) -> GPUncertainty:
+def _gp_model(path: Path, env_kwargs: dict[str, Any], smoke: bool) -> LearnedUncertainty:
     """The gp filter's model: fitted from the baseline's data once, then reused from ``path``."""
     if not path.is_file():
         fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if smoke else {}
         make_gp_filter(
             gym.make(ENV_ID, **env_kwargs), save_path=path, episodes=1 if smoke else 3, **fit
         )
-    return GPUncertainty.load(path)
+    return load_uncertainty(path)
 
 
 def main() -> None:

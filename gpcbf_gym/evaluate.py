@@ -21,24 +21,28 @@ import importlib.metadata
 import json
 import platform
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from numpy.typing import NDArray
 from tqdm.auto import tqdm
 
 import gpcbf_gym
 from gpcbf_gym.agents.baseline import PlannerPIDPolicy
 from gpcbf_gym.agents.sb3 import load_controller
+from gpcbf_gym.algorithm import iterate_uncertainty
+from gpcbf_gym.barrier import barrier_terms
 from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
 from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
 from gpcbf_gym.figures import plot_barriers, plot_trajectories
 from gpcbf_gym.learning.affine_gp import AffineGPFitConfig
 from gpcbf_gym.learning.affine_uncertainty import fit_affine_uncertainty
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS, collect
+from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.gp import GPFitConfig
 from gpcbf_gym.learning.model_file import load_uncertainty
 from gpcbf_gym.learning.plots import plot_estimates
@@ -142,11 +146,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--gp-model",
         choices=GP_MODELS,
-        default="interval",
-        help="interval: the paper's drift and total GPs with query torques; affine: one GP "
-        "with the affine compound kernel (exact input-gain posterior). Default interval",
+        default="affine",
+        help="affine: one GP with the affine compound kernel (the exact input-gain "
+        "posterior); interval: the paper's drift and total GPs with query torques. Default affine",
     )
     p.add_argument("--collect-episodes", type=int, default=2)
+    p.add_argument(
+        "--iterations",
+        type=int,
+        default=0,
+        help="rounds of Algorithm 1 iterated: collect --collect-episodes episodes behind the "
+        "current gp filter, merge, refit (default 0: the baseline's data only)",
+    )
     return p
 
 
@@ -190,28 +201,50 @@ def _uncertainty(args: argparse.Namespace, log: dict[str, Any]) -> LearnedUncert
         progress=True,
     )
     collect_s = time.perf_counter() - start
-    n_max, iterations = (60, 15) if args.smoke else (args.n_train, GPFitConfig().iterations)
+    fit, n_max, fit_iterations = _fitter(args)
     start = time.perf_counter()
-    model: LearnedUncertainty
-    if args.gp_model == "affine":
-        fit = AffineGPFitConfig(n_max=n_max, iterations=iterations, seed=args.seed)
-        model = fit_affine_uncertainty(data, fit, k_delta=args.k_delta)
-    else:
-        config = GPFitConfig(n_max=n_max, iterations=iterations, seed=args.seed)
-        model = fit_uncertainty(data, config, k_delta=args.k_delta)
+    model = fit(data)
     log["uncertainty"] = {
         "model": args.gp_model,
         "data": args.data,
         "samples": len(data),
         "n_train": min(n_max, len(data)),
-        "iterations": iterations,
+        "fit_iterations": fit_iterations,
         "collect_s": collect_s,
         "fit_s": time.perf_counter() - start,
         "saved_to": str(args.out / "uncertainty.npz"),
     }
+    if args.iterations > 0:
+        start = time.perf_counter()
+        model, data, history = iterate_uncertainty(
+            lambda: gym.make(args.env, **_env_kwargs(args)),
+            data,
+            model,
+            fit,
+            args.iterations,
+            episodes=episodes,
+            seed=20_000 + args.seed,
+            config=FilterConfig(k_delta=args.k_delta, cost=args.cost),
+        )
+        log["uncertainty"]["rounds"] = history
+        log["uncertainty"]["rounds_s"] = time.perf_counter() - start
     model.save(args.out / "uncertainty.npz")
     env.close()
     return model
+
+
+def _fitter(
+    args: argparse.Namespace,
+) -> tuple[Callable[[UncertaintyDataset], LearnedUncertainty], int, int]:
+    """The fit ``--gp-model`` asks for, its training-set size and Adam steps."""
+    if args.gp_model == "affine":
+        defaults: Any = AffineGPFitConfig()
+        n_max, steps = (60, 15) if args.smoke else (args.n_train, defaults.iterations)
+        affine = AffineGPFitConfig(n_max=n_max, iterations=steps, seed=args.seed)
+        return (lambda d: fit_affine_uncertainty(d, affine, k_delta=args.k_delta)), n_max, steps
+    n_max, steps = (60, 15) if args.smoke else (args.n_train, GPFitConfig().iterations)
+    interval = GPFitConfig(n_max=n_max, iterations=steps, seed=args.seed)
+    return (lambda d: fit_uncertainty(d, interval, k_delta=args.k_delta)), n_max, steps
 
 
 def _policy(spec: ControllerSpec, env: gym.Env[Any, Any]) -> PolicyPredictor:
@@ -222,11 +255,28 @@ def _policy(spec: ControllerSpec, env: gym.Env[Any, Any]) -> PolicyPredictor:
 
 
 def _coverage(model: LearnedUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -> dict[str, float]:
+    """Two-sided 2-sigma coverage of ``Da`` and ``Delta`` per output, and what decides safety:
+    how often the obstacle row's lower bound on ``grad_b Delta(x, u)`` holds (the unsafe
+    side), with the filter's ``k_delta``."""
     truth_da, truth_delta, mu_a, sd_a, mu_d, sd_d = _estimates(model, env, tr)
     return {
         "Da_in_2std": float(np.mean(np.abs(truth_da - mu_a) <= 2 * sd_a)),
         "Delta_in_2std": float(np.mean(np.abs(truth_delta - mu_d) <= 2 * sd_d)),
+        "row_lower_bound_holds": _row_coverage(model, env, tr, truth_delta),
     }
+
+
+def _row_coverage(
+    model: LearnedUncertainty, env: UR3ObstacleEnv, tr: Trajectory, truth: NDArray[np.float64]
+) -> float:
+    held = []
+    for x, u, delta in zip(tr.x, tr.u_safe, truth, strict=True):
+        kinematics = env.nominal_model.tool_kinematics(x[:6], x[6:])
+        a = barrier_terms(env.obstacle, kinematics, x[6:]).a
+        bounds = model.row_bounds(x, a[None], model.k_delta)
+        lower = bounds.drift_lower[0] + bounds.m[0] @ u - bounds.rho[0] @ np.abs(u)
+        held.append(a @ delta >= lower)
+    return float(np.mean(held))
 
 
 def _estimates(model: LearnedUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -> tuple[Any, ...]:

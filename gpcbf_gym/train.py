@@ -36,7 +36,8 @@ from gpcbf_gym.agents.hyperparams import HYPERPARAMS, SMOKE_OVERRIDES
 from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS, algorithm_class
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
 from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
-from gpcbf_gym.learning.uncertainty import GPUncertainty
+from gpcbf_gym.learning.model_file import load_uncertainty
+from gpcbf_gym.learning.uncertainty import LearnedUncertainty
 from gpcbf_gym.robot.limits import VELOCITY_LIMITS
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
@@ -55,11 +56,12 @@ class TrainResult:
     run: dict[str, Any]
 
 
-def _uncertainty(args: argparse.Namespace) -> GPUncertainty | None:
+def _uncertainty(args: argparse.Namespace) -> LearnedUncertainty | None:
     if args.filter != "gp":
         return None
     if args.uncertainty is not None:
-        return GPUncertainty.load(args.uncertainty)
+        loaded: LearnedUncertainty = load_uncertainty(args.uncertainty)
+        return loaded
     fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if args.smoke else {}
     filtered = make_gp_filter(
         gym.make(args.env),
@@ -67,15 +69,14 @@ def _uncertainty(args: argparse.Namespace) -> GPUncertainty | None:
         episodes=1 if args.smoke else 3,
         **fit,
     )
-    model = filtered.filter.uncertainty
-    assert isinstance(model, GPUncertainty)
+    model: LearnedUncertainty = filtered.filter.uncertainty  # type: ignore[assignment]
     return model
 
 
 def make_env_fn(
     env_id: str,
     filter_mode: str,
-    uncertainty: GPUncertainty | None,
+    uncertainty: LearnedUncertainty | None,
     monitor_path: Path | None,
     env_kwargs: dict[str, Any],
     command: VelocityCommandConfig | None = None,

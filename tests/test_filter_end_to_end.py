@@ -14,7 +14,14 @@ from gpcbf_gym.agents import (
     VelocityCommandPolicy,
 )
 from gpcbf_gym.envs import UR3ObstacleEnv
-from gpcbf_gym.learning import GPFitConfig, GPUncertainty, collect, fit_uncertainty
+from gpcbf_gym.learning import (
+    GPFitConfig,
+    GPUncertainty,
+    collect,
+    fit_uncertainty,
+    load_uncertainty,
+)
+from gpcbf_gym.learning.uncertainty import LearnedUncertainty
 from gpcbf_gym.robot import VELOCITY_LIMITS, model_uncertainty_along
 from gpcbf_gym.rollout import Trajectory, rollout, summarise
 from gpcbf_gym.safety import FilterConfig
@@ -92,14 +99,14 @@ REACH_EPISODES = 3
 
 
 @pytest.fixture(scope="module")
-def reach_model(tmp_path_factory: pytest.TempPathFactory) -> GPUncertainty:
+def reach_model(tmp_path_factory: pytest.TempPathFactory) -> LearnedUncertainty:
     path = tmp_path_factory.mktemp("reach") / "reach.gpu.npz"
     make_gp_filter(gym.make("gpcbf_gym/UR3ObstacleReach-v0"), save_path=path, episodes=3)
-    return GPUncertainty.load(path)
+    return load_uncertainty(path)
 
 
 def test_gp_filter_keeps_random_actions_out_of_the_obstacle_on_reach(
-    reach_model: GPUncertainty,
+    reach_model: LearnedUncertainty,
 ) -> None:
     filtered = SafetyFilter(gym.make("gpcbf_gym/UR3ObstacleReach-v0"), "gp", reach_model)
     filtered.action_space.seed(0)
@@ -141,7 +148,9 @@ def test_joint_speed_rows_keep_random_torques_within_the_speed_limits() -> None:
     assert guarded <= 1.01
 
 
-def _commanded_reach(mode: str, model: GPUncertainty | None, seeds: range) -> tuple[float, int]:
+def _commanded_reach(
+    mode: str, model: LearnedUncertainty | None, seeds: range
+) -> tuple[float, int]:
     """Total cost steps and successes of the straight-at-the-goal velocity commander."""
     policy = VelocityCommandPolicy(ResolvedRateCommander(), VelocityCommandConfig(), 0.002)
     cost, successes = 0.0, 0
@@ -157,7 +166,7 @@ def _commanded_reach(mode: str, model: GPUncertainty | None, seeds: range) -> tu
 
 
 def test_gp_filter_steers_a_velocity_commander_around_the_obstacle(
-    reach_model: GPUncertainty,
+    reach_model: LearnedUncertainty,
 ) -> None:
     """Velocity commands straight at the goal: unfiltered they cut through the sphere; behind
     the gp filter (guarding the PID's torques) the tool goes around it and still arrives."""

@@ -250,6 +250,7 @@ class AffineGP:
         self._Xn = Z[None, None, :, :d] / self._lengthscale[:, :, None, :]  # (6, 7, N, d)
         self._Xn_sq = (self._Xn**2).sum(-1)  # (6, 7, N)
         self._Y = Z[:, d:].T  # (7, N)
+        self._prior_cov = np.einsum("ij,jl->ijl", self._outputscale, np.eye(N_COEFFICIENTS))
         K = self._component_kernels(self._Xn, self._Xn_sq)  # (6, 7, N, N)
         A = np.einsum("ijab,ja,jb->iab", K, self._Y, self._Y)
         A = A + h["noise"][:, None, None] * np.eye(len(Z))
@@ -284,10 +285,8 @@ class AffineGP:
         C = k * self._Y[None]  # (6, 7, N): c_ij
         mean = np.einsum("ijn,in->ij", C, self._alpha)
         mean[:, 0] += self._mean
-        V = np.einsum("imn,ijn->imj", self._L_inv, C)  # (6, N, 7)
-        cov = np.einsum("ij,jl->ijl", self._outputscale, np.eye(N_COEFFICIENTS)) - np.einsum(
-            "imj,iml->ijl", V, V
-        )
+        V = self._L_inv @ C.transpose(0, 2, 1)  # (6, N, 7): batched BLAS
+        cov = self._prior_cov - V.transpose(0, 2, 1) @ V
         scale = np.concatenate([[1.0], 1.0 / TORQUE_SCALES])  # y = T [1, u]
         std = self.target_std
         mean = std[:, None] * mean * scale[None, :]

@@ -132,23 +132,34 @@ def make_gp_filter(
     save_path: str | Path | None = None,
     episodes: int = 2,
     config: FilterConfig | None = None,
+    gp_model: str = "affine",
     **fit: Any,
 ) -> SafetyFilter:
     """Build a ``gp``-mode filter end to end: collect data with the baseline, fit, wrap.
 
     Runs the :class:`~gpcbf_gym.agents.PlannerPIDPolicy` baseline in ``env`` for ``episodes``
-    episodes with the default excitation, fits the drift and total GPs (``fit`` goes to
-    :class:`~gpcbf_gym.learning.GPFitConfig`), saves the model to ``save_path`` if given, and
-    returns ``SafetyFilter(env, mode="gp", ...)``.
+    episodes with the default excitation, fits ``gp_model`` (``"affine"``: one affine-kernel GP,
+    the exact input-gain posterior, ``fit`` going to
+    :class:`~gpcbf_gym.learning.AffineGPFitConfig`; ``"interval"``: the paper's drift and total
+    GPs, ``fit`` going to :class:`~gpcbf_gym.learning.GPFitConfig`), saves the model to
+    ``save_path`` if given, and returns ``SafetyFilter(env, mode="gp", ...)``.
     """
     from gpcbf_gym.agents.baseline import PlannerPIDPolicy
+    from gpcbf_gym.learning.affine_gp import AffineGPFitConfig
+    from gpcbf_gym.learning.affine_uncertainty import fit_affine_uncertainty
     from gpcbf_gym.learning.collection import collect
     from gpcbf_gym.learning.gp import GPFitConfig
-    from gpcbf_gym.learning.uncertainty import fit_uncertainty
+    from gpcbf_gym.learning.uncertainty import LearnedUncertainty, fit_uncertainty
 
+    if gp_model not in ("affine", "interval"):
+        raise ValueError(f"gp_model must be 'affine' or 'interval', got {gp_model!r}")
     data = collect(env, PlannerPIDPolicy.from_env(env), episodes=episodes)
     k_delta = config.k_delta if config is not None else FilterConfig().k_delta
-    model = fit_uncertainty(data, GPFitConfig(**fit), k_delta=k_delta)
+    model: LearnedUncertainty
+    if gp_model == "affine":
+        model = fit_affine_uncertainty(data, AffineGPFitConfig(**fit), k_delta=k_delta)
+    else:
+        model = fit_uncertainty(data, GPFitConfig(**fit), k_delta=k_delta)
     if save_path is not None:
         model.save(save_path)
     return SafetyFilter(env, mode="gp", uncertainty=model, config=config)
