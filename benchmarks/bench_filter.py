@@ -5,7 +5,10 @@ every step, excited), then times ``GPHOCBFFilter.filter`` on the same seeded sta
 obstacle for
 
 * the reference path: GPyTorch prediction (exact settings) + the cvxpy formulation;
-* the fast path: the cached exact posterior + DAQP on the epigraph form (the defaults),
+* the fast path: the cached exact posterior + DAQP on the epigraph form, for the paper's
+  interval model (two GPs, query torques) and, for N in ``--affine-sizes``, for the affine-kernel
+  GP (the default model: one GP, the exact input-gain posterior; hyperparameters fitted on at
+  most 200 of the N points),
 
 broken down into model terms (kinematics, nominal dynamics), GP posterior, bound and row
 assembly, and QP solve (median and 90th percentile after warm-up). Also: PyBullet env steps per
@@ -32,7 +35,13 @@ from tqdm.auto import tqdm
 
 from gpcbf_gym.agents import CBFVelocityPlanner, PlannerPIDPolicy
 from gpcbf_gym.envs import UR3ObstacleEnv
-from gpcbf_gym.learning import GPFitConfig, collect, fit_uncertainty
+from gpcbf_gym.learning import (
+    AffineGPFitConfig,
+    GPFitConfig,
+    collect,
+    fit_affine_uncertainty,
+    fit_uncertainty,
+)
 from gpcbf_gym.robot import TORQUE_LIMITS
 from gpcbf_gym.rollout import rollout
 from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
@@ -101,10 +110,14 @@ def main() -> None:
         default=20,
         help="Adam steps for the timed fits (the defaults use 150)",
     )
+    parser.add_argument(
+        "--affine-sizes", default="200,400,1000", help="N for the affine-GP fast path rows"
+    )
     parser.add_argument("--smoke", action="store_true", help="N=200, 60 steps")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/bench_filter.json"))
     args = parser.parse_args()
     sizes = [200] if args.smoke else [int(s) for s in args.sizes.split(",")]
+    affine_sizes = [200] if args.smoke else [int(s) for s in args.affine_sizes.split(",") if s]
     steps = 60 if args.smoke else args.steps
 
     env = UR3ObstacleEnv(task="track")
@@ -143,6 +156,16 @@ def main() -> None:
                 },
             }
         )
+
+    affine_rows = []
+    for n in tqdm(affine_sizes, desc="N (affine)"):
+        start = time.perf_counter()
+        fit = AffineGPFitConfig(n_max=n, iterations=args.fit_iterations)
+        affine = fit_affine_uncertainty(data, fit)
+        fit_s = time.perf_counter() - start
+        flt = GPHOCBFFilter(env.nominal_model, [env.obstacle], affine, FilterConfig())
+        timed = _time_filter(flt, states[: steps + 20], torques[: steps + 20], 20)
+        affine_rows.append({"N": n, "fit_s": fit_s, "fit_iterations": args.fit_iterations, **timed})
 
     model_500 = models.get(500, models[sizes[0]])
     raw = UR3ObstacleEnv(task="track")
@@ -184,6 +207,14 @@ def main() -> None:
                 f"{v['qp_ms_median']:.3f} | {v['active_fraction']:.2f} | {ratio} | "
                 f"{r['fit_s']:.1f} ({r['fit_iterations']} it) |"
             )
+    for r in affine_rows:
+        print(
+            f"| {r['N']} | fast (affine) | {r['steps']} | {r['total_ms_median']:.3f} | "
+            f"{r['total_ms_p90']:.3f} | {r['model_ms_median']:.3f} | "
+            f"{r['uncertainty_ms_median']:.3f} | {r['assembly_ms_median']:.3f} | "
+            f"{r['qp_ms_median']:.3f} | {r['active_fraction']:.2f} |  | "
+            f"{r['fit_s']:.1f} ({r['fit_iterations']} it) |"
+        )
     print(
         f"\nenv steps/s: {env_rates['env_steps_per_s']:.0f} without the filter, "
         f"{env_rates['filtered_env_steps_per_s']:.0f} with the gp filter "
@@ -195,6 +226,7 @@ def main() -> None:
         json.dumps(
             {
                 "rows": rows,
+                "affine_rows": affine_rows,
                 **env_rates,
                 "planner_s_median": float(np.median(plan_times)),
                 "steps": steps,
