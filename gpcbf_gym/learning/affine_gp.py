@@ -42,9 +42,11 @@ from scipy.linalg import solve_triangular
 
 from gpcbf_gym.learning.gp import (
     STATE_SCALES,
-    _checked_parameter,
     checked_array,
     exact_settings,
+    load_parameters,
+    maximise_marginal_likelihood,
+    model_arrays,
 )
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
@@ -309,9 +311,7 @@ class AffineGP:
     # -- persistence ------------------------------------------------------------------------
     def state(self) -> dict[str, NDArray[np.float64]]:
         """Everything needed to rebuild the GP."""
-        arrays = {f"param/{k}": v.detach().numpy() for k, v in self.model.state_dict().items()}
-        arrays["train_x"] = self.model.train_inputs[0][0].detach().numpy()
-        arrays["train_y"] = self.model.train_targets.detach().numpy()
+        arrays = model_arrays(self.model)
         arrays["target_mean"] = self.target_mean
         arrays["target_std"] = self.target_std
         arrays["max_lengthscale"] = np.array(self.max_lengthscale)
@@ -336,15 +336,7 @@ class AffineGP:
             raise ValueError(f"train_y must have shape (6, {len(train_x)}), got {train_y.shape}")
         cap = float(checked_array("max_lengthscale", arrays["max_lengthscale"], (), positive=True))
         model = _build(torch.as_tensor(train_x), torch.as_tensor(train_y), cap, 1e-12)
-        params = {
-            key.removeprefix("param/"): torch.as_tensor(_checked_parameter(key, value))
-            for key, value in arrays.items()
-            if key.startswith("param/")
-        }
-        try:
-            model.load_state_dict(params)
-        except RuntimeError as error:
-            raise ValueError(f"hyperparameters do not fit the model: {error}") from error
+        load_parameters(model, arrays)
         return cls(model, arrays["target_mean"], arrays["target_std"], cap)
 
 
@@ -386,15 +378,7 @@ def fit_affine_gp(
     hyper = min(config.n_hyper, len(x))
     model = _build(train_x[:hyper], train_y[:, :hyper], config.max_lengthscale, config.noise_floor)
     model.likelihood.noise = max(1e-2, 10 * config.noise_floor)
-    model.train()
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
-    mll = gpytorch.mlls.ExactMarginalLogLikelihood(model.likelihood, model)
-    with exact_settings():
-        for _ in range(config.iterations):
-            optimizer.zero_grad()
-            loss = -mll(model(*model.train_inputs), train_y[:, :hyper]).sum()
-            loss.backward()
-            optimizer.step()
+    maximise_marginal_likelihood(model, train_y[:, :hyper], config.iterations, config.learning_rate)
     full = _build(train_x, train_y, config.max_lengthscale, config.noise_floor)
     full.load_state_dict(model.state_dict())  # the hyperparameters; the data are all n_max
     return AffineGP(full, mean, std, config.max_lengthscale)

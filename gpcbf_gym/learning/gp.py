@@ -251,9 +251,7 @@ class IndependentGP:
     # -- persistence ------------------------------------------------------------------------
     def state(self) -> dict[str, NDArray[np.float64]]:
         """Everything needed to rebuild the GP: training data, hyperparameters, scalings."""
-        arrays = {f"param/{k}": v.detach().numpy() for k, v in self.model.state_dict().items()}
-        arrays["train_x"] = self.model.train_inputs[0][0].detach().numpy()
-        arrays["train_y"] = self.model.train_targets.detach().numpy()
+        arrays = model_arrays(self.model)
         arrays["input_scales"] = self.input_scales
         arrays["target_mean"] = self.target_mean
         arrays["target_std"] = self.target_std
@@ -278,15 +276,7 @@ class IndependentGP:
                 f"{train_y.shape}"
             )
         model = _build(torch.as_tensor(train_x), torch.as_tensor(train_y))
-        params = {
-            key.removeprefix("param/"): torch.as_tensor(_checked_parameter(key, value))
-            for key, value in arrays.items()
-            if key.startswith("param/")
-        }
-        try:
-            model.load_state_dict(params)
-        except RuntimeError as error:
-            raise ValueError(f"hyperparameters do not fit the model: {error}") from error
+        load_parameters(model, arrays)
         return cls(model, arrays["input_scales"], arrays["target_mean"], arrays["target_std"])
 
 
@@ -310,6 +300,49 @@ def checked_array(
     if positive and np.any(array <= 0.0):
         raise ValueError(f"{name} must be > 0, got {array}")
     return array
+
+
+def model_arrays(model: gpytorch.models.ExactGP) -> dict[str, NDArray[np.float64]]:
+    """A GPyTorch model's parameters (``param/<name>``) and training data (``train_x`` of the
+    first output, ``train_y``), for saving."""
+    arrays = {f"param/{k}": v.detach().numpy() for k, v in model.state_dict().items()}
+    arrays["train_x"] = model.train_inputs[0][0].detach().numpy()
+    arrays["train_y"] = model.train_targets.detach().numpy()
+    return arrays
+
+
+def load_parameters(model: gpytorch.models.ExactGP, arrays: dict[str, NDArray[Any]]) -> None:
+    """Load the checked ``param/<name>`` arrays into ``model``.
+
+    Raises:
+        ValueError: naming the field, for a non-numeric or NaN parameter, or parameters of
+            other shapes than the model's.
+    """
+    params = {
+        key.removeprefix("param/"): torch.as_tensor(_checked_parameter(key, value))
+        for key, value in arrays.items()
+        if key.startswith("param/")
+    }
+    try:
+        model.load_state_dict(params)
+    except RuntimeError as error:
+        raise ValueError(f"hyperparameters do not fit the model: {error}") from error
+
+
+def maximise_marginal_likelihood(
+    model: gpytorch.models.ExactGP, targets: torch.Tensor, iterations: int, learning_rate: float
+) -> None:
+    """``iterations`` Adam steps on the negative exact marginal log likelihood (exact
+    inference, :func:`exact_settings`); leaves ``model`` in training mode."""
+    model.train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=learning_rate)
+    mll = gpytorch.mlls.ExactMarginalLogLikelihood(model.likelihood, model)
+    with exact_settings():
+        for _ in range(iterations):
+            optimizer.zero_grad()
+            loss = -mll(model(*model.train_inputs), targets).sum()
+            loss.backward()
+            optimizer.step()
 
 
 def _checked_parameter(key: str, value: Any) -> NDArray[np.float64]:
@@ -362,13 +395,5 @@ def fit_gp(
     train_y = torch.as_tensor(((y - mean) / std).T.copy())
     model = _build(train_x, train_y)
     model.likelihood.noise = 1e-2
-    model.train()
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
-    mll = gpytorch.mlls.ExactMarginalLogLikelihood(model.likelihood, model)
-    with exact_settings():
-        for _ in range(config.iterations):
-            optimizer.zero_grad()
-            loss = -mll(model(*model.train_inputs), train_y).sum()
-            loss.backward()
-            optimizer.step()
+    maximise_marginal_likelihood(model, train_y, config.iterations, config.learning_rate)
     return IndependentGP(model, scales, mean, std)
