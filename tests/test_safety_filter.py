@@ -205,3 +205,16 @@ def test_joint_speed_limits_are_validated(speeds: tuple[float, ...]) -> None:
     for decay in (0.0, 1.5, float("nan")):
         with pytest.raises(ValueError, match="speed_decay"):
             FilterConfig(speed_decay=decay)
+
+
+def test_the_filter_core_loads_no_learning_code_env_or_simulator() -> None:
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys, gpcbf_gym.safety; "
+        "print(sorted(m for m in ('pybullet', 'gpcbf_gym.learning', 'gpcbf_gym.envs', 'torch', "
+        "'gpytorch') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout

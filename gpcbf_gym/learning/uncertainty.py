@@ -44,46 +44,12 @@ from gpcbf_gym.learning.model_file import prefixed, read_model_file, write_model
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.nominal import NominalModel, model_uncertainty
+from gpcbf_gym.safety.bounds import RowBounds, UncertaintySource
 
 QUERY_TORQUE_FRACTION = 0.1
 """Default query torques: ``c_j = 0.1 x torque limit`` when the data reach it (the excited preset
 samples about 0.15 x limit around the policy's torque), else the sampled torque of largest
 magnitude below that (see :func:`default_query_torques`)."""
-
-
-@dataclass(frozen=True)
-class RowBounds:
-    """Bounds on the error terms of ``k`` HOCBF rows (see the module docstring).
-
-    Attributes:
-        drift_lower: (k,) lower bound on ``a Da``, m^2/s^2.
-        m: (k, 6) centre of the ``a Dm`` interval, m^2/s^2 per Nm.
-        rho: (k, 6) half-width of the ``a Dm`` interval (>= 0).
-        sig_a: (6,) drift GP standard deviations at ``x`` (GP mode only), rad/s^2.
-        sig_d: (6, 6) total GP standard deviations, row ``j`` at ``z_j`` (interval GP only).
-        sig_dm: (6, 6) posterior std of ``Dm`` (output ``i``, torque ``j``), rad/s^2 per Nm
-            (affine GP only).
-        drift_spread: (k,) how far ``drift_lower`` lies below the drift's estimate (the
-            ``k_delta`` standard deviations), m^2/s^2; None: 0 (no uncertainty in the drift).
-    """
-
-    drift_lower: NDArray[np.float64]
-    m: NDArray[np.float64]
-    rho: NDArray[np.float64]
-    sig_a: NDArray[np.float64] | None = None
-    sig_d: NDArray[np.float64] | None = None
-    sig_dm: NDArray[np.float64] | None = None
-    drift_spread: NDArray[np.float64] | None = None
-
-
-class UncertaintySource(Protocol):
-    """Anything that bounds the error terms of HOCBF rows ``A`` (k, 6) at a state ``x`` (12,)."""
-
-    mode: str
-
-    def row_bounds(
-        self, x: NDArray[np.float64], A: NDArray[np.float64], k_delta: float | None = None
-    ) -> RowBounds: ...
 
 
 class LearnedUncertainty(UncertaintySource, Protocol):

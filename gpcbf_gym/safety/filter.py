@@ -51,9 +51,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.barrier import Sphere
-from gpcbf_gym.learning.uncertainty import UncertaintySource
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS
+from gpcbf_gym.safety.bounds import UncertaintySource
 from gpcbf_gym.safety.certificate import FeasibilityCertificate, certify
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.safety.diagnosis import diagnose

@@ -3,7 +3,7 @@
 For a sphere barrier with ``a = grad_b``, ``h = 2||J qd||^2 + 2 (p - p_o)^T Jdot qd`` and the
 nominal acceleration terms ``f0_low``, ``g0_low = Mh^-1``, the second HOCBF condition
 ``psi2 = bdd + (k1 + k2) bd + k1 k2 b >= 0`` with the error terms bounded by
-:class:`~gpcbf_gym.learning.RowBounds` becomes, for each row ``i``,
+:class:`~gpcbf_gym.safety.bounds.RowBounds` becomes, for each row ``i``,
 
     c_i + g_i^T u - rho_i^T |u| >= 0
     c_i = h + a f0_low + drift_lower + (k1 + k2) a qd + k1 k2 b
@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gpcbf_gym.barrier import BarrierTerms, Sphere, barrier_terms
-from gpcbf_gym.learning.uncertainty import RowBounds, UncertaintySource
+from gpcbf_gym.safety.bounds import RowBounds, UncertaintySource
 from gpcbf_gym.types import ControlModel
 
 
