@@ -28,6 +28,7 @@ exact afterwards by :func:`~gpcbf_gym.safety.kkt.polish`, for both backends.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -160,7 +161,11 @@ class CvxpyQP:
         problems.c.value, problems.G.value, problems.rho.value = problem.c, problem.G, problem.rho
         cvx_problem = problems.relaxed if relaxed else problems.hard
         try:
-            cvx_problem.solve(solver=cp.CLARABEL, **_CLARABEL_TOLERANCES)
+            with warnings.catch_warnings():
+                # "Solution may be inaccurate": the status says so, and the filter checks and
+                # polishes every answer anyway
+                warnings.simplefilter("ignore", UserWarning)
+                cvx_problem.solve(solver=cp.CLARABEL, **_CLARABEL_TOLERANCES)
         except cp.error.SolverError as error:
             return QPResult(None, f"solver_error({error})")
         status = str(cvx_problem.status)
