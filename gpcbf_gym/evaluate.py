@@ -152,6 +152,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--collect-episodes", type=int, default=2)
     p.add_argument(
+        "--max-lengthscale",
+        type=float,
+        default=AffineGPFitConfig().max_lengthscale,
+        help="affine GP: cap on every lengthscale, scaled units (1 rad, 1 rad/s); default "
+        f"{AffineGPFitConfig().max_lengthscale}",
+    )
+    p.add_argument(
         "--iterations",
         type=int,
         default=0,
@@ -240,7 +247,9 @@ def _fitter(
     if args.gp_model == "affine":
         defaults: Any = AffineGPFitConfig()
         n_max, steps = (60, 15) if args.smoke else (args.n_train, defaults.iterations)
-        affine = AffineGPFitConfig(n_max=n_max, iterations=steps, seed=args.seed)
+        affine = AffineGPFitConfig(
+            n_max=n_max, iterations=steps, seed=args.seed, max_lengthscale=args.max_lengthscale
+        )
         return (lambda d: fit_affine_uncertainty(d, affine, k_delta=args.k_delta)), n_max, steps
     n_max, steps = (60, 15) if args.smoke else (args.n_train, GPFitConfig().iterations)
     interval = GPFitConfig(n_max=n_max, iterations=steps, seed=args.seed)
