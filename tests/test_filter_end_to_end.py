@@ -179,3 +179,26 @@ def test_gp_filter_steers_a_velocity_commander_around_the_obstacle(
     )
     assert cost_none > 0 and reached_none == 5
     assert cost_gp == 0.0 and reached_gp >= 4
+
+
+@pytest.mark.slow
+def test_sampled_data_row_keeps_the_oracle_out_where_the_continuous_row_touched() -> None:
+    """Random Track scenario 0 of benchmarks/random_scenarios.py: sliding along the sphere, the
+    continuous-time row let the exact-model filter in by 0.02 mm (semi-implicit steps)."""
+    kwargs = {
+        "mass_scale": 0.823,
+        "coriolis_scale": 0.781,
+        "noise_std": 0.0008,
+        "obstacle_center": (0.3113, 0.1289, 0.1378),
+        "obstacle_radius": 0.0592,
+    }
+    inside = {}
+    for flag in (False, True):
+        env = SafetyFilter(
+            gym.make("gpcbf_gym/UR3ObstacleTrack-v0", **kwargs),
+            "oracle",
+            config=FilterConfig(sampled_data=flag),
+        )
+        inside[flag] = summarise(rollout(env, PlannerPIDPolicy.from_env(env)))["violation_steps"]
+    print(f"oracle steps inside: continuous row {inside[False]}, sampled-data row {inside[True]}")
+    assert inside[False] > 0 and inside[True] == 0

@@ -218,3 +218,35 @@ def test_the_filter_core_loads_no_learning_code_env_or_simulator() -> None:
     )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout
+
+
+def test_sampled_data_row_takes_b_and_bd_at_the_end_of_the_hold() -> None:
+    """``psi2+ = bdd + (k1 + k2) bd+ + k1 k2 b+`` with the semi-implicit step's ``bd+``, ``b+``
+    (hocbf.py), on the point mass: ``a = 2 p``, ``h = 2 ||v||^2``, ``qdd = u``."""
+    dt, k1, k2 = 0.01, 10.0, 30.0
+    continuous, sampled = (
+        GPHOCBFFilter(
+            PointMassModel(mass=1.0),
+            [SPHERE],
+            NominalUncertainty(),
+            FilterConfig(cost="plain", torque_limits=tuple(LIMITS), sampled_data=flag),
+            control_dt=dt,
+        )
+        for flag in (False, True)
+    )
+    x = state(0.3, -0.5)
+    x[6] = 0.4  # sliding sideways too
+    p, v = x[:3], x[6:9]
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        u = rng.uniform(-1, 1, 6) * LIMITS
+        a_qdd, h = 2 * p @ u[:3], 2 * v @ v
+        b, bd = p @ p - 0.2**2, 2 * p @ v
+        bd_plus = bd + dt * a_qdd
+        b_plus = b + dt * bd + dt**2 * (a_qdd + h / 2)
+        expected = h + a_qdd + (k1 + k2) * bd_plus + k1 * k2 * b_plus
+        assert sampled.rows(x).margin(u)[0] == pytest.approx(expected, rel=1e-12)
+        plain = h + a_qdd + (k1 + k2) * bd + k1 * k2 * b
+        assert continuous.rows(x).margin(u)[0] == pytest.approx(plain, rel=1e-12)
+    with pytest.raises(ValueError, match="sampled_data"):
+        FilterConfig(sampled_data="yes")  # type: ignore[arg-type]

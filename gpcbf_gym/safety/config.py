@@ -36,6 +36,10 @@ class FilterConfig:
             :data:`~gpcbf_gym.robot.VELOCITY_LIMITS` are the UR3's.
         speed_decay: fraction of the remaining speed headroom one control step may use, in
             ``(0, 1]``.
+        sampled_data: take the obstacle rows at the end of the torque hold (the plant's
+            semi-implicit step; ``hocbf.py``). Needs the control period (the
+            :class:`~gpcbf_gym.wrappers.SafetyFilter` passes the env's); without one the row is
+            the paper's continuous-time row. Default True.
     """
 
     k1: float = 10.0
@@ -48,6 +52,7 @@ class FilterConfig:
     qp_solver: str = "daqp"
     joint_speed_limits: tuple[float, ...] | None = None
     speed_decay: float = 0.5
+    sampled_data: bool = True
 
     def __post_init__(self) -> None:
         for name in ("k1", "k2", "slack_weight", "tolerance"):
@@ -68,6 +73,8 @@ class FilterConfig:
                 f"FilterConfig.torque_limits must be 6 finite numbers > 0, got {self.torque_limits}"
             )
         object.__setattr__(self, "torque_limits", tuple(float(v) for v in limits))
+        if not isinstance(self.sampled_data, bool | np.bool_):
+            raise ValueError(f"FilterConfig.sampled_data must be a bool, got {self.sampled_data!r}")
         if not (np.isfinite(self.speed_decay) and 0.0 < self.speed_decay <= 1.0):
             raise ValueError(f"FilterConfig.speed_decay must be in (0, 1], got {self.speed_decay}")
         if self.joint_speed_limits is not None:

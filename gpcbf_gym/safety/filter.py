@@ -181,6 +181,7 @@ class GPHOCBFFilter:
             self._speed_limits,
             self.control_dt,
             c.speed_decay,
+            c.sampled_data,
         )
 
     def filter(self, x: ArrayLike, u_nom: ArrayLike) -> tuple[NDArray[np.float64], SafetyReport]:

@@ -11,6 +11,28 @@ nominal acceleration terms ``f0_low``, ``g0_low = Mh^-1``, the second HOCBF cond
 
 which is concave in ``u`` (``rho >= 0``), so the filter's QP is convex.
 
+**Sampled-data rows** (``sampled_data``, the filter's default when it knows the control period
+``dt``). The torque is held for ``dt`` and the plant integrates semi-implicitly (PyBullet:
+``qd+ = qd + dt qdd``, ``q+ = q + dt qd+``), so over one period
+
+    b+  = b + dt grad_b qd+ + dt^2 h / 2  =  b + dt bd + dt^2 (a qdd + h / 2)
+    bd+ = grad_b qd+ = bd + dt a qdd                      (the velocity that moves the tool)
+
+to second order, where the continuous model has ``b + dt bd + dt^2 (a qdd + h) / 2``: when the
+tool slides along the sphere, ``a qdd ~ -h`` (the centripetal acceleration), and the step
+loses ``dt^2 h / 2`` more than the row assumed, every step. With the row taken at the sample
+alone, the exact-model (oracle) filter entered by 0.02-0.04 mm in 2 of 30 random Track scenarios
+(24 steps) at 500 Hz. The sampled-data row uses the end-of-hold values in the HOCBF's lower
+terms, ``psi2+ = h + a qdd + (k1 + k2) bd+ + k1 k2 b+ >= 0``, i.e.
+
+    (1 + k1 k2 dt^2 / 2) h + (1 + (k1 + k2) dt + k1 k2 dt^2) a qdd + (k1 + k2 + k1 k2 dt) bd
+        + k1 k2 b  >=  0,
+
+the same row form with ``a`` scaled (the uncertainty bounds scale with it). It kept the oracle out
+of both scenarios (+0.15 and +0.22 mm) at a 3-4 % larger correction; ``dt = 0`` gives the
+paper's row. With ``physics_substeps > 1`` the plant's own step is shorter and the row is
+slightly conservative.
+
 Optional joint-speed rows (``speed_limits``), sampled-data by design: the continuous-time
 condition on ``v_j^2 - qd_j^2`` says nothing at ``qd_j = 0``, and the UR3's wrists (no rotor
 inertia in the URDF) reach several times their speed limit within one 2 ms step. Instead, the
@@ -84,10 +106,12 @@ def hocbf_rows(
     speed_limits: NDArray[np.float64] | None = None,
     control_dt: float = 0.002,
     speed_decay: float = 0.5,
+    sampled_data: bool = False,
 ) -> HOCBFRows:
     """Assemble the rows for ``obstacles`` at state ``x`` (12,) from the nominal model, and two
     joint-speed rows per joint if ``speed_limits`` (6,) rad/s are given (control period
-    ``control_dt`` s, headroom fraction ``speed_decay``; see the module docstring)."""
+    ``control_dt`` s, headroom fraction ``speed_decay``); ``sampled_data`` takes the obstacle
+    rows at the end of the hold (see the module docstring)."""
     start = time.perf_counter()
     q, qd = x[:6], x[6:]
     kinematics = model.tool_kinematics(q, qd)
@@ -98,7 +122,17 @@ def hocbf_rows(
     b = np.array([t.b for t in barriers])
     bd = np.array([t.bd for t in barriers])
     h = np.array([t.h for t in barriers])
-    c_model = h + A @ f0_low + (k1 + k2) * bd + k1 * k2 * b
+    if sampled_data:  # b and bd at the end of the hold (module docstring)
+        dt = control_dt
+        A = (1.0 + (k1 + k2) * dt + k1 * k2 * dt**2) * A
+        c_model = (
+            (1.0 + 0.5 * k1 * k2 * dt**2) * h
+            + A @ f0_low
+            + (k1 + k2 + k1 * k2 * dt) * bd
+            + k1 * k2 * b
+        )
+    else:
+        c_model = h + A @ f0_low + (k1 + k2) * bd + k1 * k2 * b
     if speed_limits is not None:
         step = control_dt * np.eye(6)
         A_speed = np.vstack([-step, step])
