@@ -64,7 +64,7 @@ def _uncertainty(args: argparse.Namespace) -> LearnedUncertainty | None:
         return loaded
     fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if args.smoke else {}
     filtered = make_gp_filter(
-        gym.make(args.env),
+        gym.make(args.env, **args.env_kwargs),  # the scenario the filter will guard
         save_path=args.out / "uncertainty.npz",
         episodes=1 if args.smoke else 3,
         **fit,

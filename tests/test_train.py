@@ -101,3 +101,33 @@ def test_load_agent_errors(tmp_path: Path) -> None:
     bad.write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="not a loadable SB3 agent"):
         load_agent(bad)
+
+
+class _Collected(Exception):
+    pass
+
+
+def test_gp_data_come_from_the_env_kwargs_scenario(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With --env-kwargs the GP used to learn the error of the default nominal model."""
+    seen = {}
+
+    def capture(env: gym.Env, **kwargs: object) -> None:
+        seen["mass_scale"] = env.unwrapped.nominal_model.scales.mass  # type: ignore[attr-defined]
+        raise _Collected
+
+    monkeypatch.setattr("gpcbf_gym.train.make_gp_filter", capture)
+    with pytest.raises(_Collected):
+        main(
+            [
+                "--filter",
+                "gp",
+                "--env-kwargs",
+                '{"mass_scale": 0.6}',
+                "--smoke",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+    assert seen["mass_scale"] == 0.6
