@@ -49,7 +49,7 @@ from gpcbf_gym.learning.plots import plot_estimates
 from gpcbf_gym.learning.uncertainty import LearnedUncertainty, fit_uncertainty
 from gpcbf_gym.robot.nominal import model_uncertainty_along
 from gpcbf_gym.rollout import Trajectory, rollout, summarise
-from gpcbf_gym.safety.config import COST_METRICS, FilterConfig
+from gpcbf_gym.safety.config import COST_METRICS, INFEASIBLE_ACTIONS, FilterConfig
 from gpcbf_gym.safety.diagnosis import CAUSES
 from gpcbf_gym.types import PolicyPredictor
 from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter
@@ -151,6 +151,13 @@ def build_parser() -> argparse.ArgumentParser:
         "posterior); interval: the paper's drift and total GPs with query torques. Default affine",
     )
     p.add_argument("--collect-episodes", type=int, default=2)
+    p.add_argument(
+        "--infeasible-action",
+        choices=INFEASIBLE_ACTIONS,
+        default=FilterConfig().infeasible_action,
+        help="what the filter applies when its rows are proven infeasible: the relaxed QP's "
+        "answer or the torque that maximises the worst row (default relaxed)",
+    )
     p.add_argument(
         "--max-lengthscale",
         type=float,
@@ -357,7 +364,9 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     log: dict[str, Any] = {}
     needs_gp = any(s.mode == "gp" for s in specs) or args.uncertainty is not None
     model = _uncertainty(args, log) if needs_gp else None
-    config = FilterConfig(k_delta=args.k_delta, cost=args.cost)
+    config = FilterConfig(
+        k_delta=args.k_delta, cost=args.cost, infeasible_action=args.infeasible_action
+    )
     runs: dict[str, list[Trajectory]] = {}
     with tqdm(total=len(specs) * args.episodes, desc="evaluating") as bar:
         for spec in specs:
@@ -388,6 +397,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             "k2": config.k2,
             "k_delta": config.k_delta,
             "cost": config.cost,
+            "sampled_data": config.sampled_data,
+            "infeasible_action": config.infeasible_action,
         },
         **log,
         "figures": figures,

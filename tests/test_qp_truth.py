@@ -234,3 +234,20 @@ def test_infeasible_rows_name_the_bound_that_takes_the_margin(source: object, ca
     assert not report.feasible and report.infeasibility is not None
     assert report.infeasibility["cause"] == cause, report.infeasibility
     assert report.infeasibility["shortfall"] > 0
+
+
+def test_max_margin_backup_brakes_as_hard_as_the_box_allows() -> None:
+    limits = np.full(6, 0.5)
+    f = GPHOCBFFilter(
+        PointMassModel(mass=1.0),
+        [SPHERE],
+        ROBUST,
+        FilterConfig(torque_limits=tuple(limits), infeasible_action="max_margin"),
+    )
+    u, report = f.filter(state(0.21, -3.0), np.zeros(6))  # cannot stop in time
+    assert report.solver_status == "max_margin" and not report.feasible
+    assert report.certificate is not None and report.certificate["infeasible"]
+    np.testing.assert_allclose(u, report.certificate["point"])
+    assert u[2] == pytest.approx(0.5)  # full upward push on the falling axis
+    with pytest.raises(ValueError, match="infeasible_action"):
+        FilterConfig(infeasible_action="stop")

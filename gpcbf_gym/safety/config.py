@@ -11,6 +11,11 @@ from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 QP_SOLVERS = ("daqp", "cvxpy")
 """QP backends: DAQP on the epigraph form (fast), cvxpy (the reference formulation)."""
 
+INFEASIBLE_ACTIONS = ("relaxed", "max_margin")
+"""What the filter applies when the rows are proven infeasible: the relaxed QP's answer (the
+least-penalised violation near ``u_nom``) or the certificate's point (the torque in the box that
+maximises the worst row: brakes as hard as the box allows)."""
+
 COST_METRICS = ("plain", "inverse_inertia")
 """``plain``: ``||u - u_nom||^2`` (paper eq. 41); ``inverse_inertia``:
 ``(u - u_nom)^T Mh^-1 (u - u_nom)``: a torque change is measured by the acceleration it causes."""
@@ -40,6 +45,7 @@ class FilterConfig:
             semi-implicit step; ``hocbf.py``). Needs the control period (the
             :class:`~gpcbf_gym.wrappers.SafetyFilter` passes the env's); without one the row is
             the paper's continuous-time row. Default True.
+        infeasible_action: ``"relaxed"`` or ``"max_margin"`` (see :data:`INFEASIBLE_ACTIONS`).
     """
 
     k1: float = 10.0
@@ -53,6 +59,7 @@ class FilterConfig:
     joint_speed_limits: tuple[float, ...] | None = None
     speed_decay: float = 0.5
     sampled_data: bool = True
+    infeasible_action: str = "relaxed"
 
     def __post_init__(self) -> None:
         for name in ("k1", "k2", "slack_weight", "tolerance"):
@@ -64,6 +71,11 @@ class FilterConfig:
         if self.qp_solver not in QP_SOLVERS:
             raise ValueError(
                 f"FilterConfig.qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}"
+            )
+        if self.infeasible_action not in INFEASIBLE_ACTIONS:
+            raise ValueError(
+                f"FilterConfig.infeasible_action must be one of {INFEASIBLE_ACTIONS}, "
+                f"got {self.infeasible_action!r}"
             )
         if self.cost not in COST_METRICS:
             raise ValueError(f"FilterConfig.cost must be one of {COST_METRICS}, got {self.cost!r}")

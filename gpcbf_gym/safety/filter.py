@@ -31,7 +31,9 @@ answer is checked against the rows before it is called feasible.
    closest to the former and meets every row (``"feasible_point"``: safe, not minimal).
 4. Rows proven infeasible (``certificate["upper"] < 0``): the relaxed QP, with a slack
    ``s >= 0`` on each row and the penalty ``slack_weight * (sum(s) + ||s||^2)``
-   (``"relaxed:<backend>"``, ``feasible=False``, ``slack`` reported).
+   (``"relaxed:<backend>"``, ``feasible=False``, ``slack`` reported); or, with
+   ``infeasible_action="max_margin"``, the certificate's point, the torque in the box that
+   maximises the worst row (``"max_margin"``).
 5. If both backends fail on the relaxed QP as well: the certificate's point, which maximises the
    worst (scaled) row inside the box (``"fallback"``); for one row,
    ``u_j = u_max,j sign(g_j)`` where ``|g_j| > rho_j``, else 0.
@@ -254,6 +256,8 @@ class GPHOCBFFilter:
                 return _Outcome(u, "feasible_point", zero, certificate)
         spread = rows.bounds.drift_spread
         why = diagnose(scaled, certificate, zero if spread is None else spread)
+        if self.config.infeasible_action == "max_margin":
+            return _Outcome(certificate.point, "max_margin", zero, certificate, why)
         failures = []
         for backend in (self.qp, self.backup_qp):
             result = backend.solve(scaled, relaxed=True)
