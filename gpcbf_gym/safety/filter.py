@@ -255,7 +255,11 @@ class GPHOCBFFilter:
                 u = _closest_feasible_on_segment(problem, start, certificate.point, self._tol)
                 return _Outcome(u, "feasible_point", zero, certificate)
         spread = rows.bounds.drift_spread
-        why = diagnose(scaled, certificate, zero if spread is None else spread)
+        why = (
+            diagnose(scaled, certificate, zero if spread is None else spread)
+            if certificate.infeasible
+            else None  # not proven: the optimum sits within rounding of the rows' boundary
+        )
         if self.config.infeasible_action == "max_margin":
             return _Outcome(certificate.point, "max_margin", zero, certificate, why)
         failures = []
