@@ -152,6 +152,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--collect-episodes", type=int, default=2)
     p.add_argument(
+        "--no-sampled-data",
+        action="store_true",
+        help="use the paper's continuous-time obstacle row instead of the default sampled-data "
+        "row (b, bd at the end of the torque hold; see gpcbf_gym/safety/hocbf.py)",
+    )
+    p.add_argument(
         "--infeasible-action",
         choices=INFEASIBLE_ACTIONS,
         default=FilterConfig().infeasible_action,
@@ -365,7 +371,10 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     needs_gp = any(s.mode == "gp" for s in specs) or args.uncertainty is not None
     model = _uncertainty(args, log) if needs_gp else None
     config = FilterConfig(
-        k_delta=args.k_delta, cost=args.cost, infeasible_action=args.infeasible_action
+        k_delta=args.k_delta,
+        cost=args.cost,
+        infeasible_action=args.infeasible_action,
+        sampled_data=not args.no_sampled_data,
     )
     runs: dict[str, list[Trajectory]] = {}
     with tqdm(total=len(specs) * args.episodes, desc="evaluating") as bar:
