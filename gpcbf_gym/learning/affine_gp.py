@@ -38,11 +38,11 @@ import gpytorch
 import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import solve_triangular
 
 from gpcbf_gym.learning.gp import (
     STATE_SCALES,
     checked_array,
+    cholesky_factors,
     exact_settings,
     load_parameters,
     maximise_marginal_likelihood,
@@ -254,16 +254,8 @@ class AffineGP:
         self._Y = Z[:, d:].T  # (7, N)
         self._prior_cov = np.einsum("ij,jl->ijl", self._outputscale, np.eye(N_COEFFICIENTS))
         K = self._component_kernels(self._Xn, self._Xn_sq)  # (6, 7, N, N)
-        A = np.einsum("ijab,ja,jb->iab", K, self._Y, self._Y)
-        A = A + h["noise"][:, None, None] * np.eye(len(Z))
-        try:
-            L = np.linalg.cholesky(A)
-        except np.linalg.LinAlgError as error:
-            raise ValueError(f"the GP kernel matrix is not positive definite: {error}") from error
-        eye = np.eye(len(Z))
-        self._L_inv = np.ascontiguousarray(
-            np.stack([solve_triangular(Lo, eye, lower=True) for Lo in L])
-        )
+        compound = np.einsum("ijab,ja,jb->iab", K, self._Y, self._Y)  # sum_j y_j y'_j k_ij
+        _, self._L_inv = cholesky_factors(compound, h["noise"])
         centred = R - self._mean[:, None]
         whitened = np.einsum("iab,ib->ia", self._L_inv, centred)  # L^-1 (r - m)
         self._alpha = np.einsum("iba,ib->ia", self._L_inv, whitened)  # A^-1 (r - m)

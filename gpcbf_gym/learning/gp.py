@@ -182,15 +182,8 @@ class IndependentGP:
         self._outputscale, self._mean = h["outputscale"], h["mean"]
         self._Xn = X[None, :, :] / self._lengthscale[:, None, :]  # (6, N, d)
         self._Xn_sq = (self._Xn**2).sum(-1)  # (6, N)
-        K = self._kernel(self._Xn, self._Xn_sq) + h["noise"][:, None, None] * np.eye(len(X))
-        try:
-            L = np.linalg.cholesky(K)
-        except np.linalg.LinAlgError as error:
-            raise ValueError(f"the GP kernel matrix is not positive definite: {error}") from error
-        identity = np.eye(len(X))
-        self._L_inv = np.ascontiguousarray(
-            np.stack([solve_triangular(Lo, identity, lower=True) for Lo in L])
-        )
+        K = self._kernel(self._Xn, self._Xn_sq)
+        L, self._L_inv = cholesky_factors(K, h["noise"])
         self._alpha = np.stack(
             [
                 solve_triangular(Lo, solve_triangular(Lo, y - c, lower=True), lower=True, trans=1)
@@ -300,6 +293,25 @@ def checked_array(
     if positive and np.any(array <= 0.0):
         raise ValueError(f"{name} must be > 0, got {array}")
     return array
+
+
+def cholesky_factors(
+    K: NDArray[np.float64], noise: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``L`` and ``L^-1`` (6, N, N) of ``K + noise I`` per output (``K`` (6, N, N), ``noise``
+    (6,)); ``L^-1`` explicit so that a posterior variance is one batched matrix product.
+
+    Raises:
+        ValueError: if a matrix is not positive definite.
+    """
+    A = K + noise[:, None, None] * np.eye(K.shape[-1])
+    try:
+        L = np.linalg.cholesky(A)
+    except np.linalg.LinAlgError as error:
+        raise ValueError(f"the GP kernel matrix is not positive definite: {error}") from error
+    identity = np.eye(K.shape[-1])
+    L_inv = np.stack([solve_triangular(Lo, identity, lower=True) for Lo in L])
+    return np.asarray(L, dtype=np.float64), np.ascontiguousarray(L_inv, dtype=np.float64)
 
 
 def model_arrays(model: gpytorch.models.ExactGP) -> dict[str, NDArray[np.float64]]:
