@@ -49,7 +49,12 @@ from gpcbf_gym.learning.plots import plot_estimates
 from gpcbf_gym.learning.uncertainty import LearnedUncertainty, fit_uncertainty
 from gpcbf_gym.robot.nominal import model_uncertainty_along
 from gpcbf_gym.rollout import Trajectory, rollout, summarise
-from gpcbf_gym.safety.config import COST_METRICS, INFEASIBLE_ACTIONS, FilterConfig
+from gpcbf_gym.safety.config import (
+    BOUND_CENTRES,
+    COST_METRICS,
+    INFEASIBLE_ACTIONS,
+    FilterConfig,
+)
 from gpcbf_gym.safety.diagnosis import CAUSES
 from gpcbf_gym.types import PolicyPredictor
 from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter
@@ -150,7 +155,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="affine: one GP with the affine compound kernel (the exact input-gain "
         "posterior); interval: the paper's drift and total GPs with query torques. Default affine",
     )
-    p.add_argument("--collect-episodes", type=int, default=2)
+    p.add_argument(
+        "--collect-episodes",
+        type=int,
+        default=None,
+        help="baseline episodes whose model error the GP learns (default: 2 on Track, whose "
+        "episodes repeat one path; 6 on Reach, whose goals are drawn per episode, so that the "
+        "data cover the goals the evaluation draws)",
+    )
     p.add_argument(
         "--no-sampled-data",
         action="store_true",
@@ -163,6 +175,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=FilterConfig().infeasible_action,
         help="what the filter applies when its rows are proven infeasible: the relaxed QP's "
         "answer or the torque that maximises the worst row (default relaxed)",
+    )
+    p.add_argument(
+        "--bound-centre",
+        choices=BOUND_CENTRES,
+        default=FilterConfig().bound_centre,
+        help="where the affine GP's input-gain bound is centred: at the nominal torque (exact "
+        "there, the second-order cone's value) or at zero (the triangle inequality; "
+        "default nominal)",
     )
     p.add_argument(
         "--max-lengthscale",
@@ -203,6 +223,22 @@ GP_MODELS = ("interval", "affine")
 :class:`~gpcbf_gym.learning.AffineGPUncertainty`."""
 
 
+COLLECT_EPISODES = {"track": 2, "reach": 6}
+"""Default ``--collect-episodes`` per task. On the 2 random Reach scenarios with the largest
+correction over the oracle's (benchmarks/random_scenarios.py), 6 instead of 2 lowered gp's
+correction from 0.37 to 0.15-0.17 Nm (oracle 0.06-0.07) at the same N = 400."""
+
+
+def collect_episodes(args: argparse.Namespace) -> int:
+    """``--collect-episodes``, or the task's default."""
+    if args.collect_episodes is not None:
+        if args.collect_episodes < 1:
+            raise ValueError(f"--collect-episodes must be >= 1, got {args.collect_episodes}")
+        return int(args.collect_episodes)
+    task = gym.spec(args.env).kwargs.get("task", "track")
+    return COLLECT_EPISODES.get(str(task), 2)
+
+
 def _uncertainty(args: argparse.Namespace, log: dict[str, Any]) -> LearnedUncertainty:
     if args.uncertainty is not None:
         log["uncertainty"] = {"loaded_from": str(args.uncertainty)}
@@ -210,7 +246,7 @@ def _uncertainty(args: argparse.Namespace, log: dict[str, Any]) -> LearnedUncert
         return loaded
     env = gym.make(args.env, **_env_kwargs(args))
     start = time.perf_counter()
-    episodes = 1 if args.smoke else args.collect_episodes
+    episodes = 1 if args.smoke else collect_episodes(args)
     data = collect(
         env,
         PlannerPIDPolicy.from_env(env),
@@ -227,6 +263,7 @@ def _uncertainty(args: argparse.Namespace, log: dict[str, Any]) -> LearnedUncert
     log["uncertainty"] = {
         "model": args.gp_model,
         "data": args.data,
+        "collect_episodes": episodes,
         "samples": len(data),
         "n_train": min(n_max, len(data)),
         "fit_iterations": fit_iterations,
@@ -295,8 +332,11 @@ def _row_coverage(
     for x, u, delta in zip(tr.x, tr.u_safe, truth, strict=True):
         kinematics = env.nominal_model.tool_kinematics(x[:6], x[6:])
         a = barrier_terms(env.obstacle, kinematics, x[6:]).a
-        bounds = model.row_bounds(x, a[None], model.k_delta)
-        lower = bounds.drift_lower[0] + bounds.m[0] @ u - bounds.rho[0] @ np.abs(u)
+        if getattr(model, "centres", False):  # the exact cone at u: the tightest bound there
+            bounds = model.row_bounds(x, a[None], model.k_delta, centre=u)  # type: ignore[call-arg]
+        else:
+            bounds = model.row_bounds(x, a[None], model.k_delta)
+        lower = bounds.lower(u)[0]
         held.append(a @ delta >= lower)
     return float(np.mean(held))
 
@@ -375,6 +415,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         cost=args.cost,
         infeasible_action=args.infeasible_action,
         sampled_data=not args.no_sampled_data,
+        bound_centre=args.bound_centre,
     )
     runs: dict[str, list[Trajectory]] = {}
     with tqdm(total=len(specs) * args.episodes, desc="evaluating") as bar:
@@ -408,6 +449,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             "cost": config.cost,
             "sampled_data": config.sampled_data,
             "infeasible_action": config.infeasible_action,
+            "bound_centre": config.bound_centre,
         },
         **log,
         "figures": figures,

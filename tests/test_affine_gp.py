@@ -107,7 +107,8 @@ def test_file_round_trip_and_kind_dispatch(
         affine.row_bounds(x, A).__dict__.values(),
         strict=True,
     ):
-        np.testing.assert_array_equal(got, want)
+        for g, w in zip(*((v if isinstance(v, tuple) else (v,)) for v in (got, want)), strict=True):
+            np.testing.assert_array_equal(g, w)
     with pytest.raises(ValueError, match="load_uncertainty"):
         GPUncertainty.load(path)
     with np.load(path) as archive:
@@ -120,3 +121,70 @@ def test_file_round_trip_and_kind_dispatch(
     np.savez(tmp_path / "kind.npz", **arrays)
     with pytest.raises(ValueError, match="kind"):
         load_uncertainty(tmp_path / "kind.npz")
+
+
+def test_centred_bounds_are_exact_at_their_centre_and_inner_elsewhere(
+    affine: AffineGPUncertainty, held_out: UncertaintyDataset
+) -> None:
+    rng = np.random.default_rng(2)
+    for x, u_c in zip(held_out.total_x[:15], held_out.total_u[:15], strict=True):
+        A = rng.normal(size=(2, 6))
+        centred = affine.row_bounds(x, A, 2.0, centre=u_c)
+        tangent = affine.row_bounds(x, A, 2.0, centre=u_c, gradient=True)
+        exact_at_centre = centred.cone_lower(u_c)
+        assert exact_at_centre is not None
+        np.testing.assert_allclose(centred.lower(u_c), exact_at_centre, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(tangent.lower(u_c), exact_at_centre, rtol=1e-10, atol=1e-10)
+        for _ in range(10):
+            u = u_c + rng.normal(0.0, 5.0, 6)
+            exact = centred.cone_lower(u)
+            assert exact is not None
+            assert np.all(centred.lower(u) <= exact + 1e-10)
+            # the tangent is an inner bound wherever its own value stays >= 0
+            assert tangent.cone is not None
+            cov = tangent.cone[1]
+            y, y_c = np.concatenate([[1.0], u]), np.concatenate([[1.0], u_c])
+            phi_c = np.sqrt(np.einsum("j,kjl,l->k", y_c, cov, y_c))
+            slope = np.einsum("kjl,l->kj", cov, y_c) / phi_c[:, None]
+            holds = phi_c + slope @ (y - y_c) >= 0
+            assert np.all((tangent.lower(u) <= exact + 1e-10) | ~holds)
+
+
+def test_filter_meets_the_exact_cone_near_the_cone_programs_optimum(
+    env: UR3ObstacleEnv, affine: AffineGPUncertainty
+) -> None:
+    from gpcbf_gym.rollout import rollout
+    from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter, solve_cone_qp
+
+    trajectory = rollout(env, PlannerPIDPolicy.from_env(env))
+    filters = {
+        centre: GPHOCBFFilter(
+            env.nominal_model,
+            [env.obstacle],
+            affine,
+            FilterConfig(bound_centre=centre),
+            control_dt=env.control_dt,
+        )
+        for centre in ("nominal", "origin")
+    }
+    costs: dict[str, list[float]] = {"nominal": [], "origin": [], "cone": []}
+    for x, u_nom in zip(trajectory.x[::5], trajectory.u_nominal[::5], strict=True):
+        answers = {name: f.filter(x, u_nom) for name, f in filters.items()}
+        if all(report.solver_status == "inactive" for _, report in answers.values()):
+            continue
+        f = filters["nominal"]
+        rows = f.rows(x, np.clip(u_nom, -f.limits, f.limits))
+        W = f._cost_weight(rows)
+        u_cone = solve_cone_qp(rows, u_nom, W, f.limits)
+        u, report = answers["nominal"]
+        if not report.solver_status.startswith("optimal") or u_cone is None:
+            continue
+        assert np.all(rows.cone_margin(u) >= -1e-7)  # the applied torque meets the exact cone
+        for name, v in (("nominal", u), ("origin", answers["origin"][0]), ("cone", u_cone)):
+            costs[name].append(float((v - u_nom) @ W @ (v - u_nom)))
+    cost = {name: np.array(v) for name, v in costs.items()}
+    assert len(cost["cone"]) >= 10
+    scale = 1e-9 * max(1.0, float(cost["origin"].max()))
+    assert np.all(cost["nominal"] <= cost["origin"] + scale)  # the origin form is one candidate
+    assert np.all(cost["cone"] <= cost["nominal"] * (1 + 1e-4) + scale)  # inner: never cheaper
+    print({name: float(np.median(v)) for name, v in cost.items()})

@@ -38,16 +38,41 @@ def state(z: float, vz: float) -> np.ndarray:
     return x
 
 
-def random_problem(rng: np.random.Generator, k: int, rho_scale: float = 0.3) -> RobustQP:
+def random_problem(
+    rng: np.random.Generator, k: int, rho_scale: float = 0.3, centred: bool = False
+) -> RobustQP:
+    """Random rows; ``centred``: the robust part centred at a random torque in the box (some
+    joints exactly on its edge)."""
     A = rng.normal(size=(6, 6))
+    limits = rng.uniform(0.5, 2.0, 6)
+    centre = None
+    if centred:
+        centre = rng.uniform(-1.0, 1.0, 6) * limits
+        edge = rng.random(6) < 0.2
+        centre[edge] = np.sign(centre[edge]) * limits[edge]
     return RobustQP(
         c=rng.normal(0.0, 1.0, k),
         G=rng.normal(size=(k, 6)),
         rho=rho_scale * rng.uniform(size=(k, 6)),
         W=A @ A.T + 0.1 * np.eye(6),
         u_nom=rng.normal(0.0, 3.0, 6),
-        limits=rng.uniform(0.5, 2.0, 6),
+        limits=limits,
+        centre=centre,
     )
+
+
+def test_centred_single_row_certificate_is_the_box_maximum_per_joint() -> None:
+    rng = np.random.default_rng(7)
+    grid = np.linspace(-1.0, 1.0, 4001)
+    for _ in range(50):
+        scaled = scale(random_problem(rng, 1, rho_scale=1.0, centred=True))
+        cert = certify(scaled)
+        g, r, v_c = scaled.G[0], scaled.rho[0], scaled.v_c
+        per_joint = g[:, None] * grid[None] - r[:, None] * np.abs(grid[None] - v_c[:, None])
+        brute = scaled.c[0] + per_joint.max(axis=1).sum()
+        assert cert.lower == pytest.approx(cert.upper, abs=1e-12)
+        assert brute <= cert.upper + 1e-12
+        assert cert.upper - brute < 2e-3 * np.sum(np.abs(g) + r)  # the grid's resolution
 
 
 def test_single_row_certificate_is_the_closed_form_box_maximum() -> None:
@@ -77,23 +102,26 @@ def test_several_rows_jointly_infeasible_are_certified_although_each_is_feasible
     assert cert.lower <= cert.upper + 1e-12
 
 
-def test_lp_certificate_brackets_every_box_point() -> None:
+@pytest.mark.parametrize("centred", [False, True])
+def test_lp_certificate_brackets_every_box_point(centred: bool) -> None:
     rng = np.random.default_rng(1)
     for _ in range(20):
-        scaled = scale(random_problem(rng, 4))
+        scaled = scale(random_problem(rng, 4, centred=centred))
         cert = certify(scaled)
         assert cert.lower <= cert.upper + 1e-9
         assert cert.upper - cert.lower < 1e-7  # LP duality: the two meet
         samples = rng.uniform(-1.0, 1.0, (2000, 6))
-        worst = np.min(scaled.c[None] + samples @ scaled.G.T - np.abs(samples) @ scaled.rho.T, 1)
+        offsets = np.abs(samples - scaled.v_c[None])
+        worst = np.min(scaled.c[None] + samples @ scaled.G.T - offsets @ scaled.rho.T, 1)
         assert np.max(worst) <= cert.upper + 1e-12
 
 
-def test_polished_backends_give_the_same_torques() -> None:
+@pytest.mark.parametrize("centred", [False, True])
+def test_polished_backends_give_the_same_torques(centred: bool) -> None:
     rng = np.random.default_rng(2)
     polished = 0
     for trial in range(60):
-        problem = random_problem(rng, 1 + trial % 3)
+        problem = random_problem(rng, 1 + trial % 3, centred=centred)
         scaled = scale(problem)
         answers = [DaqpQP(1e6).solve(scaled, False), CvxpyQP(1e6).solve(scaled, False)]
         if any(a.u is None for a in answers):

@@ -15,6 +15,18 @@ certificate and the polish apply unchanged. It is never tighter than the exact c
 ``sqrt(7)`` wider) and, unlike the interval bound of :class:`~gpcbf_gym.learning.GPUncertainty`,
 divides no GP error by a query torque and sums no per-output bounds: the outputs combine
 exactly (``S_a = sum_i a_i^2 S_i``).
+
+**Centred at a torque** ``u_c`` (``row_bounds(..., centre=u_c)``, the filter's default at the
+clipped nominal torque): with ``y = [1, u]``, ``y_c = [1, u_c]`` and ``R = S_a^1/2``,
+
+    ||R y||  <=  ||R y_c|| + ||R (y - y_c)||  <=  ||R y_c|| + sum_j s_a,j |u_j - u_c,j|,
+
+so ``a Delta(x, u) >= beta_a^T y_c - k ||R y_c|| + beta_a,u^T (u - u_c) - k s_a^T |u - u_c|``:
+the same row form with the ``|.|`` term centred, **equal to the exact cone at** ``u_c`` and
+losing at most ``k sum_j s_a,j |u_j - u_c,j|`` to it elsewhere. Near the data the coefficients'
+errors are strongly correlated (the data pin ``Da + Dm u`` at the torques they saw, not each
+coefficient), which the triangle inequality at zero throws away: on the demo's active steps it
+was 2.4x (median; 2.2-2.6x p10-p90) the exact cone's standard deviation at the applied torque.
 """
 
 from __future__ import annotations
@@ -25,7 +37,12 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym.learning.affine_gp import AffineGP, AffineGPFitConfig, fit_affine_gp
+from gpcbf_gym.learning.affine_gp import (
+    AffineGP,
+    AffineGPFitConfig,
+    AffinePosterior,
+    fit_affine_gp,
+)
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.model_file import prefixed, read_model_file, write_model_file
 from gpcbf_gym.learning.uncertainty import RowBounds
@@ -43,28 +60,62 @@ class AffineGPUncertainty:
     gp: AffineGP
     k_delta: float = 2.0
     mode: str = field(default="gp", init=False)
+    centres: bool = field(default=True, init=False)
+    """It can centre its bound (module docstring): the filter passes ``centre``."""
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.k_delta) and self.k_delta >= 0.0):
             raise ValueError(f"k_delta must be finite and >= 0, got {self.k_delta}")
+        self._last: tuple[bytes, AffinePosterior] | None = None
 
     def row_bounds(
-        self, x: NDArray[np.float64], A: NDArray[np.float64], k_delta: float | None = None
+        self,
+        x: NDArray[np.float64],
+        A: NDArray[np.float64],
+        k_delta: float | None = None,
+        centre: NDArray[np.float64] | None = None,
+        gradient: bool = False,
     ) -> RowBounds:
-        """Bounds for rows ``A`` (k, 6) at ``x`` (12,); ``k_delta`` overrides :attr:`k_delta`."""
+        """Bounds for rows ``A`` (k, 6) at ``x`` (12,); ``k_delta`` overrides :attr:`k_delta`;
+        ``centre`` (6,) Nm centres the bound there (module docstring), else at zero;
+        ``gradient`` (with a centre) takes the cone's tangent there (valid only where the
+        tangent's value stays >= 0: check the answer with :meth:`RowBounds.cone_lower`)."""
         k = self.k_delta if k_delta is None else k_delta
-        posterior = self.gp.posterior(x)
+        posterior = self._posterior(x)
         beta, cov = posterior.row(A)
         std = np.sqrt(np.maximum(np.einsum("kjj->kj", cov), 0.0))  # (k, 7)
         per_output = np.sqrt(np.maximum(np.einsum("ijj->ij", posterior.cov), 0.0))  # (6, 7)
+        m, rho = beta[:, 1:], k * std[:, 1:]
+        if centre is None:
+            spread = k * std[:, 0]
+        else:  # k ||R y_c||: the whole error's spread at u_c
+            centre = np.asarray(centre, dtype=np.float64)
+            y = np.concatenate([[1.0], centre])
+            phi = np.sqrt(np.maximum(np.einsum("j,kjl,l->k", y, cov, y), 1e-300))
+            spread = k * phi
+            if gradient:  # ||R y|| <= phi + g (y - y_c) + sum_j t_j |u_j - u_c,j| where the
+                # tangent phi + g (y - y_c) >= 0; g = C y_c / phi, t_j = ||(I - z z^T) R e_j||
+                g = np.einsum("kjl,l->kj", cov, y) / phi[:, None]
+                t = np.sqrt(np.maximum(np.einsum("kjj->kj", cov) - g**2, 0.0))
+                spread = spread - k * g[:, 1:] @ centre
+                m, rho = m - k * g[:, 1:], k * t[:, 1:]
         return RowBounds(
-            drift_lower=beta[:, 0] - k * std[:, 0],
-            m=beta[:, 1:],
-            rho=k * std[:, 1:],
+            drift_lower=beta[:, 0] - spread,
+            m=m,
+            rho=rho,
             sig_a=per_output[:, 0],
             sig_dm=per_output[:, 1:],
-            drift_spread=k * std[:, 0],
+            drift_spread=spread,
+            centre=None if centre is None else centre.copy(),
+            cone=(beta, cov, float(k)),
         )
+
+    def _posterior(self, x: NDArray[np.float64]) -> AffinePosterior:
+        """The posterior at ``x``, cached for the last state (the filter may ask twice)."""
+        key = np.asarray(x, dtype=np.float64).tobytes()
+        if self._last is None or self._last[0] != key:
+            self._last = (key, self.gp.posterior(x))
+        return self._last[1]
 
     def predict_error(
         self, X: NDArray[np.float64], U: NDArray[np.float64]

@@ -6,6 +6,13 @@ For a barrier gradient row ``a = grad_b`` (1x6) the second-order condition conta
 
     a Da  >=  drift_lower                  a Dm u  >=  m^T u - rho^T |u|      (rho >= 0)
 
+or, from a source that can centre its bound at a torque ``u_c`` (the affine-kernel GP, asked
+with ``centre=u_c``), one bound on their sum that is exact at ``u_c``,
+
+    a (Da + Dm u)  >=  drift_lower + m^T u - rho^T |u - u_c|.
+
+Both are linear in ``u`` up to the ``|.|`` term, so the filter's QP keeps one form.
+
 These types live in the filter core so that ``gpcbf_gym.safety`` needs no learning code, no
 environment and no simulator.
 """
@@ -32,7 +39,12 @@ class RowBounds:
         sig_dm: (6, 6) posterior std of ``Dm`` (output ``i``, torque ``j``), rad/s^2 per Nm
             (affine GP only).
         drift_spread: (k,) how far ``drift_lower`` lies below the drift's estimate (the
-            ``k_delta`` standard deviations), m^2/s^2; None: 0 (no uncertainty in the drift).
+            ``k_delta`` standard deviations; with a centre, of the whole error at ``u_c``),
+            m^2/s^2; None: 0 (no uncertainty in the drift).
+        centre: (6,) ``u_c``, Nm, where the bound is centred; None: zero.
+        cone: the exact bound, when the source has one: ``(mean (k, 7), cov (k, 7, 7), k_delta)``
+            of ``a Delta(x, u) = beta^T [1, u]``, whose lower bound is the second-order cone
+            ``mean [1, u] - k_delta sqrt([1, u]^T cov [1, u])`` (:meth:`cone_lower`).
     """
 
     drift_lower: NDArray[np.float64]
@@ -42,10 +54,30 @@ class RowBounds:
     sig_d: NDArray[np.float64] | None = None
     sig_dm: NDArray[np.float64] | None = None
     drift_spread: NDArray[np.float64] | None = None
+    centre: NDArray[np.float64] | None = None
+    cone: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None
+
+    def cone_lower(self, u: NDArray[np.float64]) -> NDArray[np.float64] | None:
+        """(k,) the exact (second-order cone) lower bound at ``u`` (6,) Nm, or None."""
+        if self.cone is None:
+            return None
+        mean, cov, k = self.cone
+        y = np.concatenate([[1.0], u])
+        var = np.einsum("j,kjl,l->k", y, cov, y)
+        return np.asarray(mean @ y - k * np.sqrt(np.maximum(var, 0.0)))
+
+    def lower(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(k,) the lower bound on ``a (Da + Dm u)`` at torque ``u`` (6,) Nm."""
+        offset = u if self.centre is None else u - self.centre
+        return np.asarray(self.drift_lower + self.m @ u - self.rho @ np.abs(offset))
 
 
 class UncertaintySource(Protocol):
-    """Anything that bounds the error terms of HOCBF rows ``A`` (k, 6) at a state ``x`` (12,)."""
+    """Anything that bounds the error terms of HOCBF rows ``A`` (k, 6) at a state ``x`` (12,).
+
+    A source that can centre its bound also accepts ``centre`` (6,) Nm and ``gradient`` (bool)
+    as keywords and says so with ``centres = True``; the filter asks only those.
+    """
 
     mode: str
 

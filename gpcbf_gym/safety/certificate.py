@@ -4,7 +4,7 @@ solver's status flag.
 In box units (:class:`~gpcbf_gym.safety.qp.ScaledQP`: ``|v| <= 1``, each row divided by its
 scale) the question is the sign of the best achievable worst row,
 
-    M* = max_{|v| <= 1} min_i r_i(v),        r_i(v) = c_i + G_i v - rho_i |v|   (concave).
+    M* = max_{|v| <= 1} min_i r_i(v),        r_i(v) = c_i + G_i v - rho_i |v - v_c|   (concave).
 
 Two numbers bracket it, each checked by plain arithmetic whatever solver proposed it:
 
@@ -12,11 +12,13 @@ Two numbers bracket it, each checked by plain arithmetic whatever solver propose
 * **row weights** ``w >= 0``, ``sum(w) = 1`` give ``upper >= M*`` (weak duality): the weighted
   row ``sum_i w_i r_i`` is separable in ``v``, so its maximum over the box is exact,
 
-      upper(w) = w^T c + sum_j max(|w^T G_j| - w^T rho_j, 0).
+      upper(w) = w^T c + sum_j max_{v_j in {-1, v_c,j, 1}} (g_j v_j - r_j |v_j - v_c,j|),
+      g = w^T G,  r = w^T rho
 
-For one row both are the closed form (``w = 1``, ``v_j = sign(G_j)`` where ``|G_j| > rho_j``,
-else 0), so ``lower = upper = M*``. For several rows (obstacles and joint-speed rows) the
-max-min LP (epigraph ``t >= |v|``) is solved by HiGHS; its primal answer is the point and its
+(a concave piecewise-linear function of each ``v_j`` peaks at a breakpoint; with ``v_c = 0`` the
+sum is ``sum_j max(|g_j| - r_j, 0)``). For one row both are this closed form (``w = 1``), so
+``lower = upper = M*``. For several rows (obstacles and joint-speed rows) the max-min LP
+(epigraph ``t >= |v - v_c|``) is solved by HiGHS; its primal answer is the point and its
 duals the weights. ``upper < 0`` certifies that no torque in the box meets every row; a point
 with ``lower >= 0`` certifies that one does. By LP duality the two meet at ``M*``, so one of the
 two certificates exists except when ``M*`` is within rounding of 0.
@@ -75,8 +77,13 @@ def dual_bound(
     """``upper(w)`` and the box point (6,) in box units that attains the weighted row's maximum."""
     g = weights @ problem.G
     r = weights @ problem.rho
-    gain = np.maximum(np.abs(g) - r, 0.0)
-    return float(weights @ problem.c + gain.sum()), np.where(gain > 0.0, np.sign(g), 0.0)
+    v_c = problem.v_c
+    # each joint's best of its breakpoints -1, v_c, 1 (the centre first: ties keep it)
+    points = np.stack([v_c, np.ones_like(v_c), -np.ones_like(v_c)])
+    values = g * points - r * np.abs(points - v_c)
+    best = np.argmax(values, axis=0)
+    joints = np.arange(len(g))
+    return float(weights @ problem.c + values[best, joints].sum()), points[best, joints]
 
 
 def certify(problem: ScaledQP) -> FeasibilityCertificate:
@@ -109,7 +116,8 @@ def _certificate(
 
 
 def _max_min_lp(problem: ScaledQP) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-    """HiGHS on ``max m s.t. c + G v - rho t >= m, -t <= v <= t, |v| <= 1``: ``(v, weights)``."""
+    """HiGHS on ``max m s.t. c + G v - rho t >= m, |v - v_c| <= t, |v| <= 1``:
+    ``(v, weights)``."""
     k, n = problem.G.shape
     cost = np.zeros(2 * n + 1)
     cost[-1] = -1.0
@@ -121,8 +129,8 @@ def _max_min_lp(problem: ScaledQP) -> tuple[NDArray[np.float64], NDArray[np.floa
             [-eye, -eye, np.zeros((n, 1))],
         ]
     )
-    b = np.concatenate([problem.c, np.zeros(2 * n)])
-    bounds = [(-1.0, 1.0)] * n + [(0.0, 1.0)] * n + [(None, None)]
+    b = np.concatenate([problem.c, problem.v_c, -problem.v_c])
+    bounds = [(-1.0, 1.0)] * n + [(0.0, 2.0)] * n + [(None, None)]
     try:
         result = linprog(cost, A_ub=A, b_ub=b, bounds=bounds, method="highs")
     except (ValueError, RuntimeError):

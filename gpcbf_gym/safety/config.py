@@ -16,6 +16,12 @@ INFEASIBLE_ACTIONS = ("relaxed", "max_margin")
 least-penalised violation near ``u_nom``) or the certificate's point (the torque in the box that
 maximises the worst row: brakes as hard as the box allows)."""
 
+BOUND_CENTRES = ("nominal", "origin")
+"""Where a source that can (the affine-kernel GP) centres its input-gain bound: at the clipped
+nominal torque (the bound is then exact there and loses only ``k_delta sum_j s_j |u_j - u_c,j|``
+over the exact second-order cone as the torque moves away), or at zero (the triangle inequality
+on every coefficient: up to ``sqrt(7)`` times wider, measured 2.4x on the demo's active steps)."""
+
 COST_METRICS = ("plain", "inverse_inertia")
 """``plain``: ``||u - u_nom||^2`` (paper eq. 41); ``inverse_inertia``:
 ``(u - u_nom)^T Mh^-1 (u - u_nom)``: a torque change is measured by the acceleration it causes."""
@@ -46,6 +52,7 @@ class FilterConfig:
             :class:`~gpcbf_gym.wrappers.SafetyFilter` passes the env's); without one the row is
             the paper's continuous-time row. Default True.
         infeasible_action: ``"relaxed"`` or ``"max_margin"`` (see :data:`INFEASIBLE_ACTIONS`).
+        bound_centre: ``"nominal"`` (default) or ``"origin"`` (see :data:`BOUND_CENTRES`).
     """
 
     k1: float = 10.0
@@ -60,6 +67,7 @@ class FilterConfig:
     speed_decay: float = 0.5
     sampled_data: bool = True
     infeasible_action: str = "relaxed"
+    bound_centre: str = "nominal"
 
     def __post_init__(self) -> None:
         for name in ("k1", "k2", "slack_weight", "tolerance"):
@@ -76,6 +84,11 @@ class FilterConfig:
             raise ValueError(
                 f"FilterConfig.infeasible_action must be one of {INFEASIBLE_ACTIONS}, "
                 f"got {self.infeasible_action!r}"
+            )
+        if self.bound_centre not in BOUND_CENTRES:
+            raise ValueError(
+                f"FilterConfig.bound_centre must be one of {BOUND_CENTRES}, "
+                f"got {self.bound_centre!r}"
             )
         if self.cost not in COST_METRICS:
             raise ValueError(f"FilterConfig.cost must be one of {COST_METRICS}, got {self.cost!r}")

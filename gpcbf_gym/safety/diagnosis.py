@@ -8,7 +8,8 @@ row two amounts, each exact for the weighted row:
 * ``drift_sigma``: ``w^T spread``, the drift bound's ``k_delta`` standard deviations
   (:attr:`~gpcbf_gym.learning.RowBounds.drift_spread`);
 * ``input_gain``: the loss of the box maximum to the input-gain half-width ``rho``,
-  ``sum_j (|g_j| - max(|g_j| - rho_j, 0))``, ``g = w^T G``, ``rho = w^T rho``.
+  ``sum_j |g_j| - max_{|v| <= 1} (g^T v - r^T |v - v_c|)``, ``g = w^T G``, ``r = w^T rho``
+  (``sum_j (|g_j| - max(|g_j| - r_j, 0))`` for ``v_c = 0``).
 
 The **cause** is the first that alone covers the shortfall (``drift_sigma`` or ``input_gain``,
 the larger first), else ``uncertainty`` when both together do, else ``torque_box``: even the
@@ -20,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym.safety.certificate import FeasibilityCertificate
+from gpcbf_gym.safety.certificate import FeasibilityCertificate, dual_bound
 from gpcbf_gym.safety.qp import ScaledQP
 
 CAUSES = ("drift_sigma", "input_gain", "uncertainty", "torque_box")
@@ -35,8 +36,8 @@ def diagnose(
     w = certificate.weights
     shortfall = max(-certificate.upper, 0.0)
     drift = float(w @ (drift_spread / problem.row_scales))
-    g, r = np.abs(w @ problem.G), w @ problem.rho
-    gain = float(np.sum(g - np.maximum(g - r, 0.0)))
+    robust_best = dual_bound(problem, w)[0] - float(w @ problem.c)
+    gain = float(np.sum(np.abs(w @ problem.G))) - robust_best
     if max(drift, gain) >= shortfall:
         cause = "drift_sigma" if drift >= gain else "input_gain"
     elif drift + gain >= shortfall:

@@ -4,7 +4,7 @@ At a state ``x`` with nominal torque ``u_nom`` the filter solves (paper eq. 41 w
 element-wise input-gain bound of NOTES section 3)
 
     min_u   (u - u_nom)^T W (u - u_nom)
-    s.t.    c_i + g_i^T u - rho_i^T |u| >= 0       for every obstacle i   (see ``hocbf.py``)
+    s.t.    c_i + g_i^T u - rho_i^T |u - u_c| >= 0   for every obstacle i   (see ``hocbf.py``)
                                                    [and every joint, with joint_speed_limits]
             -u_max <= u <= u_max
 
@@ -35,8 +35,14 @@ answer is checked against the rows before it is called feasible.
    ``infeasible_action="max_margin"``, the certificate's point, the torque in the box that
    maximises the worst row (``"max_margin"``).
 5. If both backends fail on the relaxed QP as well: the certificate's point, which maximises the
-   worst (scaled) row inside the box (``"fallback"``); for one row,
+   worst (scaled) row inside the box (``"fallback"``); for one row (``u_c = 0``),
    ``u_j = u_max,j sign(g_j)`` where ``|g_j| > rho_j``, else 0.
+6. ``u_c``: with ``bound_centre="nominal"`` and a source that can centre its input-gain bound
+   (the affine-kernel GP, whose exact bound is a second-order cone), step 1 uses the bound
+   exact at the clipped ``u_nom``, and step 2 solves the hard QP on three inner
+   approximations of the cone: its tangent at ``u_c`` (kept only if the answer meets the exact
+   cone), the bound centred at ``u_c`` and the bound centred at zero; the cheapest accepted
+   answer is applied. If none is accepted, steps 3-5 run on the rows centred at zero.
 
 The filter computes from the nominal model, the obstacles, an uncertainty source and the state:
 never from a simulator.
@@ -169,9 +175,17 @@ class GPHOCBFFilter:
         """``nominal``, ``gp`` or ``oracle``: the uncertainty source's mode."""
         return str(self.uncertainty.mode)
 
-    def rows(self, x: NDArray[np.float64]) -> HOCBFRows:
-        """The constraint rows at ``x`` (12,)."""
+    def rows(
+        self,
+        x: NDArray[np.float64],
+        centre: NDArray[np.float64] | None = None,
+        gradient: bool = False,
+    ) -> HOCBFRows:
+        """The constraint rows at ``x`` (12,), the input-gain bound centred at ``centre`` (6,)
+        Nm (``gradient``: on the exact cone's tangent there) if the uncertainty source can, else
+        at zero."""
         c = self.config
+        can = getattr(self.uncertainty, "centres", False)
         return hocbf_rows(
             x,
             self.model,
@@ -184,6 +198,8 @@ class GPHOCBFFilter:
             self.control_dt,
             c.speed_decay,
             c.sampled_data,
+            centre if can else None,
+            gradient,
         )
 
     def filter(self, x: ArrayLike, u_nom: ArrayLike) -> tuple[NDArray[np.float64], SafetyReport]:
@@ -195,12 +211,17 @@ class GPHOCBFFilter:
         start = time.perf_counter()
         x = as_vector("x", x, 2 * N_JOINTS)
         u_nom = as_vector("u_nom", u_nom, N_JOINTS)
-        rows = self.rows(x)
-        tol = self.config.tolerance
+        centred = self.config.bound_centre == "nominal" and bool(
+            getattr(self.uncertainty, "centres", False)
+        )
+        centre = np.clip(u_nom, -self.limits, self.limits)
+        rows = self.rows(x, centre, gradient=True) if centred else self.rows(x)
         in_box = bool(np.all(np.abs(u_nom) <= self.limits))
         solve_start = time.perf_counter()
-        if in_box and np.all(rows.margin(u_nom) >= 0.0):
+        if in_box and np.all(rows.margin(u_nom) >= 0.0):  # exact at u_c = u_nom
             outcome = _Outcome(u_nom.copy(), "inactive", np.zeros(len(rows.c)))
+        elif centred:
+            rows, outcome = self._solve_centred(x, u_nom, centre, rows)
         else:
             outcome = self._solve(rows, u_nom)
         u = outcome.u
@@ -216,7 +237,7 @@ class GPHOCBFFilter:
             psi1=psi1,
             margin=margin,
             slack=outcome.slack,
-            feasible=bool(np.all(margin >= -tol)),
+            feasible=bool(np.all(margin >= -self._tol)),
             solver_status=outcome.status,
             solve_time_s=time.perf_counter() - start,
             timings={**rows.timings, "qp_s": qp_s},
@@ -228,6 +249,35 @@ class GPHOCBFFilter:
         )
         return u, report
 
+    def _solve_centred(
+        self,
+        x: NDArray[np.float64],
+        u_nom: NDArray[np.float64],
+        centre: NDArray[np.float64],
+        tangent: HOCBFRows,
+    ) -> tuple[HOCBFRows, _Outcome]:
+        """Step 6 of the module docstring: the hard QP on each inner approximation of the exact
+        cone (tangent at ``u_c``, centred at ``u_c``, centred at zero), the cheapest accepted
+        answer; if none is, steps 2-5 on the rows centred at zero."""
+        forms = (tangent, self.rows(x, centre), self.rows(x))
+        best: tuple[float, HOCBFRows, NDArray[np.float64]] | None = None
+        for rows in forms:
+            problem = self._problem(rows, u_nom)
+            u = self._hard(self.qp, scale(problem), problem).accepted
+            if u is None or not np.all(rows.cone_margin(u) >= -self._tol):
+                continue  # the tangent holds only where its value is >= 0: checked here
+            cost = float((u - u_nom) @ problem.W @ (u - u_nom))
+            if best is None or cost < best[0]:
+                best = (cost, rows, u)
+        if best is not None:
+            return best[1], _Outcome(best[2], f"optimal:{self.qp.name}", np.zeros(len(best[1].c)))
+        return forms[-1], self._solve(forms[-1], u_nom)
+
+    def _problem(self, rows: HOCBFRows, u_nom: NDArray[np.float64]) -> RobustQP:
+        return RobustQP(
+            rows.c, rows.G, rows.rho, self._cost_weight(rows), u_nom, self.limits, rows.centre
+        )
+
     def _cost_weight(self, rows: HOCBFRows) -> NDArray[np.float64]:
         """``W`` (6, 6): identity, or the symmetrised ``Mh^-1`` normalised to unit norm."""
         if self.config.cost == "plain":
@@ -237,7 +287,7 @@ class GPHOCBFFilter:
 
     def _solve(self, rows: HOCBFRows, u_nom: NDArray[np.float64]) -> _Outcome:
         """Steps 2-5 of the module docstring."""
-        problem = RobustQP(rows.c, rows.G, rows.rho, self._cost_weight(rows), u_nom, self.limits)
+        problem = self._problem(rows, u_nom)
         scaled = scale(problem)
         zero = np.zeros(len(rows.c))
         first = self._hard(self.qp, scaled, problem)
@@ -297,7 +347,13 @@ class GPHOCBFFilter:
         certificate's point); for one row ``c + g^T u - rho^T |u|``, separable in ``u``, it is
         ``u_j = u_max,j sign(g_j)`` where ``|g_j| > rho_j`` and ``u_j = 0`` elsewhere."""
         problem = RobustQP(
-            rows.c, rows.G, rows.rho, np.eye(N_JOINTS), np.zeros(N_JOINTS), self.limits
+            rows.c,
+            rows.G,
+            rows.rho,
+            np.eye(N_JOINTS),
+            np.zeros(N_JOINTS),
+            self.limits,
+            rows.centre,
         )
         return certify(scale(problem)).point
 

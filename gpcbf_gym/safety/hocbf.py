@@ -5,11 +5,13 @@ nominal acceleration terms ``f0_low``, ``g0_low = Mh^-1``, the second HOCBF cond
 ``psi2 = bdd + (k1 + k2) bd + k1 k2 b >= 0`` with the error terms bounded by
 :class:`~gpcbf_gym.safety.bounds.RowBounds` becomes, for each row ``i``,
 
-    c_i + g_i^T u - rho_i^T |u| >= 0
+    c_i + g_i^T u - rho_i^T |u - u_c| >= 0
     c_i = h + a f0_low + drift_lower + (k1 + k2) a qd + k1 k2 b
     g_i = g0_low^T a + m
 
-which is concave in ``u`` (``rho >= 0``), so the filter's QP is convex.
+which is concave in ``u`` (``rho >= 0``), so the filter's QP is convex. ``u_c`` is the torque at
+which the uncertainty source centred its input-gain bound (zero unless it was asked to and can:
+:class:`~gpcbf_gym.safety.bounds.RowBounds`).
 
 **Sampled-data rows** (``sampled_data``, the filter's default when it knows the control period
 ``dt``). The torque is held for ``dt`` and the plant integrates semi-implicitly (PyBullet:
@@ -63,7 +65,7 @@ from gpcbf_gym.types import ControlModel
 
 @dataclass(frozen=True)
 class HOCBFRows:
-    """``k`` constraint rows ``c + G u - rho |u| >= 0`` at one state.
+    """``k`` constraint rows ``c + G u - rho |u - u_c| >= 0`` at one state.
 
     Attributes:
         c: (k,) constant part, m^2/s^2.
@@ -90,9 +92,22 @@ class HOCBFRows:
         joint-speed rows."""
         return len(self.barriers)
 
+    @property
+    def centre(self) -> NDArray[np.float64] | None:
+        """(6,) ``u_c``, Nm (None: zero): the bounds' centre."""
+        return self.bounds.centre
+
     def margin(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(k,) row values ``c + G u - rho |u|`` at torque ``u`` (6,) Nm."""
-        return self.c + self.G @ u - self.rho @ np.abs(u)
+        """(k,) row values ``c + G u - rho |u - u_c|`` at torque ``u`` (6,) Nm."""
+        centre = self.bounds.centre
+        return self.c + self.G @ u - self.rho @ np.abs(u if centre is None else u - centre)
+
+    def cone_margin(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(k,) row values at ``u`` (6,) Nm with the exact cone bound in place of this one (the
+        same as :meth:`margin` if the source has no cone)."""
+        exact = self.bounds.cone_lower(u)
+        margin = self.margin(u)
+        return margin if exact is None else margin - self.bounds.lower(u) + exact
 
 
 def hocbf_rows(
@@ -107,11 +122,15 @@ def hocbf_rows(
     control_dt: float = 0.002,
     speed_decay: float = 0.5,
     sampled_data: bool = False,
+    centre: NDArray[np.float64] | None = None,
+    gradient: bool = False,
 ) -> HOCBFRows:
     """Assemble the rows for ``obstacles`` at state ``x`` (12,) from the nominal model, and two
     joint-speed rows per joint if ``speed_limits`` (6,) rad/s are given (control period
     ``control_dt`` s, headroom fraction ``speed_decay``); ``sampled_data`` takes the obstacle
-    rows at the end of the hold (see the module docstring)."""
+    rows at the end of the hold (see the module docstring); ``centre`` (6,) Nm asks the
+    uncertainty source to centre its input-gain bound there (``gradient``: on the exact cone's
+    tangent, see :class:`~gpcbf_gym.learning.AffineGPUncertainty`)."""
     start = time.perf_counter()
     q, qd = x[:6], x[6:]
     kinematics = model.tool_kinematics(q, qd)
@@ -141,7 +160,11 @@ def hocbf_rows(
         A = np.vstack([A, A_speed])
         c_model = np.concatenate([c_model, c_speed])
     before_bounds = time.perf_counter()
-    bounds = uncertainty.row_bounds(x, A, k_delta)
+    bounds = (
+        uncertainty.row_bounds(x, A, k_delta)
+        if centre is None
+        else uncertainty.row_bounds(x, A, k_delta, centre=centre, gradient=gradient)  # type: ignore[call-arg]
+    )
     bounded = time.perf_counter()
     c = c_model + bounds.drift_lower
     G = A @ g0_low + bounds.m

@@ -2,21 +2,24 @@
 
 For the scaled problem (:class:`~gpcbf_gym.safety.qp.ScaledQP`)
 
-    min 0.5 v^T H v + f^T v   s.t.   r_i(v) = c_i + G_i v - rho_i |v| >= 0,   |v| <= 1
+    min 0.5 v^T H v + f^T v   s.t.   r_i(v) = c_i + G_i v - rho_i |v - v_c| >= 0,   |v| <= 1
 
 a solver's answer ``v~`` (DAQP moves it by up to ~1e-6 Nm through the epigraph form's tiny
 ``t``-Hessian; Clarabel stops at its tolerance) names a candidate active set: rows with
-``r_i(v~) ~ 0``, joints at the box ``|v~_j| ~ 1``, joints at the kink ``v~_j ~ 0`` (where some
-``rho_ij > 0``), and the signs ``s_j`` of the others. On that set every row is linear,
-``c_i + (G_i - rho_i * s) v``, and the optimum solves one linear system
+``r_i(v~) ~ 0``, joints at the box ``|v~_j| ~ 1``, joints at the kink ``v~_j ~ v_c,j`` (where
+some ``rho_ij > 0``), and the signs ``s_j`` of ``v~_j - v_c,j`` for the others. On that set every
+row is linear, ``c_i + rho_i (s * v_c) + (G_i - rho_i * s) v``, and the optimum solves one linear
+system
 
     [H_ff   -E_f^T] [v_f   ]   [-f_f - H_fF v_F]
-    [E_f     0    ] [lambda] = [-c_A - E_F v_F ]          (E = (G - rho * s) on the active rows)
+    [E_f     0    ] [lambda] = [-e_A - E_F v_F ]   (E = G - rho * s, e = c + rho (s * v_c),
+                                                       on the active rows)
 
 with the fixed joints ``F`` (box and kink) at their values. The candidate is accepted only if it
 meets the KKT conditions of the original problem: every row and the box hold, the free joints keep
 their signs, ``lambda >= 0``, the box multipliers have the right sign, and at each kink
-``|(H v + f)_j - lambda^T G_j| <= lambda^T rho_j`` (the subgradient of ``|v_j|``). Then it is the
+``|(H v + f)_j - lambda^T G_j| <= lambda^T rho_j`` (the subgradient of ``|v_j - v_c,j|``; one-sided
+for a kink on the box's edge). Then it is the
 unique optimum (the problem is strictly convex), to the precision of a 6x6 solve: both backends
 polished give the same torques. Otherwise :func:`polish` returns None and the caller keeps the
 solver's answer.
@@ -49,11 +52,12 @@ def polish(problem: ScaledQP, v: NDArray[np.float64]) -> NDArray[np.float64] | N
     """
     robust = np.any(problem.rho > 0.0, axis=0)
     for joint_tol, row_tol in _ACTIVITY:
-        kink = (np.abs(v) <= joint_tol) & robust
+        kink = (np.abs(v - problem.v_c) <= joint_tol) & robust
+        box = (np.abs(v) >= 1.0 - joint_tol) & ~kink
         sets = _ActiveSet(
-            box=(np.abs(v) >= 1.0 - joint_tol) & ~kink,
+            box=box,
             kink=kink,
-            signs=np.where(kink, 0.0, np.sign(v)),
+            signs=np.where(kink, 0.0, np.where(box, np.sign(v), np.sign(v - problem.v_c))),
             rows=problem.margin(v) <= row_tol,
         )
         for _ in range(_MAX_CORRECTIONS):
@@ -74,8 +78,9 @@ _MAX_CORRECTIONS = 12
 
 @dataclass
 class _ActiveSet:
-    """Joints at the box (at ``signs``), joints at the kink, the signs of the others, and the
-    active rows."""
+    """Joints at the box (at ``signs``), joints at the kink (at ``v_c``), the signs of
+    ``v - v_c`` of the others, and the active rows. At the box, ``sign(v - v_c)`` is the box's
+    side (a centre on the box's edge with ``v`` there is a kink)."""
 
     box: NDArray[np.bool_]
     kink: NDArray[np.bool_]
@@ -113,8 +118,9 @@ def _solve_active_set(
     """The KKT system of the module docstring: ``(v, lambda)``, or None if it is singular."""
     box, kink, signs, active = sets.box, sets.kink, sets.signs, sets.rows
     fixed, free = kink | box, ~(kink | box)
-    v_fixed = np.where(box, signs, 0.0)
+    v_fixed = np.where(box, signs, np.where(kink, problem.v_c, 0.0))
     E = (problem.G - problem.rho * signs)[active]
+    e = (problem.c + problem.rho @ (signs * problem.v_c))[active]
     n_free, n_active = int(free.sum()), int(active.sum())
     if n_active > n_free:
         return None  # degenerate: more active rows than free joints
@@ -125,7 +131,7 @@ def _solve_active_set(
     rhs = np.concatenate(
         [
             -problem.f[free] - problem.H[np.ix_(free, fixed)] @ v_fixed[fixed],
-            -problem.c[active] - E[:, fixed] @ v_fixed[fixed],
+            -e - E[:, fixed] @ v_fixed[fixed],
         ]
     )
     try:
@@ -152,14 +158,14 @@ def _kkt_correction(
     active set that mends the most violated KKT condition."""
     box, kink, signs = sets.box, sets.kink, sets.signs
     free = ~(box | kink)
-    signed = free & robust  # where |v_j| was linearised as s_j v_j
+    signed = free & robust  # where |v_j - v_c,j| was linearised as s_j (v_j - v_c,j)
     if np.any(weights < -1e-9 * max(1.0, float(np.max(np.abs(weights), initial=0.0)))):
         return _Correction("drop_row", int(np.argmin(weights)))
     outside = np.where(free, np.abs(v) - 1.0, -np.inf)
     if np.max(outside) > 1e-12:
         j = int(np.argmax(outside))
         return _Correction("to_box", j, float(np.sign(v[j])))
-    flipped = np.where(signed, -signs * v, -np.inf)
+    flipped = np.where(signed, -signs * (v - problem.v_c), -np.inf)
     if np.max(flipped) > 1e-12:
         return _Correction("to_kink", int(np.argmax(flipped)))
     margin = problem.margin(v)
@@ -170,11 +176,15 @@ def _kkt_correction(
     robust_pull = weights @ problem.rho
     size = np.abs(Hv) + np.abs(problem.f) + np.abs(weights) @ (np.abs(problem.G) + problem.rho)
     tol = _RELATIVE_TOL * np.maximum(size, 1e-300)
-    lagrangian = pull + robust_pull * signs  # where v_j != 0: d|v_j| = s_j
+    lagrangian = pull + robust_pull * signs  # where v_j != v_c,j: d|v_j - v_c,j| = s_j
     if np.any(np.abs(lagrangian[free]) > 1e3 * tol[free]):
         return _Correction("give_up")  # the linear solve itself is off: nothing to mend
     wrong_side = np.where(box, signs * lagrangian / tol, -np.inf)  # at the box: s_j L_j <= 0
-    leaving = np.where(kink, (np.abs(pull) - robust_pull) / tol, -np.inf)
+    # at a kink inside the box |L'_j| <= rho_j; on the box's edge (v_c,j = +-1) only the
+    # inward direction is open, so only a pull outward past rho_j is a violation
+    edge = np.where(np.abs(problem.v_c) >= 1.0, np.sign(problem.v_c), 0.0)
+    kink_excess = np.where(edge == 0.0, np.abs(pull), edge * pull) - robust_pull
+    leaving = np.where(kink, kink_excess / tol, -np.inf)
     if max(np.max(wrong_side), np.max(leaving)) <= 1.0:
         return None
     if np.max(wrong_side) >= np.max(leaving):

@@ -4,13 +4,17 @@ and DAQP (the hot path).
 For ``k`` rows and a positive definite cost weight ``W`` (6, 6), :class:`RobustQP` is
 
     hard:     min (u - u_nom)^T W (u - u_nom)
-              s.t. c + G u - rho |u| >= 0,  |u| <= u_max
+              s.t. c + G u - rho |u - u_c| >= 0,  |u| <= u_max
     relaxed:  min (u - u_nom)^T W (u - u_nom) + w_s (sum(s) + ||s||^2)
-              s.t. c + G u - rho |u| + s >= 0,  s >= 0,  |u| <= u_max
+              s.t. c + G u - rho |u - u_c| + s >= 0,  s >= 0,  |u| <= u_max
+
+with the robust part centred at a torque ``u_c`` in the box (zero unless the uncertainty source
+linearised its bound there: see :mod:`gpcbf_gym.safety.bounds`).
 
 Both backends solve the same **scaled** problem (:func:`scale`), so that their answers agree and
 no input is harder than another: torques in units of the box, ``v = u / u_max`` (``|v| <= 1``);
-each row divided by its scale ``r_i = max(|c_i|, sum_j (|G_ij| + rho_ij) u_max_j)``; the cost
+each row divided by its scale ``r_i = max(|c_i|, sum_j |G_ij| u_max_j + rho_ij (u_max_j +
+|u_c,j|))``; the cost
 weight ``D W D`` (``D = diag(u_max)``) normalised to unit norm and divided by
 ``sigma = max(1, ||v_nom||_inf)``, so that an ``u_nom`` of 1e6 Nm gives a linear term of the same
 size as one of 1 Nm (the minimiser is unchanged: the cost is only multiplied by a positive
@@ -20,7 +24,8 @@ The L1 part makes the penalty exact (no slack when the hard QP is feasible and `
 the L2 part keeps the relaxed QP well conditioned (DAQP cycled on the pure L1 form).
 
 cvxpy writes ``|v|`` as ``cp.abs`` (DPP, built once). DAQP gets the epigraph form with
-``t >= |v|`` (two rows ``t - v >= 0``, ``t + v >= 0``, and ``-rho t`` in the barrier rows), for
+``t >= |v - v_c|`` (two rows ``t - v >= -v_c``, ``t + v >= v_c``, and ``-rho t`` in the barrier
+rows), for
 the joints with some ``rho_j > 0`` only. The ``t`` block of the Hessian is ``2 eps I`` with a tiny
 ``eps`` (DAQP needs a positive definite Hessian); the answer it moves by up to ~1e-6 Nm is made
 exact afterwards by :func:`~gpcbf_gym.safety.kkt.polish`, for both backends.
@@ -29,7 +34,7 @@ exact afterwards by :func:`~gpcbf_gym.safety.kkt.polish`, for both backends.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import cvxpy as cp
@@ -56,6 +61,7 @@ class RobustQP:
             (>= 0), per Nm.
         W: (6, 6) positive definite cost weight. u_nom: (6,) nominal torque, Nm.
         limits: (6,) box ``|u| <= limits``, Nm.
+        centre: (6,) ``u_c``, Nm, inside the box; None: zero.
     """
 
     c: NDArray[np.float64]
@@ -64,16 +70,22 @@ class RobustQP:
     W: NDArray[np.float64]
     u_nom: NDArray[np.float64]
     limits: NDArray[np.float64]
+    centre: NDArray[np.float64] | None = None
 
     def margin(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(k,) row values ``c + G u - rho |u|`` at torque ``u`` (6,) Nm."""
-        return self.c + self.G @ u - self.rho @ np.abs(u)
+        """(k,) row values ``c + G u - rho |u - u_c|`` at torque ``u`` (6,) Nm."""
+        return self.c + self.G @ u - self.rho @ np.abs(u - self.u_c)
+
+    @property
+    def u_c(self) -> NDArray[np.float64]:
+        """(6,) the centre of the robust part, Nm."""
+        return np.zeros(len(self.limits)) if self.centre is None else self.centre
 
     @property
     def row_scales(self) -> NDArray[np.float64]:
-        """(k,) ``r_i = max(|c_i|, sum_j (|G_ij| + rho_ij) u_max_j)`` (> 0): the size of row
-        ``i`` over the box."""
-        spread = (np.abs(self.G) + self.rho) @ self.limits
+        """(k,) ``r_i = max(|c_i|, sum_j |G_ij| u_max_j + rho_ij (u_max_j + |u_c,j|))`` (> 0):
+        the size of row ``i`` over the box."""
+        spread = np.abs(self.G) @ self.limits + self.rho @ (self.limits + np.abs(self.u_c))
         return np.maximum(np.maximum(np.abs(self.c), spread), 1e-300)
 
 
@@ -86,6 +98,7 @@ class ScaledQP:
         H: (6, 6) cost Hessian ``2 D W D / (||D W D|| sigma)``. f: (6,) linear term
             ``-H v_nom``. v_nom: (6,) ``u_nom / u_max``.
         row_scales: (k,) ``r``. limits: (6,) ``u_max``, Nm.
+        v_c: (6,) the robust part's centre ``u_c / u_max`` (``|v_c| <= 1``).
     """
 
     c: NDArray[np.float64]
@@ -96,10 +109,11 @@ class ScaledQP:
     v_nom: NDArray[np.float64]
     row_scales: NDArray[np.float64]
     limits: NDArray[np.float64]
+    v_c: NDArray[np.float64] = field(default_factory=lambda: np.zeros(N_JOINTS))
 
     def margin(self, v: NDArray[np.float64]) -> NDArray[np.float64]:
         """(k,) scaled row values at ``v`` (6,)."""
-        return self.c + self.G @ v - self.rho @ np.abs(v)
+        return self.c + self.G @ v - self.rho @ np.abs(v - self.v_c)
 
 
 def scale(problem: RobustQP) -> ScaledQP:
@@ -118,6 +132,7 @@ def scale(problem: RobustQP) -> ScaledQP:
         v_nom=v_nom,
         row_scales=r,
         limits=lim,
+        v_c=np.clip(problem.u_c / lim, -1.0, 1.0),
     )
 
 
@@ -159,6 +174,7 @@ class CvxpyQP:
         # Parameter); no constant term, so a large v_nom adds no large number to the cost
         problems.L.value, problems.f.value = L, problem.f
         problems.c.value, problems.G.value, problems.rho.value = problem.c, problem.G, problem.rho
+        problems.v_c.value = problem.v_c
         cvx_problem = problems.relaxed if relaxed else problems.hard
         try:
             with warnings.catch_warnings():
@@ -187,8 +203,9 @@ class _CvxpyProblems:
         self.c = cp.Parameter(n_rows)
         self.G = cp.Parameter((n_rows, N_JOINTS))
         self.rho = cp.Parameter((n_rows, N_JOINTS), nonneg=True)
+        self.v_c = cp.Parameter(N_JOINTS)  # centre of the robust part
         cost = cp.sum_squares(self.L @ self.v) + self.f @ self.v  # 0.5 v^T H v + f^T v
-        row = self.c + self.G @ self.v - self.rho @ cp.abs(self.v)
+        row = self.c + self.G @ self.v - self.rho @ cp.abs(self.v - self.v_c)
         box = [self.v <= 1.0, self.v >= -1.0]
         self.hard = cp.Problem(cp.Minimize(cost), [row >= 0, *box])
         self.relaxed = cp.Problem(
@@ -224,11 +241,12 @@ class DaqpQP:
         picks = np.eye(n)[robust]  # (n_t, 6): v_j for the robust joints
         A[k : k + n_t, :n], A[k : k + n_t, n : n + n_t] = -picks, np.eye(n_t)
         A[k + n_t :, :n], A[k + n_t :, n : n + n_t] = picks, np.eye(n_t)
+        v_c = problem.v_c[robust]  # t >= |v - v_c|: t - v >= -v_c, t + v >= v_c
         lower = np.concatenate(
-            [-np.ones(n), np.zeros(n_t), np.zeros(n_slack), -problem.c, np.zeros(2 * n_t)]
+            [-np.ones(n), np.zeros(n_t), np.zeros(n_slack), -problem.c, -v_c, v_c]
         )
         upper = np.concatenate(
-            [np.ones(n), np.ones(n_t), np.full(n_slack, _INF), np.full(k + 2 * n_t, _INF)]
+            [np.ones(n), 1.0 + np.abs(v_c), np.full(n_slack, _INF), np.full(k + 2 * n_t, _INF)]
         )
         x, _, exitflag, _ = daqp.solve(H, f, A, upper, lower, np.zeros(len(upper), np.int32))
         status = f"daqp_exitflag_{exitflag}"
