@@ -6,8 +6,8 @@ Reach samples its own obstacle per episode), nominal mass scale 0.60-0.95, Corio
 0.70-1.00, an unknown payload (none in half the scenarios, else 0.1-0.8 kg), acceleration noise
 0-0.05 rad/s^2. Each scenario runs ``gpcbf-eval`` in-process: once with the ``nominal`` and
 ``oracle`` filters, and once per ``--gp-models`` entry with the ``gp`` filter (its own data:
-2 baseline episodes with seed 10,000 + scenario seed, as gpcbf-eval collects; 1 episode on
-Track, 2 on Reach).
+gpcbf-eval's default baseline episodes, 2 on Track and 6 on Reach, with seed 10,000 + scenario
+seed; evaluated on 1 episode on Track, 2 on Reach).
 
 Per scenario and controller: steps inside the obstacle, minimum distance, infeasible steps,
 tracking RMSE, success (Reach), mean correction ``||u_safe - u_nom||``. Summary per controller:
