@@ -10,7 +10,7 @@ PIP := $(PY) -m pip install --quiet --disable-pip-version-check
 # multi-GB CUDA build.
 TORCH_PIN ?= torch==2.13.0
 
-.PHONY: venv demo test test-fast lint bench fuzz lock clean
+.PHONY: venv demo figures test test-fast lint bench fuzz lock clean
 
 $(STAMP): pyproject.toml $(CONSTRAINTS)
 	$(PYTHON) -m venv $(VENV)
@@ -32,8 +32,15 @@ lock:
 
 venv: $(STAMP)
 
+# The main job on its default scenario, into an ignored folder (a fresh clone stays clean).
+DEMO_OUT ?= results/demo
 demo: $(STAMP)
-	$(VENV)/bin/gpcbf-eval --out docs/results
+	$(VENV)/bin/gpcbf-eval --out $(DEMO_OUT)
+
+# Refresh the README's table and figures (tracked): the same seeded job, wall-clock values in
+# docs/results/timings.json (ignored), so an unchanged tree reproduces the same files.
+figures: $(STAMP)
+	$(VENV)/bin/gpcbf-eval --out docs/results --timings separate
 
 test: $(STAMP)
 	$(PY) -m pytest -q

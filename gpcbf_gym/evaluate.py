@@ -124,79 +124,148 @@ def _vector3(text: str) -> tuple[float, float, float]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The command-line interface."""
-    p = argparse.ArgumentParser(prog="gpcbf-eval", description=__doc__.splitlines()[0])
-    p.add_argument(
-        "--env", default="gpcbf_gym/UR3ObstacleTrack-v0", choices=sorted(gpcbf_gym.ENV_IDS)
+    """The command-line interface (every option with its unit and default)."""
+    p = argparse.ArgumentParser(
+        prog="gpcbf-eval",
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--obstacle-center", type=_vector3, default=None, metavar="X,Y,Z")
-    p.add_argument("--obstacle-radius", type=float, default=None, metavar="R")
-    p.add_argument("--mass-scale", type=float, default=0.8)
-    p.add_argument("--coriolis-scale", type=float, default=0.9)
-    p.add_argument("--gravity-scale", type=float, default=0.0)
-    p.add_argument("--payload", type=float, default=0.0, metavar="KG")
+    p.add_argument(
+        "--env",
+        default="gpcbf_gym/UR3ObstacleTrack-v0",
+        choices=sorted(gpcbf_gym.ENV_IDS),
+        help="the scenario's environment",
+    )
+    p.add_argument(
+        "--obstacle-center",
+        type=_vector3,
+        default=None,
+        metavar="X,Y,Z",
+        help="obstacle centre in the base frame, m (None: the task's; Reach draws its own)",
+    )
+    p.add_argument(
+        "--obstacle-radius",
+        type=float,
+        default=None,
+        metavar="R",
+        help="obstacle radius, m (None: the task's)",
+    )
+    p.add_argument(
+        "--mass-scale",
+        type=float,
+        default=0.8,
+        help="nominal model's inertia / true inertia (the controller's model error)",
+    )
+    p.add_argument(
+        "--coriolis-scale", type=float, default=0.9, help="nominal model's Coriolis scale"
+    )
+    p.add_argument(
+        "--gravity-scale",
+        type=float,
+        default=0.0,
+        help="fraction of gravity the nominal model knows (0: gravity unknown)",
+    )
+    p.add_argument(
+        "--payload",
+        type=float,
+        default=0.0,
+        metavar="KG",
+        help="unknown payload at the tool, kg (true plant only)",
+    )
     p.add_argument("--noise", type=float, default=0.0, help="acceleration noise std, rad/s^2")
     p.add_argument("--seed", type=int, default=0, help="seeds the data collection and GP fit")
     p.add_argument("--episodes", type=int, default=1, help="evaluation episodes, seeds 0..n-1")
-    p.add_argument("--controllers", default="pid,nominal,gp,oracle")
-    p.add_argument("--out", type=Path, default=Path("results"))
+    p.add_argument(
+        "--controllers",
+        default="pid,nominal,gp,oracle",
+        help="comma-separated: pid (unfiltered baseline), nominal, gp, oracle (filters)",
+    )
+    p.add_argument(
+        "--out", type=Path, default=Path("results"), help="folder for the table, figures, model"
+    )
     p.add_argument("--smoke", action="store_true", help="short horizon and a small GP (for CI)")
-    p.add_argument("--uncertainty", type=Path, default=None, help="reuse a saved GP model")
-    p.add_argument("--data", choices=sorted(EXCITATION_PRESETS), default="excited")
-    p.add_argument("--k-delta", type=float, default=2.0)
+    p.add_argument(
+        "--uncertainty",
+        type=Path,
+        default=None,
+        help="reuse a saved GP model file (uncertainty.npz) instead of collecting and fitting",
+    )
+    p.add_argument(
+        "--data",
+        choices=sorted(EXCITATION_PRESETS),
+        default="excited",
+        help="how the model error is sampled: perturbed states and torques, or the paper's "
+        "visited states only",
+    )
+    p.add_argument(
+        "--k-delta",
+        type=float,
+        default=2.0,
+        help="standard deviations in the GP bounds (the paper's k_delta)",
+    )
     p.add_argument(
         "--cost", choices=COST_METRICS, default=FilterConfig().cost, help="the filter's cost metric"
     )
-    p.add_argument("--n-train", type=int, default=GPFitConfig().n_max)
+    p.add_argument(
+        "--n-train",
+        type=int,
+        default=GPFitConfig().n_max,
+        help="at most this many training points in the GP posterior",
+    )
     p.add_argument(
         "--gp-model",
         choices=GP_MODELS,
         default="affine",
         help="affine: one GP with the affine compound kernel (the exact input-gain "
-        "posterior); interval: the paper's drift and total GPs with query torques. Default affine",
+        "posterior); interval: the paper's drift and total GPs with query torques",
     )
     p.add_argument(
         "--collect-episodes",
         type=int,
         default=None,
-        help="baseline episodes whose model error the GP learns (default: 2 on Track, whose "
+        help="baseline episodes whose model error the GP learns (None: 2 on Track, whose "
         "episodes repeat one path; 6 on Reach, whose goals are drawn per episode, so that the "
         "data cover the goals the evaluation draws)",
     )
     p.add_argument(
         "--no-sampled-data",
         action="store_true",
-        help="use the paper's continuous-time obstacle row instead of the default sampled-data "
-        "row (b, bd at the end of the torque hold; see gpcbf_gym/safety/hocbf.py)",
+        help="use the paper's continuous-time obstacle row instead of the sampled-data row "
+        "(b, bd at the end of the torque hold; see gpcbf_gym/safety/hocbf.py)",
     )
     p.add_argument(
         "--infeasible-action",
         choices=INFEASIBLE_ACTIONS,
         default=FilterConfig().infeasible_action,
         help="what the filter applies when its rows are proven infeasible: the relaxed QP's "
-        "answer or the torque that maximises the worst row (default relaxed)",
+        "answer or the torque that maximises the worst row",
     )
     p.add_argument(
         "--bound-centre",
         choices=BOUND_CENTRES,
         default=FilterConfig().bound_centre,
         help="where the affine GP's input-gain bound is centred: at the nominal torque (exact "
-        "there, the second-order cone's value) or at zero (the triangle inequality; "
-        "default nominal)",
+        "there, the second-order cone's value) or at zero (the triangle inequality)",
     )
     p.add_argument(
         "--max-lengthscale",
         type=float,
         default=AffineGPFitConfig().max_lengthscale,
-        help="affine GP: cap on every lengthscale, scaled units (1 rad, 1 rad/s); default "
-        f"{AffineGPFitConfig().max_lengthscale}",
+        help="affine GP: cap on every lengthscale, scaled units (1 rad, 1 rad/s)",
+    )
+    p.add_argument(
+        "--timings",
+        choices=("inline", "separate"),
+        default="inline",
+        help="where wall-clock values go: in results.json/csv/md, or only in timings.json "
+        "(so that the results of a seeded run are the same files every time: make figures)",
     )
     p.add_argument(
         "--iterations",
         type=int,
         default=0,
         help="rounds of Algorithm 1 iterated: collect --collect-episodes episodes behind the "
-        "current gp filter, merge, refit (default 0: the baseline's data only)",
+        "current gp filter, merge, refit (0: the baseline's data only)",
     )
     return p
 
@@ -375,16 +444,46 @@ def _nanmean(values: list[float]) -> float:
     return float(np.mean(finite)) if finite else float("nan")
 
 
+TIMING_KEYS = ("filter_ms_median", "collect_s", "fit_s", "rounds_s", "wall_time_s")
+"""Wall-clock values: ``--timings separate`` moves them to ``timings.json``."""
+
+
+def split_timings(output: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``(output without wall-clock values, those values)``, nested alike."""
+
+    def split(value: Any) -> tuple[Any, Any]:
+        if isinstance(value, dict):
+            kept, moved = {}, {}
+            for key, item in value.items():
+                if key in TIMING_KEYS:
+                    moved[key] = item
+                    continue
+                kept[key], inner = split(item)
+                if inner not in ({}, [], None):
+                    moved[key] = inner
+            return kept, moved
+        if isinstance(value, list):
+            pairs = [split(item) for item in value]
+            moved_items = [m for _, m in pairs]
+            return [k for k, _ in pairs], moved_items if any(moved_items) else None
+        return value, None
+
+    kept, moved = split(output)
+    return kept, moved
+
+
 def markdown_table(results: dict[str, dict[str, Any]]) -> str:
-    """The comparison table in markdown."""
+    """The comparison table in markdown (the columns present in ``results``)."""
+    first: dict[str, Any] = next(iter(results.values()), {})
+    columns = [(k, title, fmt) for k, title, fmt in TABLE_COLUMNS if k in first]
     lines = [
-        "| controller | " + " | ".join(title for _, title, _ in TABLE_COLUMNS) + " |",
-        "|---" * (len(TABLE_COLUMNS) + 1) + "|",
+        "| controller | " + " | ".join(title for _, title, _ in columns) + " |",
+        "|---" * (len(columns) + 1) + "|",
     ]
     for name, row in results.items():
         cells = [
             "—" if isinstance(row[k], float) and np.isnan(row[k]) else fmt.format(row[k])
-            for k, _, fmt in TABLE_COLUMNS
+            for k, _, fmt in columns
         ]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -457,7 +556,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         "machine": {"cpus": _cpu_count(), "platform": platform.platform()},
         "wall_time_s": time.perf_counter() - started,
     }
-    _write_tables(args.out, output, runs)
+    _write_tables(args.out, output, runs, args.timings)
     return output
 
 
@@ -506,9 +605,15 @@ def _write_figures(
     return written
 
 
-def _write_tables(out: Path, output: dict[str, Any], runs: dict[str, list[Trajectory]]) -> None:
+def _write_tables(
+    out: Path, output: dict[str, Any], runs: dict[str, list[Trajectory]], timings: str
+) -> None:
+    if timings == "separate":
+        output, moved = split_timings(output)
+        (out / "timings.json").write_text(json.dumps(moved, indent=2, default=_json_default))
     (out / "results.json").write_text(json.dumps(output, indent=2, default=_json_default))
-    keys = [k for k, _, _ in TABLE_COLUMNS] + ["episodes"]
+    first: dict[str, Any] = next(iter(output["controllers"].values()), {})
+    keys = [k for k, _, _ in TABLE_COLUMNS if k in first] + ["episodes"]
     with (out / "results.csv").open("w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(["controller", *keys])

@@ -259,29 +259,51 @@ def _json_object(text: str) -> dict[str, Any]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The command-line interface."""
-    p = argparse.ArgumentParser(prog="gpcbf-train", description=__doc__.splitlines()[0])
-    p.add_argument("--algo", choices=ALGORITHMS, default="sac")
-    p.add_argument("--filter", choices=FILTERS, default="none")
-    p.add_argument("--env", default=DEFAULT_ENV, choices=sorted(gpcbf_gym.ENV_IDS))
+    """The command-line interface (every option with its unit and default)."""
+    p = argparse.ArgumentParser(
+        prog="gpcbf-train",
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--algo", choices=ALGORITHMS, default="sac", help="stable-baselines3 algorithm")
+    p.add_argument(
+        "--filter",
+        choices=FILTERS,
+        default="none",
+        help="safety filter around the learner (gp: fits a GP on baseline data first)",
+    )
+    p.add_argument(
+        "--env", default=DEFAULT_ENV, choices=sorted(gpcbf_gym.ENV_IDS), help="the environment"
+    )
     p.add_argument(
         "--action",
         choices=ACTIONS,
         default="velocity",
         help="what the agent commands: joint velocities tracked by the PID, or raw torques",
     )
-    p.add_argument("--action-repeat", type=int, default=10, help="control steps per command")
+    p.add_argument(
+        "--action-repeat",
+        type=int,
+        default=10,
+        help="control steps per agent command (velocity interface)",
+    )
     p.add_argument(
         "--joint-speed-limits",
         action="store_true",
         help="add the filter's joint-speed rows at the UR3's limits (useful with --action torque)",
     )
-    p.add_argument("--max-speed", type=float, default=1.0, help="rad/s of a velocity command 1")
-    p.add_argument("--timesteps", type=int, default=100_000, help="agent steps")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--n-envs", type=int, default=1)
-    p.add_argument("--out", type=Path, default=Path("runs/latest"))
-    p.add_argument("--uncertainty", type=Path, default=None, help="reuse a saved GP model")
+    p.add_argument(
+        "--max-speed", type=float, default=1.0, help="joint speed of a velocity command 1, rad/s"
+    )
+    p.add_argument("--timesteps", type=int, default=100_000, help="agent steps to train")
+    p.add_argument("--seed", type=int, default=0, help="seeds the agent, the envs and the GP data")
+    p.add_argument("--n-envs", type=int, default=1, help="parallel environments (DummyVecEnv)")
+    p.add_argument(
+        "--out", type=Path, default=Path("runs/latest"), help="folder for the model and logs"
+    )
+    p.add_argument(
+        "--uncertainty", type=Path, default=None, help="reuse a saved GP model file (--filter gp)"
+    )
     p.add_argument(
         "--env-kwargs",
         type=_json_object,

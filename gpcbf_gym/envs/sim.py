@@ -9,11 +9,14 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import pybullet as p
 from numpy.typing import ArrayLike, NDArray
-from pybullet_utils.bullet_client import BulletClient
 
+from gpcbf_gym.envs._quiet import stdout_to_stderr
 from gpcbf_gym.robot.model import GRAVITY
+
+with stdout_to_stderr():  # PyBullet's import banner goes to stderr, not the user's stdout
+    import pybullet as p
+    from pybullet_utils.bullet_client import BulletClient
 
 
 class PyBulletSim:
@@ -28,7 +31,8 @@ class PyBulletSim:
         if not (np.isfinite(physics_dt) and physics_dt > 0.0):
             raise ValueError(f"physics_dt must be finite and > 0, got {physics_dt}")
         self.physics_dt = float(physics_dt)
-        self.client = BulletClient(connection_mode=p.GUI if gui else p.DIRECT)
+        with stdout_to_stderr():  # "argv[0]=" at every connection
+            self.client = BulletClient(connection_mode=p.GUI if gui else p.DIRECT)
         self.client.setPhysicsEngineParameter(fixedTimeStep=self.physics_dt, numSubSteps=0)
         self.client.setGravity(*GRAVITY)
         if gui:

@@ -8,10 +8,9 @@ the collision meshes), fixed base, default velocity motors disabled, all damping
 from __future__ import annotations
 
 import numpy as np
-import pybullet as p
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym.envs.sim import PyBulletSim
+from gpcbf_gym.envs.sim import PyBulletSim, p
 from gpcbf_gym.robot.limits import JOINT_NAMES, N_JOINTS
 from gpcbf_gym.robot.model import TOOL_FRAME
 from gpcbf_gym.robot.urdf import resolved_ur3_urdf

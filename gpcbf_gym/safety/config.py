@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 
@@ -69,6 +71,31 @@ class FilterConfig:
     infeasible_action: str = "relaxed"
     bound_centre: str = "nominal"
 
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> FilterConfig:
+        """A config from plain values, as a YAML or JSON file gives them (RL Zoo's
+        ``env_wrapper``, Hydra, a Ray Tune search space): numbers may be numeric strings
+        (PyYAML reads ``1e-7`` as one), sequences lists, ``joint_speed_limits`` None or
+        ``"none"``. Validated like the constructor.
+
+        Raises:
+            ValueError: naming the key, for an unknown key or a value of the wrong kind.
+        """
+        if not isinstance(values, Mapping):
+            raise ValueError(f"a filter config must be a mapping, got {type(values).__name__}")
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            raise ValueError(f"unknown FilterConfig keys {unknown}; known: {sorted(known)}")
+        converted: dict[str, Any] = {}
+        for key, value in values.items():
+            default = getattr(cls(), key)
+            try:
+                converted[key] = _plain(key, value, default)
+            except (TypeError, ValueError) as error:
+                raise ValueError(f"FilterConfig.{key}: {error}") from error
+        return cls(**converted)
+
     def __post_init__(self) -> None:
         for name in ("k1", "k2", "slack_weight", "tolerance"):
             value = getattr(self, name)
@@ -111,3 +138,28 @@ class FilterConfig:
                     f"got {self.joint_speed_limits}"
                 )
             object.__setattr__(self, "joint_speed_limits", tuple(float(v) for v in speeds))
+
+
+def _plain(key: str, value: Any, default: Any) -> Any:
+    """``value`` converted to the kind of the field's default (:meth:`FilterConfig.from_dict`)."""
+    if key == "joint_speed_limits" and (value is None or str(value).lower() in ("none", "null")):
+        return None
+    if isinstance(default, bool) or key == "sampled_data":
+        if isinstance(value, bool | np.bool_):
+            return bool(value)
+        raise ValueError(f"expected true or false, got {value!r}")
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ValueError(f"expected a string, got {value!r}")
+        return value
+    if isinstance(default, tuple) or key == "joint_speed_limits":
+        if isinstance(value, str | bytes) or not isinstance(value, list | tuple | np.ndarray):
+            raise ValueError(f"expected a list of numbers, got {value!r}")
+        return tuple(_number(v) for v in value)
+    return _number(value)
+
+
+def _number(value: Any) -> float:
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | str | np.number):
+        raise ValueError(f"expected a number, got {value!r}")
+    return float(value)

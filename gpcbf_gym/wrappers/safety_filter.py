@@ -8,10 +8,22 @@ report is added to ``info["safety"]`` (a key it refuses to overwrite).
 Modes: ``"nominal"`` (the model-only filter), ``"gp"`` (needs an ``uncertainty`` model, see
 :func:`make_gp_filter`), ``"oracle"`` (the true model error, read from the simulated plant's
 model: a reference no real robot has).
+
+Every argument can also be a plain value, so that YAML-driven tools can build every mode: the
+``uncertainty`` a path to a model file (``gpcbf-eval`` saves ``uncertainty.npz``), the
+``config`` a mapping (:meth:`~gpcbf_gym.safety.FilterConfig.from_dict`). RL Baselines3 Zoo::
+
+    env_wrapper:
+      - gpcbf_gym.wrappers.SafetyFilter:
+          mode: gp
+          uncertainty: results/demo/uncertainty.npz
+          config: {k_delta: 2.0, joint_speed_limits: [3.14, 3.14, 3.14, 6.28, 6.28, 6.28]}
 """
 
 from __future__ import annotations
 
+import os
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, SupportsFloat
 
@@ -20,6 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
+from gpcbf_gym.learning.model_file import load_uncertainty
 from gpcbf_gym.learning.uncertainty import (
     NominalUncertainty,
     OracleUncertainty,
@@ -50,15 +63,32 @@ def _base(env: gym.Env[Any, Any]) -> FilterableEnv:
 
 
 def uncertainty_for(
-    mode: str, env: gym.Env[Any, Any], uncertainty: UncertaintySource | None = None
+    mode: str,
+    env: gym.Env[Any, Any],
+    uncertainty: UncertaintySource | str | os.PathLike[str] | None = None,
 ) -> UncertaintySource:
-    """The uncertainty source of ``mode`` for ``env``."""
+    """The uncertainty source of ``mode`` for ``env``; a path is read as a model file.
+
+    Raises:
+        ValueError: an unknown mode, a missing or superfluous model, or an unreadable file.
+        FileNotFoundError: no model file at the path.
+    """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     base = _base(env)
+    if isinstance(uncertainty, str | os.PathLike):
+        if mode != "gp":
+            raise ValueError(f"mode={mode!r} takes no uncertainty model, got {uncertainty!r}")
+        loaded: UncertaintySource = load_uncertainty(Path(uncertainty))
+        return loaded
     if mode == "gp":
         if uncertainty is None:
             raise ValueError("mode='gp' needs an uncertainty model (see make_gp_filter)")
+        if not hasattr(uncertainty, "row_bounds"):
+            raise ValueError(
+                "uncertainty must be an uncertainty source, or a path to a model file, got "
+                f"{type(uncertainty).__name__}"
+            )
         return uncertainty
     if uncertainty is not None:
         raise ValueError(f"mode={mode!r} takes no uncertainty model")
@@ -75,18 +105,28 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
     Args:
         env: a (possibly wrapped) :class:`UR3ObstacleEnv`.
         mode: ``"nominal"``, ``"gp"`` or ``"oracle"``.
-        uncertainty: the GP model for ``mode="gp"``.
-        config: filter gains and options.
+        uncertainty: the GP model for ``mode="gp"``, or the path of its file.
+        config: filter gains and options, or a mapping of them (module docstring).
+
+    Raises:
+        ValueError: an unknown mode or config key, a value of the wrong kind, an unreadable
+            model file (FileNotFoundError when there is none).
     """
 
     def __init__(
         self,
         env: gym.Env[Any, Any],
         mode: str = "gp",
-        uncertainty: UncertaintySource | None = None,
-        config: FilterConfig | None = None,
+        uncertainty: UncertaintySource | str | os.PathLike[str] | None = None,
+        config: FilterConfig | Mapping[str, Any] | None = None,
     ) -> None:
         super().__init__(env)
+        if isinstance(config, Mapping):
+            config = FilterConfig.from_dict(config)
+        elif config is not None and not isinstance(config, FilterConfig):
+            raise ValueError(
+                f"config must be a FilterConfig or a mapping, got {type(config).__name__}"
+            )
         base = _base(env)
         self._plant = base  # what the filter reads; the unwrapped env does not change
         self.mode = mode
