@@ -81,6 +81,7 @@ def make_env_fn(
     env_kwargs: dict[str, Any],
     command: VelocityCommandConfig | None = None,
     filter_config: FilterConfig | None = None,
+    velocity_shield: bool | None = None,
 ) -> Callable[[], gym.Env[Any, Any]]:
     """A picklable-enough factory for SB3's vec envs: env -> filter -> stats -> [velocity
     commands, if ``command`` is given] -> Monitor."""
@@ -93,7 +94,7 @@ def make_env_fn(
             env = SafetyFilter(env, filter_mode, model, filter_config)
         env = RecordSafetyStats(env)
         if command is not None:
-            env = JointVelocityAction(env, command)
+            env = JointVelocityAction(env, command, velocity_shield)
         filename = str(monitor_path) if monitor_path is not None else None
         return Monitor(env, filename=filename, info_keywords=(*SAFETY_KEYWORDS, "is_success"))
 
@@ -139,6 +140,13 @@ def train(args: argparse.Namespace) -> TrainResult:
         return _train(args, command)
 
 
+def velocity_shield(args: argparse.Namespace) -> bool:
+    """``--velocity-shield``: ``auto`` is on when a filter guards the learner."""
+    if args.velocity_shield == "auto":
+        return bool(args.filter != "none")
+    return bool(args.velocity_shield == "on")
+
+
 def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> TrainResult:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
@@ -155,6 +163,7 @@ def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> T
             env_kwargs,
             command,
             _filter_config(args),
+            velocity_shield(args),
         )
         for i in range(args.n_envs)
     ]
@@ -183,6 +192,7 @@ def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> T
         "action": args.action,
         "joint_speed_limits": args.joint_speed_limits,
         "command": command.as_dict() if command is not None else None,
+        "velocity_shield": bool(velocity_shield(args)) if command is not None else False,
         "seed": args.seed,
         "timesteps": args.timesteps,
         "n_envs": args.n_envs,
@@ -294,6 +304,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--max-speed", type=float, default=1.0, help="joint speed of a velocity command 1, rad/s"
+    )
+    p.add_argument(
+        "--velocity-shield",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="velocity interface: pass each command through the upper-level velocity CBF QP "
+        "before the PID (the double level); auto: on when --filter is not none",
     )
     p.add_argument("--timesteps", type=int, default=100_000, help="agent steps to train")
     p.add_argument("--seed", type=int, default=0, help="seeds the agent, the envs and the GP data")

@@ -110,15 +110,19 @@ def test_wrapper_sums_rewards_and_ends_mid_hold() -> None:
     assert rewards[2] == pytest.approx(rewards[0] / 2, rel=0.05)
 
 
-def test_policy_reproduces_the_wrapper_exactly() -> None:
-    """The torque-level policy on the bare env gives the wrapper's trajectory, with a filter."""
+@pytest.mark.parametrize("shield", [True, False])
+def test_policy_reproduces_the_wrapper_exactly(shield: bool) -> None:
+    """The torque-level policy on the bare env gives the wrapper's trajectory, with a filter,
+    with and without the upper-level velocity CBF."""
     config = VelocityCommandConfig(action_repeat=7)
     wrapped = JointVelocityAction(
         RecordSafetyStats(
             SafetyFilter(gym.make("gpcbf_gym/UR3ObstacleReach-v0", episode_s=0.3), "nominal")
         ),
         config,
+        velocity_shield=None if shield else False,  # None: on, a filter is inside
     )
+    assert wrapped.velocity_shield == shield
     commander = SineCommander()
     observation, _ = wrapped.reset(seed=5)
     states, done = [], False
@@ -131,7 +135,7 @@ def test_policy_reproduces_the_wrapper_exactly() -> None:
 
     env = SafetyFilter(gym.make("gpcbf_gym/UR3ObstacleReach-v0", episode_s=0.3), "nominal")
     commander.calls = 0
-    policy = VelocityCommandPolicy(commander, config, control_dt=0.002)
+    policy = VelocityCommandPolicy(commander, config, control_dt=0.002, shield=shield)
     trajectory = rollout(env, policy, seed=5)
     assert commander.calls == hold_calls == int(np.ceil(150 / 7))
     ends = np.minimum(np.arange(1, hold_calls + 1) * 7, 150) - 1
@@ -157,6 +161,13 @@ def test_load_controller_reads_the_action_interface(tmp_path: Path) -> None:
     assert policy.config.max_speed == 0.5 and policy.config.action_repeat == 4
     action, _ = policy.predict(env.observation_space.sample())
     assert action.shape == (6,) and np.all(np.abs(action) <= 1.0)
+    assert policy.shield is False  # trained before the double level: off
+    (tmp_path / "run.json").write_text(json.dumps({**record, "velocity_shield": True}))
+    shielded = load_controller(tmp_path / "model.zip", 0.002)
+    assert isinstance(shielded, VelocityCommandPolicy) and shielded.shield
+    (tmp_path / "run.json").write_text(json.dumps({**record, "velocity_shield": "yes"}))
+    with pytest.raises(ValueError, match="velocity_shield"):
+        load_controller(tmp_path / "model.zip", 0.002)
     (tmp_path / "run.json").write_text(json.dumps({**record, "action": "joint_position"}))
     with pytest.raises(ValueError, match="action"):
         load_controller(tmp_path / "model.zip", 0.002)
@@ -205,3 +216,41 @@ def test_policy_without_episode_start_holds_its_command_and_continues() -> None:
     policy.predict(observation)
     assert commander.calls == 4
     env.close()
+
+
+def test_the_double_level_keeps_the_reference_out_of_the_obstacle() -> None:
+    """A commander that cuts through the sphere: behind the shield the PID's reference never
+    enters it (the torque filter then has only tracking error to absorb); without it, it does."""
+    from gpcbf_gym.agents import ResolvedRateCommander
+
+    outcome = {}
+    for shield in (True, False):
+        env = JointVelocityAction(
+            SafetyFilter(gym.make("gpcbf_gym/UR3ObstacleReach-v0"), "oracle"),
+            velocity_shield=shield,
+        )
+        base = env.unwrapped
+        observation, _ = env.reset(seed=4)
+        commander, done = ResolvedRateCommander(), False
+        reference_b, tool_b, shielded, torque_corrections = [], [], 0, []
+        while not done:
+            action, _ = commander.predict(observation)
+            observation, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+            p_ref = base.nominal_model.robot.tool_position(env.tracker.q_ref)  # type: ignore[attr-defined]
+            reference_b.append(base.obstacle.barrier(p_ref))  # type: ignore[attr-defined]
+            tool_b.append(info["safety"]["b"][0])
+            torque_corrections.append(
+                np.linalg.norm(info["safety"]["u_safe"] - info["safety"]["u_nominal"])
+            )
+            if shield:
+                shielded += info["velocity_shield"]["interventions"]
+                assert "velocity_level" in info["safety"]
+            else:
+                assert "velocity_shield" not in info
+        outcome[shield] = (min(reference_b), min(tool_b), shielded, info["is_success"])
+        print(shield, outcome[shield], float(np.mean(torque_corrections)))
+        env.close()
+    assert outcome[True][0] >= 0.0 and outcome[True][2] > 0 and outcome[True][3]
+    assert outcome[False][0] < 0.0  # the unshielded reference enters
+    assert min(outcome[True][1], outcome[False][1]) >= 0.0  # the torque filter keeps the tool out

@@ -77,7 +77,8 @@ def load_controller(
     """Load a saved agent as a torque-level policy for an env with control period ``control_dt``.
 
     What the agent commands is read from the ``run.json`` beside it (``"action"``, default
-    ``"torque"`` when there is none, as for a model saved by hand).
+    ``"torque"`` when there is none, as for a model saved by hand), and whether its commands
+    passed the upper-level velocity CBF in training (``"velocity_shield"``, default False).
 
     Raises:
         FileNotFoundError, ValueError: as :func:`load_agent`, or a bad ``run.json``.
@@ -91,4 +92,7 @@ def load_controller(
     if action == "torque":
         return agent
     command = VelocityCommandConfig(**(record.get("command") or {}))
-    return VelocityCommandPolicy(agent, command, control_dt)
+    shield = record.get("velocity_shield", False)
+    if not isinstance(shield, bool):
+        raise ValueError(f"run.json velocity_shield must be true or false, got {shield!r}")
+    return VelocityCommandPolicy(agent, command, control_dt, shield=shield)

@@ -11,6 +11,16 @@ and the GP-HOCBF filter (if any) guards ``u_nom`` at every control step. The lag
 reference from running away from a joint the filter or the torque limits hold back (the integral
 would wind up otherwise).
 
+**The double level for agents** (:class:`VelocityShield`, the default of
+:class:`~gpcbf_gym.wrappers.JointVelocityAction` when a safety filter is inside it): the command
+first passes the paper's upper-level velocity CBF QP (eq. 38) at the reference configuration,
+
+    qd_ref = argmin ||qd - c max_speed||^2  s.t.  grad_b(q_ref) qd + alpha b(q_ref) >= 0,
+             |qd| <= max_speed,
+
+so the reference the PID tracks stays outside the obstacle and the torque filter only absorbs
+the tracking error, as it does for the planner's path.
+
 Two ways to use it, with the same arithmetic:
 
 * :class:`~gpcbf_gym.wrappers.JointVelocityAction` (training): an env wrapper whose action is the
@@ -30,8 +40,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.agents.episodes import EpisodeSlots
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
+from gpcbf_gym.agents.planner import CBFVelocityPlanner, PlannerConfig
+from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS, VELOCITY_LIMITS
+from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.types import OBSERVATION_SIZE, PolicyPredictor
 
 
@@ -71,18 +84,73 @@ class VelocityCommandConfig:
         return values
 
 
+class VelocityShield:
+    """The upper level of the double-level framework for commanded velocities (module
+    docstring): the planner's velocity CBF QP (:class:`~gpcbf_gym.agents.CBFVelocityPlanner`).
+
+    Args:
+        robot: kinematics (the nominal model's: kinematics are exact).
+        obstacles: the spheres (replace them per episode with :attr:`obstacles`).
+        max_speed: box of the QP, rad/s (the command's range).
+        alpha: class-K gain of the velocity CBF, 1/s (the planner's default 10).
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        obstacles: list[Sphere] | tuple[Sphere, ...],
+        max_speed: float,
+        alpha: float = PlannerConfig().alpha,
+    ) -> None:
+        config = PlannerConfig(alpha=alpha, velocity_limits=(float(max_speed),) * N_JOINTS)
+        self.planner = CBFVelocityPlanner(robot, obstacles, config)
+
+    @property
+    def obstacles(self) -> tuple[Sphere, ...]:
+        """The spheres the reference must stay out of."""
+        return self.planner.obstacles
+
+    @obstacles.setter
+    def obstacles(self, spheres: list[Sphere] | tuple[Sphere, ...]) -> None:
+        spheres = tuple(spheres)
+        if len(spheres) != len(self.planner.obstacles):
+            self.planner = CBFVelocityPlanner(self.planner.robot, spheres, self.planner.config)
+        else:
+            self.planner.obstacles = spheres
+
+    def __call__(
+        self, q_ref: NDArray[np.float64], qd_command: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], bool]:
+        """The safe reference velocity (6,) rad/s at ``q_ref`` (6,) rad and whether the QP was
+        feasible (else the planner's relaxed answer)."""
+        return self.planner.safe_velocity(q_ref, qd_command)
+
+
 class VelocityCommandTracker:
     """Stateful lower level: velocity command -> joint reference -> PID torque.
 
     Args:
         config: command scaling, hold and lag bound.
         control_dt: control period, s.
+        shield: the upper-level velocity CBF (None: the command goes to the PID as is).
+
+    Attributes:
+        last_correction: ``max |qd_ref - c max_speed|`` of the last step, rad/s (0 unshielded).
+        last_feasible: whether the shield's QP was feasible at the last step.
     """
 
-    def __init__(self, config: VelocityCommandConfig, control_dt: float) -> None:
+    def __init__(
+        self,
+        config: VelocityCommandConfig,
+        control_dt: float,
+        shield: VelocityShield | None = None,
+    ) -> None:
         self.config = config
         self.pid = PIDTracker(config.gains, control_dt)
         self.q_ref = np.zeros(N_JOINTS)
+        self.shield = shield
+        self.last_correction = 0.0
+        self.last_feasible = True
 
     def reset(self, q: ArrayLike) -> None:
         """Start an episode at configuration ``q`` (6,) rad: the reference starts there."""
@@ -97,6 +165,10 @@ class VelocityCommandTracker:
         q = as_vector("q", q, N_JOINTS)
         c = np.clip(as_vector("command", command, N_JOINTS), -1.0, 1.0)
         qd_ref = c * self.config.max_speed
+        if self.shield is not None:
+            commanded = qd_ref
+            qd_ref, self.last_feasible = self.shield(self.q_ref, commanded)
+            self.last_correction = float(np.max(np.abs(qd_ref - commanded)))
         lag = self.config.max_lag
         self.q_ref = np.clip(self.q_ref + qd_ref * self.pid.dt, q - lag, q + lag)
         return self.pid.torque(q, qd, self.q_ref, qd_ref)
@@ -128,14 +200,23 @@ class VelocityCommandPolicy:
         commander: policy whose actions are normalised velocity commands (6,).
         config: the command interface it was trained with.
         control_dt: the env's control period, s.
+        shield: pass each command through the upper-level velocity CBF (:class:`VelocityShield`,
+            the obstacle read from each episode's first observation), as the training wrapper
+            did when it had a filter inside.
     """
 
     def __init__(
-        self, commander: PolicyPredictor, config: VelocityCommandConfig, control_dt: float
+        self,
+        commander: PolicyPredictor,
+        config: VelocityCommandConfig,
+        control_dt: float,
+        shield: bool = False,
     ) -> None:
         self.commander = commander
         self.config = config
         self.control_dt = float(control_dt)
+        self.shield = bool(shield)
+        self._robot = RobotModel() if self.shield else None
         self._slots = EpisodeSlots(self._start_episode, OBSERVATION_SIZE)
 
     def reset(self) -> None:
@@ -143,7 +224,11 @@ class VelocityCommandPolicy:
         self._slots.reset()
 
     def _start_episode(self, observation: NDArray[np.float64]) -> _Slot:
-        tracker = VelocityCommandTracker(self.config, self.control_dt)
+        shield = None
+        if self._robot is not None:
+            obstacle = Sphere(tuple(observation[18:21]), float(observation[21]))
+            shield = VelocityShield(self._robot, [obstacle], self.config.max_speed)
+        tracker = VelocityCommandTracker(self.config, self.control_dt, shield)
         tracker.reset(observation[:N_JOINTS])
         return _Slot(tracker, np.zeros(N_JOINTS))
 

@@ -41,8 +41,9 @@ answer is checked against the rows before it is called feasible.
    (the affine-kernel GP, whose exact bound is a second-order cone), step 1 uses the bound
    exact at the clipped ``u_nom``, and step 2 solves the hard QP on three inner
    approximations of the cone: its tangent at ``u_c`` (kept only if the answer meets the exact
-   cone), the bound centred at ``u_c`` and the bound centred at zero; the cheapest accepted
-   answer is applied. If none is accepted, steps 3-5 run on the rows centred at zero.
+   cone), the bound centred at ``u_c`` and the bound centred at zero; then once more on the
+   tangent at the cheapest accepted answer (exact there, so the answer can only improve); the
+   cheapest is applied. If none is accepted, steps 3-5 run on the rows centred at zero.
 
 The filter computes from the nominal model, the obstacles, an uncertainty source and the state:
 never from a simulator.
@@ -262,16 +263,28 @@ class GPHOCBFFilter:
         forms = (tangent, self.rows(x, centre), self.rows(x))
         best: tuple[float, HOCBFRows, NDArray[np.float64]] | None = None
         for rows in forms:
-            problem = self._problem(rows, u_nom)
-            u = self._hard(self.qp, scale(problem), problem).accepted
-            if u is None or not np.all(rows.cone_margin(u) >= -self._tol):
-                continue  # the tangent holds only where its value is >= 0: checked here
-            cost = float((u - u_nom) @ problem.W @ (u - u_nom))
-            if best is None or cost < best[0]:
-                best = (cost, rows, u)
+            best = self._better(rows, u_nom, best)
         if best is not None:
-            return best[1], _Outcome(best[2], f"optimal:{self.qp.name}", np.zeros(len(best[1].c)))
+            # once more on the tangent at the answer: exact there, so never worse
+            refined = self._better(self.rows(x, best[2], gradient=True), u_nom, best)
+            _, rows, u = refined if refined is not None else best
+            return rows, _Outcome(u, f"optimal:{self.qp.name}", np.zeros(len(rows.c)))
         return forms[-1], self._solve(forms[-1], u_nom)
+
+    def _better(
+        self,
+        rows: HOCBFRows,
+        u_nom: NDArray[np.float64],
+        best: tuple[float, HOCBFRows, NDArray[np.float64]] | None,
+    ) -> tuple[float, HOCBFRows, NDArray[np.float64]] | None:
+        """``(cost, rows, u)`` of the hard QP on ``rows`` if accepted, meeting the exact cone and
+        cheaper than ``best``; else ``best``."""
+        problem = self._problem(rows, u_nom)
+        u = self._hard(self.qp, scale(problem), problem).accepted
+        if u is None or not np.all(rows.cone_margin(u) >= -self._tol):
+            return best  # the tangent holds only where its value is >= 0: checked here
+        cost = float((u - u_nom) @ problem.W @ (u - u_nom))
+        return (cost, rows, u) if best is None or cost < best[0] else best
 
     def _problem(self, rows: HOCBFRows, u_nom: NDArray[np.float64]) -> RobustQP:
         return RobustQP(

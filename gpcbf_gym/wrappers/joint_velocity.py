@@ -10,6 +10,17 @@ One step of this wrapper holds the command for ``action_repeat`` control steps (
 episode ends): the reward is their sum, the observation and ``info`` are the last step's, with
 ``info["cost"]`` the largest cost of the held steps (1 if the tool was inside at any of them),
 ``info["cost_steps"]`` how many had cost 1 and ``info["control_steps"]`` how many ran.
+
+**The double level** (``velocity_shield``; default: on when a
+:class:`~gpcbf_gym.wrappers.SafetyFilter` is inside this wrapper): each control step's reference
+velocity comes from the upper-level velocity CBF QP at the reference configuration
+(:class:`~gpcbf_gym.agents.velocity_command.VelocityShield`), so the PID tracks a safe path and
+the torque filter only absorbs the tracking error. Both levels report: the filter's
+``info["safety"]`` of the last control step gains ``"velocity_level"`` (that step's correction,
+rad/s, and whether its QP was feasible), and ``info["velocity_shield"]`` counts the held steps
+the upper level changed the command at (``interventions``), its infeasible steps and its largest
+correction, rad/s. ``velocity_shield=False`` keeps the single level (the command straight to the
+PID) for comparison.
 """
 
 from __future__ import annotations
@@ -21,8 +32,22 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandTracker
+from gpcbf_gym.agents.velocity_command import (
+    VelocityCommandConfig,
+    VelocityCommandTracker,
+    VelocityShield,
+)
 from gpcbf_gym.robot.limits import N_JOINTS
+from gpcbf_gym.wrappers.safety_filter import SafetyFilter
+
+
+def has_safety_filter(env: gym.Env[Any, Any]) -> bool:
+    """Whether a :class:`SafetyFilter` is among ``env``'s wrappers."""
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, SafetyFilter):
+            return True
+        env = env.env
+    return False
 
 
 class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
@@ -31,17 +56,36 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
     Args:
         env: a UR3 obstacle env (possibly wrapped) whose observation starts ``[q, qd]``.
         config: command scaling, hold and lag bound.
+        velocity_shield: the upper-level velocity CBF (module docstring); None: on when a
+            safety filter is inside.
     """
 
-    def __init__(self, env: gym.Env[Any, Any], config: VelocityCommandConfig | None = None) -> None:
+    def __init__(
+        self,
+        env: gym.Env[Any, Any],
+        config: VelocityCommandConfig | None = None,
+        velocity_shield: bool | None = None,
+    ) -> None:
         super().__init__(env)
         self.config = config if config is not None else VelocityCommandConfig()
-        control_dt = getattr(env.unwrapped, "control_dt", None)
+        base = env.unwrapped
+        control_dt = getattr(base, "control_dt", None)
         if control_dt is None:
             raise TypeError(
                 "JointVelocityAction needs an env with a control_dt (a UR3 obstacle env)"
             )
-        self.tracker = VelocityCommandTracker(self.config, float(control_dt))
+        self.velocity_shield = (
+            has_safety_filter(env) if velocity_shield is None else velocity_shield
+        )
+        shield = None
+        if self.velocity_shield:
+            if not (hasattr(base, "nominal_model") and hasattr(base, "obstacle")):
+                raise TypeError(
+                    "velocity_shield needs a UR3 obstacle env (nominal_model, obstacle)"
+                )
+            robot = base.nominal_model.robot
+            shield = VelocityShield(robot, [base.obstacle], self.config.max_speed)
+        self.tracker = VelocityCommandTracker(self.config, float(control_dt), shield)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(N_JOINTS,), dtype=np.float32)
         self._observation: NDArray[np.float64] | None = None
 
@@ -49,6 +93,8 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         observation, info = self.env.reset(**kwargs)
         self._observation = np.asarray(observation, dtype=np.float64)
         self.tracker.reset(self._observation[:N_JOINTS])
+        if self.tracker.shield is not None:  # Reach draws its obstacle per episode
+            self.tracker.shield.obstacles = [self.env.unwrapped.obstacle]  # type: ignore[attr-defined]
         return observation, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -61,10 +107,21 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         cost = 0.0
         cost_steps = 0
         count = 0
+        shielded, infeasible, largest = 0, 0, 0.0
         while count < self.config.action_repeat:
             count += 1
             torque = self.tracker.action(self._observation, command)
             observation, reward, terminated, truncated, info = self.env.step(torque)
+            if self.tracker.shield is not None:
+                correction = self.tracker.last_correction
+                shielded += int(correction > 1e-9)
+                infeasible += int(not self.tracker.last_feasible)
+                largest = max(largest, correction)
+                if isinstance(info.get("safety"), dict):
+                    info["safety"]["velocity_level"] = {
+                        "correction_rad_s": correction,
+                        "feasible": self.tracker.last_feasible,
+                    }
             self._observation = np.asarray(observation, dtype=np.float64)
             total += float(reward)
             step_cost = float(info.get("cost", 0.0))
@@ -73,4 +130,10 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
             if terminated or truncated:
                 break
         info = {**info, "cost": cost, "cost_steps": cost_steps, "control_steps": count}
+        if self.tracker.shield is not None:
+            info["velocity_shield"] = {
+                "interventions": shielded,
+                "infeasible": infeasible,
+                "max_correction_rad_s": largest,
+            }
         return observation, total, terminated, truncated, info
