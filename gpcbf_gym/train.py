@@ -41,6 +41,7 @@ from gpcbf_gym.learning.uncertainty import LearnedUncertainty
 from gpcbf_gym.robot.limits import VELOCITY_LIMITS
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
+from gpcbf_gym.wrappers.infeasible_log import RecordInfeasible, summarise_infeasible
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
 from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter, make_gp_filter
 
@@ -82,6 +83,7 @@ def make_env_fn(
     command: VelocityCommandConfig | None = None,
     filter_config: FilterConfig | None = None,
     velocity_shield: bool | None = None,
+    infeasible_path: Path | None = None,
 ) -> Callable[[], gym.Env[Any, Any]]:
     """A picklable-enough factory for SB3's vec envs: env -> filter -> stats -> [velocity
     commands, if ``command`` is given] -> Monitor."""
@@ -92,6 +94,8 @@ def make_env_fn(
         if filter_mode != "none":
             model = uncertainty if filter_mode == "gp" else None
             env = SafetyFilter(env, filter_mode, model, filter_config)
+            if infeasible_path is not None:
+                env = RecordInfeasible(env, infeasible_path)
         env = RecordSafetyStats(env)
         if command is not None:
             env = JointVelocityAction(env, command, velocity_shield)
@@ -140,6 +144,30 @@ def train(args: argparse.Namespace) -> TrainResult:
         return _train(args, command)
 
 
+def _infeasible_report(args: argparse.Namespace) -> dict[str, Any]:
+    """:func:`~gpcbf_gym.wrappers.summarise_infeasible` over every training env's file."""
+    reports = [summarise_infeasible(args.out / f"infeasible_{i}.jsonl") for i in range(args.n_envs)]
+    causes: dict[str, int] = {}
+    for report in reports:
+        for cause, count in report["causes"].items():
+            causes[cause] = causes.get(cause, 0) + count
+    return {
+        "records": sum(r["records"] for r in reports),
+        "episodes": sum(r["episodes"] for r in reports),
+        "causes": causes,
+        "files": [f"infeasible_{i}.jsonl" for i in range(args.n_envs)],
+    }
+
+
+def _infeasible_path(args: argparse.Namespace, index: int) -> Path | None:
+    """``--record-infeasible``: one JSON-lines file per training env (a fresh file per run)."""
+    if not args.record_infeasible or args.filter == "none":
+        return None
+    path = args.out / f"infeasible_{index}.jsonl"
+    path.unlink(missing_ok=True)
+    return path
+
+
 def velocity_shield(args: argparse.Namespace) -> bool:
     """``--velocity-shield``: ``auto`` is on when a filter guards the learner."""
     if args.velocity_shield == "auto":
@@ -164,6 +192,7 @@ def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> T
             command,
             _filter_config(args),
             velocity_shield(args),
+            _infeasible_path(args, i),
         )
         for i in range(args.n_envs)
     ]
@@ -206,6 +235,11 @@ def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> T
             "interventions": float(sum(e.get("episode_interventions", 0.0) for e in episodes)),
             "infeasible_steps": float(sum(e.get("episode_infeasible", 0.0) for e in episodes)),
             "success_rate_last_50": _last_success_rate(episodes, 50),
+            **(
+                {"infeasible_report": _infeasible_report(args)}
+                if args.record_infeasible and args.filter != "none"
+                else {}
+            ),
         },
         "wall_time_s": time.perf_counter() - started,
         "versions": _versions(),
@@ -326,6 +360,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=_json_object,
         default={},
         help='gym.make options as JSON, e.g. \'{"control_hz": 100, "physics_substeps": 5}\'',
+    )
+    p.add_argument(
+        "--record-infeasible",
+        action="store_true",
+        help="write every infeasible filter step (state, torques, margins, diagnosed cause, GP "
+        "stds) to infeasible_<env>.jsonl and its summary to run.json",
     )
     p.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads")
     p.add_argument("--blas-threads", type=int, default=1, help="numpy BLAS threads (threadpoolctl)")

@@ -55,12 +55,18 @@ def test_train_with_gp_filter_save_load_predict(
             "--out",
             str(out),
             *(["--joint-speed-limits"] if action == "torque" else []),
+            "--record-infeasible",
         ]
     )
     assert code == 0
     run = json.loads((out / "run.json").read_text())
     assert run["algo"] == algo and run["filter"] == "gp" and run["timesteps"] == timesteps
     assert run["action"] == action
+    assert run["velocity_shield"] == (action == "velocity")  # auto: on behind a filter
+    report = run["training"]["infeasible_report"]
+    assert report["files"] == ["infeasible_0.jsonl"]
+    assert report["records"] == sum(report["causes"].values())
+    assert report["records"] == run["training"]["infeasible_steps"]
     assert run["joint_speed_limits"] == (action == "torque")
     # 0.2 s episodes = 100 control steps = 10 velocity commands held for 10 steps each
     assert run["training"]["episodes"] == timesteps // (10 if action == "velocity" else 100)

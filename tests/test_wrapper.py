@@ -110,3 +110,35 @@ def test_safe_action_previews_what_step_applies() -> None:
         info = env.step(down)[4]
         np.testing.assert_allclose(preview * env.unwrapped.torque_limits, info["safety"]["u_safe"])
     assert info["safety"]["intervened"]
+
+
+def test_record_infeasible_writes_each_infeasible_step_and_counts_them(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    from gpcbf_gym.safety import FilterConfig
+    from gpcbf_gym.wrappers import RecordInfeasible, summarise_infeasible
+
+    path = tmp_path / "logs" / "infeasible.jsonl"
+    filtered = SafetyFilter(PointMassEnv(), "nominal", config=FilterConfig(torque_limits=(0.5,) * 6))
+    env = RecordInfeasible(filtered, path, max_records=3)
+    infeasible = 0
+    for _ in range(2):
+        env.reset()
+        env.unwrapped._x[2], env.unwrapped._x[8] = 0.21, -3.0  # type: ignore[attr-defined]
+        for _ in range(3):
+            _, _, _, _, info = env.step(np.zeros(6, dtype=np.float32))
+            infeasible += not info["safety"]["feasible"]
+    assert infeasible >= 4
+    lines = [json.loads(line) for line in path.read_text().splitlines()]
+    assert len(lines) == 3 and env.written == 3 and env.dropped == infeasible - 3
+    first = lines[0]
+    assert first["episode"] == 0 and first["step"] == 0
+    np.testing.assert_allclose(first["x"][2], 0.21)
+    assert first["cause"] in ("drift_sigma", "input_gain", "uncertainty", "torque_box")
+    assert first["status"].startswith("relaxed") and first["margin"][0] < 0
+    summary = summarise_infeasible(path)
+    assert summary["records"] == 3 and sum(summary["causes"].values()) == 3
+    assert summarise_infeasible(tmp_path / "none.jsonl")["records"] == 0
+    path.write_text("{broken\n")
+    with pytest.raises(ValueError, match="JSON record"):
+        summarise_infeasible(path)

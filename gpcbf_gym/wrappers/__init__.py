@@ -1,6 +1,7 @@
 """Gymnasium wrappers: the GP-HOCBF safety filter, episode safety stats, velocity commands."""
 
 from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
+from gpcbf_gym.wrappers.infeasible_log import RecordInfeasible, summarise_infeasible
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
 from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter, make_gp_filter, uncertainty_for
 
@@ -8,8 +9,10 @@ __all__ = [
     "MODES",
     "SAFETY_KEYWORDS",
     "JointVelocityAction",
+    "RecordInfeasible",
     "RecordSafetyStats",
     "SafetyFilter",
     "make_gp_filter",
+    "summarise_infeasible",
     "uncertainty_for",
 ]
