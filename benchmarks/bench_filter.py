@@ -113,6 +113,12 @@ def main() -> None:
     parser.add_argument(
         "--affine-sizes", default="200,400,1000", help="N for the affine-GP fast path rows"
     )
+    parser.add_argument(
+        "--bound-centres",
+        default="nominal",
+        help="affine rows: FilterConfig.bound_centre values to time (nominal: the default "
+        "inner approximations of the cone; origin: the triangle inequality at zero)",
+    )
     parser.add_argument("--smoke", action="store_true", help="N=200, 60 steps")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/bench_filter.json"))
     args = parser.parse_args()
@@ -163,9 +169,21 @@ def main() -> None:
         fit = AffineGPFitConfig(n_max=n, iterations=args.fit_iterations)
         affine = fit_affine_uncertainty(data, fit)
         fit_s = time.perf_counter() - start
-        flt = GPHOCBFFilter(env.nominal_model, [env.obstacle], affine, FilterConfig())
-        timed = _time_filter(flt, states[: steps + 20], torques[: steps + 20], 20)
-        affine_rows.append({"N": n, "fit_s": fit_s, "fit_iterations": args.fit_iterations, **timed})
+        for centre in args.bound_centres.split(","):
+            config = FilterConfig(bound_centre=centre)
+            flt = GPHOCBFFilter(
+                env.nominal_model, [env.obstacle], affine, config, control_dt=env.control_dt
+            )
+            timed = _time_filter(flt, states[: steps + 20], torques[: steps + 20], 20)
+            affine_rows.append(
+                {
+                    "N": n,
+                    "bound_centre": centre,
+                    "fit_s": fit_s,
+                    "fit_iterations": args.fit_iterations,
+                    **timed,
+                }
+            )
 
     model_500 = models.get(500, models[sizes[0]])
     raw = UR3ObstacleEnv(task="track")
@@ -209,7 +227,8 @@ def main() -> None:
             )
     for r in affine_rows:
         print(
-            f"| {r['N']} | fast (affine) | {r['steps']} | {r['total_ms_median']:.3f} | "
+            f"| {r['N']} | fast (affine, {r['bound_centre']}) | {r['steps']} | "
+            f"{r['total_ms_median']:.3f} | "
             f"{r['total_ms_p90']:.3f} | {r['model_ms_median']:.3f} | "
             f"{r['uncertainty_ms_median']:.3f} | {r['assembly_ms_median']:.3f} | "
             f"{r['qp_ms_median']:.3f} | {r['active_fraction']:.2f} |  | "

@@ -119,7 +119,8 @@ def test_record_infeasible_writes_each_infeasible_step_and_counts_them(tmp_path)
     from gpcbf_gym.wrappers import RecordInfeasible, summarise_infeasible
 
     path = tmp_path / "logs" / "infeasible.jsonl"
-    filtered = SafetyFilter(PointMassEnv(), "nominal", config=FilterConfig(torque_limits=(0.5,) * 6))
+    config = FilterConfig(torque_limits=(0.5,) * 6)
+    filtered = SafetyFilter(PointMassEnv(), "nominal", config=config)
     env = RecordInfeasible(filtered, path, max_records=3)
     infeasible = 0
     for _ in range(2):
