@@ -39,11 +39,13 @@ answer is checked against the rows before it is called feasible.
    ``u_j = u_max,j sign(g_j)`` where ``|g_j| > rho_j``, else 0.
 6. ``u_c``: with ``bound_centre="nominal"`` and a source that can centre its input-gain bound
    (the affine-kernel GP, whose exact bound is a second-order cone), step 1 uses the bound
-   exact at the clipped ``u_nom``, and step 2 solves the hard QP on three inner
-   approximations of the cone: its tangent at ``u_c`` (kept only if the answer meets the exact
-   cone), the bound centred at ``u_c`` and the bound centred at zero; then once more on the
-   tangent at the cheapest accepted answer (exact there, so the answer can only improve); the
-   cheapest is applied. If none is accepted, steps 3-5 run on the rows centred at zero.
+   exact at the clipped ``u_nom``, and step 2 solves the hard QP on inner approximations of
+   the cone, in turn until one accepts an answer: the bound centred at ``u_c``, the cone's
+   tangent at ``u_c`` (kept only if the answer meets the exact cone), the bound centred at
+   zero; then once more on the tangent at that answer (exact there, so the answer can only
+   improve). If none accepts one, steps 3-5 run on the rows centred at zero. (On the demo's
+   active states, trying all three and keeping the cheapest before the refinement gave the
+   same cost, and at most 0.4 % less on a payload scenario's.)
 
 The filter computes from the nominal model, the obstacles, an uncertainty source and the state:
 never from a simulator.
@@ -66,7 +68,7 @@ from gpcbf_gym.safety.bounds import UncertaintySource
 from gpcbf_gym.safety.certificate import FeasibilityCertificate, certify
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.safety.diagnosis import diagnose
-from gpcbf_gym.safety.hocbf import HOCBFRows, hocbf_rows
+from gpcbf_gym.safety.hocbf import HOCBFRows, ModelRows, bounded_rows, model_rows
 from gpcbf_gym.safety.kkt import polish
 from gpcbf_gym.safety.qp import QP_BACKENDS, QPBackend, RobustQP, ScaledQP, scale
 from gpcbf_gym.types import ControlModel
@@ -158,6 +160,7 @@ class GPHOCBFFilter:
         if speeds is not None and control_dt is None:
             raise ValueError("joint_speed_limits need the control period: pass control_dt")
         self.control_dt = 0.0 if control_dt is None else float(control_dt)
+        self._model_rows: tuple[bytes, ModelRows] | None = None
 
     @property
     def obstacles(self) -> tuple[Sphere, ...]:
@@ -170,6 +173,7 @@ class GPHOCBFFilter:
         if not spheres or not all(isinstance(s, Sphere) for s in spheres):
             raise ValueError(f"obstacles must be a non-empty sequence of Sphere, got {spheres}")
         self._obstacles = spheres
+        self._model_rows = None
 
     @property
     def mode(self) -> str:
@@ -187,21 +191,22 @@ class GPHOCBFFilter:
         at zero."""
         c = self.config
         can = getattr(self.uncertainty, "centres", False)
-        return hocbf_rows(
-            x,
-            self.model,
-            self._obstacles,
-            self.uncertainty,
-            c.k1,
-            c.k2,
-            c.k_delta,
-            self._speed_limits,
-            self.control_dt,
-            c.speed_decay,
-            c.sampled_data,
-            centre if can else None,
-            gradient,
-        )
+        key = x.tobytes()
+        if self._model_rows is None or self._model_rows[0] != key:  # one per state
+            part = model_rows(
+                x,
+                self.model,
+                self._obstacles,
+                c.k1,
+                c.k2,
+                self._speed_limits,
+                self.control_dt,
+                c.speed_decay,
+                c.sampled_data,
+            )
+            self._model_rows = (key, part)
+        part = self._model_rows[1]
+        return bounded_rows(x, part, self.uncertainty, c.k_delta, centre if can else None, gradient)
 
     def filter(self, x: ArrayLike, u_nom: ArrayLike) -> tuple[NDArray[np.float64], SafetyReport]:
         """Safe torque (6,) Nm for state ``x`` (12,) and nominal torque ``u_nom`` (6,) Nm.
@@ -257,19 +262,29 @@ class GPHOCBFFilter:
         centre: NDArray[np.float64],
         tangent: HOCBFRows,
     ) -> tuple[HOCBFRows, _Outcome]:
-        """Step 6 of the module docstring: the hard QP on each inner approximation of the exact
-        cone (tangent at ``u_c``, centred at ``u_c``, centred at zero), the cheapest accepted
-        answer; if none is, steps 2-5 on the rows centred at zero."""
-        forms = (tangent, self.rows(x, centre), self.rows(x))
+        """Step 6 of the module docstring: the hard QP on the first inner approximation of the
+        exact cone that accepts an answer (centred at ``u_c``, its tangent at ``u_c``, centred at
+        zero), refined once on the tangent at that answer; if none does, steps 2-5 on the rows
+        centred at zero."""
         best: tuple[float, HOCBFRows, NDArray[np.float64]] | None = None
-        for rows in forms:
-            best = self._better(rows, u_nom, best)
+        origin = None
+        for form in ("centred", "tangent", "origin"):
+            if form == "centred":
+                rows = self.rows(x, centre)
+            elif form == "tangent":
+                rows = tangent
+            else:
+                rows = origin = self.rows(x)
+            best = self._better(rows, u_nom, None)
+            if best is not None:
+                break
         if best is not None:
             # once more on the tangent at the answer: exact there, so never worse
             refined = self._better(self.rows(x, best[2], gradient=True), u_nom, best)
             _, rows, u = refined if refined is not None else best
             return rows, _Outcome(u, f"optimal:{self.qp.name}", np.zeros(len(rows.c)))
-        return forms[-1], self._solve(forms[-1], u_nom)
+        assert origin is not None
+        return origin, self._solve(origin, u_nom)
 
     def _better(
         self,

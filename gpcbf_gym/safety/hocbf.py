@@ -110,27 +110,33 @@ class HOCBFRows:
         return margin if exact is None else margin - self.bounds.lower(u) + exact
 
 
-def hocbf_rows(
+@dataclass(frozen=True)
+class ModelRows:
+    """The nominal-model part of the rows at one state, before any error bound: ``A`` (k, 6)
+    (the rows' ``grad_b``, scaled for sampled-data rows), ``c_model`` (k,), the barrier terms,
+    ``g0_low`` (6, 6) and ``f0_low`` (6,). One per state: the filter bounds it at several
+    centres."""
+
+    A: NDArray[np.float64]
+    c_model: NDArray[np.float64]
+    barriers: tuple[BarrierTerms, ...]
+    g0_low: NDArray[np.float64]
+    model_s: float
+    assembly_s: float
+
+
+def model_rows(
     x: NDArray[np.float64],
     model: ControlModel,
     obstacles: Sequence[Sphere],
-    uncertainty: UncertaintySource,
     k1: float,
     k2: float,
-    k_delta: float,
     speed_limits: NDArray[np.float64] | None = None,
     control_dt: float = 0.002,
     speed_decay: float = 0.5,
     sampled_data: bool = False,
-    centre: NDArray[np.float64] | None = None,
-    gradient: bool = False,
-) -> HOCBFRows:
-    """Assemble the rows for ``obstacles`` at state ``x`` (12,) from the nominal model, and two
-    joint-speed rows per joint if ``speed_limits`` (6,) rad/s are given (control period
-    ``control_dt`` s, headroom fraction ``speed_decay``); ``sampled_data`` takes the obstacle
-    rows at the end of the hold (see the module docstring); ``centre`` (6,) Nm asks the
-    uncertainty source to centre its input-gain bound there (``gradient``: on the exact cone's
-    tangent, see :class:`~gpcbf_gym.learning.AffineGPUncertainty`)."""
+) -> ModelRows:
+    """The nominal-model part of :func:`hocbf_rows` (same arguments)."""
     start = time.perf_counter()
     q, qd = x[:6], x[6:]
     kinematics = model.tool_kinematics(q, qd)
@@ -159,18 +165,58 @@ def hocbf_rows(
         c_speed = speed_decay * headroom + A_speed @ f0_low
         A = np.vstack([A, A_speed])
         c_model = np.concatenate([c_model, c_speed])
+    return ModelRows(A, c_model, barriers, g0_low, modelled - start, time.perf_counter() - modelled)
+
+
+def bounded_rows(
+    x: NDArray[np.float64],
+    part: ModelRows,
+    uncertainty: UncertaintySource,
+    k_delta: float,
+    centre: NDArray[np.float64] | None = None,
+    gradient: bool = False,
+) -> HOCBFRows:
+    """``part`` with the error bounds of ``uncertainty`` at ``x`` (centred at ``centre``, on the
+    cone's tangent with ``gradient``; see :func:`hocbf_rows`)."""
     before_bounds = time.perf_counter()
     bounds = (
-        uncertainty.row_bounds(x, A, k_delta)
+        uncertainty.row_bounds(x, part.A, k_delta)
         if centre is None
-        else uncertainty.row_bounds(x, A, k_delta, centre=centre, gradient=gradient)  # type: ignore[call-arg]
+        else uncertainty.row_bounds(x, part.A, k_delta, centre=centre, gradient=gradient)  # type: ignore[call-arg]
     )
     bounded = time.perf_counter()
-    c = c_model + bounds.drift_lower
-    G = A @ g0_low + bounds.m
+    c = part.c_model + bounds.drift_lower
+    G = part.A @ part.g0_low + bounds.m
     timings = {
-        "model_s": modelled - start,
+        "model_s": part.model_s,
         "uncertainty_s": bounded - before_bounds,
-        "assembly_s": (before_bounds - modelled) + (time.perf_counter() - bounded),
+        "assembly_s": part.assembly_s + (time.perf_counter() - bounded),
     }
-    return HOCBFRows(c, G, np.asarray(bounds.rho), barriers, bounds, g0_low, timings)
+    return HOCBFRows(c, G, np.asarray(bounds.rho), part.barriers, bounds, part.g0_low, timings)
+
+
+def hocbf_rows(
+    x: NDArray[np.float64],
+    model: ControlModel,
+    obstacles: Sequence[Sphere],
+    uncertainty: UncertaintySource,
+    k1: float,
+    k2: float,
+    k_delta: float,
+    speed_limits: NDArray[np.float64] | None = None,
+    control_dt: float = 0.002,
+    speed_decay: float = 0.5,
+    sampled_data: bool = False,
+    centre: NDArray[np.float64] | None = None,
+    gradient: bool = False,
+) -> HOCBFRows:
+    """Assemble the rows for ``obstacles`` at state ``x`` (12,) from the nominal model, and two
+    joint-speed rows per joint if ``speed_limits`` (6,) rad/s are given (control period
+    ``control_dt`` s, headroom fraction ``speed_decay``); ``sampled_data`` takes the obstacle
+    rows at the end of the hold (see the module docstring); ``centre`` (6,) Nm asks the
+    uncertainty source to centre its input-gain bound there (``gradient``: on the exact cone's
+    tangent, see :class:`~gpcbf_gym.learning.AffineGPUncertainty`)."""
+    part = model_rows(
+        x, model, obstacles, k1, k2, speed_limits, control_dt, speed_decay, sampled_data
+    )
+    return bounded_rows(x, part, uncertainty, k_delta, centre, gradient)
