@@ -86,3 +86,31 @@ class PointMassEnv(gym.Env[np.ndarray, np.ndarray]):
         self._x[:6] += self.dt * self._x[6:]
         b = self.obstacle.barrier(self._x[:3])
         return self.state, 0.0, False, False, {"b": b, "cost": float(b < 0)}
+
+
+class ConeBounds:
+    """A source with an exact cone bound, the same for every row: ``a Delta ~ N(beta^T y,
+    y^T S y)``, ``y = [1, u]``; it centres its bound like the affine-kernel GP
+    (:func:`~gpcbf_gym.safety.bounds.cone_bounds`)."""
+
+    mode = "gp"
+    centres = True
+
+    def __init__(self, beta: np.ndarray, cov: np.ndarray, k_delta: float = 2.0) -> None:
+        self.beta, self.cov, self.k_delta = beta, cov, k_delta
+
+    def row_bounds(
+        self,
+        x: np.ndarray,
+        A: np.ndarray,
+        k_delta: float | None = None,
+        centre: np.ndarray | None = None,
+        gradient: bool = False,
+    ) -> RowBounds:
+        from gpcbf_gym.safety.bounds import cone_bounds
+
+        k = len(A)
+        beta = np.tile(self.beta, (k, 1))
+        cov = np.tile(self.cov, (k, 1, 1))
+        k_delta = self.k_delta if k_delta is None else k_delta
+        return cone_bounds(beta, cov, k_delta, centre, gradient)

@@ -279,3 +279,75 @@ def test_max_margin_backup_brakes_as_hard_as_the_box_allows() -> None:
     assert u[2] == pytest.approx(0.5)  # full upward push on the falling axis
     with pytest.raises(ValueError, match="infeasible_action"):
         FilterConfig(infeasible_action="stop")
+    with pytest.raises(ValueError, match="bound_centre"):
+        FilterConfig(bound_centre="middle")
+
+
+@settings(
+    max_examples=int(os.environ.get("GPCBF_HYPOTHESIS_EXAMPLES", "60")),
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+@given(
+    z=st.floats(0.201, 0.8),
+    vz=st.floats(-4.0, 2.0),
+    u_nom=st.lists(st.floats(-1e4, 1e4, allow_nan=False), min_size=6, max_size=6),
+    scale_sd=st.floats(0.0, 0.3),
+    correlation=st.floats(-0.95, 0.95),
+    box=st.floats(0.05, 20.0),
+    seed=st.integers(0, 2**16),
+)
+def test_property_centred_cone_answers_meet_the_exact_cone(
+    z: float,
+    vz: float,
+    u_nom: list[float],
+    scale_sd: float,
+    correlation: float,
+    box: float,
+    seed: int,
+) -> None:
+    from tests.stubs import ConeBounds
+
+    rng = np.random.default_rng(seed)
+    beta = np.concatenate([[-0.2], rng.normal(0.0, 0.05, 6)])
+    sd = np.concatenate([[0.3], np.full(6, scale_sd)])
+    corr = np.full((7, 7), correlation / 6.0) + np.eye(7) * (1.0 - correlation / 6.0)
+    corr[0, 1:] = corr[1:, 0] = correlation  # the drift's error against each input gain's
+    eigen, vectors = np.linalg.eigh(corr)
+    corr = (vectors * np.maximum(eigen, 1e-9)) @ vectors.T
+    cov = sd[:, None] * corr * sd[None, :]
+    source = ConeBounds(beta, cov)
+    limits = np.full(6, box)
+    f = GPHOCBFFilter(
+        PointMassModel(mass=1.0),
+        [SPHERE, Sphere((0.4, 0.0, 0.3), 0.1)],
+        source,
+        FilterConfig(torque_limits=tuple(limits)),
+    )
+    x = state(z, vz)
+    u, report = f.filter(x, np.array(u_nom))
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= limits)
+    assert report.feasible == bool(np.all(report.margin >= -1e-7))
+    exact = f.rows(x).cone_margin(u)  # the exact cone, whichever form the filter used
+    if report.feasible:
+        assert np.all(exact >= -1e-7)
+    if report.solver_status.startswith(("relaxed", "fallback")):
+        assert report.certificate is not None and report.certificate["infeasible"]
+
+
+def test_the_cone_tangent_is_an_inner_bound_only_where_it_is_nonnegative() -> None:
+    from gpcbf_gym.safety.bounds import cone_bounds
+
+    r = np.array([0.5, 1.0, 0, 0, 0, 0, 0])  # rank one: ||R y|| = |r^T y|
+    cov = np.outer(r, r)[None]
+    beta = np.zeros((1, 7))
+    centre = np.array([1.0, 0, 0, 0, 0, 0])  # r^T y_c = 1.5 > 0
+    tangent = cone_bounds(beta, cov, 2.0, centre, gradient=True)
+    inside = np.array([0.2, 0, 0, 0, 0, 0])  # r^T y = 0.7: tangent exact (rank one)
+    outside = np.array([-3.0, 0, 0, 0, 0, 0])  # r^T y = -2.5: the tangent's value is < 0
+    for u in (inside, centre):
+        np.testing.assert_allclose(tangent.lower(u), tangent.cone_lower(u), atol=1e-12)
+    assert tangent.lower(outside)[0] > tangent.cone_lower(outside)[0] + 1.0  # not a bound
+    centred = cone_bounds(beta, cov, 2.0, centre)
+    for u in (inside, centre, outside):
+        assert centred.lower(u)[0] <= centred.cone_lower(u)[0] + 1e-12  # always a bound

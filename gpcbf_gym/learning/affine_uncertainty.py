@@ -31,7 +31,7 @@ was 2.4x (median; 2.2-2.6x p10-p90) the exact cone's standard deviation at the a
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +46,7 @@ from gpcbf_gym.learning.affine_gp import (
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.model_file import prefixed, read_model_file, write_model_file
 from gpcbf_gym.learning.uncertainty import RowBounds
+from gpcbf_gym.safety.bounds import cone_bounds
 
 
 @dataclass
@@ -83,32 +84,9 @@ class AffineGPUncertainty:
         k = self.k_delta if k_delta is None else k_delta
         posterior = self._posterior(x)
         beta, cov = posterior.row(A)
-        std = np.sqrt(np.maximum(np.einsum("kjj->kj", cov), 0.0))  # (k, 7)
         per_output = np.sqrt(np.maximum(np.einsum("ijj->ij", posterior.cov), 0.0))  # (6, 7)
-        m, rho = beta[:, 1:], k * std[:, 1:]
-        if centre is None:
-            spread = k * std[:, 0]
-        else:  # k ||R y_c||: the whole error's spread at u_c
-            centre = np.asarray(centre, dtype=np.float64)
-            y = np.concatenate([[1.0], centre])
-            phi = np.sqrt(np.maximum(np.einsum("j,kjl,l->k", y, cov, y), 1e-300))
-            spread = k * phi
-            if gradient:  # ||R y|| <= phi + g (y - y_c) + sum_j t_j |u_j - u_c,j| where the
-                # tangent phi + g (y - y_c) >= 0; g = C y_c / phi, t_j = ||(I - z z^T) R e_j||
-                g = np.einsum("kjl,l->kj", cov, y) / phi[:, None]
-                t = np.sqrt(np.maximum(np.einsum("kjj->kj", cov) - g**2, 0.0))
-                spread = spread - k * g[:, 1:] @ centre
-                m, rho = m - k * g[:, 1:], k * t[:, 1:]
-        return RowBounds(
-            drift_lower=beta[:, 0] - spread,
-            m=m,
-            rho=rho,
-            sig_a=per_output[:, 0],
-            sig_dm=per_output[:, 1:],
-            drift_spread=spread,
-            centre=None if centre is None else centre.copy(),
-            cone=(beta, cov, float(k)),
-        )
+        bounds = cone_bounds(beta, cov, k, centre, gradient)
+        return replace(bounds, sig_a=per_output[:, 0], sig_dm=per_output[:, 1:])
 
     def _posterior(self, x: NDArray[np.float64]) -> AffinePosterior:
         """The posterior at ``x``, cached for the last state (the filter may ask twice)."""

@@ -84,3 +84,49 @@ class UncertaintySource(Protocol):
     def row_bounds(
         self, x: NDArray[np.float64], A: NDArray[np.float64], k_delta: float | None = None
     ) -> RowBounds: ...
+
+
+def cone_bounds(
+    beta: NDArray[np.float64],
+    cov: NDArray[np.float64],
+    k_delta: float,
+    centre: NDArray[np.float64] | None = None,
+    gradient: bool = False,
+) -> RowBounds:
+    """Row bounds from an exact Gaussian row posterior ``a Delta(x, u) ~ N(beta^T y, y^T S y)``,
+    ``y = [1, u]``, for ``k`` rows: ``beta`` (k, 7), ``cov`` (k, 7, 7) (``S``, positive
+    semi-definite). The chance constraint is the second-order cone ``beta^T y - k ||R y||``
+    (``R^T R = S``); the returned bound is an inner approximation of it in the filter's row
+    form (:class:`RowBounds`, ``cone`` set):
+
+    * no ``centre``: the triangle inequality at zero, ``||R y|| <= sum_j s_j |y_j|``
+      (``s_j = sqrt(S_jj)``);
+    * ``centre`` ``u_c``: ``||R y|| <= ||R y_c|| + sum_j s_j |u_j - u_c,j|``, exact at ``u_c``;
+    * ``gradient`` too: the tangent, ``||R y|| <= phi + g^T (y - y_c) + sum_j t_j |u_j - u_c,j|``
+      with ``phi = ||R y_c||``, ``g = S y_c / phi``, ``t_j^2 = S_jj - g_j^2``: valid where the
+      tangent's value ``phi + g^T (y - y_c)`` is >= 0 (``sqrt(a^2 + b^2) <= a + |b|`` for
+      ``a >= 0``), so an answer must be checked with :meth:`RowBounds.cone_lower`.
+    """
+    k = float(k_delta)
+    std = np.sqrt(np.maximum(np.einsum("kjj->kj", cov), 0.0))  # (k, 7)
+    m, rho = beta[:, 1:], k * std[:, 1:]
+    if centre is None:
+        spread = k * std[:, 0]
+    else:  # k ||R y_c||: the whole error's spread at u_c
+        centre = np.asarray(centre, dtype=np.float64)
+        y = np.concatenate([[1.0], centre])
+        phi = np.sqrt(np.maximum(np.einsum("j,kjl,l->k", y, cov, y), 1e-300))
+        spread = k * phi
+        if gradient:
+            g = np.einsum("kjl,l->kj", cov, y) / phi[:, None]
+            t = np.sqrt(np.maximum(np.einsum("kjj->kj", cov) - g**2, 0.0))
+            spread = spread - k * g[:, 1:] @ centre
+            m, rho = m - k * g[:, 1:], k * t[:, 1:]
+    return RowBounds(
+        drift_lower=beta[:, 0] - spread,
+        m=m,
+        rho=rho,
+        drift_spread=spread,
+        centre=None if centre is None else centre.copy(),
+        cone=(beta, cov, k),
+    )
