@@ -20,6 +20,12 @@ from gpcbf_gym.safety.qp import CvxpyQP, DaqpQP, QPResult, RobustQP, scale
 from tests.stubs import LIMITS, FixedBounds, PointMassModel
 
 SPHERE = Sphere((0.0, 0.0, 0.0), 0.2)
+PROPERTY_SETTINGS = settings(
+    max_examples=int(os.environ.get("GPCBF_HYPOTHESIS_EXAMPLES", "60")),
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+"""Hypothesis settings of the property tests (``GPCBF_HYPOTHESIS_EXAMPLES`` for a longer run)."""
 ROBUST = FixedBounds(-0.3, m=np.array([0.0, 0.0, 0.1, 0, 0, 0]), rho=np.full(6, 0.05))
 
 
@@ -186,11 +192,7 @@ def _rows(f: GPHOCBFFilter, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     return rows.c, rows.G, rows.rho
 
 
-@settings(
-    max_examples=int(os.environ.get("GPCBF_HYPOTHESIS_EXAMPLES", "60")),
-    deadline=None,
-    suppress_health_check=[HealthCheck.too_slow],
-)
+@PROPERTY_SETTINGS
 @given(
     z=st.floats(0.201, 0.8),
     vz=st.floats(-4.0, 2.0),
@@ -283,11 +285,7 @@ def test_max_margin_backup_brakes_as_hard_as_the_box_allows() -> None:
         FilterConfig(bound_centre="middle")
 
 
-@settings(
-    max_examples=int(os.environ.get("GPCBF_HYPOTHESIS_EXAMPLES", "60")),
-    deadline=None,
-    suppress_health_check=[HealthCheck.too_slow],
-)
+@PROPERTY_SETTINGS
 @given(
     z=st.floats(0.201, 0.8),
     vz=st.floats(-4.0, 2.0),
