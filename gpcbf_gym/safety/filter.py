@@ -221,7 +221,7 @@ class GPHOCBFFilter:
             getattr(self.uncertainty, "centres", False)
         )
         centre = np.clip(u_nom, -self.limits, self.limits)
-        rows = self.rows(x, centre, gradient=True) if centred else self.rows(x)
+        rows = self.rows(x, centre) if centred else self.rows(x)
         in_box = bool(np.all(np.abs(u_nom) <= self.limits))
         solve_start = time.perf_counter()
         if in_box and np.all(rows.margin(u_nom) >= 0.0):  # exact at u_c = u_nom
@@ -260,31 +260,29 @@ class GPHOCBFFilter:
         x: NDArray[np.float64],
         u_nom: NDArray[np.float64],
         centre: NDArray[np.float64],
-        tangent: HOCBFRows,
+        centred: HOCBFRows,
     ) -> tuple[HOCBFRows, _Outcome]:
         """Step 6 of the module docstring: the hard QP on the first inner approximation of the
-        exact cone that accepts an answer (centred at ``u_c``, its tangent at ``u_c``, centred at
-        zero), refined once on the tangent at that answer; if none does, steps 2-5 on the rows
-        centred at zero."""
+        exact cone that accepts an answer (``centred`` at ``u_c``, the cone's tangent at ``u_c``,
+        centred at zero), refined once on the tangent at that answer; if none does, steps 2-5 on
+        the rows centred at zero."""
         best: tuple[float, HOCBFRows, NDArray[np.float64]] | None = None
-        origin = None
-        for form in ("centred", "tangent", "origin"):
-            if form == "centred":
-                rows = self.rows(x, centre)
-            elif form == "tangent":
-                rows = tangent
-            else:
-                rows = origin = self.rows(x)
+        forms = (
+            lambda: centred,
+            lambda: self.rows(x, centre, gradient=True),
+            lambda: self.rows(x),
+        )
+        for form in forms:  # built only when the previous one accepted nothing
+            rows = form()
             best = self._better(rows, u_nom, None)
             if best is not None:
                 break
-        if best is not None:
-            # once more on the tangent at the answer: exact there, so never worse
-            refined = self._better(self.rows(x, best[2], gradient=True), u_nom, best)
-            _, rows, u = refined if refined is not None else best
-            return rows, _Outcome(u, f"optimal:{self.qp.name}", np.zeros(len(rows.c)))
-        assert origin is not None
-        return origin, self._solve(origin, u_nom)
+        if best is None:
+            return rows, self._solve(rows, u_nom)  # rows: the last form, centred at zero
+        # once more on the tangent at the answer: exact there, so never worse
+        refined = self._better(self.rows(x, best[2], gradient=True), u_nom, best)
+        _, rows, u = refined if refined is not None else best
+        return rows, _Outcome(u, f"optimal:{self.qp.name}", np.zeros(len(rows.c)))
 
     def _better(
         self,
