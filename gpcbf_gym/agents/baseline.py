@@ -26,9 +26,8 @@ from gpcbf_gym.agents.episodes import EpisodeSlots
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.agents.planner import CBFVelocityPlanner, Plan, PlannerConfig, Reference
 from gpcbf_gym.agents.references import minimum_jerk
-from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.envs.tasks import TrackTask
-from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
+from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv, obstacle_from_observation
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.types import OBSERVATION_SIZE
@@ -99,7 +98,7 @@ class PlannerPIDPolicy:
         """Plan from an observation (start configuration, obstacle, goal)."""
         obs = np.asarray(observation, dtype=np.float64)
         q0 = obs[:N_JOINTS]
-        obstacle = Sphere((obs[18], obs[19], obs[20]), float(obs[21]))
+        obstacle = obstacle_from_observation(obs)
         reference = self.reference or minimum_jerk(obs[12:15], obs[15:18], self.reach_move_s)
         planner = CBFVelocityPlanner(self.robot, [obstacle], self.planner_config)
         return planner.plan(q0, reference, self.horizon_s, self.control_dt)

@@ -42,6 +42,7 @@ from gpcbf_gym.agents.episodes import EpisodeSlots
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.agents.planner import CBFVelocityPlanner, PlannerConfig
 from gpcbf_gym.barrier import Sphere
+from gpcbf_gym.envs.ur3_obstacle_env import obstacle_from_observation
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS, VELOCITY_LIMITS
 from gpcbf_gym.robot.model import RobotModel
@@ -226,7 +227,7 @@ class VelocityCommandPolicy:
     def _start_episode(self, observation: NDArray[np.float64]) -> _Slot:
         shield = None
         if self._robot is not None:
-            obstacle = Sphere(tuple(observation[18:21]), float(observation[21]))
+            obstacle = obstacle_from_observation(observation)
             shield = VelocityShield(self._robot, [obstacle], self.config.max_speed)
         tracker = VelocityCommandTracker(self.config, self.control_dt, shield)
         tracker.reset(observation[:N_JOINTS])

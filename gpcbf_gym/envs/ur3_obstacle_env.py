@@ -45,6 +45,13 @@ from gpcbf_gym.robot.nominal import ModelScales, NominalModel
 RESET_OPTIONS = ("obstacle_center", "obstacle_radius")
 """The keys :meth:`UR3ObstacleEnv.reset` accepts in ``options``."""
 
+
+def obstacle_from_observation(observation: NDArray[np.floating[Any]]) -> Sphere:
+    """The obstacle in an observation (22,): its centre (entries 18-20, m) and radius (21, m)."""
+    obs = np.asarray(observation, dtype=np.float64)
+    return Sphere((float(obs[18]), float(obs[19]), float(obs[20])), float(obs[21]))
+
+
 MAX_JOINT_SPEED = 100.0
 """PyBullet's default joint speed cap, rad/s; the observation bound on ``qd``."""
 
