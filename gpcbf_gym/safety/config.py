@@ -144,7 +144,7 @@ def _plain(key: str, value: Any, default: Any) -> Any:
     """``value`` converted to the kind of the field's default (:meth:`FilterConfig.from_dict`)."""
     if key == "joint_speed_limits" and (value is None or str(value).lower() in ("none", "null")):
         return None
-    if isinstance(default, bool) or key == "sampled_data":
+    if isinstance(default, bool):
         if isinstance(value, bool | np.bool_):
             return bool(value)
         raise ValueError(f"expected true or false, got {value!r}")
