@@ -100,8 +100,8 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         mass_scale, coriolis_scale, gravity_scale: the nominal model's scale factors (eq. 43).
         payload_kg: unknown payload at the tool, kg: part of the true plant and the true model,
             never of the nominal model.
-        noise_std: standard deviation of the Gaussian noise added to accelerations returned by
-            :meth:`measure_acceleration`, rad/s^2.
+        noise_std: standard deviation of the Gaussian noise added to measured accelerations
+            (:meth:`measure_acceleration`, ``info["measured_acceleration"]``), rad/s^2.
         control_hz: control rate, Hz (one env step = ``1 / control_hz`` s).
         physics_substeps: physics steps per control step (torque held constant).
         episode_s: episode length, s; default: the task's.
@@ -162,6 +162,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.observation_space = _observation_space()  # type: ignore[assignment]
         self._step_count = 0
         self._noise_rng = np.random.default_rng()
+        self._sensor_rng = np.random.default_rng()
 
     @staticmethod
     def _obstacle_option(
@@ -252,7 +253,9 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         obstacle = self._episode_obstacle(options)
         super().reset(seed=seed)
-        self._noise_rng = np.random.default_rng(self.np_random.integers(2**63))
+        noise_seed = int(self.np_random.integers(2**63))
+        self._noise_rng = np.random.default_rng(noise_seed)
+        self._sensor_rng = np.random.default_rng([noise_seed, 1])  # the episode's own stream
         self.task.reset(self.np_random, obstacle)
         self._step_count = 0
         self.robot.set_state(self.task.q0, np.zeros(N_JOINTS))
@@ -287,6 +290,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise ValueError(f"action must be finite, got {normalised}")
         clipped = np.clip(normalised, -1.0, 1.0)
         torque = clipped * TORQUE_LIMITS
+        _, qd_before = self.robot.state()
         for _ in range(self.physics_substeps):
             self.robot.apply_torque(torque)
             self.sim.step()
@@ -294,6 +298,10 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._sync_markers()
         observation, info = self._observe(torque)
         info["action_clipped"] = bool(np.any(clipped != normalised))
+        qdd = (self.robot.state()[1] - qd_before) / self.control_dt
+        if self.noise_std > 0.0:
+            qdd = qdd + self._sensor_rng.normal(0.0, self.noise_std, N_JOINTS)
+        info["measured_acceleration"] = qdd
         reward = self.task.reward(info["tool_position"], self.time, clipped)
         truncated = self._step_count >= self.max_steps
         return observation, reward, False, truncated, info
