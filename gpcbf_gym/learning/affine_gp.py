@@ -32,7 +32,7 @@ one-step acceleration error; ``benchmarks/gp_coverage.py`` reports coverage on h
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gpytorch
 import numpy as np
@@ -49,6 +49,9 @@ from gpcbf_gym.learning.gp import (
     model_arrays,
 )
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
+
+if TYPE_CHECKING:
+    from gpcbf_gym.learning.conditioning import ConditioningWindow
 
 N_COEFFICIENTS = N_JOINTS + 1
 """Coefficients of ``y = [1, u / s]``: the drift and one input gain per torque."""
@@ -244,10 +247,11 @@ class AffineGP:
         for name in ("outputscale", "noise"):
             checked_array(name, h[name], positive=True)
         d = Z.shape[1] - N_COEFFICIENTS
-        self._lengthscale, self._outputscale, self._mean = (
+        self._lengthscale, self._outputscale, self._mean, self._noise = (
             h["lengthscale"],
             h["outputscale"],
             h["mean"],
+            h["noise"],
         )
         self._Xn = Z[None, None, :, :d] / self._lengthscale[:, :, None, :]  # (6, 7, N, d)
         self._Xn_sq = (self._Xn**2).sum(-1)  # (6, 7, N)
@@ -259,6 +263,7 @@ class AffineGP:
         centred = R - self._mean[:, None]
         whitened = np.einsum("iab,ib->ia", self._L_inv, centred)  # L^-1 (r - m)
         self._alpha = np.einsum("iba,ib->ia", self._L_inv, whitened)  # A^-1 (r - m)
+        self._rows: tuple[bytes, Any, Any, Any] | None = None
 
     def _component_kernels(
         self, Q: NDArray[np.float64], Q_sq: NDArray[np.float64]
@@ -267,20 +272,90 @@ class AffineGP:
         sq = Q_sq[..., :, None] + self._Xn_sq[..., None, :] - 2.0 * Q @ self._Xn.swapaxes(-1, -2)
         return np.asarray(self._outputscale[:, :, None, None] * np.exp(-0.5 * np.maximum(sq, 0.0)))
 
-    def posterior(self, x: ArrayLike) -> AffinePosterior:
-        """The exact posterior of ``beta_i`` at state ``x`` (12,), physical units.
+    # -- the cached factors, read by a ConditioningWindow ------------------------------------
+    n_coefficients = N_COEFFICIENTS
+    """7: the drift and one input gain per torque."""
+
+    @property
+    def L_inv(self) -> NDArray[np.float64]:
+        """(6, N, N) ``L^-1`` of ``K + s^2 I`` per output (standardised units)."""
+        return self._L_inv
+
+    @property
+    def alpha(self) -> NDArray[np.float64]:
+        """(6, N) ``(K + s^2 I)^-1 (r - m)`` per output."""
+        return self._alpha
+
+    @property
+    def prior_mean(self) -> NDArray[np.float64]:
+        """(6,) the constant prior mean of the drift coefficient (standardised)."""
+        return self._mean
+
+    @property
+    def noise(self) -> NDArray[np.float64]:
+        """(6,) the fitted noise variance per output (standardised)."""
+        return self._noise
+
+    @property
+    def outputscale(self) -> NDArray[np.float64]:
+        """(6, 7) the coefficient kernels' output scales."""
+        return self._outputscale
+
+    @property
+    def training_coordinates(self) -> NDArray[np.float64]:
+        """(7, N) ``y = [1, u / s]`` of the training points."""
+        return self._Y
+
+    def normalised_query(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(6, 7, 1, 12) state ``x`` (12,) scaled and divided by every coefficient's
+        lengthscales."""
+        scaled = x / STATE_SCALES
+        return np.asarray(scaled[None, None, None, :] / self._lengthscale[:, :, None, :])
+
+    @staticmethod
+    def kernel_coordinates(u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(7,) ``y = [1, u / s]`` of a torque ``u`` (6,) Nm."""
+        return np.concatenate([[1.0], u / TORQUE_SCALES])
+
+    def training_kernels(self, Qn: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``k_ij(x, X)`` (6, 7, q, N) for normalised queries ``Qn`` (6, 7, q, 12)."""
+        return self._component_kernels(Qn, (Qn**2).sum(-1))
+
+    def training_rows(
+        self, x: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """At state ``x`` (12,): the normalised query ``Q`` (6, 7, 1, 12), the coefficients'
+        covariances with the training targets ``C`` (6, 7, N) (``c_ij``) and ``V = L^-1 C^T``
+        (6, N, 7); cached for the last state (a window's new sample is usually the state the
+        filter has just asked about, so adding it costs no kernel row and no ``N^2`` product).
 
         Raises:
             ValueError: if ``x`` is not 12 finite numbers.
         """
-        x = checked_array("x", x, (2 * N_JOINTS,)) / STATE_SCALES
-        Q = x[None, None, None, :] / self._lengthscale[:, :, None, :]  # (6, 7, 1, d)
-        k = self._component_kernels(Q, (Q**2).sum(-1))[:, :, 0, :]  # (6, 7, N)
-        C = k * self._Y[None]  # (6, 7, N): c_ij
+        x = checked_array("x", x, (2 * N_JOINTS,))
+        key = x.tobytes()
+        if self._rows is None or self._rows[0] != key:
+            Q = self.normalised_query(x)  # (6, 7, 1, d)
+            C = self.training_kernels(Q)[:, :, 0, :] * self._Y[None]  # (6, 7, N): c_ij
+            V = self._L_inv @ C.transpose(0, 2, 1)  # (6, N, 7): batched BLAS
+            self._rows = (key, Q, C, V)
+        return self._rows[1], self._rows[2], self._rows[3]
+
+    def posterior(self, x: ArrayLike, window: ConditioningWindow | None = None) -> AffinePosterior:
+        """The exact posterior of ``beta_i`` at state ``x`` (12,), physical units: given the
+        training data, and the samples of ``window`` too if one is given.
+
+        Raises:
+            ValueError: if ``x`` is not 12 finite numbers, or ``window`` belongs to another GP.
+        """
+        Q, C, V = self.training_rows(x)
         mean = np.einsum("ijn,in->ij", C, self._alpha)
         mean[:, 0] += self._mean
-        V = self._L_inv @ C.transpose(0, 2, 1)  # (6, N, 7): batched BLAS
         cov = self._prior_cov - V.transpose(0, 2, 1) @ V
+        if window is not None:
+            if window.gp is not self:
+                raise ValueError("the conditioning window belongs to another GP")
+            window.correct(Q, V, mean, cov)
         scale = np.concatenate([[1.0], 1.0 / TORQUE_SCALES])  # y = T [1, u]
         std = self.target_std
         mean = std[:, None] * mean * scale[None, :]

@@ -44,6 +44,7 @@ from gpcbf_gym.learning.affine_gp import (
     AffinePosterior,
     fit_affine_gp,
 )
+from gpcbf_gym.learning.conditioning import ConditioningWindow
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.model_file import prefixed, read_model_file, write_model_file
 from gpcbf_gym.learning.uncertainty import RowBounds
@@ -65,10 +66,54 @@ class AffineGPUncertainty:
     centres: bool = field(default=True, init=False)
     """It can centre its bound (module docstring): the filter passes ``centre``."""
 
+    window: ConditioningWindow | None = field(default=None, repr=False)
+    """The closed-loop samples the posterior is also conditioned on (None: the training data
+    alone); make one with :meth:`conditioned`."""
+
     def __post_init__(self) -> None:
         if not (np.isfinite(self.k_delta) and self.k_delta >= 0.0):
             raise ValueError(f"k_delta must be finite and >= 0, got {self.k_delta}")
-        self._last: tuple[bytes, AffinePosterior] | None = None
+        if self.window is not None and self.window.gp is not self.gp:
+            raise ValueError("the conditioning window belongs to another GP")
+        self._last: tuple[bytes, int, AffinePosterior] | None = None
+
+    # -- online conditioning (gpcbf_gym.learning.conditioning) ------------------------------
+    def conditioned(self, size: int) -> AffineGPUncertainty:
+        """A copy (sharing the fitted GP) whose posterior is also conditioned on the last
+        ``size`` samples given to :meth:`observe`: the filter makes one of its own, so that
+        filters never share a window.
+
+        Raises:
+            ValueError: if ``size < 1``.
+        """
+        return AffineGPUncertainty(self.gp, self.k_delta, ConditioningWindow(self.gp, size))
+
+    @property
+    def learns_online(self) -> bool:
+        """Whether :meth:`observe` conditions the posterior (a window is attached)."""
+        return self.window is not None
+
+    def observe(
+        self, x: NDArray[np.float64], u: NDArray[np.float64], r: NDArray[np.float64]
+    ) -> None:
+        """Condition on one more sample: model error ``r`` (6,) rad/s^2 measured at state ``x``
+        (12,) under torque ``u`` (6,) Nm (a no-op without a window).
+
+        Raises:
+            ValueError: naming the argument, for a misshapen or non-finite one.
+        """
+        if self.window is not None:
+            self.window.add(x, u, r)
+
+    def forget(self) -> None:
+        """Drop the window's samples (the training data stay)."""
+        if self.window is not None:
+            self.window.clear()
+
+    @property
+    def online_samples(self) -> int | None:
+        """Samples in the window now, None without one."""
+        return None if self.window is None else len(self.window)
 
     def row_bounds(
         self,
@@ -90,11 +135,13 @@ class AffineGPUncertainty:
         return replace(bounds, sig_a=per_output[:, 0], sig_dm=per_output[:, 1:])
 
     def _posterior(self, x: NDArray[np.float64]) -> AffinePosterior:
-        """The posterior at ``x``, cached for the last state (the filter may ask twice)."""
+        """The posterior at ``x`` (given the window too), cached for the last state and window
+        (the filter asks several times per step)."""
         key = np.asarray(x, dtype=np.float64).tobytes()
-        if self._last is None or self._last[0] != key:
-            self._last = (key, self.gp.posterior(x))
-        return self._last[1]
+        version = -1 if self.window is None else self.window.version
+        if self._last is None or self._last[:2] != (key, version):
+            self._last = (key, version, self.gp.posterior(x, self.window))
+        return self._last[2]
 
     def predict_error(
         self, X: NDArray[np.float64], U: NDArray[np.float64]

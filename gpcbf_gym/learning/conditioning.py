@@ -1,0 +1,161 @@
+"""Condition the affine-kernel GP on the closed loop's latest samples, exactly and cheaply.
+
+The GP is fitted once on collected data (``N`` points, cached ``L^-1`` and ``alpha``). While the
+filter runs, each control period yields one more sample of the model error where the controller
+actually goes: the state ``x_t``, the applied torque ``u_t`` and the measured acceleration give
+``r_t = qdd_t - f0_low(x_t) - g0_low(x_t) u_t`` (:meth:`GPHOCBFFilter.observe
+<gpcbf_gym.safety.GPHOCBFFilter.observe>`). A :class:`ConditioningWindow` keeps the last ``m`` of
+them and makes :meth:`AffineGP.posterior <gpcbf_gym.learning.affine_gp.AffineGP.posterior>` the
+**exact posterior given the training data and the window** (same hyperparameters), by a block
+update of the training-data posterior rather than a new factorisation. Per output ``i``, in the
+GP's standardised units, with ``K_i`` the compound kernel, ``v_w = L^-1 K_i(X, w)`` and the
+window's observations ``t_w`` (noise ``s_i^2``, the fitted one):
+
+    P_ww'   = K_i(w, w') - v_w^T v_w'                      (training-data posterior, latent)
+    S       = P + s_i^2 I,   e_w = t_w - mu_i(w)            (its prediction of the window)
+    Q_jw    = y_wj k_ij(x, x_w) - V_j^T v_w                 (query coefficient j vs window)
+    mean_j += Q_j S^-1 e,    cov_jl -= Q_j S^-1 Q_l^T
+
+which is the Schur complement of the joint Gaussian: a posterior given more data, never a
+shortcut, so its variance is the exact GP's on ``N + m`` points. Cost: ``6 N`` kernel values and
+one ``(6, N, N)`` product per added sample, ``6 m^3 / 3`` to refactor ``S``, and ``6 x 7 x N x m``
+per query (0.8 Mflop at ``N = 400``, ``m = 50``). The window is a ring: the oldest sample leaves
+when a new one arrives (a GP's posterior does not depend on the data's order).
+
+Measured (``benchmarks/random_scenarios.py``): on the Reach scenario with the largest
+correction over the oracle's, a 50-sample window (every other step, the last 0.2 s) halved
+gp's mean correction (0.287 -> 0.144 Nm; the oracle's 0.134) with the tool still out.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gpcbf_gym.learning.gp import checked_array
+from gpcbf_gym.robot.limits import N_JOINTS
+
+if TYPE_CHECKING:
+    from gpcbf_gym.learning.affine_gp import AffineGP
+
+
+class ConditioningWindow:
+    """The last ``size`` samples ``(x, u, r)`` an :class:`AffineGP` is conditioned on.
+
+    Args:
+        gp: the fitted GP (its factors are read, never changed).
+        size: how many samples to keep (>= 1).
+
+    Raises:
+        ValueError: if ``size < 1``.
+    """
+
+    def __init__(self, gp: AffineGP, size: int) -> None:
+        if int(size) != size or size < 1:
+            raise ValueError(f"a conditioning window needs size >= 1, got {size}")
+        self.gp, self.size = gp, int(size)
+        n_train, d = gp.n_train, 2 * N_JOINTS
+        self._Wn = np.zeros((N_JOINTS, gp.n_coefficients, self.size, d))  # states / lengthscale
+        self._Yw = np.zeros((gp.n_coefficients, self.size))  # y = [1, u / s] per sample
+        self._V = np.zeros((N_JOINTS, n_train, self.size))  # L^-1 K(X, w)
+        self._e = np.zeros((N_JOINTS, self.size))  # t_w - mu(w)
+        self._P = np.zeros((N_JOINTS, self.size, self.size))  # latent posterior cov of window
+        self._count, self._next = 0, 0
+        self._factor: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self.version = 0
+        """Changes whenever the window does (a key for caches of the posterior)."""
+        self.failures = 0
+        """Times the window's covariance could not be factorised (it was then cleared)."""
+
+    def __len__(self) -> int:
+        """Samples in the window now (at most ``size``)."""
+        return self._count
+
+    def clear(self) -> None:
+        """Forget every sample (e.g. at an episode's start)."""
+        self._count, self._next, self._factor = 0, 0, None
+        self.version += 1
+
+    def add(self, x: ArrayLike, u: ArrayLike, r: ArrayLike) -> None:
+        """Add the sample ``r`` (6,) rad/s^2 of the model error at state ``x`` (12,) under torque
+        ``u`` (6,) Nm, replacing the oldest one if the window is full.
+
+        Raises:
+            ValueError: naming the argument, for a misshapen or non-finite one.
+        """
+        gp = self.gp
+        x = checked_array("x", x, (2 * N_JOINTS,))
+        u = checked_array("u", u, (N_JOINTS,))
+        r = checked_array("r", r, (N_JOINTS,))
+        Qn, C, V = gp.training_rows(x)
+        y = gp.kernel_coordinates(u)
+        c = np.einsum("ijn,j->in", C, y)  # K_i(X, w) = sum_j y_j c_ij
+        v = V @ y  # L^-1 K_i(X, w)
+        mean = np.einsum("in,in->i", c, gp.alpha) + gp.prior_mean
+        target = (r - gp.target_mean) / gp.target_std
+        slot, n = self._next, self._count
+        self._Wn[:, :, slot] = Qn[:, :, 0]
+        self._Yw[:, slot] = y
+        self._V[:, :, slot] = v
+        self._e[:, slot] = target - mean
+        valid = np.arange(max(n, slot + 1))  # the filled slots, this one included
+        kw = self._compound(Qn, y, valid)  # (6, len(valid))
+        row = kw - np.einsum("in,inw->iw", v, self._V[:, :, valid])
+        self._P[:, slot, valid] = row
+        self._P[:, valid, slot] = row
+        self._count, self._next = min(n + 1, self.size), (slot + 1) % self.size
+        self._factor = None
+        self.version += 1
+
+    def correct(
+        self,
+        Qn: NDArray[np.float64],
+        V: NDArray[np.float64],
+        mean: NDArray[np.float64],
+        cov: NDArray[np.float64],
+    ) -> None:
+        """Update, in place, the training-data posterior ``mean`` (6, 7) and ``cov`` (6, 7, 7)
+        (standardised) at the query ``Qn`` (6, 7, 1, d) with ``V = L^-1 C^T`` (6, N, 7) to the
+        posterior given the window too (module docstring)."""
+        factor = self._factorised() if self._count else None
+        if factor is None:
+            return
+        L_inv, whitened = factor
+        n = self._count
+        k = self._kernel(Qn, np.arange(n))[:, :, 0, :]  # (6, 7, n)
+        Q = k * self._Yw[None, :, :n] - V.transpose(0, 2, 1) @ self._V[:, :, :n]
+        Z = L_inv @ Q.transpose(0, 2, 1)  # (6, n, 7)
+        mean += np.einsum("inj,in->ij", Z, whitened)
+        cov -= Z.transpose(0, 2, 1) @ Z
+
+    def _factorised(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """``S^-1/2`` (6, n, n) and ``S^-1/2 e`` (6, n), refactored after every change; None
+        (and the window cleared, so the training-data posterior stands) if rounding made ``S``
+        indefinite, counted in :attr:`failures`."""
+        if self._factor is None:
+            n = self._count
+            P = self._P[:, :n, :n]
+            S = 0.5 * (P + P.transpose(0, 2, 1)) + self.gp.noise[:, None, None] * np.eye(n)
+            try:
+                L_inv = np.linalg.inv(np.linalg.cholesky(S))
+            except np.linalg.LinAlgError:
+                self.failures += 1
+                self.clear()
+                return None
+            self._factor = (L_inv, np.einsum("iab,ib->ia", L_inv, self._e[:, :n]))
+        return self._factor
+
+    def _kernel(self, Qn: NDArray[np.float64], slots: NDArray[np.intp]) -> NDArray[np.float64]:
+        """``k_ij(x, x_w)`` (6, 7, q, len(slots)) for normalised queries ``Qn`` (6, 7, q, d)."""
+        W = self._Wn[:, :, slots]
+        sq = ((Qn[:, :, :, None, :] - W[:, :, None, :, :]) ** 2).sum(-1)
+        return np.asarray(self.gp.outputscale[:, :, None, None] * np.exp(-0.5 * sq))
+
+    def _compound(
+        self, Qn: NDArray[np.float64], y: NDArray[np.float64], slots: NDArray[np.intp]
+    ) -> NDArray[np.float64]:
+        """``K_i(w, w')`` (6, len(slots)) between a new sample and the window's."""
+        k = self._kernel(Qn, slots)[:, :, 0, :]  # (6, 7, n)
+        return np.einsum("ijw,j,jw->iw", k, y, self._Yw[:, slots])
