@@ -28,14 +28,12 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from numpy.typing import NDArray
 from tqdm.auto import tqdm
 
 import gpcbf_gym
 from gpcbf_gym.agents.baseline import PlannerPIDPolicy
 from gpcbf_gym.agents.sb3 import load_controller
 from gpcbf_gym.algorithm import iterate_uncertainty
-from gpcbf_gym.barrier import barrier_terms
 from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
 from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
 from gpcbf_gym.figures import plot_barriers, plot_trajectories
@@ -56,6 +54,7 @@ from gpcbf_gym.safety.config import (
     FilterConfig,
 )
 from gpcbf_gym.safety.diagnosis import CAUSES
+from gpcbf_gym.safety.hocbf import model_rows
 from gpcbf_gym.types import PolicyPredictor
 from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter
 
@@ -248,6 +247,19 @@ def build_parser() -> argparse.ArgumentParser:
         "there, the second-order cone's value) or at zero (the triangle inequality)",
     )
     p.add_argument(
+        "--online-window",
+        type=int,
+        default=FilterConfig().online_window,
+        help="affine GP: condition the posterior on the closed loop's last this many samples "
+        "(measured accelerations, exact GP conditioning); 0: the fitted posterior alone",
+    )
+    p.add_argument(
+        "--online-stride",
+        type=int,
+        default=FilterConfig().online_stride,
+        help="take an online sample every this many control steps",
+    )
+    p.add_argument(
         "--max-lengthscale",
         type=float,
         default=AffineGPFitConfig().max_lengthscale,
@@ -350,7 +362,12 @@ def _uncertainty(args: argparse.Namespace, log: dict[str, Any]) -> LearnedUncert
             args.iterations,
             episodes=episodes,
             seed=20_000 + args.seed,
-            config=FilterConfig(k_delta=args.k_delta, cost=args.cost),
+            config=FilterConfig(
+                k_delta=args.k_delta,
+                cost=args.cost,
+                online_window=args.online_window,
+                online_stride=args.online_stride,
+            ),
         )
         log["uncertainty"]["rounds"] = history
         log["uncertainty"]["rounds_s"] = time.perf_counter() - start
@@ -382,7 +399,9 @@ def _policy(spec: ControllerSpec, env: gym.Env[Any, Any]) -> PolicyPredictor:
     return load_controller(spec.policy, base.control_dt)
 
 
-def _coverage(model: LearnedUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -> dict[str, float]:
+def _coverage(
+    model: LearnedUncertainty, env: UR3ObstacleEnv, tr: Trajectory, config: FilterConfig
+) -> dict[str, float]:
     """Two-sided 2-sigma coverage of ``Da`` and ``Delta`` per output, and what decides safety:
     how often the obstacle row's lower bound on ``grad_b Delta(x, u)`` holds (the unsafe
     side), with the filter's ``k_delta``."""
@@ -390,23 +409,30 @@ def _coverage(model: LearnedUncertainty, env: UR3ObstacleEnv, tr: Trajectory) ->
     return {
         "Da_in_2std": float(np.mean(np.abs(truth_da - mu_a) <= 2 * sd_a)),
         "Delta_in_2std": float(np.mean(np.abs(truth_delta - mu_d) <= 2 * sd_d)),
-        "row_lower_bound_holds": _row_coverage(model, env, tr, truth_delta),
+        "row_lower_bound_holds": _row_coverage(env, tr, config),
     }
 
 
-def _row_coverage(
-    model: LearnedUncertainty, env: UR3ObstacleEnv, tr: Trajectory, truth: NDArray[np.float64]
-) -> float:
+def _row_coverage(env: UR3ObstacleEnv, tr: Trajectory, config: FilterConfig) -> float:
+    """How often the bound the filter used on the obstacle row's error term (recorded per step,
+    so a GP conditioned online is judged by the posterior it had then) held for the true model
+    error at the state before the step and the torque applied."""
+    if not np.any(np.isfinite(tr.error_lower)):
+        return float("nan")  # an unfiltered run: no bound was used
     held = []
-    for x, u, delta in zip(tr.x, tr.u_safe, truth, strict=True):
-        kinematics = env.nominal_model.tool_kinematics(x[:6], x[6:])
-        a = barrier_terms(env.obstacle, kinematics, x[6:]).a
-        if getattr(model, "centres", False):  # the exact cone at u: the tightest bound there
-            bounds = model.row_bounds(x, a[None], model.k_delta, centre=u)  # type: ignore[call-arg]
-        else:
-            bounds = model.row_bounds(x, a[None], model.k_delta)
-        lower = bounds.lower(u)[0]
-        held.append(a @ delta >= lower)
+    for k in range(1, len(tr.t)):
+        x, u = tr.x[k - 1], tr.u_safe[k]
+        part = model_rows(
+            x,
+            env.nominal_model,
+            [env.obstacle],
+            config.k1,
+            config.k2,
+            control_dt=env.control_dt,
+            sampled_data=config.sampled_data,
+        )
+        _, delta = model_uncertainty_along(env.true_model, env.nominal_model, x[None], u[None])
+        held.append(part.A[0] @ delta[0] >= tr.error_lower[k] - 1e-9)
     return float(np.mean(held))
 
 
@@ -505,17 +531,19 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     specs = parse_controllers(args.controllers)
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    args.out.mkdir(parents=True, exist_ok=True)
-    log: dict[str, Any] = {}
-    needs_gp = any(s.mode == "gp" for s in specs) or args.uncertainty is not None
-    model = _uncertainty(args, log) if needs_gp else None
-    config = FilterConfig(
+    config = FilterConfig(  # validated before any data are collected
         k_delta=args.k_delta,
         cost=args.cost,
         infeasible_action=args.infeasible_action,
         sampled_data=not args.no_sampled_data,
         bound_centre=args.bound_centre,
+        online_window=args.online_window,
+        online_stride=args.online_stride,
     )
+    args.out.mkdir(parents=True, exist_ok=True)
+    log: dict[str, Any] = {}
+    needs_gp = any(s.mode == "gp" for s in specs) or args.uncertainty is not None
+    model = _uncertainty(args, log) if needs_gp else None
     runs: dict[str, list[Trajectory]] = {}
     with tqdm(total=len(specs) * args.episodes, desc="evaluating") as bar:
         for spec in specs:
@@ -530,7 +558,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                 bar.update()
     results = {name: _aggregate([summarise(tr) for tr in trs]) for name, trs in runs.items()}
     per_episode = {name: [summarise(tr) for tr in trs] for name, trs in runs.items()}
-    figures = _write_figures(args, runs, model, log)
+    figures = _write_figures(args, runs, model, log, config)
     output = {
         "scenario": {
             "env": args.env,
@@ -549,6 +577,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             "sampled_data": config.sampled_data,
             "infeasible_action": config.infeasible_action,
             "bound_centre": config.bound_centre,
+            "online_window": config.online_window,
+            "online_stride": config.online_stride,
         },
         **log,
         "figures": figures,
@@ -571,6 +601,7 @@ def _write_figures(
     runs: dict[str, list[Trajectory]],
     model: LearnedUncertainty | None,
     log: dict[str, Any],
+    config: FilterConfig,
 ) -> list[str]:
     env = gym.make(args.env, **_env_kwargs(args)).unwrapped
     assert isinstance(env, UR3ObstacleEnv)
@@ -588,7 +619,7 @@ def _write_figures(
         name = "gp" if "gp" in first else next(iter(first))
         tr = first[name]
         truth_da, truth_delta, mu_a, sd_a, mu_d, sd_d = _estimates(model, env, tr)
-        log.setdefault("uncertainty", {})["coverage_on_" + name] = _coverage(model, env, tr)
+        log.setdefault("uncertainty", {})["coverage_on_" + name] = _coverage(model, env, tr, config)
         plot_estimates(
             tr.t, mu_a, sd_a, truth_da, f"GP estimate of $D_a$ along the {name} run", "D_a"
         ).savefig(args.out / "fig6_drift_estimates.png", dpi=110)

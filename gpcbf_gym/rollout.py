@@ -32,7 +32,9 @@ class Trajectory:
         task reports success (Reach: the tool within the success radius of the goal), 0.0
         where not, NaN for tasks that report none (Track). infeasible_cause: (n,) what made
         the rows infeasible at that step (``info["safety"]["infeasibility"]["cause"]``, see
-        :mod:`gpcbf_gym.safety.diagnosis`), ``""`` where they were not.
+        :mod:`gpcbf_gym.safety.diagnosis`), ``""`` where they were not. error_lower: (n,) the
+        filter's lower bound on the first obstacle row's model-error term at the state before
+        the step and the torque applied (``info["safety"]["error_lower"][0]``; NaN unfiltered).
     """
 
     t: NDArray[np.float64]
@@ -50,6 +52,7 @@ class Trajectory:
     reward: NDArray[np.float64]
     success: NDArray[np.float64]
     infeasible_cause: NDArray[np.str_]
+    error_lower: NDArray[np.float64]
 
     def as_arrays(self) -> dict[str, NDArray[Any]]:
         """Field name -> array (for ``np.savez``)."""
@@ -84,6 +87,8 @@ def rollout(env: gym.Env[Any, Any], policy: PolicyPredictor, seed: int = 0) -> T
         rec["solve_time_s"].append(safety["solve_time_s"] if safety else np.nan)
         rec["reward"].append(float(reward))
         rec["success"].append(float(info.get("is_success", False)) if reports_success else np.nan)
+        lower = safety.get("error_lower") if safety else None
+        rec["error_lower"].append(np.nan if lower is None else float(np.asarray(lower)[0]))
         why = safety.get("infeasibility") if safety else None
         rec["infeasible_cause"].append(str(why["cause"]) if why else "")
     return Trajectory(**{k: np.asarray(v) for k, v in rec.items()})

@@ -55,6 +55,12 @@ class FilterConfig:
             the paper's continuous-time row. Default True.
         infeasible_action: ``"relaxed"`` or ``"max_margin"`` (see :data:`INFEASIBLE_ACTIONS`).
         bound_centre: ``"nominal"`` (default) or ``"origin"`` (see :data:`BOUND_CENTRES`).
+        online_window: condition the GP on the closed loop's last this many samples of the
+            model error (:meth:`GPHOCBFFilter.observe`; exact, see
+            ``gpcbf_gym/learning/conditioning.py``), for sources that can (the affine-kernel
+            GP); 0: the fitted posterior alone. Default 25.
+        online_stride: take a sample every this many control steps (>= 1; default 2, so the
+            default window spans the last 50 steps, 0.1 s at 500 Hz).
     """
 
     k1: float = 10.0
@@ -70,6 +76,8 @@ class FilterConfig:
     sampled_data: bool = True
     infeasible_action: str = "relaxed"
     bound_centre: str = "nominal"
+    online_window: int = 25
+    online_stride: int = 2
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> FilterConfig:
@@ -117,6 +125,14 @@ class FilterConfig:
                 f"FilterConfig.bound_centre must be one of {BOUND_CENTRES}, "
                 f"got {self.bound_centre!r}"
             )
+        for name, least in (("online_window", 0), ("online_stride", 1)):
+            value = getattr(self, name)
+            integral = isinstance(value, int | float | np.integer | np.floating) and not (
+                isinstance(value, bool) or not np.isfinite(value) or int(value) != value
+            )
+            if not integral or value < least:
+                raise ValueError(f"FilterConfig.{name} must be an integer >= {least}, got {value}")
+            object.__setattr__(self, name, int(value))
         if self.cost not in COST_METRICS:
             raise ValueError(f"FilterConfig.cost must be one of {COST_METRICS}, got {self.cost!r}")
         limits = np.asarray(self.torque_limits, dtype=np.float64)
@@ -152,6 +168,11 @@ def _plain(key: str, value: Any, default: Any) -> Any:
         if not isinstance(value, str):
             raise ValueError(f"expected a string, got {value!r}")
         return value
+    if isinstance(default, int):
+        number = _number(value)
+        if number != int(number):
+            raise ValueError(f"expected an integer, got {value!r}")
+        return int(number)
     if isinstance(default, tuple) or key == "joint_speed_limits":
         if isinstance(value, str | bytes) or not isinstance(value, list | tuple | np.ndarray):
             raise ValueError(f"expected a list of numbers, got {value!r}")

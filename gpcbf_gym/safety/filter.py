@@ -98,6 +98,12 @@ class SafetyReport:
             (:meth:`FeasibilityCertificate.as_dict`: ``lower``/``upper`` bounds on the best
             worst scaled row in the box, ``infeasible``, ``method``, ``point``, ``weights``);
             else None (``feasible=True`` is then certified by ``u_safe`` itself).
+        infeasibility: why the rows were proven infeasible (``diagnosis.py``), else None.
+        error_lower: (r,) the lower bound the filter used on each row's model-error term
+            ``A_i Delta(x, u_safe)`` (the exact cone for a source that has one), in the row's
+            units: a bound that holds is what makes the row sound (``gpcbf-eval``'s coverage).
+        online_samples: samples the source is conditioned on beyond its training data
+            (:meth:`GPHOCBFFilter.observe`), None if it does not learn online.
     """
 
     mode: str
@@ -117,6 +123,8 @@ class SafetyReport:
     sig_dm: NDArray[np.float64] | None = None
     certificate: dict[str, Any] | None = None
     infeasibility: dict[str, Any] | None = None
+    error_lower: NDArray[np.float64] | None = None
+    online_samples: int | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (for ``info["safety"]``); ``None`` entries are left out."""
@@ -145,8 +153,13 @@ class GPHOCBFFilter:
         control_dt: float | None = None,
     ) -> None:
         self.model = model
-        self.uncertainty = uncertainty
         self.config = config if config is not None else FilterConfig()
+        window = self.config.online_window
+        conditioned = getattr(uncertainty, "conditioned", None)
+        self.uncertainty: UncertaintySource = (
+            conditioned(window) if window > 0 and conditioned is not None else uncertainty
+        )
+        self._observed = 0
         self.limits = np.asarray(self.config.torque_limits)
         weight = self.config.slack_weight
         self.qp: QPBackend = QP_BACKENDS[self.config.qp_solver](weight)
@@ -173,6 +186,42 @@ class GPHOCBFFilter:
         if not spheres or not all(isinstance(s, Sphere) for s in spheres):
             raise ValueError(f"obstacles must be a non-empty sequence of Sphere, got {spheres}")
         self._obstacles = spheres
+        self._model_rows = None
+
+    @property
+    def learns_online(self) -> bool:
+        """Whether :meth:`observe` conditions the uncertainty source (``online_window > 0``
+        and a source that can: the affine-kernel GP)."""
+        return bool(getattr(self.uncertainty, "learns_online", False))
+
+    def observe(self, x: ArrayLike, u: ArrayLike, qdd: ArrayLike) -> None:
+        """Learn from one control period: at state ``x`` (12,) the torque ``u`` (6,) Nm was
+        held and the joints accelerated by ``qdd`` (6,) rad/s^2 (measured: the change of the
+        joint speeds over the period divided by it, as encoders give it). Every
+        ``online_stride``-th call adds the model error ``qdd - f0_low(x) - g0_low(x) u`` to the
+        source's window (``gpcbf_gym/learning/conditioning.py``); a no-op if the filter does not
+        learn online. Call :meth:`reset` when the arm jumps (a new episode).
+
+        Raises:
+            ValueError: naming the argument, for a misshapen or non-finite one.
+        """
+        x = as_vector("x", x, 2 * N_JOINTS)
+        u = as_vector("u", u, N_JOINTS)
+        qdd = as_vector("qdd", qdd, N_JOINTS)
+        if not self.learns_online:
+            return
+        self._observed += 1
+        if (self._observed - 1) % self.config.online_stride:
+            return
+        f0_low, g0_low = self.model.acceleration_terms(x)
+        self.uncertainty.observe(x, u, qdd - f0_low - g0_low @ u)  # type: ignore[attr-defined]
+
+    def reset(self) -> None:
+        """Forget what :meth:`observe` learned (the fitted model stays): at an episode's start."""
+        forget = getattr(self.uncertainty, "forget", None)
+        if forget is not None:
+            forget()
+        self._observed = 0
         self._model_rows = None
 
     @property
@@ -252,6 +301,8 @@ class GPHOCBFFilter:
             sig_dm=rows.bounds.sig_dm,
             certificate=None if outcome.certificate is None else outcome.certificate.as_dict(),
             infeasibility=outcome.infeasibility,
+            error_lower=rows.error_lower(u),
+            online_samples=getattr(self.uncertainty, "online_samples", None),
         )
         return u, report
 

@@ -102,6 +102,12 @@ class HOCBFRows:
         centre = self.bounds.centre
         return self.c + self.G @ u - self.rho @ np.abs(u if centre is None else u - centre)
 
+    def error_lower(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(k,) the lower bound on each row's model-error term ``A_i Delta(x, u)`` at ``u`` (6,)
+        Nm: the exact cone if the source has one, else this bound."""
+        exact = self.bounds.cone_lower(u)
+        return self.bounds.lower(u) if exact is None else exact
+
     def cone_margin(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
         """(k,) row values at ``u`` (6,) Nm with the exact cone bound in place of this one (the
         same as :meth:`margin` if the source has no cone)."""

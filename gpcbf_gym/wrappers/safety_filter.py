@@ -5,6 +5,12 @@ observation), converts the normalised action to torque, filters it with a
 :class:`~gpcbf_gym.safety.GPHOCBFFilter`, and steps the environment with the safe torque. Its
 report is added to ``info["safety"]`` (a key it refuses to overwrite).
 
+After each step it passes what it applied and the joint acceleration it caused (the env's
+``info["measured_acceleration"]``) to :meth:`GPHOCBFFilter.observe
+<gpcbf_gym.safety.GPHOCBFFilter.observe>`, so that a GP that can (the affine-kernel GP, with
+``FilterConfig.online_window > 0``, the default) is conditioned on the closed loop's latest
+samples; :meth:`reset` forgets them.
+
 Modes: ``"nominal"`` (the model-only filter), ``"gp"`` (needs an ``uncertainty`` model, see
 :func:`make_gp_filter`), ``"oracle"`` (the true model error, read from the simulated plant's
 model: a reference no real robot has).
@@ -138,12 +144,15 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
             control_dt=getattr(base, "control_dt", None),
         )
         self._limits = base.torque_limits
+        dt = getattr(base, "control_dt", None)
+        self._dt = None if dt is None else float(dt)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
         observation, info = self.env.reset(seed=seed, options=options)
         self.filter.obstacles = [self._plant.obstacle]
+        self.filter.reset()  # the arm jumped: forget the last episode's samples
         return observation, info
 
     def step(self, action: ArrayLike) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -153,12 +162,29 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         if not np.all(np.isfinite(normalised)):
             raise ValueError(f"action must be finite, got {normalised}")
         u_nom = np.clip(normalised, -1.0, 1.0) * self._limits
-        u_safe, report = self.filter.filter(self._plant.state, u_nom)
+        x = self._plant.state
+        u_safe, report = self.filter.filter(x, u_nom)
         observation, reward, terminated, truncated, info = self.env.step(u_safe / self._limits)
         if INFO_KEY in info:
             raise KeyError(f"info already has a {INFO_KEY!r} entry: is the filter applied twice?")
+        qdd = self._acceleration(x, info) if self.filter.learns_online else None
+        if qdd is not None:
+            self.filter.observe(x, u_safe, qdd)
         info[INFO_KEY] = report.as_dict()
         return observation, reward, terminated, truncated, info
+
+    def _acceleration(
+        self, x: NDArray[np.float64], info: dict[str, Any]
+    ) -> NDArray[np.float64] | None:
+        """The joint acceleration (6,) rad/s^2 over the step just taken: the env's measurement
+        (``info["measured_acceleration"]``, with its sensor noise) or, for an env that reports
+        none, the change of the joint speeds over its ``control_dt`` (None without one)."""
+        measured = info.get("measured_acceleration")
+        if measured is not None:
+            return np.asarray(measured, dtype=np.float64)
+        if self._dt is None:
+            return None
+        return np.asarray((self._plant.state[N_JOINTS:] - x[N_JOINTS:]) / self._dt)
 
     def safe_action(self, action: ArrayLike) -> NDArray[np.float64]:
         """The normalised action (6,) the filter would apply now, without stepping."""

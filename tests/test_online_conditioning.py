@@ -1,0 +1,179 @@
+"""Online conditioning of the affine-kernel GP on the closed loop's samples: the window's
+posterior is the exact GP's on the training data plus the window, the filter feeds it from
+measured accelerations, and the wrapper forgets it at a reset."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from gpcbf_gym.agents import PlannerPIDPolicy
+from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.learning import (
+    AffineGPFitConfig,
+    AffineGPUncertainty,
+    UncertaintyDataset,
+    collect,
+    fit_affine_uncertainty,
+)
+from gpcbf_gym.learning.affine_gp import AffineGP, affine_inputs
+from gpcbf_gym.learning.conditioning import ConditioningWindow
+from gpcbf_gym.robot import model_uncertainty
+from gpcbf_gym.rollout import rollout
+from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
+from gpcbf_gym.wrappers import SafetyFilter
+
+
+@pytest.fixture(scope="module")
+def env() -> UR3ObstacleEnv:
+    return UR3ObstacleEnv(task="track", payload_kg=0.3, mass_scale=0.7, episode_s=1.0)
+
+
+@pytest.fixture(scope="module")
+def data(env: UR3ObstacleEnv) -> UncertaintyDataset:
+    return collect(env, PlannerPIDPolicy.from_env(env), episodes=1, stride=4, seed=0)
+
+
+@pytest.fixture(scope="module")
+def affine(data: UncertaintyDataset) -> AffineGPUncertainty:
+    return fit_affine_uncertainty(data, AffineGPFitConfig(n_max=120, iterations=20))
+
+
+def _samples(data: UncertaintyDataset, n: int, seed: int) -> list[tuple[np.ndarray, ...]]:
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(len(data.total_x), size=n)
+    return [
+        (
+            data.total_x[i] + rng.normal(0.0, 0.02, 12),
+            data.total_u[i] + rng.normal(0.0, 1.0, 6),
+            data.total_r[i] + rng.normal(0.0, 0.1, 6),
+        )
+        for i in picks
+    ]
+
+
+def _refit_with(gp: AffineGP, samples: list[tuple[np.ndarray, ...]]) -> AffineGP:
+    """The same hyperparameters, the training data plus ``samples``: rebuilt from scratch."""
+    arrays = dict(gp.state())
+    X, U, R = (np.array([s[k] for s in samples]) for k in range(3))
+    arrays["train_x"] = np.vstack([arrays["train_x"], affine_inputs(X, U)])
+    arrays["train_y"] = np.hstack([arrays["train_y"], ((R - gp.target_mean) / gp.target_std).T])
+    return AffineGP.from_state(arrays)
+
+
+def test_window_posterior_is_the_exact_gp_on_training_plus_window_data(
+    affine: AffineGPUncertainty, data: UncertaintyDataset
+) -> None:
+    gp = affine.gp
+    window = ConditioningWindow(gp, size=5)
+    samples = _samples(data, 9, seed=1)  # the ring wraps: the last 5 stay
+    for sample in samples:
+        window.add(*sample)
+    assert len(window) == 5
+    reference = _refit_with(gp, samples[-5:])
+    for x in (samples[-1][0] + 0.01, data.drift_x[3], data.total_x[-1] + 0.3):
+        online, exact = gp.posterior(x, window), reference.posterior(x)
+        scale = np.abs(exact.cov).max()
+        np.testing.assert_allclose(online.mean, exact.mean, atol=1e-7 * np.abs(exact.mean).max())
+        np.testing.assert_allclose(online.cov, exact.cov, atol=1e-8 * scale)
+    # more data never widens the posterior: the window's variance of every coefficient is
+    # at most the training-data posterior's
+    x = samples[-2][0]
+    before = np.einsum("ijj->ij", gp.posterior(x).cov)
+    after = np.einsum("ijj->ij", gp.posterior(x, window).cov)
+    assert np.all(after <= before + 1e-12)
+    assert np.sum(after) < 0.9 * np.sum(before)  # and near the window's samples it shrinks
+    window.clear()
+    np.testing.assert_array_equal(gp.posterior(x, window).cov, gp.posterior(x).cov)
+
+
+def test_window_is_checked(affine: AffineGPUncertainty, data: UncertaintyDataset) -> None:
+    with pytest.raises(ValueError, match="size >= 1"):
+        ConditioningWindow(affine.gp, 0)
+    window = ConditioningWindow(affine.gp, 3)
+    with pytest.raises(ValueError, match="r"):
+        window.add(data.total_x[0], data.total_u[0], np.full(6, np.nan))
+    with pytest.raises(ValueError, match="x"):
+        window.add(np.zeros(11), data.total_u[0], data.total_r[0])
+    assert len(window) == 0  # nothing half-added
+    other = fit_affine_uncertainty(data, AffineGPFitConfig(n_max=40, iterations=2))
+    with pytest.raises(ValueError, match="another GP"):
+        other.gp.posterior(data.total_x[0], window)
+    with pytest.raises(ValueError, match="another GP"):
+        AffineGPUncertainty(other.gp, 2.0, window)
+
+
+def test_filter_learns_from_observed_steps_on_its_own_copy(
+    env: UR3ObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
+) -> None:
+    config = FilterConfig(online_window=4, online_stride=2)
+    core = GPHOCBFFilter(env.nominal_model, [env.obstacle], affine, config, env.control_dt)
+    assert core.learns_online and core.uncertainty is not affine and affine.window is None
+    x, u = data.total_x[0], data.total_u[0]
+    truth_da, truth_dm = model_uncertainty(env.true_model, env.nominal_model, x)
+    f0, g0 = env.nominal_model.acceleration_terms(x)
+    qdd = f0 + g0 @ u + truth_da + truth_dm @ u  # what the plant did
+    for step in range(7):
+        core.observe(x, u, qdd)
+        assert core.uncertainty.online_samples == min(step // 2 + 1, 4)  # type: ignore[attr-defined]
+    window = core.uncertainty.window  # type: ignore[attr-defined]
+    residual = window._e[:, 0] * affine.gp.target_std  # noqa: SLF001: what it conditioned on
+    mean_before = affine.gp.posterior(x).mean @ np.concatenate([[1.0], u])
+    np.testing.assert_allclose(
+        residual, truth_da + truth_dm @ u - mean_before, atol=1e-9 * np.abs(qdd).max()
+    )
+    _, report = core.filter(x, u)
+    assert report.online_samples == 4
+    with pytest.raises(ValueError, match="qdd"):
+        core.observe(x, u, np.full(6, np.inf))
+    core.reset()
+    assert core.uncertainty.online_samples == 0  # type: ignore[attr-defined]
+    off = GPHOCBFFilter(
+        env.nominal_model, [env.obstacle], affine, FilterConfig(online_window=0), env.control_dt
+    )
+    assert not off.learns_online and off.uncertainty is affine
+    off.observe(x, u, qdd)  # a no-op
+    assert off.filter(x, u)[1].online_samples is None
+
+
+def test_wrapper_feeds_measured_accelerations_and_forgets_at_reset(
+    affine: AffineGPUncertainty,
+) -> None:
+    base = gym.make("gpcbf_gym/UR3ObstacleTrack-v0", payload_kg=0.3, mass_scale=0.7, episode_s=0.1)
+    wrapped = SafetyFilter(base, "gp", affine, {"online_window": 8, "online_stride": 1})
+    wrapped.reset(seed=0)
+    plant = base.unwrapped
+    qd = plant.state[6:]
+    _, _, _, _, info = wrapped.step(np.zeros(6))
+    np.testing.assert_allclose(  # no sensor noise: the speed change over the period
+        info["measured_acceleration"], (plant.state[6:] - qd) / plant.control_dt, atol=1e-9
+    )
+    counts = [info["safety"]["online_samples"]]
+    for _ in range(9):
+        counts.append(wrapped.step(np.zeros(6))[4]["safety"]["online_samples"])
+    assert counts == [0, 1, 2, 3, 4, 5, 6, 7, 8, 8]  # reported before the step's own sample
+    wrapped.reset(seed=1)
+    assert wrapped.step(np.zeros(6))[4]["safety"]["online_samples"] == 0
+
+
+def test_sensor_noise_leaves_the_episode_unchanged() -> None:
+    """The measured acceleration draws its noise from a stream of its own: a noisy sensor does
+    not change the episode (the Reach goals, the plant)."""
+    runs = []
+    for noise in (0.0, 0.05):
+        env = gym.make("gpcbf_gym/UR3ObstacleReach-v0", noise_std=noise, episode_s=0.05)
+        tr = rollout(env, PlannerPIDPolicy.from_env(env), seed=3)
+        runs.append(tr.x)
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_online_window_config_is_validated() -> None:
+    for bad in (-1, 2.5, True, float("nan")):
+        with pytest.raises(ValueError, match="online_window"):
+            FilterConfig(online_window=bad)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="online_stride"):
+        FilterConfig(online_stride=0)
+    assert FilterConfig.from_dict({"online_window": "30", "online_stride": 3.0}).online_window == 30
+    with pytest.raises(ValueError, match="online_window"):
+        FilterConfig.from_dict({"online_window": 1.5})
