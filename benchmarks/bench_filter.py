@@ -8,7 +8,8 @@ obstacle for
 * the fast path: the cached exact posterior + DAQP on the epigraph form, for the paper's
   interval model (two GPs, query torques) and, for N in ``--affine-sizes``, for the affine-kernel
   GP (the default model: one GP, the exact input-gain posterior; hyperparameters fitted on at
-  most 200 of the N points),
+  most 200 of the N points), with and without the online window (``--online-windows``: the
+posterior also conditioned on the last samples given to ``observe``, whose time is included),
 
 broken down into model terms (kinematics, nominal dynamics), GP posterior, bound and row
 assembly, and QP solve (median and 90th percentile after warm-up). Also: PyBullet env steps per
@@ -50,24 +51,41 @@ from gpcbf_gym.wrappers import SafetyFilter
 PARTS = ("model_s", "uncertainty_s", "assembly_s", "qp_s")
 
 
-def _states(env: UR3ObstacleEnv, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def _states(env: UR3ObstacleEnv, n: int, seed: int) -> tuple[np.ndarray, ...]:
+    """``n`` seeded states near the Track obstacle, torques, and accelerations to observe
+    (the trajectory's own, at the unperturbed states: only their cost matters here)."""
     trajectory = rollout(env, PlannerPIDPolicy.from_env(env))
     rng = np.random.default_rng(seed)
     picks = rng.choice(np.arange(500, 1500), n)
     states = trajectory.x[picks] + rng.normal(0, 1, (n, 12)) * np.r_[[0.03] * 6, [0.3] * 6]
     torques = trajectory.u_nominal[picks] + rng.normal(0, 0.2, (n, 6)) * TORQUE_LIMITS
-    return states, np.clip(torques, -TORQUE_LIMITS, TORQUE_LIMITS)
+    qdd = (trajectory.x[picks, 6:] - trajectory.x[picks - 1, 6:]) / env.control_dt
+    return states, np.clip(torques, -TORQUE_LIMITS, TORQUE_LIMITS), qdd
 
 
 def _time_filter(
-    flt: GPHOCBFFilter, states: np.ndarray, torques: np.ndarray, warmup: int = 20
+    flt: GPHOCBFFilter,
+    states: np.ndarray,
+    torques: np.ndarray,
+    warmup: int = 20,
+    accelerations: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    for x, u in zip(states[:warmup], torques[:warmup], strict=True):
-        flt.filter(x, u)
-    totals, parts, active = [], {p: [] for p in PARTS}, 0
-    for x, u in zip(states[warmup:], torques[warmup:], strict=True):
-        _, report = flt.filter(x, u)
-        totals.append(report.solve_time_s)
+    """Median and p90 of the filter call and its parts; with ``accelerations`` (n, 6) every call
+    is followed by :meth:`GPHOCBFFilter.observe` (the online window; its time is added to the
+    step's and reported as ``observe``), the window filled during the warm-up."""
+    observe = accelerations is not None and flt.learns_online
+    for k, (x, u) in enumerate(zip(states[:warmup], torques[:warmup], strict=True)):
+        u_safe, _ = flt.filter(x, u)
+        if observe:
+            flt.observe(x, u_safe, accelerations[k])  # type: ignore[index]
+    totals, parts, active = [], {p: [] for p in (*PARTS, "observe_s")}, 0
+    for k, (x, u) in enumerate(zip(states[warmup:], torques[warmup:], strict=True)):
+        u_safe, report = flt.filter(x, u)
+        start = time.perf_counter()
+        if observe:
+            flt.observe(x, u_safe, accelerations[warmup + k])  # type: ignore[index]
+        parts["observe_s"].append(time.perf_counter() - start)
+        totals.append(report.solve_time_s + parts["observe_s"][-1])
         for p in PARTS:
             parts[p].append(report.timings[p])
         active += report.solver_status != "inactive"
@@ -77,8 +95,8 @@ def _time_filter(
         "active_fraction": active / len(totals),
         "total_ms_median": float(np.median(ms(totals))),
         "total_ms_p90": float(np.percentile(ms(totals), 90)),
-        **{f"{p[:-2]}_ms_median": float(np.median(ms(parts[p]))) for p in PARTS},
-        **{f"{p[:-2]}_ms_p90": float(np.percentile(ms(parts[p]), 90)) for p in PARTS},
+        **{f"{p[:-2]}_ms_median": float(np.median(ms(parts[p]))) for p in parts},
+        **{f"{p[:-2]}_ms_p90": float(np.percentile(ms(parts[p]), 90)) for p in parts},
     }
 
 
@@ -119,6 +137,13 @@ def main() -> None:
         help="affine rows: FilterConfig.bound_centre values to time (nominal: the default "
         "inner approximations of the cone; origin: the triangle inequality at zero)",
     )
+    parser.add_argument(
+        "--online-windows",
+        default="0,25",
+        help="affine rows: FilterConfig.online_window values to time (0: the fitted posterior "
+        "alone; 25, the default: conditioned on the last 25 observed samples, observe() "
+        "included in the step)",
+    )
     parser.add_argument("--smoke", action="store_true", help="N=200, 60 steps")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/bench_filter.json"))
     args = parser.parse_args()
@@ -129,7 +154,8 @@ def main() -> None:
     env = UR3ObstacleEnv(task="track")
     policy = PlannerPIDPolicy.from_env(env)
     data = collect(env, policy, episodes=2 if max(sizes) > 1500 else 1, stride=1, seed=0)
-    states, torques = _states(env, steps + 20, seed=1)
+    longest = max([int(w) for w in args.online_windows.split(",") if w] or [0])
+    states, torques, accelerations = _states(env, steps + 20 + 2 * longest, seed=1)
     rows, models = [], {}
     for n in tqdm(sizes, desc="N"):
         start = time.perf_counter()
@@ -169,21 +195,31 @@ def main() -> None:
         fit = AffineGPFitConfig(n_max=n, iterations=args.fit_iterations)
         affine = fit_affine_uncertainty(data, fit)
         fit_s = time.perf_counter() - start
+        windows = [int(w) for w in args.online_windows.split(",") if w]
         for centre in args.bound_centres.split(","):
-            config = FilterConfig(bound_centre=centre)
-            flt = GPHOCBFFilter(
-                env.nominal_model, [env.obstacle], affine, config, control_dt=env.control_dt
-            )
-            timed = _time_filter(flt, states[: steps + 20], torques[: steps + 20], 20)
-            affine_rows.append(
-                {
-                    "N": n,
-                    "bound_centre": centre,
-                    "fit_s": fit_s,
-                    "fit_iterations": args.fit_iterations,
-                    **timed,
-                }
-            )
+            for window in windows:
+                config = FilterConfig(bound_centre=centre, online_window=window)
+                flt = GPHOCBFFilter(
+                    env.nominal_model, [env.obstacle], affine, config, control_dt=env.control_dt
+                )
+                count = steps + 20 + 2 * window  # the window fills during the warm-up
+                timed = _time_filter(
+                    flt,
+                    states[:count],
+                    torques[:count],
+                    20 + 2 * window,
+                    accelerations[:count],
+                )
+                affine_rows.append(
+                    {
+                        "N": n,
+                        "bound_centre": centre,
+                        "online_window": window,
+                        "fit_s": fit_s,
+                        "fit_iterations": args.fit_iterations,
+                        **timed,
+                    }
+                )
 
     model_500 = models.get(500, models[sizes[0]])
     raw = UR3ObstacleEnv(task="track")
@@ -226,11 +262,13 @@ def main() -> None:
                 f"{r['fit_s']:.1f} ({r['fit_iterations']} it) |"
             )
     for r in affine_rows:
+        online = f", window {r['online_window']}" if r["online_window"] else ""
         print(
-            f"| {r['N']} | fast (affine, {r['bound_centre']}) | {r['steps']} | "
+            f"| {r['N']} | fast (affine, {r['bound_centre']}{online}) | {r['steps']} | "
             f"{r['total_ms_median']:.3f} | "
             f"{r['total_ms_p90']:.3f} | {r['model_ms_median']:.3f} | "
-            f"{r['uncertainty_ms_median']:.3f} | {r['assembly_ms_median']:.3f} | "
+            f"{r['uncertainty_ms_median'] + r['observe_ms_median']:.3f} | "
+            f"{r['assembly_ms_median']:.3f} | "
             f"{r['qp_ms_median']:.3f} | {r['active_fraction']:.2f} |  | "
             f"{r['fit_s']:.1f} ({r['fit_iterations']} it) |"
         )

@@ -5,9 +5,9 @@ obstacle centre moved by up to 2 cm sideways and -3..+1 cm in height and radius 
 Reach samples its own obstacle per episode), nominal mass scale 0.60-0.95, Coriolis scale
 0.70-1.00, an unknown payload (none in half the scenarios, else 0.1-0.8 kg), acceleration noise
 0-0.05 rad/s^2. Each scenario runs ``gpcbf-eval`` in-process: once with the ``nominal`` and
-``oracle`` filters, and once per ``--gp-models`` entry with the ``gp`` filter (its own data:
-gpcbf-eval's default baseline episodes, 2 on Track and 6 on Reach, with seed 10,000 + scenario
-seed; evaluated on 1 episode on Track, 2 on Reach).
+``oracle`` filters, and once per ``--gp-models`` entry (:data:`GP_VARIANTS`) with the ``gp``
+filter (its own data: gpcbf-eval's default baseline episodes, 2 on Track and 6 on Reach, with
+seed 10,000 + scenario seed; evaluated on 1 episode on Track, 2 on Reach).
 
 Per scenario and controller: steps inside the obstacle, minimum distance, infeasible steps,
 tracking RMSE, success (Reach), mean correction ``||u_safe - u_nom||``. Summary per controller:
@@ -39,6 +39,14 @@ from gpcbf_gym.robot import RobotModel
 
 TRACK, REACH = "gpcbf_gym/UR3ObstacleTrack-v0", "gpcbf_gym/UR3ObstacleReach-v0"
 FLAGS = {"rmse_ratio": 1.3, "intervention_ratio": 3.0}
+GP_VARIANTS = {
+    "interval": ["--gp-model", "interval"],
+    "affine": ["--gp-model", "affine"],
+    "affine-offline": ["--gp-model", "affine", "--online-window", "0"],
+}
+"""``--gp-models`` entries and their gpcbf-eval options: the paper's interval model, the affine
+model (the default, conditioned online on the closed loop's samples) and the same without the
+online window (the fitted posterior alone)."""
 
 
 def draw(index: int, task: str, seed: int) -> dict[str, Any]:
@@ -70,7 +78,7 @@ def eval_argv(scenario: dict[str, Any], controllers: str, gp_model: str, smoke: 
         argv += ["--obstacle-center", ",".join(str(v) for v in scenario["obstacle_center"])]
         argv += ["--obstacle-radius", str(scenario["obstacle_radius"])]
     if "gp" in controllers.split(","):
-        argv += ["--gp-model", gp_model]
+        argv += GP_VARIANTS[gp_model]
     return argv + (["--smoke"] if smoke else [])
 
 
@@ -212,7 +220,9 @@ def main() -> None:
     parser.add_argument("--reach", type=int, default=10, help="Reach scenarios (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="scenario draw seed (default 0)")
     parser.add_argument(
-        "--gp-models", default="interval,affine", help="gp filters to compare (default both)"
+        "--gp-models",
+        default="interval,affine-offline,affine",
+        help=f"gp filters to compare, of {sorted(GP_VARIANTS)} (default all)",
     )
     parser.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     parser.add_argument("--smoke", action="store_true", help="1 + 1 scenarios, short episodes")
@@ -225,6 +235,9 @@ def main() -> None:
     args = parser.parse_args()
     counts = {"track": 1, "reach": 1} if args.smoke else {"track": args.track, "reach": args.reach}
     models = [m for m in args.gp_models.split(",") if m]
+    unknown = sorted(set(models) - set(GP_VARIANTS))
+    if unknown:
+        parser.error(f"unknown --gp-models {unknown}; known: {sorted(GP_VARIANTS)}")
     tag = "smoke" if args.smoke else f"seed{args.seed}"
     scenarios = [
         (task, i, draw(i, task, args.seed)) for task, n in counts.items() for i in range(n)
