@@ -10,7 +10,7 @@ PIP := $(PY) -m pip install --quiet --disable-pip-version-check
 # multi-GB CUDA build.
 TORCH_PIN ?= torch==2.13.0
 
-.PHONY: venv demo figures test test-fast lint bench fuzz lock clean
+.PHONY: venv demo figures test test-fast lint bench fuzz sweep lock clean
 
 $(STAMP): pyproject.toml $(CONSTRAINTS)
 	$(PYTHON) -m venv $(VENV)
@@ -58,6 +58,12 @@ bench: $(STAMP)
 
 fuzz: $(STAMP)
 	$(PY) benchmarks/fuzz_filter.py
+
+# 100 random Track and 50 random Reach scenarios on local Ray (2 workers), resumable; outputs in
+# results/sweep (ignored). SWEEP_ARGS adds gpcbf-sweep options (e.g. --smoke).
+SWEEP_OUT ?= results/sweep
+sweep: $(STAMP)
+	$(VENV)/bin/gpcbf-sweep --out $(SWEEP_OUT) $(SWEEP_ARGS)
 
 clean:
 	rm -rf $(VENV) results .pytest_cache .mypy_cache .ruff_cache

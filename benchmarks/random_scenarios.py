@@ -34,10 +34,9 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from gpcbf_gym.envs.tasks import TrackTask
-from gpcbf_gym.robot import RobotModel
+from gpcbf_gym.sweep.scenarios import TASKS
+from gpcbf_gym.sweep.scenarios import draw as sweep_draw
 
-TRACK, REACH = "gpcbf_gym/UR3ObstacleTrack-v0", "gpcbf_gym/UR3ObstacleReach-v0"
 FLAGS = {"rmse_ratio": 1.3, "intervention_ratio": 3.0}
 GP_VARIANTS = {
     "interval": ["--gp-model", "interval"],
@@ -50,23 +49,11 @@ online window (the fitted posterior alone)."""
 
 
 def draw(index: int, task: str, seed: int) -> dict[str, Any]:
-    """Scenario ``index`` of ``task`` (``track`` or ``reach``): the gpcbf-eval options."""
-    rng = np.random.default_rng([seed, index, 0 if task == "track" else 1])
-    scenario: dict[str, Any] = {
-        "env": TRACK if task == "track" else REACH,
-        "mass_scale": round(float(rng.uniform(0.60, 0.95)), 3),
-        "coriolis_scale": round(float(rng.uniform(0.70, 1.00)), 3),
-        "payload": 0.0 if rng.random() < 0.5 else round(float(rng.uniform(0.1, 0.8)), 3),
-        "noise": round(float(rng.uniform(0.0, 0.05)), 4),
-        "seed": int(index),
-        "episodes": 1 if task == "track" else 2,
-    }
-    if task == "track":
-        default = TrackTask(RobotModel()).obstacle
-        shift = rng.uniform([-0.02, -0.02, -0.03], [0.02, 0.02, 0.01])
-        scenario["obstacle_center"] = [round(float(v), 4) for v in default.center_array + shift]
-        scenario["obstacle_radius"] = round(float(default.radius * rng.uniform(0.6, 1.4)), 4)
-    return scenario
+    """Scenario ``index`` of ``task`` (``track`` or ``reach``): the gpcbf-eval options (the
+    draw of ``gpcbf-sweep``'s ``random:N:TASK``, :func:`gpcbf_gym.sweep.draw`)."""
+    scenario = sweep_draw(index, task, seed)
+    scenario.pop("name")
+    return {"env": TASKS[scenario.pop("task")], **scenario}
 
 
 def eval_argv(scenario: dict[str, Any], controllers: str, gp_model: str, smoke: bool) -> list[str]:

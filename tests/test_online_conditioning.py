@@ -118,7 +118,7 @@ def test_filter_learns_from_observed_steps_on_its_own_copy(
         core.observe(x, u, qdd)
         assert core.uncertainty.online_samples == min(step // 2 + 1, 4)  # type: ignore[attr-defined]
     window = core.uncertainty.window  # type: ignore[attr-defined]
-    residual = window._e[:, 0] * affine.gp.target_std  # noqa: SLF001: what it conditioned on
+    residual = window._e[:, 0] * affine.gp.target_std  # what it conditioned on
     mean_before = affine.gp.posterior(x).mean @ np.concatenate([[1.0], u])
     np.testing.assert_allclose(
         residual, truth_da + truth_dm @ u - mean_before, atol=1e-9 * np.abs(qdd).max()

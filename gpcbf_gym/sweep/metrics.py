@@ -1,0 +1,155 @@
+"""The sweep's metrics, each defined once: what it reads per run, how it aggregates, how it prints.
+
+A *run* is one controller on one scenario (``gpcbf-eval``'s ``results.json`` entry, plus
+``steps`` and the ratios to the scenario's ``nominal`` and ``oracle`` runs, see
+:func:`run_metrics`). :data:`METRICS` turns the runs of one controller into its summary row;
+adding a metric is one entry.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+RATIO_REFERENCES = {
+    "rmse_ratio": ("tracking_rmse_m", "nominal"),
+    "intervention_ratio": (
+        "mean_intervention_nm",
+        "oracle",
+    ),
+}
+"""Ratio -> (the run's value, the controller it is divided by on the same scenario)."""
+
+
+def run_metrics(
+    controllers: Mapping[str, Mapping[str, Any]], steps: Mapping[str, int]
+) -> dict[str, dict[str, float]]:
+    """Per controller of one scenario: the numbers the metrics read (NaN where a reference
+    controller is missing)."""
+    out = {}
+    for name, r in controllers.items():
+        row = {
+            key: float(r[key])
+            for key in (
+                "violation_steps",
+                "min_distance_m",
+                "infeasible_steps",
+                "tracking_rmse_m",
+                "mean_intervention_nm",
+                "success",
+                "filter_ms_median",
+            )
+        }
+        row["steps"] = float(steps[name])
+        for ratio, (key, reference) in RATIO_REFERENCES.items():
+            base = controllers.get(reference, {}).get(key)
+            row[ratio] = float(r[key]) / max(float(base), 1e-9) if base is not None else np.nan
+        out[name] = row
+    return out
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One summary column: ``value(runs)`` over one controller's runs, printed with ``fmt``."""
+
+    key: str
+    title: str
+    value: Callable[[Sequence[Mapping[str, float]]], float]
+    fmt: str
+
+
+def _column(runs: Sequence[Mapping[str, float]], key: str) -> np.ndarray:
+    return np.array([r[key] for r in runs], dtype=float)
+
+
+def _finite(values: np.ndarray, reduce: Callable[[np.ndarray], Any]) -> float:
+    values = values[np.isfinite(values)]
+    return float(reduce(values)) if len(values) else float("nan")
+
+
+METRICS: tuple[Metric, ...] = (
+    Metric("scenarios", "scenarios", lambda rs: float(len(rs)), "{:.0f}"),
+    Metric(
+        "violation_rate_scenarios",
+        "scenarios with a step inside",
+        lambda rs: float(np.mean(_column(rs, "violation_steps") > 0)),
+        "{:.3f}",
+    ),
+    Metric(
+        "violation_rate_steps",
+        "steps inside / steps",
+        lambda rs: float(_column(rs, "violation_steps").sum() / _column(rs, "steps").sum()),
+        "{:.2e}",
+    ),
+    Metric(
+        "worst_min_distance_mm",
+        "worst min distance (mm)",
+        lambda rs: 1e3 * float(np.min(_column(rs, "min_distance_m"))),
+        "{:.1f}",
+    ),
+    Metric(
+        "median_min_distance_mm",
+        "median min distance (mm)",
+        lambda rs: 1e3 * float(np.median(_column(rs, "min_distance_m"))),
+        "{:.1f}",
+    ),
+    Metric(
+        "infeasible_rate_scenarios",
+        "scenarios with an infeasible step",
+        lambda rs: float(np.mean(_column(rs, "infeasible_steps") > 0)),
+        "{:.3f}",
+    ),
+    Metric(
+        "infeasible_rate_steps",
+        "infeasible steps / steps",
+        lambda rs: float(_column(rs, "infeasible_steps").sum() / _column(rs, "steps").sum()),
+        "{:.2e}",
+    ),
+    Metric(
+        "success", "success (Reach)", lambda rs: _finite(_column(rs, "success"), np.mean), "{:.2f}"
+    ),
+    Metric(
+        "rmse_ratio_median",
+        "RMSE / nominal (median)",
+        lambda rs: _finite(_column(rs, "rmse_ratio"), np.median),
+        "{:.2f}",
+    ),
+    Metric(
+        "rmse_ratio_worst",
+        "RMSE / nominal (worst)",
+        lambda rs: _finite(_column(rs, "rmse_ratio"), np.max),
+        "{:.2f}",
+    ),
+    Metric(
+        "intervention_ratio_median",
+        "correction / oracle (median)",
+        lambda rs: _finite(_column(rs, "intervention_ratio"), np.median),
+        "{:.2f}",
+    ),
+    Metric(
+        "intervention_ratio_worst",
+        "correction / oracle (worst)",
+        lambda rs: _finite(_column(rs, "intervention_ratio"), np.max),
+        "{:.2f}",
+    ),
+    Metric(
+        "filter_ms_median",
+        "filter step (ms, median)",
+        lambda rs: _finite(_column(rs, "filter_ms_median"), np.median),
+        "{:.2f}",
+    ),
+)
+"""The summary's columns, in order."""
+
+
+def summarise_runs(runs: Sequence[Mapping[str, float]]) -> dict[str, float]:
+    """One controller's summary row: every metric of :data:`METRICS` over its runs."""
+    return {m.key: m.value(runs) for m in METRICS}
+
+
+def format_value(metric: Metric, value: float) -> str:
+    """``value`` as the metric prints it ("—" for NaN)."""
+    return "—" if not np.isfinite(value) else metric.fmt.format(value)

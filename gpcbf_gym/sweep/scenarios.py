@@ -1,0 +1,208 @@
+"""Scenarios as data: the fields of one ``gpcbf-eval`` run, from a file, a grid or a seeded draw.
+
+A scenario is a mapping of these fields (all optional but ``task``; defaults are
+``gpcbf-eval``'s):
+
+=================  ======================================================================
+``name``           its folder in the sweep's output (default: ``<task><index:03d>``)
+``task``           ``"track"`` or ``"reach"``
+``mass_scale``     nominal inertia / true inertia (> 0)
+``coriolis_scale`` nominal Coriolis scale (>= 0)
+``gravity_scale``  fraction of gravity the nominal model knows (>= 0)
+``payload``        unknown payload at the tool, kg (>= 0)
+``noise``          acceleration noise std, rad/s^2 (>= 0)
+``seed``           seeds the data collection and GP fit (default: the scenario's index)
+``episodes``       evaluation episodes, seeds 0..n-1 (>= 1)
+``obstacle_center``  [x, y, z] m (Track; Reach draws its own per episode)
+``obstacle_radius``  m (> 0)
+=================  ======================================================================
+
+Sources (:func:`scenarios_from`): ``random:N:TASK`` draws ``N`` scenarios from
+:data:`RANDOM_RANGES` (seeded: scenario ``i`` of a draw seed is always the same), a JSON file
+holds a list of scenarios, or a grid ``{"base": {...}, "grid": {field: [values, ...]}}`` (every
+combination, in the order the fields are listed).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+TASKS = {"track": "gpcbf_gym/UR3ObstacleTrack-v0", "reach": "gpcbf_gym/UR3ObstacleReach-v0"}
+"""Scenario ``task`` -> environment id."""
+
+FIELDS: dict[str, tuple[str, float | None]] = {
+    "mass_scale": ("--mass-scale", 0.0),
+    "coriolis_scale": ("--coriolis-scale", None),
+    "gravity_scale": ("--gravity-scale", None),
+    "payload": ("--payload", None),
+    "noise": ("--noise", None),
+    "obstacle_radius": ("--obstacle-radius", 0.0),
+}
+"""Numeric fields: their ``gpcbf-eval`` option and an exclusive lower bound (None: >= 0)."""
+
+KNOWN = {"name", "task", "seed", "episodes", "obstacle_center", *FIELDS}
+
+RANDOM_RANGES: dict[str, Any] = {
+    "mass_scale": (0.60, 0.95),
+    "coriolis_scale": (0.70, 1.00),
+    "payload": (0.5, (0.1, 0.8)),
+    "noise": (0.0, 0.05),
+    "track_obstacle_shift": ((-0.02, -0.02, -0.03), (0.02, 0.02, 0.01)),
+    "track_obstacle_radius_scale": (0.6, 1.4),
+    "episodes": {"track": 1, "reach": 2},
+}
+"""The ranges of ``random:N`` (the useful-safety issue's): uniform nominal mass and Coriolis
+scales; no payload with probability 0.5, else uniform 0.1-0.8 kg; uniform noise; on Track the
+obstacle centre shifted uniformly within the box (m) and its radius scaled uniformly; Reach
+draws its own goals and obstacles per episode. 1 evaluation episode on Track, 2 on Reach."""
+
+
+def draw(index: int, task: str, seed: int) -> dict[str, Any]:
+    """Random scenario ``index`` of ``task`` for draw seed ``seed`` (:data:`RANDOM_RANGES`)."""
+    if task not in TASKS:
+        raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
+    rng = np.random.default_rng([seed, index, 0 if task == "track" else 1])
+    r = RANDOM_RANGES
+    scenario: dict[str, Any] = {
+        "name": f"{task}{index:03d}",
+        "task": task,
+        "mass_scale": round(float(rng.uniform(*r["mass_scale"])), 3),
+        "coriolis_scale": round(float(rng.uniform(*r["coriolis_scale"])), 3),
+        "payload": 0.0
+        if rng.random() < r["payload"][0]
+        else round(float(rng.uniform(*r["payload"][1])), 3),
+        "noise": round(float(rng.uniform(*r["noise"])), 4),
+        "seed": int(index),
+        "episodes": r["episodes"][task],
+    }
+    if task == "track":
+        from gpcbf_gym.envs.tasks import TrackTask  # the task's own obstacle, lazily
+        from gpcbf_gym.robot import RobotModel
+
+        default = TrackTask(RobotModel()).obstacle
+        shift = rng.uniform(*r["track_obstacle_shift"])
+        scenario["obstacle_center"] = [round(float(v), 4) for v in default.center_array + shift]
+        scale = rng.uniform(*r["track_obstacle_radius_scale"])
+        scenario["obstacle_radius"] = round(float(default.radius * scale), 4)
+    return scenario
+
+
+def validated(scenario: Mapping[str, Any], index: int) -> dict[str, Any]:
+    """``scenario`` checked and completed (``name``, ``seed``).
+
+    Raises:
+        ValueError: naming the scenario and the field, for an unknown field or a bad value.
+    """
+    where = f"scenario {index}"
+    if not isinstance(scenario, Mapping):
+        raise ValueError(f"{where}: expected a mapping of fields, got {type(scenario).__name__}")
+    unknown = sorted(set(scenario) - KNOWN)
+    if unknown:
+        raise ValueError(f"{where}: unknown fields {unknown}; known: {sorted(KNOWN)}")
+    out = dict(scenario)
+    task = out.get("task")
+    if task not in TASKS:
+        raise ValueError(f"{where}: task must be one of {sorted(TASKS)}, got {task!r}")
+    name = out.setdefault("name", f"{task}{index:03d}")
+    if not (isinstance(name, str) and name and all(c.isalnum() or c in "-_." for c in name)):
+        raise ValueError(f"{where}: name must be letters, digits, '-', '_', '.'; got {name!r}")
+    for key, (_, above) in FIELDS.items():
+        if key in out:
+            value = _number(where, key, out[key])
+            if (above is None and value < 0.0) or (above is not None and value <= above):
+                bound = ">= 0" if above is None else f"> {above}"
+                raise ValueError(f"{where}: {key} must be {bound}, got {value}")
+            out[key] = value
+    for key, least in (("seed", 0), ("episodes", 1)):
+        value = out.setdefault(key, index if key == "seed" else 1)
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            raise ValueError(f"{where}: {key} must be an integer >= {least}, got {value!r}")
+    if "obstacle_center" in out:
+        centre = out["obstacle_center"]
+        if not (isinstance(centre, Sequence) and not isinstance(centre, str) and len(centre) == 3):
+            raise ValueError(f"{where}: obstacle_center must be [x, y, z] in m, got {centre!r}")
+        out["obstacle_center"] = [_number(where, "obstacle_center", v) for v in centre]
+    return out
+
+
+def _number(where: str, key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{where}: {key} must be a number, got {value!r}")
+    if not np.isfinite(value):
+        raise ValueError(f"{where}: {key} must be finite, got {value}")
+    return float(value)
+
+
+def read_scenarios(path: str | Path) -> list[dict[str, Any]]:
+    """The scenarios of a JSON file: a list of scenarios, or a grid (module docstring).
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: the file is not JSON of either shape, or a scenario is invalid.
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{path} is not valid JSON: {error}") from error
+    if isinstance(data, Mapping) and "grid" in data:
+        base, grid = data.get("base", {}), data["grid"]
+        if not isinstance(base, Mapping) or not isinstance(grid, Mapping) or not grid:
+            raise ValueError(f"{path}: a grid needs 'grid': {{field: [values]}} and a 'base'")
+        for key, values in grid.items():
+            if not isinstance(values, list) or not values:
+                raise ValueError(f"{path}: grid field {key!r} needs a non-empty list of values")
+        combos = itertools.product(*grid.values())
+        raw = [{**base, **dict(zip(grid, combo, strict=True))} for combo in combos]
+    elif isinstance(data, list):
+        raw = data
+    else:
+        raise ValueError(f"{path}: expected a list of scenarios or a {{'grid': ...}} object")
+    return [validated(s, i) for i, s in enumerate(raw)]
+
+
+def scenarios_from(sources: str, seed: int = 0) -> list[dict[str, Any]]:
+    """Scenarios of comma-separated sources: ``random:N:TASK`` and JSON file paths.
+
+    Raises:
+        ValueError: a malformed source, an invalid scenario, or two scenarios of one name.
+        FileNotFoundError: a file that does not exist.
+    """
+    scenarios: list[dict[str, Any]] = []
+    for source in (s.strip() for s in sources.split(",") if s.strip()):
+        if source.startswith("random:"):
+            parts = source.split(":")
+            if len(parts) != 3 or not parts[1].isdigit() or parts[2] not in TASKS:
+                raise ValueError(
+                    f"expected random:N:TASK with TASK in {sorted(TASKS)}, got {source!r}"
+                )
+            scenarios += [validated(draw(i, parts[2], seed), i) for i in range(int(parts[1]))]
+        else:
+            scenarios += read_scenarios(source)
+    if not scenarios:
+        raise ValueError(f"no scenarios in {sources!r}")
+    names = [s["name"] for s in scenarios]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"scenario names must be unique; repeated: {twice}")
+    return scenarios
+
+
+def eval_argv(
+    scenario: Mapping[str, Any], controllers: str, extra: Sequence[str] = ()
+) -> list[str]:
+    """The ``gpcbf-eval`` command line of a validated scenario (without ``--out``)."""
+    argv = ["--env", TASKS[scenario["task"]], "--controllers", controllers]
+    for key, (option, _) in FIELDS.items():
+        if key in scenario:
+            argv += [option, repr(scenario[key])]
+    argv += ["--seed", str(scenario["seed"]), "--episodes", str(scenario["episodes"])]
+    if "obstacle_center" in scenario:
+        argv += ["--obstacle-center", ",".join(repr(v) for v in scenario["obstacle_center"])]
+    return [*argv, *extra]
