@@ -18,9 +18,6 @@ from tqdm.auto import tqdm
 
 from gpcbf_gym.sweep.scenarios import eval_argv
 
-THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-"""Set to 1 in every Ray worker: one BLAS and one torch thread per task."""
-
 
 def scenario_argv(
     scenario: Mapping[str, Any], controllers: str, extra: Sequence[str], smoke: bool
@@ -105,15 +102,13 @@ def run_sweep(
     if todo:
         import ray
 
-        threads = {name: "1" for name in THREAD_VARIABLES}
         started = not ray.is_initialized()
-        if started:
+        if started:  # Ray gives each one-CPU worker OMP_NUM_THREADS=1; the task limits the rest
             ray.init(
                 address=address,
                 num_cpus=None if address else workers,
                 include_dashboard=False,
                 log_to_driver=False,
-                runtime_env={"env_vars": threads},
             )
         try:
             task = ray.remote(num_cpus=1)(run_scenario)
