@@ -6,6 +6,7 @@ Importing the package registers the environments with Gymnasium::
     import gpcbf_gym  # noqa: F401
 
     env = gym.make("gpcbf_gym/UR3ObstacleTrack-v0")
+    env = gym.make("gpcbf_gym/UR3ObstacleReach-v0", scenario="my_cell.json")  # gpcbf_gym.scenarios
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ for _env_id, _task in ENV_IDS.items():
     if _env_id not in registry:
         register(
             id=_env_id,
-            entry_point="gpcbf_gym.envs.ur3_obstacle_env:UR3ObstacleEnv",
+            entry_point="gpcbf_gym.envs.ur3_obstacle_env:make_env",
             kwargs={"task": _task},
         )
 

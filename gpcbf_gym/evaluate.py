@@ -20,6 +20,7 @@ import csv
 import importlib.metadata
 import json
 import platform
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -55,6 +56,7 @@ from gpcbf_gym.safety.config import (
 )
 from gpcbf_gym.safety.diagnosis import CAUSES
 from gpcbf_gym.safety.hocbf import model_rows
+from gpcbf_gym.scenarios import read_scenario, scenario_options
 from gpcbf_gym.types import PolicyPredictor
 from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter
 
@@ -134,6 +136,14 @@ def build_parser() -> argparse.ArgumentParser:
         default="gpcbf_gym/UR3ObstacleTrack-v0",
         choices=sorted(gpcbf_gym.ENV_IDS),
         help="the scenario's environment",
+    )
+    p.add_argument(
+        "--scenario",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="a scenario file (one JSON object: task, model errors, payload, noise, obstacle, "
+        "seed, episodes; see gpcbf_gym/scenarios.py); options given here override its fields",
     )
     p.add_argument(
         "--obstacle-center",
@@ -561,6 +571,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     figures = _write_figures(args, runs, model, log, config)
     output = {
         "scenario": {
+            **({"file": str(args.scenario)} if args.scenario is not None else {}),
             "env": args.env,
             **_env_kwargs(args),
             "episodes": args.episodes,
@@ -671,10 +682,24 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The command line, a ``--scenario`` file's fields first so that explicit options win.
+
+    Raises:
+        ValueError, FileNotFoundError: an unreadable or invalid scenario file.
+    """
+    words = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    args = parser.parse_args(words)
+    if args.scenario is not None:
+        args = parser.parse_args([*scenario_options(read_scenario(args.scenario)), *words])
+    return args
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point."""
-    args = build_parser().parse_args(argv)
     try:
+        args = parse_args(argv)
         output = evaluate(args)
     except USER_ERRORS as error:
         return report_user_error("gpcbf-eval", error)

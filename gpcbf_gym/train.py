@@ -178,6 +178,7 @@ def velocity_shield(args: argparse.Namespace) -> bool:
 def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> TrainResult:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+    filter_config = _filter_config(args)  # validated before any data are collected
     args.out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     uncertainty = _uncertainty(args)
@@ -190,7 +191,7 @@ def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> T
             args.out / f"monitor_{i}",
             env_kwargs,
             command,
-            _filter_config(args),
+            filter_config,
             velocity_shield(args),
             _infeasible_path(args, i),
         )
@@ -220,6 +221,7 @@ def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> T
         "env_kwargs": env_kwargs,
         "action": args.action,
         "joint_speed_limits": args.joint_speed_limits,
+        "online_window": args.online_window if args.filter == "gp" else None,
         "command": command.as_dict() if command is not None else None,
         "velocity_shield": bool(velocity_shield(args)) if command is not None else False,
         "seed": args.seed,
@@ -250,7 +252,7 @@ def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> T
 
 def _filter_config(args: argparse.Namespace) -> FilterConfig:
     speeds = tuple(float(v) for v in VELOCITY_LIMITS) if args.joint_speed_limits else None
-    return FilterConfig(joint_speed_limits=speeds)
+    return FilterConfig(joint_speed_limits=speeds, online_window=args.online_window)
 
 
 def _command_config(args: argparse.Namespace) -> VelocityCommandConfig | None:
@@ -335,6 +337,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--joint-speed-limits",
         action="store_true",
         help="add the filter's joint-speed rows at the UR3's limits (useful with --action torque)",
+    )
+    p.add_argument(
+        "--online-window",
+        type=int,
+        default=FilterConfig().online_window,
+        help="affine GP: condition the filter's posterior on the last this many closed-loop "
+        "samples, every other step (the learner's own data); 0: the fitted posterior alone",
     )
     p.add_argument(
         "--max-speed", type=float, default=1.0, help="joint speed of a velocity command 1, rad/s"

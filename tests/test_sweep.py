@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gpcbf_gym.scenarios import eval_argv
 from gpcbf_gym.sweep import draw, read_scenarios, scenarios_from
 from gpcbf_gym.sweep.cli import main
 from gpcbf_gym.sweep.metrics import run_metrics, summarise_runs
 from gpcbf_gym.sweep.runner import run_sweep
-from gpcbf_gym.sweep.scenarios import eval_argv
 
 
 def test_random_draws_are_seeded_and_valid() -> None:

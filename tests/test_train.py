@@ -68,6 +68,7 @@ def test_train_with_gp_filter_save_load_predict(
     assert report["records"] == sum(report["causes"].values())
     assert report["records"] == run["training"]["infeasible_steps"]
     assert run["joint_speed_limits"] == (action == "torque")
+    assert run["online_window"] == 25  # the learner's own data, the filter's default
     # 0.2 s episodes = 100 control steps = 10 velocity commands held for 10 steps each
     assert run["training"]["episodes"] == timesteps // (10 if action == "velocity" else 100)
     assert run["training"]["interventions"] > 0

@@ -27,6 +27,8 @@ measures ``qdd`` at the current state for a given torque without changing the ep
 
 from __future__ import annotations
 
+import os
+from collections.abc import Mapping
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -347,3 +349,29 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     def close(self) -> None:
         self.sim.close()
+
+
+def make_env(
+    task: str = "track",
+    scenario: str | os.PathLike[str] | Mapping[str, Any] | None = None,
+    **kwargs: Any,
+) -> UR3ObstacleEnv:
+    """The registered entry point: ``gym.make(id, scenario=PATH, **kwargs)``.
+
+    ``scenario`` (a scenario file or mapping, :mod:`gpcbf_gym.scenarios`) gives the model
+    errors, payload, noise and obstacle; keywords given explicitly override its fields.
+
+    Raises:
+        ValueError: an invalid scenario, or one of another task than the environment's.
+        FileNotFoundError: no scenario file at the path.
+    """
+    if scenario is not None:
+        from gpcbf_gym.scenarios import env_kwargs, read_scenario
+
+        fields = read_scenario(scenario)
+        if fields["task"] != task:
+            raise ValueError(
+                f"the scenario is a {fields['task']!r} scenario; this environment runs {task!r}"
+            )
+        kwargs = {**env_kwargs(fields), **kwargs}
+    return UR3ObstacleEnv(task=task, **kwargs)

@@ -17,9 +17,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
+from gpcbf_gym.scenarios import scenarios_from
 from gpcbf_gym.sweep.report import scenario_rows, write_outputs
 from gpcbf_gym.sweep.runner import run_sweep, scenario_argv
-from gpcbf_gym.sweep.scenarios import scenarios_from
 
 DEFAULT_SCENARIOS = "random:100:track,random:50:reach"
 SMOKE_SCENARIOS = "random:1:track,random:1:reach"
@@ -37,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=DEFAULT_SCENARIOS,
         help="comma-separated sources: random:N:TASK (TASK track or reach, seeded draws from "
         "gpcbf_gym.sweep.RANDOM_RANGES) and JSON files (a list of scenarios or a grid; fields "
-        "in gpcbf_gym/sweep/scenarios.py)",
+        "in gpcbf_gym/scenarios.py)",
     )
     p.add_argument("--seed", type=int, default=0, help="draw seed of the random: sources")
     p.add_argument(

@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from gpcbf_gym.scenarios import FIELDS
 from gpcbf_gym.sweep.metrics import METRICS, format_value, run_metrics, summarise_runs
-from gpcbf_gym.sweep.scenarios import FIELDS
 
 FLAGS = {"rmse_ratio": 1.3, "intervention_ratio": 3.0}
 """A filtered run is flagged when it tracks worse than 1.3x nominal or corrects more than 3x

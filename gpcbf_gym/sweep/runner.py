@@ -16,7 +16,7 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from gpcbf_gym.sweep.scenarios import eval_argv
+from gpcbf_gym.scenarios import eval_argv
 
 
 def scenario_argv(

@@ -17,6 +17,10 @@ A scenario is a mapping of these fields (all optional but ``task``; defaults are
 ``obstacle_radius``  m (> 0)
 =================  ======================================================================
 
+One scenario file (a JSON object) is what ``gym.make(id, scenario=PATH)`` and
+``gpcbf-eval --scenario PATH`` read (:func:`read_scenario`); explicit keywords and options
+override its fields.
+
 Sources (:func:`scenarios_from`): ``random:N:TASK`` draws ``N`` scenarios from
 :data:`RANDOM_RANGES` (seeded: scenario ``i`` of a draw seed is always the same), a JSON file
 holds a list of scenarios, or a grid ``{"base": {...}, "grid": {field: [values, ...]}}`` (every
@@ -27,6 +31,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -194,15 +199,61 @@ def scenarios_from(sources: str, seed: int = 0) -> list[dict[str, Any]]:
     return scenarios
 
 
-def eval_argv(
-    scenario: Mapping[str, Any], controllers: str, extra: Sequence[str] = ()
-) -> list[str]:
-    """The ``gpcbf-eval`` command line of a validated scenario (without ``--out``)."""
-    argv = ["--env", TASKS[scenario["task"]], "--controllers", controllers]
+def scenario_options(scenario: Mapping[str, Any]) -> list[str]:
+    """The ``gpcbf-eval`` options of a validated scenario (``--env`` and its fields)."""
+    argv = ["--env", TASKS[scenario["task"]]]
     for key, (option, _) in FIELDS.items():
         if key in scenario:
             argv += [option, repr(scenario[key])]
     argv += ["--seed", str(scenario["seed"]), "--episodes", str(scenario["episodes"])]
     if "obstacle_center" in scenario:
         argv += ["--obstacle-center", ",".join(repr(v) for v in scenario["obstacle_center"])]
-    return [*argv, *extra]
+    return argv
+
+
+def eval_argv(
+    scenario: Mapping[str, Any], controllers: str, extra: Sequence[str] = ()
+) -> list[str]:
+    """The ``gpcbf-eval`` command line of a validated scenario (without ``--out``)."""
+    options = scenario_options(scenario)
+    return [*options[:2], "--controllers", controllers, *options[2:], *extra]
+
+
+ENV_KWARGS = {
+    "mass_scale": "mass_scale",
+    "coriolis_scale": "coriolis_scale",
+    "gravity_scale": "gravity_scale",
+    "payload": "payload_kg",
+    "noise": "noise_std",
+    "obstacle_center": "obstacle_center",
+    "obstacle_radius": "obstacle_radius",
+}
+"""Scenario field -> :class:`~gpcbf_gym.envs.UR3ObstacleEnv` keyword (the env's part of a
+scenario; ``seed``, ``episodes`` and ``name`` belong to the evaluation)."""
+
+
+def read_scenario(source: str | os.PathLike[str] | Mapping[str, Any]) -> dict[str, Any]:
+    """One validated scenario: a mapping, or the path of a JSON file holding one object.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not JSON, not one object, or an invalid field (named).
+    """
+    if isinstance(source, Mapping):
+        return validated(source, 0)
+    path = Path(source)
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{path} is not valid JSON: {error}") from error
+    if not isinstance(data, Mapping) or "grid" in data:
+        raise ValueError(f"{path}: expected one scenario (a JSON object of its fields)")
+    try:
+        return validated(data, 0)
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from error
+
+
+def env_kwargs(scenario: Mapping[str, Any]) -> dict[str, Any]:
+    """The :class:`~gpcbf_gym.envs.UR3ObstacleEnv` keywords of a validated scenario."""
+    return {ENV_KWARGS[k]: scenario[k] for k in ENV_KWARGS if k in scenario}

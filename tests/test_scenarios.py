@@ -1,0 +1,77 @@
+"""Scenarios as data: one file configures ``gym.make`` and ``gpcbf-eval`` alike, explicit
+keywords and options override it, and bad files are clear errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+
+import gpcbf_gym  # noqa: F401
+from gpcbf_gym.evaluate import main, parse_args
+from gpcbf_gym.scenarios import read_scenario, read_scenarios
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "scenarios"
+
+
+def test_examples_in_the_repository_are_valid() -> None:
+    names = sorted(p.name for p in EXAMPLES.glob("*.json"))
+    assert names == [
+        "heavy_payload_reach.json",
+        "payload_grid.json",
+        "small_low_obstacle_track.json",
+    ]
+    assert read_scenario(EXAMPLES / "heavy_payload_reach.json")["payload"] == 0.6
+    grid = read_scenarios(EXAMPLES / "payload_grid.json")
+    assert len(grid) == 9 and {s["mass_scale"] for s in grid} == {0.6, 0.8, 0.95}
+
+
+def test_gym_make_reads_a_scenario_and_keywords_override_it(tmp_path: Path) -> None:
+    path = EXAMPLES / "small_low_obstacle_track.json"
+    env = gym.make("gpcbf_gym/UR3ObstacleTrack-v0", scenario=str(path), coriolis_scale=0.7)
+    base = env.unwrapped
+    assert base.nominal_model.scales.mass == 0.8  # from the file
+    assert base.nominal_model.scales.coriolis == 0.7  # the keyword wins
+    assert base.obstacle.radius == 0.04 and base.obstacle.center == (0.2987, 0.1124, 0.1236)
+    assert base.true_model.payload_kg == pytest.approx(0.3)
+    env.close()
+    with pytest.raises(ValueError, match="'track' scenario; this environment runs 'reach'"):
+        gym.make("gpcbf_gym/UR3ObstacleReach-v0", scenario=str(path))
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"task": "track", "payload": -0.1}))
+    with pytest.raises(ValueError, match=r"bad\.json: scenario 0: payload must be >= 0"):
+        gym.make("gpcbf_gym/UR3ObstacleTrack-v0", scenario=str(bad))
+    bad.write_text(json.dumps([{"task": "track"}]))
+    with pytest.raises(ValueError, match="expected one scenario"):
+        gym.make("gpcbf_gym/UR3ObstacleTrack-v0", scenario=str(bad))
+    with pytest.raises(FileNotFoundError):
+        gym.make("gpcbf_gym/UR3ObstacleTrack-v0", scenario=str(tmp_path / "none.json"))
+    mapping = {"task": "reach", "noise": 0.01}
+    env = gym.make("gpcbf_gym/UR3ObstacleReach-v0", scenario=mapping)
+    assert env.unwrapped.noise_std == 0.01
+    env.close()
+
+
+def test_gpcbf_eval_reads_a_scenario_and_options_override_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = EXAMPLES / "heavy_payload_reach.json"
+    args = parse_args(["--scenario", str(path), "--payload", "0.1"])
+    assert args.env == "gpcbf_gym/UR3ObstacleReach-v0" and args.mass_scale == 0.65
+    assert args.payload == 0.1 and args.seed == 3 and args.episodes == 2
+    out = tmp_path / "eval"
+    code = main(
+        ["--scenario", str(path), "--controllers", "nominal", "--episodes", "1", "--smoke"]
+        + ["--out", str(out)]
+    )
+    assert code == 0
+    scenario = json.loads((out / "results.json").read_text())["scenario"]
+    assert scenario["file"] == str(path) and scenario["payload_kg"] == 0.6
+    assert scenario["mass_scale"] == 0.65 and scenario["episodes"] == 1
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"task": "track", "mass": 0.8}')
+    capsys.readouterr()
+    assert main(["--scenario", str(bad), "--out", str(tmp_path / "x")]) == 2
+    assert "unknown fields ['mass']" in capsys.readouterr().err
