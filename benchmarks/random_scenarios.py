@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from gpcbf_gym.sweep.scenarios import TASKS
-from gpcbf_gym.sweep.scenarios import draw as sweep_draw
+from gpcbf_gym.scenarios import TASKS
+from gpcbf_gym.scenarios import draw as sweep_draw
 
 FLAGS = {"rmse_ratio": 1.3, "intervention_ratio": 3.0}
 GP_VARIANTS = {
