@@ -464,6 +464,7 @@ def _aggregate(episodes: list[dict[str, float]]) -> dict[str, Any]:
         "tracking_rmse_m": float(np.mean(values("tracking_rmse_m"))),
         "mean_intervention_nm": float(np.mean(values("mean_intervention_nm"))),
         "infeasible_steps": int(sum(values("infeasible_steps"))),
+        "solver_failure_steps": int(sum(values("solver_failure_steps"))),
         "success": _nanmean(values("success")),
         **{f"infeasible_{c}": int(sum(values(f"infeasible_{c}"))) for c in CAUSES},
         "infeasible_causes": "/".join(str(int(sum(values(f"infeasible_{c}")))) for c in CAUSES),

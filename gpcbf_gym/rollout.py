@@ -35,6 +35,7 @@ class Trajectory:
         :mod:`gpcbf_gym.safety.diagnosis`), ``""`` where they were not. error_lower: (n,) the
         filter's lower bound on the first obstacle row's model-error term at the state before
         the step and the torque applied (``info["safety"]["error_lower"][0]``; NaN unfiltered).
+        solver_status: (n,) the filter's ``solver_status`` (``""`` unfiltered).
     """
 
     t: NDArray[np.float64]
@@ -53,6 +54,7 @@ class Trajectory:
     success: NDArray[np.float64]
     infeasible_cause: NDArray[np.str_]
     error_lower: NDArray[np.float64]
+    solver_status: NDArray[np.str_]
 
     def as_arrays(self) -> dict[str, NDArray[Any]]:
         """Field name -> array (for ``np.savez``)."""
@@ -87,6 +89,7 @@ def rollout(env: gym.Env[Any, Any], policy: PolicyPredictor, seed: int = 0) -> T
         rec["solve_time_s"].append(safety["solve_time_s"] if safety else np.nan)
         rec["reward"].append(float(reward))
         rec["success"].append(float(info.get("is_success", False)) if reports_success else np.nan)
+        rec["solver_status"].append(str(safety["solver_status"]) if safety else "")
         lower = safety.get("error_lower") if safety else None
         rec["error_lower"].append(np.nan if lower is None else float(np.asarray(lower)[0]))
         why = safety.get("infeasibility") if safety else None
@@ -99,7 +102,9 @@ def summarise(trajectory: Trajectory) -> dict[str, float]:
 
     ``tracking_rmse_m`` is the RMS distance between the tool and its target (reference ``P(t)``
     or goal), ``mean_intervention_nm`` the mean of ``||u_safe - u_nom||``, ``filter_ms_median``
-    the median filter time per step (NaN unfiltered), ``success`` whether the task reports
+    the median filter time per step (NaN unfiltered), ``solver_failure_steps`` the steps at
+    which both QP backends failed and the certificate's point was applied (``fallback``),
+    ``success`` whether the task reports
     success at the last step (NaN where it reports none), ``infeasible_<cause>`` the infeasible
     steps per cause (:data:`~gpcbf_gym.safety.diagnosis.CAUSES`).
     """
@@ -113,6 +118,7 @@ def summarise(trajectory: Trajectory) -> dict[str, float]:
         "tracking_rmse_m": float(np.sqrt(np.mean(np.sum((tr.tool - tr.target) ** 2, axis=1)))),
         "mean_intervention_nm": float(intervention.mean()),
         "infeasible_steps": int(np.sum(~tr.feasible)),
+        "solver_failure_steps": int(np.sum(np.char.startswith(tr.solver_status, "fallback"))),
         "filter_ms_median": float(1e3 * np.median(times)) if len(times) else float("nan"),
         "success": float(tr.success[-1]),
         **{f"infeasible_{c}": int(np.sum(tr.infeasible_cause == c)) for c in CAUSES},

@@ -4,16 +4,21 @@ agrees with its per-scenario rows, and a second run resumes instead of recomputi
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
+from gpcbf_gym.agents import PlannerPIDPolicy
+from gpcbf_gym.rollout import rollout, summarise
 from gpcbf_gym.scenarios import eval_argv
 from gpcbf_gym.sweep import draw, read_scenarios, scenarios_from
 from gpcbf_gym.sweep.cli import main
 from gpcbf_gym.sweep.metrics import run_metrics, summarise_runs
 from gpcbf_gym.sweep.runner import run_sweep
+from gpcbf_gym.wrappers import SafetyFilter
 
 
 def test_random_draws_are_seeded_and_valid() -> None:
@@ -106,7 +111,18 @@ def test_metrics_read_ratios_against_the_same_scenario() -> None:
     summary = summarise_runs([runs["nominal"], runs["gp"]])
     assert summary["violation_rate_scenarios"] == 0.5
     assert summary["violation_rate_steps"] == pytest.approx(10 / 200)
+    assert summary["solver_failure_rate_steps"] == 0.0  # results without the key: none
     assert np.isnan(summary["success"])
+
+
+def test_solver_failures_are_counted_from_the_filter_status() -> None:
+    env = gym.make("gpcbf_gym/UR3ObstacleTrack-v0", episode_s=0.02)
+    trajectory = rollout(SafetyFilter(env, "nominal"), PlannerPIDPolicy.from_env(env))
+    statuses = trajectory.solver_status.copy()
+    assert len(statuses) == 10 and all(statuses != "")
+    statuses[[2, 5]] = ["fallback:daqp:x:cvxpy:y", "relaxed:daqp"]
+    counted = summarise(replace(trajectory, solver_status=statuses))
+    assert counted["solver_failure_steps"] == 1
 
 
 @pytest.mark.slow

@@ -43,6 +43,7 @@ def run_metrics(
                 "filter_ms_median",
             )
         }
+        row["solver_failure_steps"] = float(r.get("solver_failure_steps", 0))
         row["steps"] = float(steps[name])
         for ratio, (key, reference) in RATIO_REFERENCES.items():
             base = controllers.get(reference, {}).get(key)
@@ -106,6 +107,12 @@ METRICS: tuple[Metric, ...] = (
         "infeasible_rate_steps",
         "infeasible steps / steps",
         lambda rs: float(_column(rs, "infeasible_steps").sum() / _column(rs, "steps").sum()),
+        "{:.2e}",
+    ),
+    Metric(
+        "solver_failure_rate_steps",
+        "solver failures / steps",
+        lambda rs: float(_column(rs, "solver_failure_steps").sum() / _column(rs, "steps").sum()),
         "{:.2e}",
     ),
     Metric(
