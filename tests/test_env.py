@@ -12,7 +12,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from gpcbf_gym import ENV_IDS
 from gpcbf_gym.envs import UR3ObstacleEnv
-from gpcbf_gym.robot import TORQUE_LIMITS
+from gpcbf_gym.robot import TORQUE_LIMITS, UR3_TORQUE_SCALING, TorqueScaling
 
 
 def test_one_step_matches_semi_implicit_euler_of_the_model() -> None:
@@ -286,4 +286,26 @@ def test_reach_reset_options_need_both_fields_and_a_possible_episode() -> None:
     home_tool = env.true_model.tool_position(env.task.q0)
     with pytest.raises(ValueError, match="no reach episode"):  # used to be a RuntimeError
         env.reset(seed=0, options={"obstacle_center": tuple(home_tool), "obstacle_radius": 1.0})
+    env.close()
+
+
+def test_one_torque_scaling_converts_actions_everywhere() -> None:
+    env = UR3ObstacleEnv(task="track", episode_s=0.01)
+    assert env.torque_scaling is UR3_TORQUE_SCALING
+    np.testing.assert_array_equal(env.torque_limits, TORQUE_LIMITS)
+    action = np.array([0.5, -2.0, 1.0, 0.0, -0.25, 3.0])
+    torque = UR3_TORQUE_SCALING.torque(action)
+    np.testing.assert_array_equal(torque, np.clip(action, -1, 1) * TORQUE_LIMITS)
+    back = UR3_TORQUE_SCALING.action(torque)
+    assert back.dtype == np.float32
+    np.testing.assert_allclose(back, np.clip(action, -1, 1), atol=1e-7)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(action)
+    np.testing.assert_array_equal(info["torque"], torque)
+    with pytest.raises(ValueError, match="6 finite numbers > 0"):
+        TorqueScaling(np.array([1.0, 2.0]))
+    with pytest.raises(ValueError, match="6 finite numbers > 0"):
+        TorqueScaling(np.array([1.0, 2.0, 3.0, 4.0, 5.0, 0.0]))
+    with pytest.raises(ValueError):  # read-only: the env's limits cannot be changed by accident
+        UR3_TORQUE_SCALING.limits[0] = 1.0
     env.close()

@@ -28,8 +28,9 @@ from gpcbf_gym.agents.planner import CBFVelocityPlanner, Plan, PlannerConfig, Re
 from gpcbf_gym.agents.references import minimum_jerk
 from gpcbf_gym.envs.tasks import TrackTask
 from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv, obstacle_from_observation
-from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
+from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.model import RobotModel
+from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
 from gpcbf_gym.types import OBSERVATION_SIZE
 
 
@@ -122,4 +123,4 @@ class PlannerPIDPolicy:
             obs[:N_JOINTS], obs[N_JOINTS : 2 * N_JOINTS], episode.plan.q[k], episode.plan.qd[k]
         )
         episode.step += 1
-        return np.clip(u / TORQUE_LIMITS, -1.0, 1.0).astype(np.float32)
+        return UR3_TORQUE_SCALING.action(u)

@@ -44,8 +44,9 @@ from gpcbf_gym.agents.planner import CBFVelocityPlanner, PlannerConfig
 from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.envs.ur3_obstacle_env import obstacle_from_observation
 from gpcbf_gym.robot._validate import as_vector
-from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS, VELOCITY_LIMITS
+from gpcbf_gym.robot.limits import N_JOINTS, VELOCITY_LIMITS
 from gpcbf_gym.robot.model import RobotModel
+from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
 from gpcbf_gym.types import OBSERVATION_SIZE, PolicyPredictor
 
 
@@ -178,7 +179,7 @@ class VelocityCommandTracker:
         """The env's normalised torque action (6,) for an observation starting ``[q, qd]``."""
         obs = np.asarray(observation, dtype=np.float64)
         u = self.torque(obs[:N_JOINTS], obs[N_JOINTS : 2 * N_JOINTS], command)
-        return np.clip(u / TORQUE_LIMITS, -1.0, 1.0).astype(np.float32)
+        return UR3_TORQUE_SCALING.action(u)
 
 
 @dataclass

@@ -40,9 +40,10 @@ from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.envs.sim import PyBulletSim
 from gpcbf_gym.envs.tasks import TASKS, Task
 from gpcbf_gym.envs.ur3_sim import UR3Sim
-from gpcbf_gym.robot.limits import N_JOINTS, POSITION_LIMITS, TORQUE_LIMITS
+from gpcbf_gym.robot.limits import N_JOINTS, POSITION_LIMITS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.nominal import ModelScales, NominalModel
+from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
 
 RESET_OPTIONS = ("obstacle_center", "obstacle_radius")
 """The keys :meth:`UR3ObstacleEnv.reset` accepts in ``options``."""
@@ -160,6 +161,8 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._obstacle_radius_drawn = self.task.obstacle.radius
         self._target_marker = self.sim.add_marker(0.01, (0.1, 0.8, 0.2, 1.0))
 
+        self.torque_scaling = UR3_TORQUE_SCALING
+        """Normalised action <-> Nm (:class:`~gpcbf_gym.robot.TorqueScaling`)."""
         self.action_space = spaces.Box(-1.0, 1.0, shape=(N_JOINTS,), dtype=np.float32)
         self.observation_space = _observation_space()  # type: ignore[assignment]
         self._step_count = 0
@@ -209,7 +212,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     @property
     def torque_limits(self) -> NDArray[np.float64]:
         """(6,) torque limits, Nm; an action of 1 is the limit."""
-        return TORQUE_LIMITS.copy()
+        return self.torque_scaling.limits.copy()
 
     def reference(self, t: float | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Tool target ``P(t)`` (3,) m and ``Pdot(t)`` (3,) m/s (default: now)."""
@@ -291,7 +294,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if not np.all(np.isfinite(normalised)):
             raise ValueError(f"action must be finite, got {normalised}")
         clipped = np.clip(normalised, -1.0, 1.0)
-        torque = clipped * TORQUE_LIMITS
+        torque = self.torque_scaling.torque(clipped)
         _, qd_before = self.robot.state()
         for _ in range(self.physics_substeps):
             self.robot.apply_torque(torque)

@@ -106,7 +106,7 @@ def collect(
             start = np.array([False])
             if step % stride == 0:
                 x = base.state
-                u = np.clip(np.asarray(action, np.float64), -1.0, 1.0) * TORQUE_LIMITS
+                u = base.torque_scaling.torque(action)
                 x_drift = x + rng.normal(0.0, 1.0, x.shape) * x_noise
                 x_total = x + rng.normal(0.0, 1.0, x.shape) * x_noise
                 u_total = u + rng.normal(0.0, excitation.torque_noise, N_JOINTS) * TORQUE_LIMITS

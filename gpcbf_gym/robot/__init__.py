@@ -15,6 +15,7 @@ from gpcbf_gym.robot.nominal import (
     model_uncertainty_along,
     split_state,
 )
+from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING, TorqueScaling
 from gpcbf_gym.robot.urdf import resolved_ur3_urdf, ur3_urdf_path
 
 __all__ = [
@@ -22,11 +23,13 @@ __all__ = [
     "N_JOINTS",
     "POSITION_LIMITS",
     "TORQUE_LIMITS",
+    "UR3_TORQUE_SCALING",
     "VELOCITY_LIMITS",
     "ModelScales",
     "NominalModel",
     "RobotModel",
     "ToolKinematics",
+    "TorqueScaling",
     "model_uncertainty",
     "model_uncertainty_along",
     "resolved_ur3_urdf",

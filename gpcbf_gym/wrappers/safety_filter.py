@@ -45,6 +45,7 @@ from gpcbf_gym.learning.uncertainty import (
     UncertaintySource,
 )
 from gpcbf_gym.robot.limits import N_JOINTS
+from gpcbf_gym.robot.scaling import TorqueScaling
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.safety.filter import GPHOCBFFilter
 from gpcbf_gym.types import FilterableEnv
@@ -143,7 +144,8 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
             config,
             control_dt=getattr(base, "control_dt", None),
         )
-        self._limits = base.torque_limits
+        scaling = getattr(base, "torque_scaling", None)
+        self._scaling = scaling if scaling is not None else TorqueScaling(base.torque_limits)
         dt = getattr(base, "control_dt", None)
         self._dt = None if dt is None else float(dt)
 
@@ -161,10 +163,12 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
             raise ValueError(f"action must have shape ({N_JOINTS},), got {normalised.shape}")
         if not np.all(np.isfinite(normalised)):
             raise ValueError(f"action must be finite, got {normalised}")
-        u_nom = np.clip(normalised, -1.0, 1.0) * self._limits
+        u_nom = self._scaling.torque(normalised)
         x = self._plant.state
         u_safe, report = self.filter.filter(x, u_nom)
-        observation, reward, terminated, truncated, info = self.env.step(u_safe / self._limits)
+        observation, reward, terminated, truncated, info = self.env.step(
+            u_safe / self._scaling.limits
+        )
         if INFO_KEY in info:
             raise KeyError(f"info already has a {INFO_KEY!r} entry: is the filter applied twice?")
         qdd = self._acceleration(x, info) if self.filter.learns_online else None
@@ -188,9 +192,9 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
 
     def safe_action(self, action: ArrayLike) -> NDArray[np.float64]:
         """The normalised action (6,) the filter would apply now, without stepping."""
-        u_nom = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) * self._limits
+        u_nom = self._scaling.torque(action)
         u_safe, _ = self.filter.filter(self._plant.state, u_nom)
-        return u_safe / self._limits
+        return u_safe / self._scaling.limits
 
 
 def make_gp_filter(
