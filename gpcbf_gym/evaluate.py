@@ -37,6 +37,7 @@ from gpcbf_gym.agents.sb3 import load_controller
 from gpcbf_gym.algorithm import iterate_uncertainty
 from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
 from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
+from gpcbf_gym.episode_metrics import aggregate, table_columns
 from gpcbf_gym.figures import plot_barriers, plot_trajectories
 from gpcbf_gym.learning.affine_gp import AffineGPFitConfig
 from gpcbf_gym.learning.affine_uncertainty import fit_affine_uncertainty
@@ -54,24 +55,14 @@ from gpcbf_gym.safety.config import (
     INFEASIBLE_ACTIONS,
     FilterConfig,
 )
-from gpcbf_gym.safety.diagnosis import CAUSES
 from gpcbf_gym.safety.hocbf import model_rows
 from gpcbf_gym.scenarios import read_scenario, scenario_options
 from gpcbf_gym.types import PolicyPredictor
 from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter
 
 BASELINE_CONTROLLERS = {"pid": None, "nominal": "nominal", "gp": "gp", "oracle": "oracle"}
-TABLE_COLUMNS = (
-    ("min_b", "min b (m²)", "{:.2e}"),
-    ("violation_steps", "steps with b < 0", "{}"),
-    ("min_distance_m", "min distance (m)", "{:.4f}"),
-    ("tracking_rmse_m", "tracking RMSE (m)", "{:.4f}"),
-    ("mean_intervention_nm", "mean ‖u_safe − u_nom‖ (Nm)", "{:.3f}"),
-    ("infeasible_steps", "infeasible steps", "{}"),
-    ("infeasible_causes", "infeasible: drift σ / input gain / both / box", "{}"),
-    ("success", "success", "{:.2f}"),
-    ("filter_ms_median", "filter ms (median)", "{:.2f}"),
-)
+TABLE_COLUMNS = table_columns()
+"""``(key, title, format)`` of the comparison table (:mod:`gpcbf_gym.episode_metrics`)."""
 PACKAGES = (
     "numpy",
     "torch",
@@ -453,34 +444,6 @@ def _estimates(model: LearnedUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -
     return (truth_da, truth_delta, *model.predict_error(tr.x, tr.u_safe))
 
 
-def _aggregate(episodes: list[dict[str, float]]) -> dict[str, Any]:
-    def values(key: str) -> list[float]:
-        return [e[key] for e in episodes]
-
-    return {
-        "min_b": min(values("min_b")),
-        "min_distance_m": min(values("min_distance_m")),
-        "violation_steps": int(sum(values("violation_steps"))),
-        "tracking_rmse_m": float(np.mean(values("tracking_rmse_m"))),
-        "mean_intervention_nm": float(np.mean(values("mean_intervention_nm"))),
-        "infeasible_steps": int(sum(values("infeasible_steps"))),
-        "solver_failure_steps": int(sum(values("solver_failure_steps"))),
-        "success": _nanmean(values("success")),
-        **{f"infeasible_{c}": int(sum(values(f"infeasible_{c}"))) for c in CAUSES},
-        "infeasible_causes": "/".join(str(int(sum(values(f"infeasible_{c}")))) for c in CAUSES),
-        "filter_ms_median": float(np.nanmedian(values("filter_ms_median")))
-        if not all(np.isnan(values("filter_ms_median")))
-        else float("nan"),
-        "episodes": len(episodes),
-    }
-
-
-def _nanmean(values: list[float]) -> float:
-    """The mean of the finite values; NaN when there are none (a task without success)."""
-    finite = [v for v in values if np.isfinite(v)]
-    return float(np.mean(finite)) if finite else float("nan")
-
-
 TIMING_KEYS = ("filter_ms_median", "collect_s", "fit_s", "rounds_s", "wall_time_s")
 """Wall-clock values: ``--timings separate`` moves them to ``timings.json``."""
 
@@ -567,7 +530,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                 runs[spec.name].append(rollout(env, policy, seed=episode))
                 env.close()
                 bar.update()
-    results = {name: _aggregate([summarise(tr) for tr in trs]) for name, trs in runs.items()}
+    results = {name: aggregate([summarise(tr) for tr in trs]) for name, trs in runs.items()}
     per_episode = {name: [summarise(tr) for tr in trs] for name, trs in runs.items()}
     figures = _write_figures(args, runs, model, log, config)
     output = {

@@ -14,7 +14,6 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym.safety.diagnosis import CAUSES
 from gpcbf_gym.types import PolicyPredictor
 
 
@@ -98,32 +97,11 @@ def rollout(env: gym.Env[Any, Any], policy: PolicyPredictor, seed: int = 0) -> T
 
 
 def summarise(trajectory: Trajectory) -> dict[str, float]:
-    """The comparison table's numbers for one trajectory.
+    """The comparison table's numbers for one trajectory, and its ``steps``: every metric of
+    :data:`~gpcbf_gym.episode_metrics.EPISODE_METRICS` (where each is defined)."""
+    from gpcbf_gym.episode_metrics import summarise as episode_summary
 
-    ``tracking_rmse_m`` is the RMS distance between the tool and its target (reference ``P(t)``
-    or goal), ``mean_intervention_nm`` the mean of ``||u_safe - u_nom||``, ``filter_ms_median``
-    the median filter time per step (NaN unfiltered), ``solver_failure_steps`` the steps at
-    which both QP backends failed and the certificate's point was applied (``fallback``),
-    ``success`` whether the task reports
-    success at the last step (NaN where it reports none), ``infeasible_<cause>`` the infeasible
-    steps per cause (:data:`~gpcbf_gym.safety.diagnosis.CAUSES`).
-    """
-    tr = trajectory
-    intervention = np.linalg.norm(tr.u_safe - tr.u_nominal, axis=1)
-    times = tr.solve_time_s[np.isfinite(tr.solve_time_s)]
-    return {
-        "min_b": float(tr.b.min()),
-        "min_distance_m": float(tr.distance.min()),
-        "violation_steps": int(np.sum(tr.b < 0)),
-        "tracking_rmse_m": float(np.sqrt(np.mean(np.sum((tr.tool - tr.target) ** 2, axis=1)))),
-        "mean_intervention_nm": float(intervention.mean()),
-        "infeasible_steps": int(np.sum(~tr.feasible)),
-        "solver_failure_steps": int(np.sum(np.char.startswith(tr.solver_status, "fallback"))),
-        "filter_ms_median": float(1e3 * np.median(times)) if len(times) else float("nan"),
-        "success": float(tr.success[-1]),
-        **{f"infeasible_{c}": int(np.sum(tr.infeasible_cause == c)) for c in CAUSES},
-        "steps": len(tr.t),
-    }
+    return episode_summary(trajectory)
 
 
 def joint_rmse(trajectory: Trajectory, planned_q: NDArray[np.float64]) -> float:
