@@ -86,6 +86,8 @@ def test_cli_reports_a_bad_source_in_one_line(capsys: pytest.CaptureFixture[str]
     assert main(["--scenarios", "random:x:track", "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("gpcbf-sweep: error: expected random:N:TASK")
+    assert main(["--scenarios", "random:1:track", "--eval-args=--out=x --k-delta 3"]) == 2
+    assert "may not set ['--out']" in capsys.readouterr().err
 
 
 def test_metrics_read_ratios_against_the_same_scenario() -> None:

@@ -2,7 +2,7 @@
 
 gpcbf-sweep                                   # make sweep: 100 random Track + 50 Reach
 gpcbf-sweep --scenarios scenarios.json --controllers nominal,gp,oracle
-gpcbf-sweep --scenarios random:20:reach --eval-args "--gp-model interval"
+gpcbf-sweep --scenarios random:20:reach --eval-args="--gp-model interval"
 gpcbf-sweep --smoke                           # 1 Track + 1 Reach, short episodes
 """
 
@@ -22,6 +22,8 @@ from gpcbf_gym.sweep.report import scenario_rows, write_outputs
 from gpcbf_gym.sweep.runner import run_sweep, scenario_argv
 
 DEFAULT_SCENARIOS = "random:100:track,random:50:reach"
+SWEEP_OWNED = ("--out", "--controllers", "--scenario", "--smoke", "--env", "--seed", "--episodes")
+"""gpcbf-eval options the sweep sets itself (per scenario or from its own options)."""
 SMOKE_SCENARIOS = "random:1:track,random:1:reach"
 
 
@@ -48,7 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--eval-args",
         default="",
-        help='further gpcbf-eval options for every scenario, e.g. "--gp-model interval"',
+        help='further gpcbf-eval options for every scenario, written with "=": '
+        '--eval-args="--gp-model interval"',
     )
     p.add_argument("--workers", type=int, default=2, help="local Ray CPUs, one scenario each")
     p.add_argument(
@@ -79,6 +82,9 @@ def _sweep(args: argparse.Namespace, command: str) -> int:
     sources = SMOKE_SCENARIOS if args.smoke else args.scenarios
     scenarios = scenarios_from(sources, args.seed)
     extra = shlex.split(args.eval_args)
+    owned = sorted({w.split("=")[0] for w in extra} & set(SWEEP_OWNED))
+    if owned:
+        raise ValueError(f"--eval-args may not set {owned}: the sweep sets them per scenario")
     results = run_sweep(
         scenarios,
         args.controllers,
