@@ -24,7 +24,9 @@ Defect counts (every one must be 0):
   ``u_nom`` passed as ``inactive`` although it is outside the box or violates a row (a relaxed
   answer equal to ``u_nom``, reported ``feasible=False``, is not silent);
 * ``mismatch``: fast and reference disagree on feasibility, or by more than 1e-6 Nm on a
-  feasible case.
+  feasible case (for ``gp-affine``, whose fast path picks among inner approximations of the
+  exact cone by the solvers' answers, so that the two backends may stop at different points of
+  it: costs more than 1 % apart). ``feasible`` is judged on the exact cone for ``gp-affine``.
 
     python benchmarks/fuzz_filter.py            # make fuzz: 10,000 cases per mode
     python benchmarks/fuzz_filter.py --smoke    # 200 per mode, seconds
@@ -48,10 +50,12 @@ from tqdm.auto import tqdm
 from gpcbf_gym.agents import PlannerPIDPolicy
 from gpcbf_gym.envs import UR3ObstacleEnv
 from gpcbf_gym.learning import (
+    AffineGPFitConfig,
     GPFitConfig,
     NominalUncertainty,
     OracleUncertainty,
     collect,
+    fit_affine_uncertainty,
     fit_uncertainty,
 )
 from gpcbf_gym.learning.uncertainty import UncertaintySource
@@ -60,7 +64,10 @@ from gpcbf_gym.rollout import rollout
 from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter, HOCBFRows
 
 DEFECTS = ("crash", "nan", "outside_box", "false_relaxed", "feasible_lie", "silent", "mismatch")
-MODES = ("gp", "nominal", "oracle")
+MODES = ("gp", "gp-affine", "nominal", "oracle")
+"""``gp``: the interval model; ``gp-affine``: the default model (affine kernel, the cone's
+inner approximations centred at the nominal torque, conditioned online: both paths observe the
+same samples)."""
 TOL = 1e-7  # FilterConfig's default row tolerance
 
 
@@ -145,8 +152,10 @@ def _check(
     u, report = fast.filter(x, u_nom)
     u_ref, report_ref = ref.filter(x, u_nom)
     limits = fast.limits
-    rows = fast.rows(x)
-    margin = rows.margin(u)
+    rows = fast.rows(x)  # centred at zero: a torque that meets them meets every form
+    # judged on the tightest bound the source has (the exact cone for the affine model: every
+    # inner approximation the filter may use is below it, so a "feasible" answer must meet it)
+    margin = rows.cone_margin(u)
     status = report.solver_status.split(":")[0]
     if status in ("optimal", "relaxed"):  # which backend answered: the configured one or the other
         status = ":".join(report.solver_status.split(":")[:2])
@@ -156,12 +165,16 @@ def _check(
     if status.startswith(("relaxed", "fallback")):
         defects["false_relaxed"] += int(_some_torque_meets_the_rows(rows, limits))
     passed = bool(np.max(np.abs(u - u_nom)) <= 1e-9)  # the report's own resolution
-    nominal_ok = bool(np.all(np.abs(u_nom) <= limits) and np.all(rows.margin(u_nom) >= 0.0))
+    nominal_ok = bool(np.all(np.abs(u_nom) <= limits) and np.all(rows.cone_margin(u_nom) >= 0.0))
     unchecked = status == "inactive" and not nominal_ok  # let through as if nothing were wrong
     defects["silent"] += int(report.intervened == passed or unchecked)
-    if report.feasible != report_ref.feasible or (
-        report.feasible and np.max(np.abs(u - u_ref)) > 1e-6
-    ):
+    if getattr(fast.uncertainty, "centres", False):  # the affine model: compare costs
+        W = fast._cost_weight(rows)  # the paths may pick different points of the exact cone
+        cost, cost_ref = ((v - u_nom) @ W @ (v - u_nom) for v in (u, u_ref))
+        apart = abs(cost - cost_ref) > 1e-2 * max(cost, cost_ref) + 1e-9
+    else:
+        apart = bool(np.max(np.abs(u - u_ref)) > 1e-6)
+    if report.feasible != report_ref.feasible or (report.feasible and apart):
         defects["mismatch"] += 1
     return +defects, status  # unary plus drops the zero counts
 
@@ -182,6 +195,10 @@ def fuzz_mode(
     for i in tqdm(range(cases), desc=label, leave=False):
         fast, ref = filters[keys[rng.integers(len(keys))]]
         x, u_nom, kind = _case(rng, *path)
+        if fast.learns_online and rng.random() < 0.5:  # a sample into both windows
+            qdd = rng.normal(0.0, 5.0, 6)
+            for flt in (fast, ref):
+                flt.observe(x, np.clip(u_nom, -fast.limits, fast.limits), qdd)
         if rng.random() < 0.05:
             x, u_nom = _non_finite(rng, x, u_nom)
             found = Counter(crash=1)  # also when a non-finite input raises no error
@@ -224,8 +241,11 @@ def _sources(env: UR3ObstacleEnv, smoke: bool) -> dict[str, tuple[Any, Any]]:
         collect(env, policy, stride=10), GPFitConfig(n_max=150, iterations=10 if smoke else 30)
     )
     oracle = OracleUncertainty(env.true_model, env.nominal_model)
+    fit = AffineGPFitConfig(n_max=150, iterations=10 if smoke else 30)
+    affine = fit_affine_uncertainty(collect(env, policy, stride=10), fit)
     return {
         "gp": (gp, replace(gp, reference=True)),
+        "gp-affine": (affine, affine),
         "nominal": (NominalUncertainty(), NominalUncertainty()),
         "oracle": (oracle, oracle),
     }
@@ -236,6 +256,9 @@ def main() -> None:
     parser.add_argument("--cases", type=int, default=10_000, help="cases per mode (default 10000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the case draws (default 0)")
     parser.add_argument("--smoke", action="store_true", help="200 cases per mode, a small GP fit")
+    parser.add_argument(
+        "--modes", default=",".join(MODES), help=f"comma-separated, of {MODES} (default all)"
+    )
     parser.add_argument(
         "--out",
         type=Path,
@@ -248,7 +271,13 @@ def main() -> None:
     trajectory = rollout(env, PlannerPIDPolicy.from_env(env))
     path = (trajectory.x, trajectory.u_nominal)
     results = {}
+    modes = [m for m in args.modes.split(",") if m]
+    unknown = sorted(set(modes) - set(MODES))
+    if unknown:
+        parser.error(f"unknown --modes {unknown}; known: {MODES}")
     for i, (mode, (source, reference)) in enumerate(_sources(env, args.smoke).items()):
+        if mode not in modes:
+            continue
         filters = _filters(env, source, reference)
         results[mode] = fuzz_mode(filters, path, cases, args.seed + 1000 * i, mode)
     print(_table(results))
@@ -260,7 +289,11 @@ def main() -> None:
 
 
 def _argv(args: argparse.Namespace) -> list[str]:
-    return ["--smoke"] if args.smoke else [f"--cases {args.cases}", f"--seed {args.seed}"]
+    modes = [] if args.modes == ",".join(MODES) else [f"--modes {args.modes}"]
+    return [
+        *(["--smoke"] if args.smoke else [f"--cases {args.cases}", f"--seed {args.seed}"]),
+        *modes,
+    ]
 
 
 def _table(results: dict[str, dict[str, Any]]) -> str:

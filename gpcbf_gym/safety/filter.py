@@ -83,8 +83,10 @@ class SafetyReport:
         u_nominal, u_safe: (6,) torques.
         intervened: whether ``u_safe`` differs from ``u_nominal``.
         b: (k,) barrier values of the ``k`` obstacles, m^2. psi1: (k,) ``bd + k1 b``, m^2/s.
-        margin: (r,) row values at ``u_safe`` (>= 0 when the row holds): the ``k`` obstacle rows,
-            m^2/s^2, then the 12 joint-speed rows if configured (upper then lower), rad/s.
+        margin: (r,) row values at ``u_safe`` (>= 0 when the row holds; with the exact cone
+            bound for a source that has one, which every inner approximation is below): the
+            ``k`` obstacle rows, m^2/s^2, then the 12 joint-speed rows if configured (upper then
+            lower), rad/s.
         slack: (r,) slack used by the relaxed QP (zeros otherwise).
         feasible: whether ``u_safe`` satisfies every row.
         solver_status: ``inactive``, ``optimal``, ``feasible_point``, ``relaxed`` or
@@ -281,7 +283,7 @@ class GPHOCBFFilter:
             outcome = self._solve(rows, u_nom)
         u = outcome.u
         qp_s = time.perf_counter() - solve_start
-        margin = rows.margin(u)
+        margin = rows.cone_margin(u)  # the exact cone where there is one: every form is below it
         psi1 = np.array([t.psi1(self.config.k1) for t in rows.barriers])
         report = SafetyReport(
             mode=self.mode,
