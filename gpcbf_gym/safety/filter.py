@@ -42,8 +42,9 @@ answer is checked against the rows before it is called feasible.
    exact at the clipped ``u_nom``, and step 2 solves the hard QP on inner approximations of
    the cone, in turn until one accepts an answer: the bound centred at ``u_c``, the cone's
    tangent at ``u_c`` (kept only if the answer meets the exact cone), the bound centred at
-   zero; then once more on the tangent at that answer (exact there, so the answer can only
-   improve). If none accepts one, steps 3-5 run on the rows centred at zero. (On the demo's
+   zero (all three on the other backend too if the configured one accepts none); then once
+   more on the tangent at that answer (exact there, so the answer can only improve). If none
+   accepts one, steps 3-5 run on the rows centred at zero. (On the demo's
    active states, trying all three and keeping the cheapest before the refinement gave the
    same cost, and at most 0.4 % less on a payload scenario's.)
 
@@ -320,33 +321,41 @@ class GPHOCBFFilter:
         centred at zero), refined once on the tangent at that answer; if none does, steps 2-5 on
         the rows centred at zero."""
         best: tuple[float, HOCBFRows, NDArray[np.float64]] | None = None
-        forms = (
+        built: list[HOCBFRows] = []
+        makers = (
             lambda: centred,
             lambda: self.rows(x, centre, gradient=True),
             lambda: self.rows(x),
         )
-        for form in forms:  # built only when the previous one accepted nothing
-            rows = form()
-            best = self._better(rows, u_nom, None)
+        backend = self.qp
+        for backend in (self.qp, self.backup_qp):  # the other backend only if one failed all
+            for k, make in enumerate(makers):  # built only when the previous one accepted nothing
+                if k == len(built):
+                    built.append(make())
+                best = self._better(built[k], u_nom, None, backend)
+                if best is not None:
+                    break
             if best is not None:
                 break
         if best is None:
-            return rows, self._solve(rows, u_nom)  # rows: the last form, centred at zero
+            rows = built[-1]  # the last form, centred at zero
+            return rows, self._solve(rows, u_nom)
         # once more on the tangent at the answer: exact there, so never worse
-        refined = self._better(self.rows(x, best[2], gradient=True), u_nom, best)
+        refined = self._better(self.rows(x, best[2], gradient=True), u_nom, best, backend)
         _, rows, u = refined if refined is not None else best
-        return rows, _Outcome(u, f"optimal:{self.qp.name}", np.zeros(len(rows.c)))
+        return rows, _Outcome(u, f"optimal:{backend.name}", np.zeros(len(rows.c)))
 
     def _better(
         self,
         rows: HOCBFRows,
         u_nom: NDArray[np.float64],
         best: tuple[float, HOCBFRows, NDArray[np.float64]] | None,
+        backend: QPBackend,
     ) -> tuple[float, HOCBFRows, NDArray[np.float64]] | None:
-        """``(cost, rows, u)`` of the hard QP on ``rows`` if accepted, meeting the exact cone and
-        cheaper than ``best``; else ``best``."""
+        """``(cost, rows, u)`` of the hard QP on ``rows`` (solved by ``backend``) if accepted,
+        meeting the exact cone and cheaper than ``best``; else ``best``."""
         problem = self._problem(rows, u_nom)
-        u = self._hard(self.qp, scale(problem), problem).accepted
+        u = self._hard(backend, scale(problem), problem).accepted
         if u is None or not np.all(rows.cone_margin(u) >= -self._tol):
             return best  # the tangent holds only where its value is >= 0: checked here
         cost = float((u - u_nom) @ problem.W @ (u - u_nom))
