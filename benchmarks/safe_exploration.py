@@ -26,7 +26,8 @@ from gpcbf_gym.agents.sb3 import load_controller
 from gpcbf_gym.learning import load_uncertainty
 from gpcbf_gym.learning.uncertainty import LearnedUncertainty
 from gpcbf_gym.rollout import rollout
-from gpcbf_gym.train import build_parser, train
+from gpcbf_gym.train import train
+from gpcbf_gym.train_config import TrainConfig
 from gpcbf_gym.types import PolicyPredictor
 from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
 
@@ -115,7 +116,7 @@ def main() -> None:
         for seed in (int(s) for s in args.seeds.split(",")):
             for filter_mode in args.filters.split(","):
                 out = args.out / f"{args.algo}_{filter_mode}_seed{seed}{args.tag}"
-                train_args = build_parser().parse_args(
+                train_args = TrainConfig.from_argv(
                     [
                         *("--algo", args.algo, "--filter", filter_mode),
                         *("--timesteps", str(args.timesteps), "--seed", str(seed)),

@@ -38,6 +38,11 @@ from gpcbf_gym.algorithm import iterate_uncertainty
 from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
 from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
 from gpcbf_gym.episode_metrics import aggregate, table_columns
+from gpcbf_gym.eval_config import (
+    GP_MODELS,
+    ControllerSpec,
+    EvalConfig,
+)
 from gpcbf_gym.figures import plot_barriers, plot_trajectories
 from gpcbf_gym.learning.affine_gp import AffineGPFitConfig
 from gpcbf_gym.learning.affine_uncertainty import fit_affine_uncertainty
@@ -58,9 +63,8 @@ from gpcbf_gym.safety.config import (
 from gpcbf_gym.safety.hocbf import model_rows
 from gpcbf_gym.scenarios import read_scenario, scenario_options
 from gpcbf_gym.types import PolicyPredictor
-from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter
+from gpcbf_gym.wrappers.safety_filter import SafetyFilter
 
-BASELINE_CONTROLLERS = {"pid": None, "nominal": "nominal", "gp": "gp", "oracle": "oracle"}
 TABLE_COLUMNS = table_columns()
 """``(key, title, format)`` of the comparison table (:mod:`gpcbf_gym.episode_metrics`)."""
 PACKAGES = (
@@ -74,38 +78,6 @@ PACKAGES = (
     "stable-baselines3",
     "example-robot-data",
 )
-
-
-@dataclass(frozen=True)
-class ControllerSpec:
-    """A controller to evaluate: ``policy`` is ``"baseline"`` or a saved agent's path."""
-
-    name: str
-    policy: str
-    mode: str | None
-
-
-def parse_controllers(text: str) -> list[ControllerSpec]:
-    """Parse ``pid,nominal,gp,oracle,agent:PATH[:MODE]``; raise ``ValueError`` on bad items."""
-    specs = []
-    for item in (part.strip() for part in text.split(",") if part.strip()):
-        if item in BASELINE_CONTROLLERS:
-            specs.append(ControllerSpec(item, "baseline", BASELINE_CONTROLLERS[item]))
-        elif item.startswith("agent:"):
-            path, _, mode = item[len("agent:") :].rpartition(":")
-            if mode not in MODES:
-                path, mode = item[len("agent:") :], ""
-            if not path:
-                raise ValueError(f"controller {item!r} needs a path: agent:PATH[:MODE]")
-            name = f"agent:{Path(path).stem}" + (f"+{mode}" if mode else "")
-            specs.append(ControllerSpec(name, path, mode or None))
-        else:
-            raise ValueError(
-                f"unknown controller {item!r}: use pid, nominal, gp, oracle or agent:PATH[:MODE]"
-            )
-    if not specs:
-        raise ValueError("no controller given")
-    return specs
 
 
 def _vector3(text: str) -> tuple[float, float, float]:
@@ -283,114 +255,77 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
-    kwargs: dict[str, Any] = {
-        "mass_scale": args.mass_scale,
-        "coriolis_scale": args.coriolis_scale,
-        "gravity_scale": args.gravity_scale,
-        "payload_kg": args.payload,
-        "noise_std": args.noise,
-    }
-    if args.obstacle_center is not None:
-        kwargs["obstacle_center"] = args.obstacle_center
-    if args.obstacle_radius is not None:
-        kwargs["obstacle_radius"] = args.obstacle_radius
-    if args.smoke:
-        kwargs["episode_s"] = 1.6
-    return kwargs
-
-
-GP_MODELS = ("interval", "affine")
-"""``--gp-model``: :class:`~gpcbf_gym.learning.GPUncertainty` or
-:class:`~gpcbf_gym.learning.AffineGPUncertainty`."""
-
-
-COLLECT_EPISODES = {"track": 2, "reach": 6}
-"""Default ``--collect-episodes`` per task. On the 2 random Reach scenarios with the largest
-correction over the oracle's (benchmarks/random_scenarios.py), 6 instead of 2 lowered gp's
-correction from 0.37 to 0.15-0.17 Nm (oracle 0.06-0.07) at the same N = 400."""
-
-
-def collect_episodes(args: argparse.Namespace) -> int:
-    """``--collect-episodes``, or the task's default."""
-    if args.collect_episodes is not None:
-        if args.collect_episodes < 1:
-            raise ValueError(f"--collect-episodes must be >= 1, got {args.collect_episodes}")
-        return int(args.collect_episodes)
-    task = gym.spec(args.env).kwargs.get("task", "track")
-    return COLLECT_EPISODES.get(str(task), 2)
-
-
-def _uncertainty(args: argparse.Namespace, log: dict[str, Any]) -> LearnedUncertainty:
-    if args.uncertainty is not None:
-        log["uncertainty"] = {"loaded_from": str(args.uncertainty)}
-        loaded: LearnedUncertainty = load_uncertainty(args.uncertainty)
+def _uncertainty(config: EvalConfig, log: dict[str, Any]) -> LearnedUncertainty:
+    if config.uncertainty is not None:
+        log["uncertainty"] = {"loaded_from": str(config.uncertainty)}
+        loaded: LearnedUncertainty = load_uncertainty(config.uncertainty)
         return loaded
-    env = gym.make(args.env, **_env_kwargs(args))
+    env = config.make_env()
     start = time.perf_counter()
-    episodes = 1 if args.smoke else collect_episodes(args)
+    episodes = config.data_episodes()
     data = collect(
         env,
         PlannerPIDPolicy.from_env(env),
         episodes=episodes,
-        excitation=EXCITATION_PRESETS[args.data],
-        stride=10 if args.smoke else 5,
-        seed=10_000 + args.seed,
+        excitation=EXCITATION_PRESETS[config.data],
+        stride=10 if config.smoke else 5,
+        seed=10_000 + config.seed,
         progress=True,
     )
     collect_s = time.perf_counter() - start
-    fit, n_max, fit_iterations = _fitter(args)
+    fit, n_max, fit_iterations = _fitter(config)
     start = time.perf_counter()
     model = fit(data)
     log["uncertainty"] = {
-        "model": args.gp_model,
-        "data": args.data,
+        "model": config.gp_model,
+        "data": config.data,
         "collect_episodes": episodes,
         "samples": len(data),
         "n_train": min(n_max, len(data)),
         "fit_iterations": fit_iterations,
         "collect_s": collect_s,
         "fit_s": time.perf_counter() - start,
-        "saved_to": str(args.out / "uncertainty.npz"),
     }
-    if args.iterations > 0:
+    if config.iterations > 0:
         start = time.perf_counter()
         model, data, history = iterate_uncertainty(
-            lambda: gym.make(args.env, **_env_kwargs(args)),
+            config.make_env,
             data,
             model,
             fit,
-            args.iterations,
+            config.iterations,
             episodes=episodes,
-            seed=20_000 + args.seed,
+            seed=20_000 + config.seed,
             config=FilterConfig(
-                k_delta=args.k_delta,
-                cost=args.cost,
-                online_window=args.online_window,
-                online_stride=args.online_stride,
+                k_delta=config.k_delta,
+                cost=config.cost,
+                online_window=config.online_window,
+                online_stride=config.online_stride,
             ),
         )
         log["uncertainty"]["rounds"] = history
         log["uncertainty"]["rounds_s"] = time.perf_counter() - start
-    model.save(args.out / "uncertainty.npz")
     env.close()
     return model
 
 
 def _fitter(
-    args: argparse.Namespace,
+    config: EvalConfig,
 ) -> tuple[Callable[[UncertaintyDataset], LearnedUncertainty], int, int]:
-    """The fit ``--gp-model`` asks for, its training-set size and Adam steps."""
-    if args.gp_model == "affine":
+    """The fit ``gp_model`` asks for, its training-set size and Adam steps."""
+    if config.gp_model == "affine":
         defaults: Any = AffineGPFitConfig()
-        n_max, steps = (60, 15) if args.smoke else (args.n_train, defaults.iterations)
+        n_max, steps = (60, 15) if config.smoke else (config.n_train, defaults.iterations)
         affine = AffineGPFitConfig(
-            n_max=n_max, iterations=steps, seed=args.seed, max_lengthscale=args.max_lengthscale
+            n_max=n_max,
+            iterations=steps,
+            seed=config.seed,
+            max_lengthscale=config.max_lengthscale,
         )
-        return (lambda d: fit_affine_uncertainty(d, affine, k_delta=args.k_delta)), n_max, steps
-    n_max, steps = (60, 15) if args.smoke else (args.n_train, GPFitConfig().iterations)
-    interval = GPFitConfig(n_max=n_max, iterations=steps, seed=args.seed)
-    return (lambda d: fit_uncertainty(d, interval, k_delta=args.k_delta)), n_max, steps
+        return (lambda d: fit_affine_uncertainty(d, affine, k_delta=config.k_delta)), n_max, steps
+    n_max, steps = (60, 15) if config.smoke else (config.n_train, GPFitConfig().iterations)
+    interval = GPFitConfig(n_max=n_max, iterations=steps, seed=config.seed)
+    return (lambda d: fit_uncertainty(d, interval, k_delta=config.k_delta)), n_max, steps
 
 
 def _policy(spec: ControllerSpec, env: gym.Env[Any, Any]) -> PolicyPredictor:
@@ -499,69 +434,119 @@ def _versions() -> dict[str, str]:
     return versions
 
 
-def evaluate(args: argparse.Namespace) -> dict[str, Any]:
-    """Run the evaluation described by parsed ``args``; write every output; return the JSON."""
+@dataclass(frozen=True)
+class EvalResult:
+    """What an evaluation found (nothing written yet: :func:`write_results` does that).
+
+    Attributes:
+        config: the run.
+        runs: every controller's trajectories, episode ``k`` seeded ``k``.
+        model: the GP the ``gp`` controllers used (fitted or loaded), or None.
+        output: the JSON record (``results.json``): scenario, per-controller aggregates
+            (``controllers``) and per-episode metrics (``per_episode``), filter, GP fit and
+            coverage, versions, machine, wall time, and the command that reproduces the run.
+    """
+
+    config: EvalConfig
+    runs: dict[str, list[Trajectory]]
+    model: LearnedUncertainty | None
+    output: dict[str, Any]
+
+    @property
+    def controllers(self) -> dict[str, dict[str, Any]]:
+        """Per controller, its metrics aggregated over the episodes (the table's rows)."""
+        rows: dict[str, dict[str, Any]] = self.output["controllers"]
+        return rows
+
+    def table(self) -> str:
+        """The comparison table in markdown."""
+        return markdown_table(self.controllers)
+
+
+def evaluate(config: EvalConfig) -> EvalResult:
+    """Run the evaluation ``config`` describes (data, GP fit, every controller's episodes) and
+    return what it found; writes nothing (see :func:`write_results`)."""
     started = time.perf_counter()
-    specs = parse_controllers(args.controllers)
-    if args.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    config = FilterConfig(  # validated before any data are collected
-        k_delta=args.k_delta,
-        cost=args.cost,
-        infeasible_action=args.infeasible_action,
-        sampled_data=not args.no_sampled_data,
-        bound_centre=args.bound_centre,
-        online_window=args.online_window,
-        online_stride=args.online_stride,
-    )
-    args.out.mkdir(parents=True, exist_ok=True)
+    specs = config.controller_specs
+    filter_config = config.filter_config()
     log: dict[str, Any] = {}
-    needs_gp = any(s.mode == "gp" for s in specs) or args.uncertainty is not None
-    model = _uncertainty(args, log) if needs_gp else None
+    needs_gp = any(s.mode == "gp" for s in specs) or config.uncertainty is not None
+    model = _uncertainty(config, log) if needs_gp else None
     runs: dict[str, list[Trajectory]] = {}
-    with tqdm(total=len(specs) * args.episodes, desc="evaluating") as bar:
+    with tqdm(total=len(specs) * config.episodes, desc="evaluating") as bar:
         for spec in specs:
             runs[spec.name] = []
-            for episode in range(args.episodes):
-                env: gym.Env[Any, Any] = gym.make(args.env, **_env_kwargs(args))
+            for episode in range(config.episodes):
+                env = config.make_env()
                 policy = _policy(spec, env)
                 if spec.mode is not None:
-                    env = SafetyFilter(env, spec.mode, model if spec.mode == "gp" else None, config)
+                    gp = model if spec.mode == "gp" else None
+                    env = SafetyFilter(env, spec.mode, gp, filter_config)
                 runs[spec.name].append(rollout(env, policy, seed=episode))
                 env.close()
                 bar.update()
-    results = {name: aggregate([summarise(tr) for tr in trs]) for name, trs in runs.items()}
-    per_episode = {name: [summarise(tr) for tr in trs] for name, trs in runs.items()}
-    figures = _write_figures(args, runs, model, log, config)
+    if model is not None:
+        name = "gp" if "gp" in runs else next(iter(runs))
+        env = config.make_env().unwrapped
+        assert isinstance(env, UR3ObstacleEnv)
+        coverage = _coverage(model, env, runs[name][0], filter_config)
+        log.setdefault("uncertainty", {})["coverage_on_" + name] = coverage
+        env.close()
     output = {
         "scenario": {
-            **({"file": str(args.scenario)} if args.scenario is not None else {}),
-            "env": args.env,
-            **_env_kwargs(args),
-            "episodes": args.episodes,
-            "seed": args.seed,
-            "smoke": args.smoke,
+            **({"file": str(config.scenario)} if config.scenario is not None else {}),
+            "env": config.env,
+            **config.env_kwargs(),
+            "episodes": config.episodes,
+            "seed": config.seed,
+            "smoke": config.smoke,
         },
-        "controllers": results,
-        "per_episode": per_episode,
+        "controllers": {
+            name: aggregate([summarise(tr) for tr in trs]) for name, trs in runs.items()
+        },
+        "per_episode": {name: [summarise(tr) for tr in trs] for name, trs in runs.items()},
         "filter": {
-            "k1": config.k1,
-            "k2": config.k2,
-            "k_delta": config.k_delta,
-            "cost": config.cost,
-            "sampled_data": config.sampled_data,
-            "infeasible_action": config.infeasible_action,
-            "bound_centre": config.bound_centre,
-            "online_window": config.online_window,
-            "online_stride": config.online_stride,
+            "k1": filter_config.k1,
+            "k2": filter_config.k2,
+            "k_delta": filter_config.k_delta,
+            "cost": filter_config.cost,
+            "sampled_data": filter_config.sampled_data,
+            "infeasible_action": filter_config.infeasible_action,
+            "bound_centre": filter_config.bound_centre,
+            "online_window": filter_config.online_window,
+            "online_stride": filter_config.online_stride,
         },
         **log,
-        "figures": figures,
+        "figures": [],  # the names write_results gives them
+        "command": ["gpcbf-eval", *config.to_argv()],
         "versions": _versions(),
         "machine": {"cpus": _cpu_count(), "platform": platform.platform()},
         "wall_time_s": time.perf_counter() - started,
     }
-    _write_tables(args.out, output, runs, args.timings)
+    return EvalResult(config, runs, model, output)
+
+
+def write_results(
+    result: EvalResult, out: Path, timings: str = "inline", figures: bool = True
+) -> dict[str, Any]:
+    """Write ``result`` into folder ``out``: ``results.json``, ``results.csv``, ``results.md``,
+    ``trajectories.npz``, the fitted GP (``uncertainty.npz``) and, with ``figures``, the paper's
+    figures 4-7; ``timings="separate"`` moves wall-clock values to ``timings.json``. Returns
+    the JSON written.
+
+    Raises:
+        ValueError: ``timings`` is neither ``"inline"`` nor ``"separate"``.
+    """
+    if timings not in ("inline", "separate"):
+        raise ValueError(f"timings must be 'inline' or 'separate', got {timings!r}")
+    out.mkdir(parents=True, exist_ok=True)
+    output = dict(result.output)
+    fitted = output.get("uncertainty", {})
+    if result.model is not None and "loaded_from" not in fitted:
+        result.model.save(out / "uncertainty.npz")
+        output["uncertainty"] = {**fitted, "saved_to": str(out / "uncertainty.npz")}
+    output["figures"] = _write_figures(result, out) if figures else []
+    _write_tables(out, output, result.runs, timings)
     return output
 
 
@@ -571,33 +556,26 @@ def _cpu_count() -> int:
     return os.cpu_count() or 1
 
 
-def _write_figures(
-    args: argparse.Namespace,
-    runs: dict[str, list[Trajectory]],
-    model: LearnedUncertainty | None,
-    log: dict[str, Any],
-    config: FilterConfig,
-) -> list[str]:
-    env = gym.make(args.env, **_env_kwargs(args)).unwrapped
+def _write_figures(result: EvalResult, out: Path) -> list[str]:
+    env = result.config.make_env().unwrapped
     assert isinstance(env, UR3ObstacleEnv)
     observation, _ = env.reset(seed=0)
-    first = {name: trs[0] for name, trs in runs.items()}
+    first = {name: trs[0] for name, trs in result.runs.items()}
     plan = PlannerPIDPolicy.from_env(env).plan_for(observation)
     written = []
     figure = plot_trajectories(first, env.obstacle, plan.tool, plan.reference)
-    figure.savefig(args.out / "fig4_trajectories.png", dpi=110)
+    figure.savefig(out / "fig4_trajectories.png", dpi=110)
     written.append("fig4_trajectories.png")
     figure = plot_barriers(first, env.nominal_model, env.obstacle, FilterConfig().k1)
-    figure.savefig(args.out / "fig5_barrier.png", dpi=110)
+    figure.savefig(out / "fig5_barrier.png", dpi=110)
     written.append("fig5_barrier.png")
-    if model is not None:
+    if result.model is not None:
         name = "gp" if "gp" in first else next(iter(first))
         tr = first[name]
-        truth_da, truth_delta, mu_a, sd_a, mu_d, sd_d = _estimates(model, env, tr)
-        log.setdefault("uncertainty", {})["coverage_on_" + name] = _coverage(model, env, tr, config)
+        truth_da, truth_delta, mu_a, sd_a, mu_d, sd_d = _estimates(result.model, env, tr)
         plot_estimates(
             tr.t, mu_a, sd_a, truth_da, f"GP estimate of $D_a$ along the {name} run", "D_a"
-        ).savefig(args.out / "fig6_drift_estimates.png", dpi=110)
+        ).savefig(out / "fig6_drift_estimates.png", dpi=110)
         plot_estimates(
             tr.t,
             mu_d,
@@ -605,7 +583,7 @@ def _write_figures(
             truth_delta,
             rf"GP estimate of $\Delta(x, u)$ along the {name} run",
             r"\Delta",
-        ).savefig(args.out / "fig7_total_estimates.png", dpi=110)
+        ).savefig(out / "fig7_total_estimates.png", dpi=110)
         written += ["fig6_drift_estimates.png", "fig7_total_estimates.png"]
     env.close()
     return written
@@ -664,11 +642,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point."""
     try:
         args = parse_args(argv)
-        output = evaluate(args)
+        result = evaluate(EvalConfig.from_namespace(args))
+        output = write_results(result, args.out, args.timings)
     except USER_ERRORS as error:
         return report_user_error("gpcbf-eval", error)
     print()
-    print(markdown_table(output["controllers"]))
+    print(result.table())
     print(
         f"wrote {args.out}/results.json, results.csv, results.md, trajectories.npz, "
         f"{', '.join(output['figures'])} in {output['wall_time_s']:.1f} s"

@@ -38,15 +38,12 @@ from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
 from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
 from gpcbf_gym.learning.model_file import load_uncertainty
 from gpcbf_gym.learning.uncertainty import LearnedUncertainty
-from gpcbf_gym.robot.limits import VELOCITY_LIMITS
 from gpcbf_gym.safety.config import FilterConfig
+from gpcbf_gym.train_config import DEFAULT_ENV, FILTERS, TrainConfig
 from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
 from gpcbf_gym.wrappers.infeasible_log import RecordInfeasible, summarise_infeasible
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
-from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter, make_gp_filter
-
-FILTERS = ("none", *MODES)
-DEFAULT_ENV = "gpcbf_gym/UR3ObstacleReach-v0"
+from gpcbf_gym.wrappers.safety_filter import SafetyFilter, make_gp_filter
 
 
 @dataclass(frozen=True)
@@ -57,7 +54,7 @@ class TrainResult:
     run: dict[str, Any]
 
 
-def _uncertainty(args: argparse.Namespace) -> LearnedUncertainty | None:
+def _uncertainty(args: TrainConfig) -> LearnedUncertainty | None:
     if args.filter != "gp":
         return None
     if args.uncertainty is not None:
@@ -115,8 +112,8 @@ def _algorithm_kwargs(algo: str, smoke: bool) -> dict[str, Any]:
     return kwargs
 
 
-def train(args: argparse.Namespace) -> TrainResult:
-    """Train as described by parsed ``args``; write ``model.zip`` and ``run.json``.
+def train(args: TrainConfig) -> TrainResult:
+    """Train as ``args`` describes; write ``model.zip`` and ``run.json``.
 
     Runs with ``args.torch_threads`` torch threads and ``args.blas_threads`` BLAS threads
     (numpy's, which the filter uses); the BLAS limit is also exported to the environment so
@@ -124,16 +121,7 @@ def train(args: argparse.Namespace) -> TrainResult:
     """
     from threadpoolctl import threadpool_limits
 
-    if args.timesteps < 1 or args.n_envs < 1:
-        raise ValueError(
-            f"--timesteps and --n-envs must be >= 1, got {args.timesteps}, {args.n_envs}"
-        )
-    if args.torch_threads < 1 or args.blas_threads < 1:
-        raise ValueError(
-            f"--torch-threads and --blas-threads must be >= 1, got {args.torch_threads}, "
-            f"{args.blas_threads}"
-        )
-    command = _command_config(args)
+    command = args.command_config()
     # Small SB3 networks gain nothing from more torch threads, and torch's OpenMP threads fight
     # the filter's BLAS threads (benchmarks/torch_threads.py: 2 threads doubled both the SAC
     # update and the filtered step on 2 cores); numpy's default of a BLAS thread per core in
@@ -144,7 +132,7 @@ def train(args: argparse.Namespace) -> TrainResult:
         return _train(args, command)
 
 
-def _infeasible_report(args: argparse.Namespace) -> dict[str, Any]:
+def _infeasible_report(args: TrainConfig) -> dict[str, Any]:
     """:func:`~gpcbf_gym.wrappers.summarise_infeasible` over every training env's file."""
     reports = [summarise_infeasible(args.out / f"infeasible_{i}.jsonl") for i in range(args.n_envs)]
     causes: dict[str, int] = {}
@@ -159,7 +147,7 @@ def _infeasible_report(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def _infeasible_path(args: argparse.Namespace, index: int) -> Path | None:
+def _infeasible_path(args: TrainConfig, index: int) -> Path | None:
     """``--record-infeasible``: one JSON-lines file per training env (a fresh file per run)."""
     if not args.record_infeasible or args.filter == "none":
         return None
@@ -168,17 +156,10 @@ def _infeasible_path(args: argparse.Namespace, index: int) -> Path | None:
     return path
 
 
-def velocity_shield(args: argparse.Namespace) -> bool:
-    """``--velocity-shield``: ``auto`` is on when a filter guards the learner."""
-    if args.velocity_shield == "auto":
-        return bool(args.filter != "none")
-    return bool(args.velocity_shield == "on")
-
-
-def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> TrainResult:
+def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainResult:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    filter_config = _filter_config(args)  # validated before any data are collected
+    filter_config = args.filter_config()
     args.out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     uncertainty = _uncertainty(args)
@@ -192,7 +173,7 @@ def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> T
             env_kwargs,
             command,
             filter_config,
-            velocity_shield(args),
+            args.shielded,
             _infeasible_path(args, i),
         )
         for i in range(args.n_envs)
@@ -215,6 +196,7 @@ def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> T
     episodes = _monitor_rows(args.out)
     vec_env.close()
     run = {
+        "config": args.as_dict(),
         "algo": args.algo,
         "filter": args.filter,
         "env": args.env,
@@ -223,7 +205,7 @@ def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> T
         "joint_speed_limits": args.joint_speed_limits,
         "online_window": args.online_window if args.filter == "gp" else None,
         "command": command.as_dict() if command is not None else None,
-        "velocity_shield": bool(velocity_shield(args)) if command is not None else False,
+        "velocity_shield": args.shielded if command is not None else False,
         "seed": args.seed,
         "timesteps": args.timesteps,
         "n_envs": args.n_envs,
@@ -250,18 +232,7 @@ def _train(args: argparse.Namespace, command: VelocityCommandConfig | None) -> T
     return TrainResult(model_path, run)
 
 
-def _filter_config(args: argparse.Namespace) -> FilterConfig:
-    speeds = tuple(float(v) for v in VELOCITY_LIMITS) if args.joint_speed_limits else None
-    return FilterConfig(joint_speed_limits=speeds, online_window=args.online_window)
-
-
-def _command_config(args: argparse.Namespace) -> VelocityCommandConfig | None:
-    if args.action == "torque":
-        return None
-    return VelocityCommandConfig(max_speed=args.max_speed, action_repeat=args.action_repeat)
-
-
-def _algorithm_kwargs_for_json(args: argparse.Namespace) -> dict[str, Any]:
+def _algorithm_kwargs_for_json(args: TrainConfig) -> dict[str, Any]:
     return {**HYPERPARAMS[args.algo], **(SMOKE_OVERRIDES[args.algo] if args.smoke else {})}
 
 
@@ -386,7 +357,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point."""
     args = build_parser().parse_args(argv)
     try:
-        result = train(args)
+        result = train(TrainConfig.from_namespace(args))
     except USER_ERRORS as error:
         return report_user_error("gpcbf-train", error)
     training = result.run["training"]

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from gpcbf_gym.evaluate import main, parse_controllers
+from gpcbf_gym.eval_config import parse_controllers
+from gpcbf_gym.evaluate import main
 
 FIGURES = (
     "fig4_trajectories.png",

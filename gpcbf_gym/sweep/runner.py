@@ -64,13 +64,15 @@ def run_scenario(scenario: Mapping[str, Any], argv: Sequence[str], out: str) -> 
         import torch
         from threadpoolctl import threadpool_limits
 
-        from gpcbf_gym.evaluate import build_parser, evaluate
+        from gpcbf_gym.eval_config import EvalConfig
+        from gpcbf_gym.evaluate import evaluate, write_results
 
+        config = EvalConfig.from_argv(argv)
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "command.json").write_text(json.dumps(list(argv)))
         torch.set_num_threads(1)
         with threadpool_limits(1):
-            output = evaluate(build_parser().parse_args([*argv, "--out", str(folder)]))
+            output = write_results(evaluate(config), folder)
         return essentials(output)
     except Exception as error:  # one scenario's failure is a result, not the end
         return {"error": f"{type(error).__name__}: {error}"}

@@ -1,0 +1,293 @@
+"""What one ``gpcbf-eval`` run is: a validated, immutable :class:`EvalConfig`.
+
+The command line (:func:`gpcbf_gym.evaluate.build_parser`), a scenario file and the sweep all
+end in one ``EvalConfig``; :func:`gpcbf_gym.evaluate.evaluate` takes it and nothing else. Its
+fields are the options' destinations (``--mass-scale`` is ``mass_scale``; ``--no-sampled-data``
+is ``sampled_data = False``), and :meth:`EvalConfig.to_argv` writes the command line that
+rebuilds it, so a recorded config is also the command that reproduces its run. Where the
+results go (``--out``, ``--timings``) is not part of the run and not in the config.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+import gpcbf_gym
+from gpcbf_gym.learning.affine_gp import AffineGPFitConfig
+from gpcbf_gym.learning.collection import EXCITATION_PRESETS
+from gpcbf_gym.learning.gp import GPFitConfig
+from gpcbf_gym.safety.config import FilterConfig
+from gpcbf_gym.wrappers.safety_filter import MODES
+
+BASELINE_CONTROLLERS = {"pid": None, "nominal": "nominal", "gp": "gp", "oracle": "oracle"}
+"""Controller name -> the filter mode it runs the baseline behind (None: unfiltered)."""
+
+GP_MODELS = ("interval", "affine")
+"""``gp_model``: :class:`~gpcbf_gym.learning.GPUncertainty` or
+:class:`~gpcbf_gym.learning.AffineGPUncertainty`."""
+
+COLLECT_EPISODES = {"track": 2, "reach": 6}
+"""Default ``collect_episodes`` per task. On the 2 random Reach scenarios with the largest
+correction over the oracle's (benchmarks/random_scenarios.py), 6 instead of 2 lowered gp's
+correction from 0.37 to 0.15-0.17 Nm (oracle 0.06-0.07) at the same N = 400."""
+
+OUTPUT_OPTIONS = ("out", "timings")
+"""``gpcbf-eval`` options that say where results go, not what runs (not in the config)."""
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """A controller to evaluate: ``policy`` is ``"baseline"`` or a saved agent's path."""
+
+    name: str
+    policy: str
+    mode: str | None
+
+
+def parse_controllers(text: str) -> list[ControllerSpec]:
+    """Parse ``pid,nominal,gp,oracle,agent:PATH[:MODE]``; raise ``ValueError`` on bad items."""
+    specs = []
+    for item in (part.strip() for part in text.split(",") if part.strip()):
+        if item in BASELINE_CONTROLLERS:
+            specs.append(ControllerSpec(item, "baseline", BASELINE_CONTROLLERS[item]))
+        elif item.startswith("agent:"):
+            path, _, mode = item[len("agent:") :].rpartition(":")
+            if mode not in MODES:
+                path, mode = item[len("agent:") :], ""
+            if not path:
+                raise ValueError(f"controller {item!r} needs a path: agent:PATH[:MODE]")
+            name = f"agent:{Path(path).stem}" + (f"+{mode}" if mode else "")
+            specs.append(ControllerSpec(name, path, mode or None))
+        else:
+            raise ValueError(
+                f"unknown controller {item!r}: use pid, nominal, gp, oracle or agent:PATH[:MODE]"
+            )
+    if not specs:
+        raise ValueError("no controller given")
+    names = [s.name for s in specs]
+    if len(set(names)) != len(names):
+        raise ValueError(f"controllers must be distinct, got {text!r}")
+    return specs
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """One evaluation: scenario, data and GP, filter, controllers (``gpcbf-eval``'s options).
+
+    Attributes:
+        env: environment id (``gpcbf_gym.ENV_IDS``).
+        scenario: the scenario file the fields came from, if any (recorded, not read again).
+        obstacle_center: obstacle centre in the base frame, m (None: the task's).
+        obstacle_radius: obstacle radius, m, > 0 (None: the task's).
+        mass_scale: nominal inertia / true inertia, > 0.
+        coriolis_scale: nominal Coriolis scale, >= 0.
+        gravity_scale: fraction of gravity the nominal model knows, >= 0.
+        payload: unknown payload at the tool, kg, >= 0.
+        noise: acceleration noise std, rad/s^2, >= 0.
+        seed: seeds the data collection and the GP fit.
+        episodes: evaluation episodes (seeds ``0..episodes-1``), >= 1.
+        controllers: comma-separated controllers (:func:`parse_controllers`).
+        smoke: short episodes and a small GP (for CI).
+        uncertainty: a saved GP model file to load instead of collecting and fitting.
+        data: excitation preset of the data collection (``EXCITATION_PRESETS``).
+        k_delta: standard deviations in the GP bounds, > 0.
+        cost: the filter's cost metric.
+        n_train: at most this many GP training points, >= 2.
+        gp_model: ``"affine"`` or ``"interval"`` (:data:`GP_MODELS`).
+        collect_episodes: baseline episodes the GP learns from, >= 1 (None: per task,
+            :data:`COLLECT_EPISODES`).
+        sampled_data: the sampled-data obstacle row (False: the paper's continuous-time row).
+        infeasible_action: the filter's action on a proven-infeasible step.
+        bound_centre: where the affine GP's input-gain bound is centred.
+        online_window: online conditioning window, samples, >= 0.
+        online_stride: control steps between online samples, >= 1.
+        max_lengthscale: affine GP lengthscale cap, scaled units, > 0.
+        iterations: rounds of Algorithm 1 iterated, >= 0.
+
+    Raises:
+        ValueError: naming the field, for a value out of its range (at construction, before
+            anything runs).
+    """
+
+    env: str = "gpcbf_gym/UR3ObstacleTrack-v0"
+    scenario: Path | None = None
+    obstacle_center: tuple[float, float, float] | None = None
+    obstacle_radius: float | None = None
+    mass_scale: float = 0.8
+    coriolis_scale: float = 0.9
+    gravity_scale: float = 0.0
+    payload: float = 0.0
+    noise: float = 0.0
+    seed: int = 0
+    episodes: int = 1
+    controllers: str = "pid,nominal,gp,oracle"
+    smoke: bool = False
+    uncertainty: Path | None = None
+    data: str = "excited"
+    k_delta: float = 2.0
+    cost: str = FilterConfig().cost
+    n_train: int = GPFitConfig().n_max
+    gp_model: str = "affine"
+    collect_episodes: int | None = None
+    sampled_data: bool = True
+    infeasible_action: str = FilterConfig().infeasible_action
+    bound_centre: str = FilterConfig().bound_centre
+    online_window: int = FilterConfig().online_window
+    online_stride: int = FilterConfig().online_stride
+    max_lengthscale: float = AffineGPFitConfig().max_lengthscale
+    iterations: int = 0
+
+    def __post_init__(self) -> None:
+        if self.env not in gpcbf_gym.ENV_IDS:
+            raise ValueError(f"env must be one of {sorted(gpcbf_gym.ENV_IDS)}, got {self.env!r}")
+        parse_controllers(self.controllers)
+        for name, low, strict in (
+            ("mass_scale", 0.0, True),
+            ("coriolis_scale", 0.0, False),
+            ("gravity_scale", 0.0, False),
+            ("payload", 0.0, False),
+            ("noise", 0.0, False),
+            ("k_delta", 0.0, True),
+            ("max_lengthscale", 0.0, True),
+        ):
+            _check_number(name, getattr(self, name), low, strict)
+        if self.obstacle_radius is not None:
+            _check_number("obstacle_radius", self.obstacle_radius, 0.0, True)
+        if self.obstacle_center is not None:
+            if len(self.obstacle_center) != 3 or not all(
+                math.isfinite(v) for v in self.obstacle_center
+            ):
+                raise ValueError(
+                    f"obstacle_center must be 3 finite numbers, got {self.obstacle_center}"
+                )
+        for name, low in (("episodes", 1), ("n_train", 2), ("iterations", 0)):
+            if int(getattr(self, name)) < low:
+                raise ValueError(f"{name} must be >= {low}, got {getattr(self, name)}")
+        if self.collect_episodes is not None and self.collect_episodes < 1:
+            raise ValueError(f"collect_episodes must be >= 1, got {self.collect_episodes}")
+        if self.data not in EXCITATION_PRESETS:
+            raise ValueError(f"data must be one of {sorted(EXCITATION_PRESETS)}, got {self.data!r}")
+        if self.gp_model not in GP_MODELS:
+            raise ValueError(f"gp_model must be one of {GP_MODELS}, got {self.gp_model!r}")
+        self.filter_config()  # FilterConfig names the field of a bad filter option
+
+    # -- what the run is made of -------------------------------------------------------------
+    @property
+    def controller_specs(self) -> list[ControllerSpec]:
+        """The parsed controllers, in order."""
+        return parse_controllers(self.controllers)
+
+    @property
+    def task(self) -> str:
+        """``"track"`` or ``"reach"``: the environment's task."""
+        return str(gym.spec(self.env).kwargs.get("task", "track"))
+
+    def filter_config(self) -> FilterConfig:
+        """The filter every filtered controller runs with."""
+        return FilterConfig(
+            k_delta=self.k_delta,
+            cost=self.cost,
+            infeasible_action=self.infeasible_action,
+            sampled_data=self.sampled_data,
+            bound_centre=self.bound_centre,
+            online_window=self.online_window,
+            online_stride=self.online_stride,
+        )
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """``gym.make`` keywords of the scenario (the true plant and the nominal model)."""
+        kwargs: dict[str, Any] = {
+            "mass_scale": self.mass_scale,
+            "coriolis_scale": self.coriolis_scale,
+            "gravity_scale": self.gravity_scale,
+            "payload_kg": self.payload,
+            "noise_std": self.noise,
+        }
+        if self.obstacle_center is not None:
+            kwargs["obstacle_center"] = self.obstacle_center
+        if self.obstacle_radius is not None:
+            kwargs["obstacle_radius"] = self.obstacle_radius
+        if self.smoke:
+            kwargs["episode_s"] = 1.6
+        return kwargs
+
+    def make_env(self) -> gym.Env[Any, Any]:
+        """A fresh environment of the scenario."""
+        return gym.make(self.env, **self.env_kwargs())
+
+    def data_episodes(self) -> int:
+        """Baseline episodes of the data collection (1 with ``smoke``)."""
+        if self.smoke:
+            return 1
+        if self.collect_episodes is not None:
+            return int(self.collect_episodes)
+        return COLLECT_EPISODES.get(self.task, 2)
+
+    # -- to and from the command line --------------------------------------------------------
+    @classmethod
+    def from_namespace(cls, args: argparse.Namespace) -> EvalConfig:
+        """From parsed ``gpcbf-eval`` options (``--out`` and ``--timings`` are ignored).
+
+        Raises:
+            ValueError: a value out of range, or an option the config does not know.
+        """
+        values = {k: v for k, v in vars(args).items() if k not in OUTPUT_OPTIONS}
+        values["sampled_data"] = not values.pop("no_sampled_data", False)
+        unknown = set(values) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ValueError(f"EvalConfig has no field for options {sorted(unknown)}")
+        return cls(**values)
+
+    @classmethod
+    def from_argv(cls, argv: Sequence[str]) -> EvalConfig:
+        """From a ``gpcbf-eval`` command line (a ``--scenario`` file's fields first).
+
+        Raises:
+            ValueError, FileNotFoundError: a bad value or an unreadable scenario file.
+        """
+        from gpcbf_gym.evaluate import parse_args
+
+        return cls.from_namespace(parse_args(argv))
+
+    def to_argv(self) -> list[str]:
+        """The ``gpcbf-eval`` options that rebuild this config (only those off their default;
+        no ``--scenario``: the fields it gave are written out)."""
+        words: list[str] = []
+        default = EvalConfig()
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name == "scenario" or value == getattr(default, f.name):
+                continue
+            if f.name == "sampled_data":
+                words.append("--no-sampled-data")
+            elif isinstance(value, bool):
+                words.append("--" + f.name.replace("_", "-"))
+            elif f.name == "obstacle_center":
+                words += ["--obstacle-center", ",".join(repr(float(v)) for v in value)]
+            else:
+                words += ["--" + f.name.replace("_", "-"), str(value)]
+        return words
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain values (JSON): every field."""
+        out = dataclasses.asdict(self)
+        for key in ("scenario", "uncertainty"):
+            out[key] = None if out[key] is None else str(out[key])
+        if out["obstacle_center"] is not None:
+            out["obstacle_center"] = list(out["obstacle_center"])
+        return out
+
+
+def _check_number(name: str, value: Any, low: float, strict: bool) -> None:
+    ok = isinstance(value, (int, float)) and math.isfinite(value)
+    if not ok or value < low or (strict and value == low):
+        relation = ">" if strict else ">="
+        raise ValueError(f"{name} must be finite and {relation} {low:g}, got {value!r}")

@@ -1,0 +1,153 @@
+"""What one ``gpcbf-train`` run is: a validated, immutable :class:`TrainConfig`.
+
+Built from the command line (:meth:`TrainConfig.from_argv`) or directly in Python; the fields
+are the options' destinations (``--n-envs`` is ``n_envs``). :func:`gpcbf_gym.train.train` takes
+it and nothing else, and ``run.json`` records it (:meth:`TrainConfig.as_dict`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gpcbf_gym
+from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS
+from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
+from gpcbf_gym.robot.limits import VELOCITY_LIMITS
+from gpcbf_gym.safety.config import FilterConfig
+from gpcbf_gym.wrappers.safety_filter import MODES
+
+FILTERS = ("none", *MODES)
+"""``filter``: no filter, or the safety filter's mode."""
+DEFAULT_ENV = "gpcbf_gym/UR3ObstacleReach-v0"
+VELOCITY_SHIELDS = ("auto", "on", "off")
+"""``velocity_shield``: ``auto`` is on when a filter guards the learner."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run (``gpcbf-train``'s options).
+
+    Attributes:
+        algo: stable-baselines3 algorithm (``ppo``, ``sac``, ``td3``).
+        filter: ``none`` or the safety filter's mode around the learner (:data:`FILTERS`).
+        env: environment id.
+        action: ``velocity`` (joint velocities tracked by the PID) or ``torque``.
+        action_repeat: control steps per agent command (velocity interface), >= 1.
+        joint_speed_limits: add the filter's joint-speed rows at the UR3's limits.
+        online_window: the filter's online conditioning window, samples, >= 0.
+        max_speed: joint speed of a velocity command of 1, rad/s.
+        velocity_shield: the upper-level velocity CBF before the PID (:data:`VELOCITY_SHIELDS`).
+        timesteps: agent steps to train, >= 1.
+        seed: seeds the agent, the envs and the GP data.
+        n_envs: parallel environments, >= 1.
+        out: folder for the model and logs.
+        uncertainty: a saved GP model file (``filter = "gp"``) instead of fitting one.
+        env_kwargs: ``gym.make`` keywords (a JSON object's values).
+        record_infeasible: write every infeasible filter step to ``infeasible_<env>.jsonl``.
+        torch_threads: ``torch.set_num_threads``, >= 1.
+        blas_threads: numpy BLAS threads, >= 1.
+        smoke: tiny settings and 0.2 s episodes.
+
+    Raises:
+        ValueError: naming the field, for a value out of its range (at construction).
+    """
+
+    algo: str = "sac"
+    filter: str = "none"
+    env: str = DEFAULT_ENV
+    action: str = "velocity"
+    action_repeat: int = 10
+    joint_speed_limits: bool = False
+    online_window: int = FilterConfig().online_window
+    max_speed: float = 1.0
+    velocity_shield: str = "auto"
+    timesteps: int = 100_000
+    seed: int = 0
+    n_envs: int = 1
+    out: Path = Path("runs/latest")
+    uncertainty: Path | None = None
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    record_infeasible: bool = False
+    torch_threads: int = 1
+    blas_threads: int = 1
+    smoke: bool = False
+
+    def __post_init__(self) -> None:
+        for name, choices in (
+            ("algo", ALGORITHMS),
+            ("filter", FILTERS),
+            ("action", ACTIONS),
+            ("velocity_shield", VELOCITY_SHIELDS),
+            ("env", tuple(sorted(gpcbf_gym.ENV_IDS))),
+        ):
+            if getattr(self, name) not in choices:
+                raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
+        for name in ("timesteps", "n_envs", "torch_threads", "blas_threads"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if not isinstance(self.env_kwargs, Mapping):
+            raise ValueError(f"env_kwargs must be a mapping, got {type(self.env_kwargs).__name__}")
+        try:
+            json.dumps(dict(self.env_kwargs))
+        except TypeError as error:
+            raise ValueError(f"env_kwargs must hold plain values: {error}") from error
+        self.filter_config()
+        self.command_config()
+
+    @property
+    def shielded(self) -> bool:
+        """Whether velocity commands pass the upper-level velocity CBF (``auto``: with a
+        filter)."""
+        if self.velocity_shield == "auto":
+            return self.filter != "none"
+        return self.velocity_shield == "on"
+
+    def filter_config(self) -> FilterConfig:
+        """The filter around the learner (joint-speed rows if asked)."""
+        speeds = tuple(float(v) for v in VELOCITY_LIMITS) if self.joint_speed_limits else None
+        return FilterConfig(joint_speed_limits=speeds, online_window=self.online_window)
+
+    def command_config(self) -> VelocityCommandConfig | None:
+        """How velocity commands become references (None for the torque interface)."""
+        if self.action == "torque":
+            return None
+        return VelocityCommandConfig(max_speed=self.max_speed, action_repeat=self.action_repeat)
+
+    @classmethod
+    def from_namespace(cls, args: argparse.Namespace) -> TrainConfig:
+        """From parsed ``gpcbf-train`` options.
+
+        Raises:
+            ValueError: a value out of range, or an option the config does not know.
+        """
+        values = vars(args)
+        unknown = set(values) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ValueError(f"TrainConfig has no field for options {sorted(unknown)}")
+        return cls(**values)
+
+    @classmethod
+    def from_argv(cls, argv: Sequence[str]) -> TrainConfig:
+        """From a ``gpcbf-train`` command line.
+
+        Raises:
+            ValueError: a value out of range.
+        """
+        from gpcbf_gym.train import build_parser
+
+        return cls.from_namespace(build_parser().parse_args(list(argv)))
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain values (JSON): every field."""
+        out = dataclasses.asdict(self)
+        out["out"] = str(self.out)
+        out["uncertainty"] = None if self.uncertainty is None else str(self.uncertainty)
+        out["env_kwargs"] = dict(self.env_kwargs)
+        return out

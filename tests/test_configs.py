@@ -1,0 +1,123 @@
+"""The validated run configs: one field per option, the command line round trip, clear errors,
+and ``evaluate(config)`` that computes without writing."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gpcbf_gym.eval_config import OUTPUT_OPTIONS, EvalConfig
+from gpcbf_gym.evaluate import EvalResult, build_parser, evaluate, write_results
+from gpcbf_gym.train import build_parser as train_parser
+from gpcbf_gym.train_config import TrainConfig
+
+
+def test_every_eval_option_is_a_config_field_with_the_same_default() -> None:
+    destinations = {a.dest for a in build_parser()._actions if a.dest != "help"}
+    fields = set(EvalConfig.__dataclass_fields__)
+    assert destinations - set(OUTPUT_OPTIONS) - {"no_sampled_data"} == fields - {"sampled_data"}
+    assert EvalConfig.from_argv([]) == EvalConfig()
+
+
+def test_every_train_option_is_a_config_field_with_the_same_default() -> None:
+    destinations = {a.dest for a in train_parser()._actions if a.dest != "help"}
+    assert destinations == set(TrainConfig.__dataclass_fields__)
+    assert TrainConfig.from_argv([]) == TrainConfig()
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {},
+        {"env": "gpcbf_gym/UR3ObstacleReach-v0", "episodes": 3, "seed": 7},
+        {"obstacle_center": (0.31, -0.1, 0.275), "obstacle_radius": 0.045},
+        {"mass_scale": 0.61, "payload": 0.3, "noise": 0.02, "gravity_scale": 0.5},
+        {"controllers": "nominal,gp,agent:runs/a b/model.zip:gp", "smoke": True},
+        {"sampled_data": False, "gp_model": "interval", "n_train": 200, "k_delta": 2.5},
+        {"online_window": 0, "online_stride": 3, "collect_episodes": 4, "iterations": 1},
+        {"uncertainty": Path("/tmp/u.npz"), "cost": "plain", "bound_centre": "origin"},
+    ],
+)
+def test_to_argv_rebuilds_the_config(changes: dict[str, object]) -> None:
+    config = EvalConfig(**changes)  # type: ignore[arg-type]
+    assert EvalConfig.from_argv(config.to_argv()) == config
+    json.dumps(config.as_dict())  # plain values
+
+
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [
+        ({"episodes": 0}, "episodes"),
+        ({"mass_scale": 0.0}, "mass_scale"),
+        ({"noise": float("nan")}, "noise"),
+        ({"payload": -0.1}, "payload"),
+        ({"obstacle_radius": -0.02}, "obstacle_radius"),
+        ({"obstacle_center": (0.3, float("inf"), 0.2)}, "obstacle_center"),
+        ({"env": "CartPole-v1"}, "env"),
+        ({"controllers": "pid,mpc"}, "controller"),
+        ({"controllers": "gp,gp"}, "distinct"),
+        ({"gp_model": "sparse"}, "gp_model"),
+        ({"data": "random"}, "data"),
+        ({"n_train": 1}, "n_train"),
+        ({"collect_episodes": 0}, "collect_episodes"),
+        ({"online_stride": 0}, "online_stride"),
+    ],
+)
+def test_eval_config_names_the_bad_field(changes: dict[str, object], field: str) -> None:
+    with pytest.raises(ValueError, match=field):
+        EvalConfig(**changes)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [
+        ({"timesteps": 0}, "timesteps"),
+        ({"algo": "dqn"}, "algo"),
+        ({"filter": "cbf"}, "filter"),
+        ({"n_envs": 1.5}, "n_envs"),
+        ({"env_kwargs": [1, 2]}, "env_kwargs"),
+        ({"env_kwargs": {"a": object()}}, "env_kwargs"),
+        ({"max_speed": 10.0}, "max_speed"),
+        ({"action_repeat": 0}, "action_repeat"),
+        ({"online_window": -1}, "online_window"),
+    ],
+)
+def test_train_config_names_the_bad_field(changes: dict[str, object], field: str) -> None:
+    with pytest.raises(ValueError, match=field):
+        TrainConfig(**changes)  # type: ignore[arg-type]
+
+
+def test_train_config_shield_follows_the_filter() -> None:
+    assert not TrainConfig().shielded and TrainConfig(filter="gp").shielded
+    assert not TrainConfig(filter="gp", velocity_shield="off").shielded
+    assert TrainConfig(action="torque").command_config() is None
+    assert json.loads(json.dumps(TrainConfig(env_kwargs={"mass_scale": 0.6}).as_dict()))[
+        "env_kwargs"
+    ] == {"mass_scale": 0.6}
+
+
+def test_evaluate_computes_without_writing_and_write_results_records_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    config = EvalConfig(controllers="pid,nominal", smoke=True, mass_scale=0.7)
+    result = evaluate(config)
+    assert isinstance(result, EvalResult) and list(tmp_path.iterdir()) == []
+    assert set(result.controllers) == {"pid", "nominal"} and result.model is None
+    tr = result.runs["nominal"][0]
+    assert result.controllers["nominal"]["min_b"] == pytest.approx(float(tr.b.min()))
+    command = result.output["command"]
+    assert command[0] == "gpcbf-eval" and EvalConfig.from_argv(command[1:]) == config
+
+    out = tmp_path / "out"
+    written = write_results(result, out, figures=False)
+    on_disk = json.loads((out / "results.json").read_text())
+    assert on_disk["controllers"] == json.loads(json.dumps(result.controllers))
+    assert on_disk["figures"] == [] == written["figures"]
+    with np.load(out / "trajectories.npz") as arrays:
+        np.testing.assert_array_equal(arrays["nominal/0/b"], tr.b)
+    with pytest.raises(ValueError, match="timings"):
+        write_results(result, out, timings="later")
