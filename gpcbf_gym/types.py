@@ -12,7 +12,8 @@ if TYPE_CHECKING:
     from gpcbf_gym.robot.model import ToolKinematics
 
 OBSERVATION_SIZE = 22
-"""Length of the environments' observation (see :mod:`gpcbf_gym.envs.ur3_obstacle_env`)."""
+"""Length of a one-obstacle environment's observation (other counts:
+:class:`gpcbf_gym.envs.observation.ObservationLayout`)."""
 
 
 class PolicyPredictor(Protocol):
@@ -53,7 +54,8 @@ class FilterableEnv(Protocol):
 
     @property
     def obstacle(self) -> Sphere:
-        """The current obstacle."""
+        """The current obstacle (the first, if the env also has ``obstacles``: the filter
+        guards all of those)."""
         ...
 
     @property

@@ -146,7 +146,7 @@ def test_cost_is_one_inside_the_obstacle() -> None:
     env = UR3ObstacleEnv(task="track")
     env.reset(seed=0)
     p = env.true_model.tool_position(env.state[:6])
-    env.task.obstacle = type(env.obstacle)(tuple(p), 0.05)
+    env.task.obstacles = (type(env.obstacle)(tuple(p), 0.05),)
     _, _, _, _, info = env.step(np.zeros(6, dtype=np.float32))
     assert info["cost"] == 1.0 and info["b"] < 0 and info["distance_m"] < 0
     env.close()

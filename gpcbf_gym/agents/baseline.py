@@ -26,12 +26,11 @@ from gpcbf_gym.agents.episodes import EpisodeSlots
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.agents.planner import CBFVelocityPlanner, Plan, PlannerConfig, Reference
 from gpcbf_gym.agents.references import minimum_jerk
+from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.envs.tasks import TrackTask
-from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv, obstacle_from_observation
-from gpcbf_gym.robot.limits import N_JOINTS
+from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
-from gpcbf_gym.types import OBSERVATION_SIZE
 
 
 @dataclass
@@ -63,15 +62,18 @@ class PlannerPIDPolicy:
         reach_move_s: float = 1.5,
         planner_config: PlannerConfig | None = None,
         gains: PIDGains | None = None,
+        layout: ObservationLayout | None = None,
     ) -> None:
         self.robot = robot
+        self.layout = layout if layout is not None else ObservationLayout()
+        """The observation's slots (the env's ``layout``; default: one obstacle slot)."""
         self.control_dt = float(control_dt)
         self.horizon_s = float(horizon_s)
         self.reference = reference
         self.reach_move_s = float(reach_move_s)
         self.planner_config = planner_config if planner_config is not None else PlannerConfig()
         self.gains = gains if gains is not None else PIDGains()
-        self._episodes = EpisodeSlots(self._start_episode, OBSERVATION_SIZE)
+        self._episodes = EpisodeSlots(self._start_episode, self.layout.size)
 
     def reset(self) -> None:
         """Forget the current episodes: the next call plans anew."""
@@ -92,17 +94,18 @@ class PlannerPIDPolicy:
             control_dt=base.control_dt,
             horizon_s=base.max_steps * base.control_dt,
             reference=reference,
-            **kwargs,
+            **{"layout": base.layout, **kwargs},
         )
 
     def plan_for(self, observation: NDArray[np.floating[Any]]) -> Plan:
         """Plan from an observation (start configuration, obstacle, goal)."""
-        obs = np.asarray(observation, dtype=np.float64)
-        q0 = obs[:N_JOINTS]
-        obstacle = obstacle_from_observation(obs)
-        reference = self.reference or minimum_jerk(obs[12:15], obs[15:18], self.reach_move_s)
-        planner = CBFVelocityPlanner(self.robot, [obstacle], self.planner_config)
-        return planner.plan(q0, reference, self.horizon_s, self.control_dt)
+        layout = self.layout
+        obs = layout.checked(observation)
+        reference = self.reference or minimum_jerk(
+            obs[layout.tool], obs[layout.target], self.reach_move_s
+        )
+        planner = CBFVelocityPlanner(self.robot, layout.obstacles(obs), self.planner_config)
+        return planner.plan(obs[layout.q], reference, self.horizon_s, self.control_dt)
 
     def predict(
         self,
@@ -111,7 +114,7 @@ class PlannerPIDPolicy:
         episode_start: NDArray[np.bool_] | None = None,
         deterministic: bool = True,
     ) -> tuple[NDArray[np.float32], tuple[NDArray[np.float64], ...] | None]:
-        """Normalised torque action(s) for one observation (22,) or a batch (n, 22)."""
+        """Normalised torque action(s) for one observation (size,) or a batch (n, size)."""
         batch, batched = self._episodes.batch(observation)
         episodes = self._episodes.slots(batch, episode_start)
         actions = np.array([self._act(e, row) for e, row in zip(episodes, batch, strict=True)])
@@ -119,8 +122,9 @@ class PlannerPIDPolicy:
 
     def _act(self, episode: _Episode, obs: NDArray[np.float64]) -> NDArray[np.float32]:
         k = min(episode.step, len(episode.plan) - 1)
+        layout = self.layout
         u = episode.tracker.torque(
-            obs[:N_JOINTS], obs[N_JOINTS : 2 * N_JOINTS], episode.plan.q[k], episode.plan.qd[k]
+            obs[layout.q], obs[layout.qd], episode.plan.q[k], episode.plan.qd[k]
         )
         episode.step += 1
         return UR3_TORQUE_SCALING.action(u)

@@ -42,12 +42,12 @@ from gpcbf_gym.agents.episodes import EpisodeSlots
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.agents.planner import CBFVelocityPlanner, PlannerConfig
 from gpcbf_gym.barrier import Sphere
-from gpcbf_gym.envs.ur3_obstacle_env import obstacle_from_observation
+from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS, VELOCITY_LIMITS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
-from gpcbf_gym.types import OBSERVATION_SIZE, PolicyPredictor
+from gpcbf_gym.types import PolicyPredictor
 
 
 @dataclass(frozen=True)
@@ -178,7 +178,7 @@ class VelocityCommandTracker:
     def action(self, observation: ArrayLike, command: ArrayLike) -> NDArray[np.float32]:
         """The env's normalised torque action (6,) for an observation starting ``[q, qd]``."""
         obs = np.asarray(observation, dtype=np.float64)
-        u = self.torque(obs[:N_JOINTS], obs[N_JOINTS : 2 * N_JOINTS], command)
+        u = self.torque(obs[ObservationLayout.q], obs[ObservationLayout.qd], command)
         return UR3_TORQUE_SCALING.action(u)
 
 
@@ -205,6 +205,8 @@ class VelocityCommandPolicy:
         shield: pass each command through the upper-level velocity CBF (:class:`VelocityShield`,
             the obstacle read from each episode's first observation), as the training wrapper
             did when it had a filter inside.
+        layout: the observation's slots (default: the commander's ``observation_space``
+            length, else one obstacle slot).
     """
 
     def __init__(
@@ -213,13 +215,19 @@ class VelocityCommandPolicy:
         config: VelocityCommandConfig,
         control_dt: float,
         shield: bool = False,
+        layout: ObservationLayout | None = None,
     ) -> None:
         self.commander = commander
         self.config = config
         self.control_dt = float(control_dt)
         self.shield = bool(shield)
+        if layout is None:
+            space = getattr(commander, "observation_space", None)
+            shape = getattr(space, "shape", None)
+            layout = ObservationLayout.for_size(shape[0]) if shape else ObservationLayout()
+        self.layout = layout
         self._robot = RobotModel() if self.shield else None
-        self._slots = EpisodeSlots(self._start_episode, OBSERVATION_SIZE)
+        self._slots = EpisodeSlots(self._start_episode, layout.size)
 
     def reset(self) -> None:
         """Forget the current episodes: the next call starts new ones."""
@@ -228,10 +236,10 @@ class VelocityCommandPolicy:
     def _start_episode(self, observation: NDArray[np.float64]) -> _Slot:
         shield = None
         if self._robot is not None:
-            obstacle = obstacle_from_observation(observation)
-            shield = VelocityShield(self._robot, [obstacle], self.config.max_speed)
+            obstacles = self.layout.obstacles(observation)
+            shield = VelocityShield(self._robot, obstacles, self.config.max_speed)
         tracker = VelocityCommandTracker(self.config, self.control_dt, shield)
-        tracker.reset(observation[:N_JOINTS])
+        tracker.reset(observation[ObservationLayout.q])
         return _Slot(tracker, np.zeros(N_JOINTS))
 
     def predict(

@@ -13,7 +13,7 @@ place targets and obstacles. Two tasks are registered as environments:
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Final
 
 import numpy as np
@@ -32,22 +32,27 @@ class Task(ABC):
     Attributes:
         duration_s: default episode length, s.
         q0: (6,) start configuration of the current episode, rad.
-        obstacle: the current obstacle.
+        obstacles: the current episode's obstacles (one or more).
     """
 
     duration_s: float
     q0: NDArray[np.float64]
-    obstacle: Sphere
+    obstacles: tuple[Sphere, ...]
     reports_success: bool = False
     """Whether :meth:`is_success` means anything (Reach: at the goal; Track: never reported)."""
 
+    @property
+    def obstacle(self) -> Sphere:
+        """The first of the current obstacles (the one of a one-obstacle scene)."""
+        return self.obstacles[0]
+
     @abstractmethod
-    def reset(self, rng: np.random.Generator, obstacle: Sphere | None = None) -> None:
-        """Sample (or re-set) the episode's start configuration, obstacle and target;
-        ``obstacle`` replaces the task's obstacle for this episode only.
+    def reset(self, rng: np.random.Generator, obstacles: Sequence[Sphere] | None = None) -> None:
+        """Sample (or re-set) the episode's start configuration, obstacles and target;
+        ``obstacles`` replace the task's for this episode only.
 
         Raises:
-            ValueError: if no episode can be drawn with ``obstacle``.
+            ValueError: if no episode can be drawn with ``obstacles``.
         """
 
     @abstractmethod
@@ -73,7 +78,7 @@ class TrackTask(Task):
 
     Args:
         robot: model used to place the path at the tool's home position.
-        obstacle: override the default obstacle.
+        obstacles: the scene's obstacles instead of the default one.
     """
 
     hold_s: Final = 1.0
@@ -83,20 +88,25 @@ class TrackTask(Task):
     obstacle_depth_m: Final = 0.17
     obstacle_radius_m: Final = 0.05
 
-    def __init__(self, robot: RobotModel, obstacle: Sphere | None = None) -> None:
+    def __init__(self, robot: RobotModel, obstacles: Sequence[Sphere] | None = None) -> None:
         self.q0 = HOME_Q.copy()
         self.p0 = robot.tool_position(self.q0)
         self.duration_s = self.hold_s + self.move_s + self.end_hold_s
         default = Sphere(
             tuple(self.p0 - np.array([0.0, 0.0, self.obstacle_depth_m])), self.obstacle_radius_m
         )
-        self.default_obstacle = obstacle if obstacle is not None else default
-        self.obstacle = self.default_obstacle
+        self.default_obstacles = tuple(obstacles) if obstacles else (default,)
+        self.obstacles = self.default_obstacles
 
-    def reset(self, rng: np.random.Generator, obstacle: Sphere | None = None) -> None:
-        """The scenario is fixed: nothing is sampled; ``obstacle`` (this episode only) or the
+    @property
+    def default_obstacle(self) -> Sphere:
+        """The first of the scene's own obstacles."""
+        return self.default_obstacles[0]
+
+    def reset(self, rng: np.random.Generator, obstacles: Sequence[Sphere] | None = None) -> None:
+        """The scenario is fixed: nothing is sampled; ``obstacles`` (this episode only) or the
         task's."""
-        self.obstacle = obstacle if obstacle is not None else self.default_obstacle
+        self.obstacles = tuple(obstacles) if obstacles else self.default_obstacles
 
     def target(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         s = (t - self.hold_s) / self.move_s
@@ -118,11 +128,13 @@ class ReachTask(Task):
     Each reset samples a start configuration and a goal configuration around :data:`HOME_Q`
     (uniform, ``+-joint_spread`` rad), uses the goal configuration's tool position as the goal
     (so it is reachable), and places the obstacle near the segment between the start and goal
-    tool positions, with both ends at least ``clearance_m`` outside it.
+    tool positions, with both ends at least ``clearance_m`` outside it. With fixed obstacles
+    (one or several) only the start and goal are sampled, both ``clearance_m`` clear of every
+    obstacle.
 
     Args:
         robot: model used for the kinematics of the sampled configurations.
-        obstacle: a fixed obstacle instead of a sampled one.
+        obstacles: fixed obstacles instead of a sampled one.
         success_m: success radius around the goal, m.
     """
 
@@ -133,33 +145,37 @@ class ReachTask(Task):
     lateral_noise_m: Final = 0.01
 
     def __init__(
-        self, robot: RobotModel, obstacle: Sphere | None = None, success_m: float = 0.02
+        self,
+        robot: RobotModel,
+        obstacles: Sequence[Sphere] | None = None,
+        success_m: float = 0.02,
     ) -> None:
         self.robot = robot
-        self.fixed_obstacle = obstacle
+        self.fixed_obstacles = tuple(obstacles) if obstacles else None
         self.success_m = success_m
         self.duration_s = 2.0
         self.q0 = HOME_Q.copy()
         self.goal = robot.tool_position(HOME_Q)
-        self.obstacle = obstacle if obstacle is not None else Sphere((0.0, 0.0, -1.0), 0.05)
+        self.obstacles = self.fixed_obstacles or (Sphere((0.0, 0.0, -1.0), 0.05),)
 
-    def reset(self, rng: np.random.Generator, obstacle: Sphere | None = None) -> None:
-        fixed = obstacle if obstacle is not None else self.fixed_obstacle
+    def reset(self, rng: np.random.Generator, obstacles: Sequence[Sphere] | None = None) -> None:
+        fixed = tuple(obstacles) if obstacles else self.fixed_obstacles
         for _ in range(1000):
             q0 = HOME_Q + rng.uniform(-1.0, 1.0, 6) * self.joint_spread
             q_goal = HOME_Q + rng.uniform(-1.0, 1.0, 6) * self.joint_spread
             start, goal = self.robot.tool_position(q0), self.robot.tool_position(q_goal)
             if goal[2] < 0.05 or np.linalg.norm(goal - start) < self.min_travel_m:
                 continue
-            sphere = fixed if fixed is not None else self._sample_obstacle(rng, start, goal)
-            if min(sphere.surface_distance(start), sphere.surface_distance(goal)) > (
-                self.clearance_m
-            ):
-                self.q0, self.goal, self.obstacle = q0, goal, sphere
+            spheres = fixed if fixed is not None else (self._sample_obstacle(rng, start, goal),)
+            clearance = min(
+                min(s.surface_distance(start), s.surface_distance(goal)) for s in spheres
+            )
+            if clearance > self.clearance_m:
+                self.q0, self.goal, self.obstacles = q0, goal, spheres
                 return
         raise ValueError(
-            f"no reach episode has start and goal {self.clearance_m} m clear of the obstacle "
-            f"{fixed} in 1000 draws: move it or make it smaller"
+            f"no reach episode has start and goal {self.clearance_m} m clear of the obstacles "
+            f"{fixed} in 1000 draws: move them or make them smaller"
         )
 
     def _sample_obstacle(
@@ -182,7 +198,7 @@ class ReachTask(Task):
         return bool(np.linalg.norm(p - self.goal) < self.success_m)
 
 
-TASKS: Final[dict[str, Callable[[RobotModel, Sphere | None], Task]]] = {
+TASKS: Final[dict[str, Callable[[RobotModel, Sequence[Sphere] | None], Task]]] = {
     "reach": ReachTask,
     "track": TrackTask,
 }

@@ -1,34 +1,44 @@
-"""Gymnasium environment: a torque-controlled UR3 in PyBullet with a spherical obstacle.
+"""Gymnasium environment: a torque-controlled UR3 in PyBullet with spherical obstacles.
 
 The environment composes a :class:`PyBulletSim` (physics), a :class:`UR3Sim` (the true plant),
-a :class:`Task` (start, obstacle, target, reward) and the Pinocchio models (the true one and
-the controller's nominal one). The obstacle is visual only: the simulator does not stop the tool,
-so a violation is measured (``info["cost"] = 1.0`` when ``b(q) < 0``), not prevented.
+a :class:`Task` (start, obstacles, target, reward) and the Pinocchio models (the true one and
+the controller's nominal one). Obstacles are visual only: the simulator does not stop the tool,
+so a violation is measured (``info["cost"] = 1.0`` when ``b(q) < 0`` for any obstacle), not
+prevented.
+
+Obstacles: one sphere by default (the task's); ``obstacle_center`` / ``obstacle_radius`` are the
+one-sphere shorthand, ``obstacles=[((x, y, z), r), ...]`` gives 1 to
+:data:`~gpcbf_gym.envs.observation.MAX_OBSTACLES` spheres (``Sphere`` objects, ``(centre,
+radius)`` pairs or ``{"center": ..., "radius": ...}`` mappings).
 
 Action: normalised joint torque in ``[-1, 1]^6``, scaled by
-:data:`~gpcbf_gym.robot.TORQUE_LIMITS` (Nm). Observation (22,) float32:
-``[q (6) rad, qd (6) rad/s, tool position (3) m, target (3) m, obstacle centre (3) m,
-obstacle radius (1) m]``.
+:data:`~gpcbf_gym.robot.TORQUE_LIMITS` (Nm). Observation: float32 ``[q (6) rad, qd (6) rad/s,
+tool position (3) m, target (3) m, then per obstacle slot centre (3) m and radius (1) m]``,
+``obstacle_slots`` slots (default: as many as obstacles; empty slots are zeros, radius 0 means
+empty), so a one-obstacle env has the 22 numbers of the first release
+(:class:`~gpcbf_gym.envs.observation.ObservationLayout`, ``env.layout``). ``info["b"]`` and
+``info["distance_m"]`` are the minimum over the obstacles.
 
 ``reset(options=...)`` takes per-episode options (domain randomisation at reset), validated like
 the constructor's arguments; any other key is rejected:
 
-* ``obstacle_center`` (3,) m and ``obstacle_radius`` m: this episode's obstacle (Track: either
-  alone keeps the other at the env's own value; Reach: both together, in place of the sampled
-  one).
+* ``obstacles``: this episode's spheres (as the constructor's ``obstacles``, at most
+  ``obstacle_slots``), in place of the env's own (Reach: in place of the sampled one);
+* ``obstacle_center`` (3,) m and ``obstacle_radius`` m: this episode's obstacle, one-sphere
+  envs only (Track: either alone keeps the other at the env's own value; Reach: both together).
 
 Actions must be real numbers (bool, string, complex and object arrays raise ``ValueError``), as
 must the torques passed to :meth:`measure_acceleration`.
 
 What a safety filter needs is exposed without any PyBullet call: :attr:`state` ``x = [q, qd]``,
-:attr:`time`, :attr:`nominal_model`, :attr:`obstacle`, and :meth:`measure_acceleration`, which
+:attr:`time`, :attr:`nominal_model`, :attr:`obstacles`, and :meth:`measure_acceleration`, which
 measures ``qdd`` at the current state for a given torque without changing the episode.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -37,37 +47,65 @@ from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.barrier import Sphere
+from gpcbf_gym.envs.observation import MAX_OBSTACLES, ObservationLayout
 from gpcbf_gym.envs.sim import PyBulletSim
 from gpcbf_gym.envs.tasks import TASKS, Task
 from gpcbf_gym.envs.ur3_sim import UR3Sim
-from gpcbf_gym.robot.limits import N_JOINTS, POSITION_LIMITS
+from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.nominal import ModelScales, NominalModel
 from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
 
-RESET_OPTIONS = ("obstacle_center", "obstacle_radius")
+RESET_OPTIONS = ("obstacles", "obstacle_center", "obstacle_radius")
 """The keys :meth:`UR3ObstacleEnv.reset` accepts in ``options``."""
 
 
 def obstacle_from_observation(observation: NDArray[np.floating[Any]]) -> Sphere:
-    """The obstacle in an observation (22,): its centre (entries 18-20, m) and radius (21, m)."""
-    obs = np.asarray(observation, dtype=np.float64)
-    return Sphere((float(obs[18]), float(obs[19]), float(obs[20])), float(obs[21]))
+    """The first obstacle in an observation (any slot count)."""
+    from gpcbf_gym.envs.observation import layout_of
+
+    spheres = layout_of(observation).obstacles(observation)
+    if not spheres:
+        raise ValueError("the observation holds no obstacle (every slot's radius is 0)")
+    return spheres[0]
 
 
-MAX_JOINT_SPEED = 100.0
-"""PyBullet's default joint speed cap, rad/s; the observation bound on ``qd``."""
+def spheres_from(name: str, value: Any) -> tuple[Sphere, ...]:
+    """1 to :data:`MAX_OBSTACLES` spheres from ``Sphere`` objects, ``(centre, radius)`` pairs
+    or ``{"center": [x, y, z], "radius": r}`` mappings (m).
 
-_WORKSPACE_M = 1.5
+    Raises:
+        ValueError: naming ``name`` and the item, for anything else or a count out of range.
+    """
+    if isinstance(value, Sphere | Mapping) or not isinstance(value, Sequence):
+        raise ValueError(f"{name} must be a list of spheres, got {value!r}")
+    spheres = []
+    for i, item in enumerate(value):
+        try:
+            if isinstance(item, Sphere):
+                sphere = item
+            elif isinstance(item, Mapping):
+                if set(item) != {"center", "radius"}:
+                    raise ValueError(
+                        f"needs exactly the keys center and radius, got {sorted(item)}"
+                    )
+                sphere = _sphere(item["center"], item["radius"])
+            else:
+                center, radius = item
+                sphere = _sphere(center, radius)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{name}[{i}] is not a sphere ((x, y, z), r): {error}") from error
+        spheres.append(sphere)
+    if not 1 <= len(spheres) <= MAX_OBSTACLES:
+        raise ValueError(f"{name} must hold 1 to {MAX_OBSTACLES} spheres, got {len(spheres)}")
+    return tuple(spheres)
 
 
-def _observation_space() -> spaces.Box:
-    q = POSITION_LIMITS
-    qd = np.full(N_JOINTS, MAX_JOINT_SPEED)
-    w = np.full(9, _WORKSPACE_M)
-    high = np.concatenate([q, qd, w, [_WORKSPACE_M]]).astype(np.float32)
-    low = np.concatenate([-q, -qd, -w, [0.0]]).astype(np.float32)
-    return spaces.Box(low=low, high=high, dtype=np.float32)
+def _sphere(center: Any, radius: Any) -> Sphere:
+    c = _real_array("center", center)
+    if c.shape != (3,):
+        raise ValueError(f"center must be 3 numbers in m, got {center!r}")
+    return Sphere((float(c[0]), float(c[1]), float(c[2])), _real_scalar("radius", radius))
 
 
 def _real_array(name: str, value: ArrayLike) -> NDArray[np.float64]:
@@ -100,6 +138,9 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         task: ``"track"`` (the paper's path) or ``"reach"`` (sampled start and goal).
         obstacle_center: (3,) obstacle centre, m; default: the task's.
         obstacle_radius: obstacle radius, m (> 0); default: the task's.
+        obstacles: 1 to 8 spheres instead of the one-sphere shorthand (module docstring).
+        obstacle_slots: obstacle slots in the observation (>= the obstacles; default: as many
+            as obstacles), so that envs with different obstacle counts share one space.
         mass_scale, coriolis_scale, gravity_scale: the nominal model's scale factors (eq. 43).
         payload_kg: unknown payload at the tool, kg: part of the true plant and the true model,
             never of the nominal model.
@@ -118,6 +159,8 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         task: str = "track",
         obstacle_center: ArrayLike | None = None,
         obstacle_radius: float | None = None,
+        obstacles: Sequence[Any] | None = None,
+        obstacle_slots: int | None = None,
         mass_scale: float = 0.8,
         coriolis_scale: float = 0.9,
         gravity_scale: float = 0.0,
@@ -149,22 +192,33 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             RobotModel(), ModelScales(mass_scale, coriolis_scale, gravity_scale)
         )
         self.task_name = task
-        self.task: Task = TASKS[task](
-            self.nominal_model.robot, self._obstacle_option(task, obstacle_center, obstacle_radius)
-        )
+        if obstacles is not None:
+            if obstacle_center is not None or obstacle_radius is not None:
+                raise ValueError("give obstacles or obstacle_center/obstacle_radius, not both")
+            scene: tuple[Sphere, ...] | None = spheres_from("obstacles", obstacles)
+        else:
+            one = self._obstacle_option(task, obstacle_center, obstacle_radius)
+            scene = None if one is None else (one,)
+        self.task: Task = TASKS[task](self.nominal_model.robot, scene)
+        count = len(self.task.obstacles)
+        self.layout = ObservationLayout(count if obstacle_slots is None else obstacle_slots)
+        """Where everything is in the observation (:mod:`gpcbf_gym.envs.observation`)."""
+        if count > self.layout.obstacle_slots:
+            raise ValueError(
+                f"{count} obstacles need obstacle_slots >= {count}, got {obstacle_slots}"
+            )
         duration = self.task.duration_s if episode_s is None else _positive("episode_s", episode_s)
         self.max_steps = max(1, round(duration / self.control_dt))
 
         self.sim = PyBulletSim(self.control_dt / self.physics_substeps, gui=render_mode == "human")
         self.robot = UR3Sim(self.sim, payload_kg=payload_kg)
-        self._obstacle_marker = self.sim.add_marker(self.task.obstacle.radius, (0.9, 0.2, 0.2, 0.6))
-        self._obstacle_radius_drawn = self.task.obstacle.radius
+        self._obstacle_markers: list[tuple[int, float]] = []  # (body, radius drawn)
         self._target_marker = self.sim.add_marker(0.01, (0.1, 0.8, 0.2, 1.0))
 
         self.torque_scaling = UR3_TORQUE_SCALING
         """Normalised action <-> Nm (:class:`~gpcbf_gym.robot.TorqueScaling`)."""
         self.action_space = spaces.Box(-1.0, 1.0, shape=(N_JOINTS,), dtype=np.float32)
-        self.observation_space = _observation_space()  # type: ignore[assignment]
+        self.observation_space = self.layout.space()  # type: ignore[assignment]
         self._step_count = 0
         self._noise_rng = np.random.default_rng()
         self._sensor_rng = np.random.default_rng()
@@ -205,8 +259,13 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return self._step_count * self.control_dt
 
     @property
+    def obstacles(self) -> tuple[Sphere, ...]:
+        """The current episode's obstacles."""
+        return self.task.obstacles
+
+    @property
     def obstacle(self) -> Sphere:
-        """The current episode's obstacle."""
+        """The first of the current episode's obstacles (the one of a one-obstacle scene)."""
         return self.task.obstacle
 
     @property
@@ -256,20 +315,20 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        obstacle = self._episode_obstacle(options)
+        obstacles = self._episode_obstacles(options)
         super().reset(seed=seed)
         noise_seed = int(self.np_random.integers(2**63))
         self._noise_rng = np.random.default_rng(noise_seed)
         self._sensor_rng = np.random.default_rng([noise_seed, 1])  # the episode's own stream
-        self.task.reset(self.np_random, obstacle)
+        self.task.reset(self.np_random, obstacles)
         self._step_count = 0
         self.robot.set_state(self.task.q0, np.zeros(N_JOINTS))
         self._sync_markers()
         observation, info = self._observe(np.zeros(N_JOINTS))
         return observation, info
 
-    def _episode_obstacle(self, options: dict[str, Any] | None) -> Sphere | None:
-        """The obstacle ``options`` ask for (module docstring), or None for the task's own."""
+    def _episode_obstacles(self, options: dict[str, Any] | None) -> tuple[Sphere, ...] | None:
+        """The obstacles ``options`` ask for (module docstring), or None for the task's own."""
         if options is None:
             return None
         if not isinstance(options, dict):
@@ -277,13 +336,34 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         unknown = sorted(set(options) - set(RESET_OPTIONS))
         if unknown:
             raise ValueError(f"unknown reset options {unknown}; accepted: {list(RESET_OPTIONS)}")
-        default = getattr(self.task, "default_obstacle", None)
-        return self._obstacle_option(
+        shorthand = "obstacle_center" in options or "obstacle_radius" in options
+        if "obstacles" in options:
+            if shorthand:
+                raise ValueError("give obstacles or obstacle_center/obstacle_radius, not both")
+            spheres = spheres_from("options['obstacles']", options["obstacles"])
+            if len(spheres) > self.layout.obstacle_slots:
+                raise ValueError(
+                    f"{len(spheres)} obstacles do not fit the observation's "
+                    f"{self.layout.obstacle_slots} slots (obstacle_slots)"
+                )
+            return spheres
+        if not shorthand:
+            return None
+        own = getattr(self.task, "default_obstacles", None) or getattr(
+            self.task, "fixed_obstacles", None
+        )
+        if own is not None and len(own) > 1:
+            raise ValueError(
+                "obstacle_center/obstacle_radius are for one-obstacle envs; use "
+                "options['obstacles']"
+            )
+        one = self._obstacle_option(
             self.task_name,
             options.get("obstacle_center"),
             options.get("obstacle_radius"),
-            default,
+            own[0] if own else None,
         )
+        return None if one is None else (one,)
 
     def step(
         self, action: ArrayLike
@@ -315,16 +395,13 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         q, qd = self.robot.state()
         p = self.true_model.tool_position(q)
         target, _ = self.task.target(self.time)
-        obstacle = self.task.obstacle
-        b = obstacle.barrier(p)
-        observation = np.concatenate([q, qd, p, target, obstacle.center_array, [obstacle.radius]])
-        space = self.observation_space
-        assert isinstance(space, spaces.Box)
-        observation = np.clip(observation.astype(np.float32), space.low, space.high)
+        obstacles = self.task.obstacles
+        b = min(sphere.barrier(p) for sphere in obstacles)
+        observation = self.layout.build(q, qd, p, target, obstacles)
         info = {
             "cost": float(b < 0.0),
             "b": b,
-            "distance_m": obstacle.surface_distance(p),
+            "distance_m": min(sphere.surface_distance(p) for sphere in obstacles),
             "tool_position": p,
             "target": target,
             "torque": torque.copy(),
@@ -334,14 +411,20 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return observation, info
 
     def _sync_markers(self) -> None:
-        obstacle = self.task.obstacle
-        if obstacle.radius != self._obstacle_radius_drawn:
-            self.sim.client.removeBody(self._obstacle_marker)
-            self._obstacle_marker = self.sim.add_marker(obstacle.radius, (0.9, 0.2, 0.2, 0.6))
-            self._obstacle_radius_drawn = obstacle.radius
+        """One marker per obstacle, redrawn when the count or a radius changes."""
+        obstacles = self.task.obstacles
+        drawn = [radius for _, radius in self._obstacle_markers]
+        if drawn != [sphere.radius for sphere in obstacles]:
+            for body, _ in self._obstacle_markers:
+                self.sim.client.removeBody(body)
+            self._obstacle_markers = [
+                (self.sim.add_marker(sphere.radius, (0.9, 0.2, 0.2, 0.6)), sphere.radius)
+                for sphere in obstacles
+            ]
         if self.render_mode is None:
             return
-        self.sim.move_marker(self._obstacle_marker, obstacle.center)
+        for (body, _), sphere in zip(self._obstacle_markers, obstacles, strict=True):
+            self.sim.move_marker(body, sphere.center)
         self.sim.move_marker(self._target_marker, self.task.target(self.time)[0])
 
     def render(self) -> NDArray[np.uint8] | None:

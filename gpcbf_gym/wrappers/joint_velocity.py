@@ -37,8 +37,9 @@ from gpcbf_gym.agents.velocity_command import (
     VelocityCommandTracker,
     VelocityShield,
 )
+from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.robot.limits import N_JOINTS
-from gpcbf_gym.wrappers.safety_filter import SafetyFilter
+from gpcbf_gym.wrappers.safety_filter import SafetyFilter, scene_obstacles
 
 
 def has_safety_filter(env: gym.Env[Any, Any]) -> bool:
@@ -84,7 +85,7 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
                     "velocity_shield needs a UR3 obstacle env (nominal_model, obstacle)"
                 )
             robot = base.nominal_model.robot
-            shield = VelocityShield(robot, [base.obstacle], self.config.max_speed)
+            shield = VelocityShield(robot, scene_obstacles(base), self.config.max_speed)
         self.tracker = VelocityCommandTracker(self.config, float(control_dt), shield)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(N_JOINTS,), dtype=np.float32)
         self._observation: NDArray[np.float64] | None = None
@@ -92,9 +93,9 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         observation, info = self.env.reset(**kwargs)
         self._observation = np.asarray(observation, dtype=np.float64)
-        self.tracker.reset(self._observation[:N_JOINTS])
+        self.tracker.reset(self._observation[ObservationLayout.q])
         if self.tracker.shield is not None:  # Reach draws its obstacle per episode
-            self.tracker.shield.obstacles = [self.env.unwrapped.obstacle]  # type: ignore[attr-defined]
+            self.tracker.shield.obstacles = scene_obstacles(self.env.unwrapped)
         return observation, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:

@@ -37,6 +37,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
 from gpcbf_gym.learning.model_file import load_uncertainty
 from gpcbf_gym.learning.uncertainty import (
@@ -55,6 +56,13 @@ INFO_KEY = "safety"
 
 
 _NEEDED = ("state", "nominal_model", "obstacle", "torque_limits")
+
+
+def scene_obstacles(base: Any) -> list[Sphere]:
+    """The current obstacles of an unwrapped env: its ``obstacles``, or ``[obstacle]`` for an
+    env that has one sphere only."""
+    spheres = getattr(base, "obstacles", None)
+    return list(spheres) if spheres is not None else [base.obstacle]
 
 
 def _base(env: gym.Env[Any, Any]) -> FilterableEnv:
@@ -139,7 +147,7 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         self.mode = mode
         self.filter = GPHOCBFFilter(
             base.nominal_model,
-            [base.obstacle],
+            scene_obstacles(base),
             uncertainty_for(mode, env, uncertainty),
             config,
             control_dt=getattr(base, "control_dt", None),
@@ -153,7 +161,7 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
         observation, info = self.env.reset(seed=seed, options=options)
-        self.filter.obstacles = [self._plant.obstacle]
+        self.filter.obstacles = scene_obstacles(self._plant)
         self.filter.reset()  # the arm jumped: forget the last episode's samples
         return observation, info
 
