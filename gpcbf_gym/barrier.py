@@ -11,16 +11,26 @@ For a sphere with centre ``p_o`` and radius ``r`` and the tool point ``p(q)``:
 
 ``J`` is the world-aligned 3x6 position Jacobian and ``Jdot qd`` the tool acceleration at
 ``qdd = 0`` (see :class:`gpcbf_gym.robot.ToolKinematics`).
+
+A control point of radius ``rho`` on the arm (:class:`gpcbf_gym.robot.ControlPoint`) has the
+same barrier with the sphere inflated by ``rho`` and its own ``p``, ``J``, ``Jdot qd``:
+:func:`pair_terms` gives one set of terms per (point, obstacle) pair, point-major.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.robot.model import ToolKinematics
+from gpcbf_gym.robot.points import ControlPoint
+
+MAX_OBSTACLES = 8
+"""At most this many obstacles per scene (the environments' observation slots)."""
 
 
 @dataclass(frozen=True)
@@ -58,6 +68,11 @@ class Sphere:
         """Signed distance from ``p`` (3,) to the sphere surface, m (negative inside)."""
         offset = np.asarray(p, dtype=np.float64) - self.center_array
         return float(np.linalg.norm(offset) - self.radius)
+
+    def inflated(self, margin: float) -> Sphere:
+        """The sphere with its radius grown by ``margin`` m (>= 0): what a ball of that radius
+        must keep its centre out of."""
+        return self if margin == 0.0 else Sphere(self.center, self.radius + float(margin))
 
 
 @dataclass(frozen=True)
@@ -97,3 +112,70 @@ def barrier_terms(sphere: Sphere, kinematics: ToolKinematics, qd: ArrayLike) -> 
     return BarrierTerms(
         b=float(offset @ offset - sphere.radius**2), a=a, bd=float(a @ qd), h=float(h)
     )
+
+
+def pair_terms(
+    obstacles: Sequence[Sphere],
+    points: Sequence[ControlPoint],
+    kinematics: Sequence[ToolKinematics],
+    qd: ArrayLike,
+) -> tuple[BarrierTerms, ...]:
+    """The barrier terms of every (point, obstacle) pair, point-major (``points[0]`` with every
+    obstacle first), each obstacle inflated by the point's radius; ``kinematics[i]`` is
+    ``points[i]``'s."""
+    return tuple(
+        barrier_terms(sphere.inflated(point.radius), kin, qd)
+        for point, kin in zip(points, kinematics, strict=True)
+        for sphere in obstacles
+    )
+
+
+def pair_distances(
+    obstacles: Sequence[Sphere], points: Sequence[ControlPoint], positions: ArrayLike
+) -> NDArray[np.float64]:
+    """(n_points, n_obstacles) signed distance from each point's ball to each sphere, m
+    (negative: inside), for point positions (n_points, 3) m."""
+    positions = np.asarray(positions, dtype=np.float64).reshape(len(points), 3)
+    return np.array(
+        [
+            [sphere.surface_distance(p) - point.radius for sphere in obstacles]
+            for point, p in zip(points, positions, strict=True)
+        ]
+    ).reshape(len(points), len(obstacles))
+
+
+def spheres_from(name: str, value: Any) -> tuple[Sphere, ...]:
+    """1 to :data:`MAX_OBSTACLES` spheres from ``Sphere`` objects, ``(centre, radius)`` pairs,
+    ``[x, y, z, r]`` lists or ``{"center": [x, y, z], "radius": r}`` mappings (m).
+
+    Raises:
+        ValueError: naming ``name`` and the item, for anything else or a count out of range.
+    """
+    if isinstance(value, Sphere | Mapping | str) or not isinstance(value, Sequence):
+        raise ValueError(f"{name} must be a list of spheres, got {value!r}")
+    spheres = []
+    for i, item in enumerate(value):
+        try:
+            spheres.append(_sphere(item))
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{name}[{i}] is not a sphere ((x, y, z), r): {error}") from error
+    if not 1 <= len(spheres) <= MAX_OBSTACLES:
+        raise ValueError(f"{name} must hold 1 to {MAX_OBSTACLES} spheres, got {len(spheres)}")
+    return tuple(spheres)
+
+
+def _sphere(item: Any) -> Sphere:
+    if isinstance(item, Sphere):
+        return item
+    if isinstance(item, Mapping):
+        if set(item) != {"center", "radius"}:
+            raise ValueError(f"needs the keys center and radius, got {sorted(item)}")
+        center, radius = item["center"], item["radius"]
+    elif isinstance(item, Sequence) and not isinstance(item, str) and len(item) == 4:
+        center, radius = item[:3], item[3]
+    else:
+        center, radius = item
+    c, r = np.asarray(center), np.asarray(radius)
+    if c.dtype.kind not in "iuf" or r.dtype.kind not in "iuf" or c.shape != (3,) or r.shape:
+        raise ValueError(f"center must be 3 numbers and radius one, got {center!r}, {radius!r}")
+    return Sphere((float(c[0]), float(c[1]), float(c[2])), float(r))

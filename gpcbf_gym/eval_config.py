@@ -21,10 +21,13 @@ from typing import Any
 import gymnasium as gym
 
 import gpcbf_gym
+from gpcbf_gym.barrier import spheres_from
 from gpcbf_gym.learning.affine_gp import AffineGPFitConfig
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS
 from gpcbf_gym.learning.gp import GPFitConfig
+from gpcbf_gym.robot.points import control_points_from
 from gpcbf_gym.safety.config import FilterConfig
+from gpcbf_gym.scenarios import spheres_text
 from gpcbf_gym.wrappers.safety_filter import MODES
 
 BASELINE_CONTROLLERS = {"pid": None, "nominal": "nominal", "gp": "gp", "oracle": "oracle"}
@@ -87,6 +90,10 @@ class EvalConfig:
         scenario: the scenario file the fields came from, if any (recorded, not read again).
         obstacle_center: obstacle centre in the base frame, m (None: the task's).
         obstacle_radius: obstacle radius, m, > 0 (None: the task's).
+        obstacles: 1 to 8 spheres ``(x, y, z, r)`` m instead of the one-sphere fields.
+        obstacle_count: Reach: spheres drawn per episode, 1 to 8.
+        control_points: names of the points on the arm kept out of every obstacle
+            (``gpcbf_gym.robot.UR3_CONTROL_POINTS``; None: the tool alone).
         mass_scale: nominal inertia / true inertia, > 0.
         coriolis_scale: nominal Coriolis scale, >= 0.
         gravity_scale: fraction of gravity the nominal model knows, >= 0.
@@ -121,6 +128,9 @@ class EvalConfig:
     scenario: Path | None = None
     obstacle_center: tuple[float, float, float] | None = None
     obstacle_radius: float | None = None
+    obstacles: tuple[tuple[float, float, float, float], ...] | None = None
+    obstacle_count: int = 1
+    control_points: tuple[str, ...] | None = None
     mass_scale: float = 0.8
     coriolis_scale: float = 0.9
     gravity_scale: float = 0.0
@@ -168,6 +178,22 @@ class EvalConfig:
                 raise ValueError(
                     f"obstacle_center must be 3 finite numbers, got {self.obstacle_center}"
                 )
+        if self.obstacles is not None:
+            if self.obstacle_center is not None or self.obstacle_radius is not None:
+                raise ValueError("give obstacles or obstacle_center/obstacle_radius, not both")
+            spheres_from("obstacles", [list(s) for s in self.obstacles])
+            object.__setattr__(
+                self, "obstacles", tuple(tuple(float(v) for v in s) for s in self.obstacles)
+            )
+        if self.control_points is not None:
+            control_points_from(list(self.control_points))
+            object.__setattr__(self, "control_points", tuple(self.control_points))
+        if not (isinstance(self.obstacle_count, int) and 1 <= self.obstacle_count <= 8):
+            raise ValueError(
+                f"obstacle_count must be an integer in [1, 8], got {self.obstacle_count}"
+            )
+        if self.obstacle_count > 1 and (self.task != "reach" or self.obstacles is not None):
+            raise ValueError("obstacle_count is for the reach task without obstacles")
         for name, low in (("episodes", 1), ("n_train", 2), ("iterations", 0)):
             if int(getattr(self, name)) < low:
                 raise ValueError(f"{name} must be >= {low}, got {getattr(self, name)}")
@@ -215,6 +241,12 @@ class EvalConfig:
             kwargs["obstacle_center"] = self.obstacle_center
         if self.obstacle_radius is not None:
             kwargs["obstacle_radius"] = self.obstacle_radius
+        if self.obstacles is not None:
+            kwargs["obstacles"] = [list(s) for s in self.obstacles]
+        if self.control_points is not None:
+            kwargs["control_points"] = list(self.control_points)
+        if self.obstacle_count != 1:
+            kwargs["obstacle_count"] = self.obstacle_count
         if self.smoke:
             kwargs["episode_s"] = 1.6
         return kwargs
@@ -272,6 +304,10 @@ class EvalConfig:
                 words.append("--" + f.name.replace("_", "-"))
             elif f.name == "obstacle_center":
                 words += ["--obstacle-center", ",".join(repr(float(v)) for v in value)]
+            elif f.name == "obstacles":
+                words += ["--obstacles", spheres_text(value)]
+            elif f.name == "control_points":
+                words += ["--control-points", ",".join(value)]
             else:
                 words += ["--" + f.name.replace("_", "-"), str(value)]
         return words
@@ -281,8 +317,11 @@ class EvalConfig:
         out = dataclasses.asdict(self)
         for key in ("scenario", "uncertainty"):
             out[key] = None if out[key] is None else str(out[key])
-        if out["obstacle_center"] is not None:
-            out["obstacle_center"] = list(out["obstacle_center"])
+        for key in ("obstacle_center", "control_points"):
+            if out[key] is not None:
+                out[key] = list(out[key])
+        if out["obstacles"] is not None:
+            out["obstacles"] = [list(s) for s in out["obstacles"]]
         return out
 
 

@@ -43,7 +43,7 @@ from gpcbf_gym.eval_config import (
     ControllerSpec,
     EvalConfig,
 )
-from gpcbf_gym.figures import plot_barriers, plot_trajectories
+from gpcbf_gym.figures import plot_barriers, plot_closest_distance, plot_trajectories
 from gpcbf_gym.learning.affine_gp import AffineGPFitConfig
 from gpcbf_gym.learning.affine_uncertainty import fit_affine_uncertainty
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS, collect
@@ -61,9 +61,9 @@ from gpcbf_gym.safety.config import (
     FilterConfig,
 )
 from gpcbf_gym.safety.hocbf import model_rows
-from gpcbf_gym.scenarios import read_scenario, scenario_options
+from gpcbf_gym.scenarios import parse_spheres, read_scenario, scenario_options
 from gpcbf_gym.types import PolicyPredictor
-from gpcbf_gym.wrappers.safety_filter import SafetyFilter
+from gpcbf_gym.wrappers.safety_filter import SafetyFilter, scene_points
 
 TABLE_COLUMNS = table_columns()
 """``(key, title, format)`` of the comparison table (:mod:`gpcbf_gym.episode_metrics`)."""
@@ -85,6 +85,17 @@ def _vector3(text: str) -> tuple[float, float, float]:
     if len(values) != 3:
         raise argparse.ArgumentTypeError(f"expected X,Y,Z, got {text!r}")
     return values[0], values[1], values[2]
+
+
+def _spheres(text: str) -> tuple[tuple[float, float, float, float], ...]:
+    try:
+        return tuple((a, b, c, d) for a, b, c, d in parse_spheres(text))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from error
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(part.strip() for part in text.split(",") if part.strip())
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -121,6 +132,27 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="R",
         help="obstacle radius, m (None: the task's)",
+    )
+    p.add_argument(
+        "--obstacles",
+        type=_spheres,
+        default=None,
+        metavar="X,Y,Z,R;...",
+        help="1 to 8 spheres (m), ';' between them, instead of --obstacle-center/--obstacle-radius",
+    )
+    p.add_argument(
+        "--obstacle-count",
+        type=int,
+        default=1,
+        help="Reach: spheres drawn per episode (1-8: one on the way, the others flanking it)",
+    )
+    p.add_argument(
+        "--control-points",
+        type=_names,
+        default=None,
+        metavar="NAME,...",
+        help="points on the arm kept out of every obstacle (tool, wrist, forearm, elbow, "
+        "upper_arm; None: the tool alone)",
     )
     p.add_argument(
         "--mass-scale",
@@ -361,11 +393,12 @@ def _row_coverage(env: UR3ObstacleEnv, tr: Trajectory, config: FilterConfig) -> 
         part = model_rows(
             x,
             env.nominal_model,
-            [env.obstacle],
+            list(env.obstacles),
             config.k1,
             config.k2,
             control_dt=env.control_dt,
             sampled_data=config.sampled_data,
+            points=scene_points(env),
         )
         _, delta = model_uncertainty_along(env.true_model, env.nominal_model, x[None], u[None])
         held.append(part.A[0] @ delta[0] >= tr.error_lower[k] - 1e-9)
@@ -489,6 +522,7 @@ def evaluate(config: EvalConfig) -> EvalResult:
         name = "gp" if "gp" in runs else next(iter(runs))
         env = config.make_env().unwrapped
         assert isinstance(env, UR3ObstacleEnv)
+        env.reset(seed=0)  # episode 0's scene (Reach draws it)
         coverage = _coverage(model, env, runs[name][0], filter_config)
         log.setdefault("uncertainty", {})["coverage_on_" + name] = coverage
         env.close()
@@ -563,12 +597,18 @@ def _write_figures(result: EvalResult, out: Path) -> list[str]:
     first = {name: trs[0] for name, trs in result.runs.items()}
     plan = PlannerPIDPolicy.from_env(env).plan_for(observation)
     written = []
-    figure = plot_trajectories(first, env.obstacle, plan.tool, plan.reference)
+    figure = plot_trajectories(first, env.obstacles, plan.tool, plan.reference)
     figure.savefig(out / "fig4_trajectories.png", dpi=110)
     written.append("fig4_trajectories.png")
-    figure = plot_barriers(first, env.nominal_model, env.obstacle, FilterConfig().k1)
+    points = scene_points(env)
+    k1 = FilterConfig().k1
+    figure = plot_barriers(first, env.nominal_model, env.obstacles, k1, points)
     figure.savefig(out / "fig5_barrier.png", dpi=110)
     written.append("fig5_barrier.png")
+    pairs = len(env.obstacles) * len(env.control_points)
+    if pairs > 1:
+        plot_closest_distance(first, pairs).savefig(out / "fig8_closest_distance.png", dpi=110)
+        written.append("fig8_closest_distance.png")
     if result.model is not None:
         name = "gp" if "gp" in first else next(iter(first))
         tr = first[name]

@@ -15,6 +15,13 @@ A scenario is a mapping of these fields (all optional but ``task``; defaults are
 ``episodes``       evaluation episodes, seeds 0..n-1 (>= 1)
 ``obstacle_center``  [x, y, z] m (Track; Reach draws its own per episode)
 ``obstacle_radius``  m (> 0)
+``obstacles``      1 to 8 spheres, each ``[x, y, z, r]`` or ``{"center": [x, y, z],
+                   "radius": r}`` m, instead of ``obstacle_center`` / ``obstacle_radius``
+                   (Reach keeps them fixed and draws start and goal clear of all)
+``obstacle_count``  Reach: spheres drawn per episode (1-8; one on the way, the rest flanking)
+``control_points`` names of points on the arm kept out of every obstacle
+                   (``gpcbf_gym.robot.UR3_CONTROL_POINTS``: tool, wrist, forearm, elbow,
+                   upper_arm; default: the tool alone)
 =================  ======================================================================
 
 One scenario file (a JSON object) is what ``gym.make(id, scenario=PATH)`` and
@@ -51,7 +58,9 @@ FIELDS: dict[str, tuple[str, float | None]] = {
 }
 """Numeric fields: their ``gpcbf-eval`` option and an exclusive lower bound (None: >= 0)."""
 
-KNOWN = {"name", "task", "seed", "episodes", "obstacle_center", *FIELDS}
+KNOWN = {"name", "task", "seed", "episodes", "obstacle_center", "obstacles", "control_points"}
+KNOWN |= {"obstacle_count"}
+KNOWN |= set(FIELDS)
 
 RANDOM_RANGES: dict[str, Any] = {
     "mass_scale": (0.60, 0.95),
@@ -128,11 +137,37 @@ def validated(scenario: Mapping[str, Any], index: int) -> dict[str, Any]:
         value = out.setdefault(key, index if key == "seed" else 1)
         if isinstance(value, bool) or not isinstance(value, int) or value < least:
             raise ValueError(f"{where}: {key} must be an integer >= {least}, got {value!r}")
+    if "obstacle_count" in out:
+        count = out["obstacle_count"]
+        if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= 8:
+            raise ValueError(f"{where}: obstacle_count must be an integer in [1, 8], got {count!r}")
+        if task != "reach" or "obstacles" in out:
+            raise ValueError(f"{where}: obstacle_count is for reach scenarios without obstacles")
     if "obstacle_center" in out:
         centre = out["obstacle_center"]
         if not (isinstance(centre, Sequence) and not isinstance(centre, str) and len(centre) == 3):
             raise ValueError(f"{where}: obstacle_center must be [x, y, z] in m, got {centre!r}")
         out["obstacle_center"] = [_number(where, "obstacle_center", v) for v in centre]
+    if "obstacles" in out:
+        if "obstacle_center" in out or "obstacle_radius" in out:
+            raise ValueError(f"{where}: give obstacles or obstacle_center/obstacle_radius")
+        from gpcbf_gym.barrier import spheres_from
+
+        try:
+            spheres = spheres_from("obstacles", out["obstacles"])
+        except ValueError as error:
+            raise ValueError(f"{where}: {error}") from error
+        out["obstacles"] = [[*s.center, s.radius] for s in spheres]
+    if "control_points" in out:
+        from gpcbf_gym.robot.points import control_points_from
+
+        names = out["control_points"]
+        if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
+            raise ValueError(f"{where}: control_points must be a list of names, got {names!r}")
+        try:
+            control_points_from(names)
+        except ValueError as error:
+            raise ValueError(f"{where}: {error}") from error
     return out
 
 
@@ -208,7 +243,33 @@ def scenario_options(scenario: Mapping[str, Any]) -> list[str]:
     argv += ["--seed", str(scenario["seed"]), "--episodes", str(scenario["episodes"])]
     if "obstacle_center" in scenario:
         argv += ["--obstacle-center", ",".join(repr(v) for v in scenario["obstacle_center"])]
+    if "obstacles" in scenario:
+        argv += ["--obstacles", spheres_text(scenario["obstacles"])]
+    if "control_points" in scenario:
+        argv += ["--control-points", ",".join(scenario["control_points"])]
+    if "obstacle_count" in scenario:
+        argv += ["--obstacle-count", str(scenario["obstacle_count"])]
     return argv
+
+
+def spheres_text(spheres: Sequence[Sequence[float]]) -> str:
+    """``gpcbf-eval --obstacles`` text of ``[x, y, z, r]`` lists: ``X,Y,Z,R;X,Y,Z,R``."""
+    return ";".join(",".join(repr(float(v)) for v in sphere) for sphere in spheres)
+
+
+def parse_spheres(text: str) -> list[list[float]]:
+    """Inverse of :func:`spheres_text` (``X,Y,Z,R`` per sphere, ``;`` between them).
+
+    Raises:
+        ValueError: a sphere that is not four numbers.
+    """
+    spheres = []
+    for part in (p.strip() for p in text.split(";") if p.strip()):
+        values = part.split(",")
+        if len(values) != 4:
+            raise ValueError(f"each obstacle is X,Y,Z,R (m), got {part!r}")
+        spheres.append([float(v) for v in values])
+    return spheres
 
 
 def eval_argv(
@@ -227,6 +288,9 @@ ENV_KWARGS = {
     "noise": "noise_std",
     "obstacle_center": "obstacle_center",
     "obstacle_radius": "obstacle_radius",
+    "obstacles": "obstacles",
+    "control_points": "control_points",
+    "obstacle_count": "obstacle_count",
 }
 """Scenario field -> :class:`~gpcbf_gym.envs.UR3ObstacleEnv` keyword (the env's part of a
 scenario; ``seed``, ``episodes`` and ``name`` belong to the evaluation)."""

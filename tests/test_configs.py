@@ -39,6 +39,11 @@ def test_every_train_option_is_a_config_field_with_the_same_default() -> None:
         {"sampled_data": False, "gp_model": "interval", "n_train": 200, "k_delta": 2.5},
         {"online_window": 0, "online_stride": 3, "collect_episodes": 4, "iterations": 1},
         {"uncertainty": Path("/tmp/u.npz"), "cost": "plain", "bound_centre": "origin"},
+        {
+            "obstacles": ((0.3, 0.1, 0.2, 0.05), (0.2, 0.25, 0.3, 0.03)),
+            "control_points": ("elbow",),
+        },
+        {"env": "gpcbf_gym/UR3ObstacleReach-v0", "obstacle_count": 3},
     ],
 )
 def test_to_argv_rebuilds_the_config(changes: dict[str, object]) -> None:
@@ -64,6 +69,10 @@ def test_to_argv_rebuilds_the_config(changes: dict[str, object]) -> None:
         ({"n_train": 1}, "n_train"),
         ({"collect_episodes": 0}, "collect_episodes"),
         ({"online_stride": 0}, "online_stride"),
+        ({"obstacles": ((0.3, 0.1, 0.2, -0.05),)}, "obstacles"),
+        ({"obstacles": ((0.3, 0.1, 0.2, 0.05),), "obstacle_radius": 0.04}, "not both"),
+        ({"control_points": ("knee",)}, "unknown point"),
+        ({"obstacle_count": 3}, "obstacle_count"),
     ],
 )
 def test_eval_config_names_the_bad_field(changes: dict[str, object], field: str) -> None:

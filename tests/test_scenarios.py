@@ -4,12 +4,14 @@ keywords and options override it, and bad files are clear errors."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import gymnasium as gym
 import pytest
 
 import gpcbf_gym  # noqa: F401
+from gpcbf_gym.eval_config import EvalConfig
 from gpcbf_gym.evaluate import main, parse_args
 from gpcbf_gym.scenarios import read_scenario, read_scenarios
 
@@ -19,11 +21,17 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "scenarios"
 def test_examples_in_the_repository_are_valid() -> None:
     names = sorted(p.name for p in EXAMPLES.glob("*.json"))
     assert names == [
+        "forearm_track.json",
         "heavy_payload_reach.json",
         "payload_grid.json",
         "small_low_obstacle_track.json",
+        "three_obstacle_reach.json",
     ]
     assert read_scenario(EXAMPLES / "heavy_payload_reach.json")["payload"] == 0.6
+    forearm = read_scenario(EXAMPLES / "forearm_track.json")
+    assert forearm["obstacles"] == [[0.205, 0.025, 0.24, 0.04]]
+    assert "forearm" in forearm["control_points"]
+    assert read_scenario(EXAMPLES / "three_obstacle_reach.json")["obstacle_count"] == 3
     grid = read_scenarios(EXAMPLES / "payload_grid.json")
     assert len(grid) == 9 and {s["mass_scale"] for s in grid} == {0.6, 0.8, 0.95}
 
@@ -75,3 +83,38 @@ def test_gpcbf_eval_reads_a_scenario_and_options_override_it(
     capsys.readouterr()
     assert main(["--scenario", str(bad), "--out", str(tmp_path / "x")]) == 2
     assert "unknown fields ['mass']" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("fields", "match"),
+    [
+        ({"obstacles": [[0.3, 0.1, 0.2]]}, "obstacles\\[0\\]"),
+        ({"obstacles": [[0.3, 0.1, 0.2, 0.05]], "obstacle_radius": 0.04}, "obstacle_center"),
+        ({"control_points": ["tool", "knee"]}, "unknown point"),
+        ({"control_points": "tool"}, "list of names"),
+        ({"obstacle_count": 3}, "reach scenarios"),
+        ({"task": "reach", "obstacle_count": 9}, "obstacle_count"),
+    ],
+)
+def test_scene_fields_are_validated(fields: dict[str, object], match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        read_scenario({"task": "track", **fields})
+
+
+def test_scene_fields_reach_the_env_and_the_command_line(tmp_path: Path) -> None:
+    scenario = {
+        "task": "track",
+        "obstacles": [{"center": [0.3, 0.1, 0.15], "radius": 0.05}, [0.2, 0.2, 0.3, 0.03]],
+        "control_points": ["tool", "forearm"],
+    }
+    env = gym.make("gpcbf_gym/UR3ObstacleTrack-v0", scenario=scenario)
+    base = env.unwrapped
+    assert [s.radius for s in base.obstacles] == [0.05, 0.03]  # type: ignore[attr-defined]
+    assert [p.name for p in base.control_points] == ["tool", "forearm"]  # type: ignore[attr-defined]
+    env.close()
+    path = tmp_path / "scene.json"
+    path.write_text(json.dumps(scenario))
+    config = EvalConfig.from_argv(["--scenario", str(path)])
+    assert config.obstacles == ((0.3, 0.1, 0.15, 0.05), (0.2, 0.2, 0.3, 0.03))
+    assert config.control_points == ("tool", "forearm")
+    assert EvalConfig.from_argv(config.to_argv()) == replace(config, scenario=None)

@@ -15,6 +15,7 @@ call.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -30,6 +31,7 @@ from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.envs.tasks import TrackTask
 from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
 from gpcbf_gym.robot.model import RobotModel
+from gpcbf_gym.robot.points import TOOL_POINT, ControlPoint
 from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
 
 
@@ -51,6 +53,9 @@ class PlannerPIDPolicy:
             the observed goal (Reach task).
         reach_move_s: duration of the minimum-jerk move when ``reference`` is ``None``, s.
         planner_config: planner gains; ``gains``: PID gains.
+        layout: the observation's slots (default: one obstacle slot; ``from_env``: the env's).
+        points: control points the plan keeps out of every obstacle (default: the tool point;
+            ``from_env``: the env's).
     """
 
     def __init__(
@@ -63,10 +68,13 @@ class PlannerPIDPolicy:
         planner_config: PlannerConfig | None = None,
         gains: PIDGains | None = None,
         layout: ObservationLayout | None = None,
+        points: Sequence[ControlPoint] | None = None,
     ) -> None:
         self.robot = robot
         self.layout = layout if layout is not None else ObservationLayout()
         """The observation's slots (the env's ``layout``; default: one obstacle slot)."""
+        self.points = None if points is None or tuple(points) == (TOOL_POINT,) else tuple(points)
+        """Control points the plan keeps out of the obstacles (None: the tool point)."""
         self.control_dt = float(control_dt)
         self.horizon_s = float(horizon_s)
         self.reference = reference
@@ -94,7 +102,7 @@ class PlannerPIDPolicy:
             control_dt=base.control_dt,
             horizon_s=base.max_steps * base.control_dt,
             reference=reference,
-            **{"layout": base.layout, **kwargs},
+            **{"layout": base.layout, "points": base.control_points, **kwargs},
         )
 
     def plan_for(self, observation: NDArray[np.floating[Any]]) -> Plan:
@@ -104,7 +112,9 @@ class PlannerPIDPolicy:
         reference = self.reference or minimum_jerk(
             obs[layout.tool], obs[layout.target], self.reach_move_s
         )
-        planner = CBFVelocityPlanner(self.robot, layout.obstacles(obs), self.planner_config)
+        planner = CBFVelocityPlanner(
+            self.robot, layout.obstacles(obs), self.planner_config, self.points
+        )
         return planner.plan(obs[layout.q], reference, self.horizon_s, self.control_dt)
 
     def predict(

@@ -30,10 +30,11 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym.barrier import Sphere, barrier_terms
+from gpcbf_gym.barrier import BarrierTerms, Sphere, barrier_terms, pair_terms
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS, VELOCITY_LIMITS
 from gpcbf_gym.robot.model import RobotModel
+from gpcbf_gym.robot.points import ControlPoint
 
 Reference = Callable[[float], tuple[NDArray[np.float64], NDArray[np.float64]]]
 """A tool reference: time (s) -> ``P(t)`` (3,) m and ``Pdot(t)`` (3,) m/s."""
@@ -85,7 +86,8 @@ class Plan:
         qdd: (N, 6) finite-difference accelerations of ``qd``, rad/s^2.
         tool: (N, 3) planned tool positions, m.
         reference: (N, 3) the reference ``P(t)``, m.
-        b: (N, n_obstacles) barrier values along the plan, m^2.
+        b: (N, n_pairs) barrier values along the plan, m^2: one per obstacle, or with control
+            points one per (point, obstacle) pair, point-major.
         infeasible: (N,) True where the hard QP had no solution and the relaxed one was used.
     """
 
@@ -109,6 +111,8 @@ class CBFVelocityPlanner:
         robot: kinematics provider (tool position, Jacobian); only kinematics are used.
         obstacles: the spheres to avoid (one CBF row each; may be empty).
         config: gains and limits.
+        points: control points kept out of every sphere (one row per (point, obstacle) pair,
+            :mod:`gpcbf_gym.robot.points`); None: the tool point alone.
     """
 
     def __init__(
@@ -116,15 +120,52 @@ class CBFVelocityPlanner:
         robot: RobotModel,
         obstacles: Sequence[Sphere],
         config: PlannerConfig | None = None,
+        points: Sequence[ControlPoint] | None = None,
     ) -> None:
         self.robot = robot
-        self.obstacles = tuple(obstacles)
+        self.points = None if points is None else tuple(points)
         self.config = config if config is not None else PlannerConfig()
         self._limits = np.asarray(self.config.velocity_limits)
-        self._build_problems()
+        self._n_rows = 0
+        self.obstacles = tuple(obstacles)
+
+    @property
+    def obstacles(self) -> tuple[Sphere, ...]:
+        """The spheres avoided; may be replaced between plans (the QP is rebuilt if the number
+        of rows changes)."""
+        return self._obstacles
+
+    @obstacles.setter
+    def obstacles(self, spheres: Sequence[Sphere]) -> None:
+        self._obstacles = tuple(spheres)
+        rows = max(1, len(self._obstacles) * (1 if self.points is None else len(self.points)))
+        if rows != self._n_rows:
+            self._n_rows = rows
+            self._build_problems()
+
+    def _pairs(self, q: NDArray[np.float64]) -> tuple[BarrierTerms, ...]:
+        """Barrier terms of every row at ``q`` (joint speeds zero: ``a`` and ``b`` only)."""
+        zero = np.zeros(N_JOINTS)
+        if self.points is None:
+            kinematics = self.robot.tool_kinematics(q, zero)
+            return tuple(barrier_terms(s, kinematics, zero) for s in self.obstacles)
+        many = self.robot.points_kinematics(q, zero, self.points)
+        return pair_terms(self.obstacles, self.points, many, zero)
+
+    def _barriers(self, q: NDArray[np.float64]) -> list[float]:
+        """Every row's ``b`` at ``q``, m^2."""
+        if self.points is None:
+            p = self.robot.tool_position(q)
+            return [s.barrier(p) for s in self.obstacles]
+        positions = self.robot.point_positions(q, self.points)
+        return [
+            s.inflated(point.radius).barrier(p)
+            for point, p in zip(self.points, positions, strict=True)
+            for s in self.obstacles
+        ]
 
     def _build_problems(self) -> None:
-        n_rows = max(1, len(self.obstacles))
+        n_rows = self._n_rows
         self._qd = cp.Variable(N_JOINTS)
         self._slack = cp.Variable(n_rows, nonneg=True)
         self._qd_des = cp.Parameter(N_JOINTS)
@@ -161,8 +202,7 @@ class CBFVelocityPlanner:
         clipped = np.clip(qd_des, -self._limits, self._limits)
         if not self.obstacles:
             return clipped, True
-        kinematics = self.robot.tool_kinematics(q, np.zeros(N_JOINTS))
-        rows = [barrier_terms(s, kinematics, np.zeros(N_JOINTS)) for s in self.obstacles]
+        rows = self._pairs(q)
         A = np.array([row.a for row in rows])
         rhs = -self.config.alpha * np.array([row.b for row in rows])
         if np.all(A @ clipped >= rhs):
@@ -182,7 +222,8 @@ class CBFVelocityPlanner:
         """Integrate the safe velocity from ``q0`` over ``duration_s`` at step ``dt`` (s).
 
         Raises:
-            ValueError: if ``q0`` puts the tool inside an obstacle, or on bad arguments.
+            ValueError: if ``q0`` puts the tool (or a control point) inside an obstacle, or on
+                bad arguments.
         """
         q = as_vector("q0", q0, N_JOINTS).copy()
         if not (np.isfinite(dt) and dt > 0.0 and np.isfinite(duration_s) and duration_s > 0.0):
@@ -194,6 +235,9 @@ class CBFVelocityPlanner:
                     f"start configuration puts the tool inside the obstacle {sphere} "
                     f"(tool at {p0}, distance {sphere.surface_distance(p0):.4f} m)"
                 )
+        if self.points is not None and min(self._barriers(q), default=0.0) < 0.0:
+            names = [p.name for p in self.points]
+            raise ValueError(f"start configuration puts a control point {names} in an obstacle")
         n = max(1, round(duration_s / dt))
         t = np.arange(n, dtype=np.float64) * dt
         qs, qds, tools, refs, bs = [], [], [], [], []
@@ -206,7 +250,7 @@ class CBFVelocityPlanner:
             qds.append(qd)
             tools.append(p)
             refs.append(np.asarray(P, dtype=np.float64))
-            bs.append([s.barrier(p) for s in self.obstacles])
+            bs.append(self._barriers(q))
             infeasible[k] = not feasible
             q = q + qd * dt
         qd_array = np.array(qds)
@@ -218,6 +262,6 @@ class CBFVelocityPlanner:
             qdd=qdd,
             tool=np.array(tools),
             reference=np.array(refs),
-            b=np.array(bs).reshape(n, len(self.obstacles)),
+            b=np.array(bs).reshape(n, -1 if bs and bs[0] else 0),
             infeasible=infeasible,
         )

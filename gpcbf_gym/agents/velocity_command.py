@@ -32,6 +32,7 @@ Two ways to use it, with the same arithmetic:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -46,6 +47,7 @@ from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS, VELOCITY_LIMITS
 from gpcbf_gym.robot.model import RobotModel
+from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
 from gpcbf_gym.types import PolicyPredictor
 
@@ -95,6 +97,7 @@ class VelocityShield:
         obstacles: the spheres (replace them per episode with :attr:`obstacles`).
         max_speed: box of the QP, rad/s (the command's range).
         alpha: class-K gain of the velocity CBF, 1/s (the planner's default 10).
+        points: control points kept out of every sphere (None: the tool point).
     """
 
     def __init__(
@@ -103,9 +106,10 @@ class VelocityShield:
         obstacles: list[Sphere] | tuple[Sphere, ...],
         max_speed: float,
         alpha: float = PlannerConfig().alpha,
+        points: Sequence[ControlPoint] | None = None,
     ) -> None:
         config = PlannerConfig(alpha=alpha, velocity_limits=(float(max_speed),) * N_JOINTS)
-        self.planner = CBFVelocityPlanner(robot, obstacles, config)
+        self.planner = CBFVelocityPlanner(robot, obstacles, config, points)
 
     @property
     def obstacles(self) -> tuple[Sphere, ...]:
@@ -114,11 +118,7 @@ class VelocityShield:
 
     @obstacles.setter
     def obstacles(self, spheres: list[Sphere] | tuple[Sphere, ...]) -> None:
-        spheres = tuple(spheres)
-        if len(spheres) != len(self.planner.obstacles):
-            self.planner = CBFVelocityPlanner(self.planner.robot, spheres, self.planner.config)
-        else:
-            self.planner.obstacles = spheres
+        self.planner.obstacles = tuple(spheres)
 
     def __call__(
         self, q_ref: NDArray[np.float64], qd_command: NDArray[np.float64]

@@ -33,11 +33,8 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym.barrier import Sphere
+from gpcbf_gym.barrier import MAX_OBSTACLES, Sphere
 from gpcbf_gym.robot.limits import N_JOINTS, POSITION_LIMITS
-
-MAX_OBSTACLES = 8
-"""At most this many obstacles (and observation slots) per environment."""
 
 MAX_JOINT_SPEED = 100.0
 """PyBullet's default joint speed cap, rad/s; the observation bound on ``qd``."""

@@ -19,8 +19,9 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym.barrier import Sphere
+from gpcbf_gym.barrier import Sphere, pair_distances
 from gpcbf_gym.robot.model import RobotModel
+from gpcbf_gym.robot.points import TOOL_POINT, ControlPoint
 
 HOME_Q: Final = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
 """(6,) home configuration, rad: tool at about (0.30, 0.11, 0.31) m, pointing down."""
@@ -130,12 +131,18 @@ class ReachTask(Task):
     (so it is reachable), and places the obstacle near the segment between the start and goal
     tool positions, with both ends at least ``clearance_m`` outside it. With fixed obstacles
     (one or several) only the start and goal are sampled, both ``clearance_m`` clear of every
-    obstacle.
+    obstacle. With ``obstacle_count = n > 1`` it samples ``n`` spheres per episode: the first as
+    for one (on the way), the others flanking the way: centred between 0.2 and 0.8 of it, at
+    ``flank_m`` (uniform) from the line in a random direction perpendicular to it. With control
+    points (``points``) every point's ball, not only the tool, starts and ends ``clearance_m``
+    clear.
 
     Args:
         robot: model used for the kinematics of the sampled configurations.
-        obstacles: fixed obstacles instead of a sampled one.
+        obstacles: fixed obstacles instead of sampled ones.
         success_m: success radius around the goal, m.
+        obstacle_count: spheres sampled per episode (1 to 8; ignored with ``obstacles``).
+        points: control points whose balls must start and end clear (None: the tool point).
     """
 
     joint_spread: Final = np.array([0.6, 0.4, 0.4, 0.4, 0.4, 0.4])
@@ -143,20 +150,29 @@ class ReachTask(Task):
     clearance_m: Final = 0.03
     radius_range_m: Final = (0.03, 0.05)
     lateral_noise_m: Final = 0.01
+    flank_m: Final = (0.06, 0.10)
 
     def __init__(
         self,
         robot: RobotModel,
         obstacles: Sequence[Sphere] | None = None,
         success_m: float = 0.02,
+        obstacle_count: int = 1,
+        points: Sequence[ControlPoint] | None = None,
     ) -> None:
+        if not (isinstance(obstacle_count, int) and 1 <= obstacle_count <= 8):
+            raise ValueError(f"obstacle_count must be an integer in [1, 8], got {obstacle_count}")
+        self.obstacle_count = obstacle_count
+        self.points = None if points is None or tuple(points) == (TOOL_POINT,) else tuple(points)
         self.robot = robot
         self.fixed_obstacles = tuple(obstacles) if obstacles else None
         self.success_m = success_m
         self.duration_s = 2.0
         self.q0 = HOME_Q.copy()
         self.goal = robot.tool_position(HOME_Q)
-        self.obstacles = self.fixed_obstacles or (Sphere((0.0, 0.0, -1.0), 0.05),)
+        self.obstacles = self.fixed_obstacles or (Sphere((0.0, 0.0, -1.0), 0.05),) * (
+            1 if self.fixed_obstacles else obstacle_count
+        )
 
     def reset(self, rng: np.random.Generator, obstacles: Sequence[Sphere] | None = None) -> None:
         fixed = tuple(obstacles) if obstacles else self.fixed_obstacles
@@ -166,11 +182,8 @@ class ReachTask(Task):
             start, goal = self.robot.tool_position(q0), self.robot.tool_position(q_goal)
             if goal[2] < 0.05 or np.linalg.norm(goal - start) < self.min_travel_m:
                 continue
-            spheres = fixed if fixed is not None else (self._sample_obstacle(rng, start, goal),)
-            clearance = min(
-                min(s.surface_distance(start), s.surface_distance(goal)) for s in spheres
-            )
-            if clearance > self.clearance_m:
+            spheres = fixed if fixed is not None else self._sample_obstacles(rng, start, goal)
+            if self._clearance(spheres, q0, q_goal, start, goal) > self.clearance_m:
                 self.q0, self.goal, self.obstacles = q0, goal, spheres
                 return
         raise ValueError(
@@ -178,12 +191,36 @@ class ReachTask(Task):
             f"{fixed} in 1000 draws: move them or make them smaller"
         )
 
-    def _sample_obstacle(
+    def _sample_obstacles(
         self, rng: np.random.Generator, start: NDArray[np.float64], goal: NDArray[np.float64]
-    ) -> Sphere:
+    ) -> tuple[Sphere, ...]:
         center = start + rng.uniform(0.4, 0.6) * (goal - start)
         center = center + rng.uniform(-1.0, 1.0, 3) * self.lateral_noise_m
-        return Sphere(tuple(center), float(rng.uniform(*self.radius_range_m)))
+        spheres = [Sphere(tuple(center), float(rng.uniform(*self.radius_range_m)))]
+        way = (goal - start) / np.linalg.norm(goal - start)
+        for _ in range(self.obstacle_count - 1):
+            side = rng.normal(size=3)
+            side = side - (side @ way) * way
+            side = side / np.linalg.norm(side)
+            center = start + rng.uniform(0.2, 0.8) * (goal - start)
+            center = center + rng.uniform(*self.flank_m) * side
+            spheres.append(Sphere(tuple(center), float(rng.uniform(*self.radius_range_m))))
+        return tuple(spheres)
+
+    def _clearance(
+        self,
+        spheres: tuple[Sphere, ...],
+        q0: NDArray[np.float64],
+        q_goal: NDArray[np.float64],
+        start: NDArray[np.float64],
+        goal: NDArray[np.float64],
+    ) -> float:
+        """The smallest distance from the tool (or every control point's ball) at the start and
+        at the goal configuration to any sphere, m."""
+        if self.points is None:
+            return min(min(s.surface_distance(start), s.surface_distance(goal)) for s in spheres)
+        ends = (self.robot.point_positions(q, self.points) for q in (q0, q_goal))
+        return min(float(pair_distances(spheres, self.points, p).min()) for p in ends)
 
     def target(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         return self.goal.copy(), np.zeros(3)

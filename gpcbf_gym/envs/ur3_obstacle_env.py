@@ -16,8 +16,14 @@ Action: normalised joint torque in ``[-1, 1]^6``, scaled by
 tool position (3) m, target (3) m, then per obstacle slot centre (3) m and radius (1) m]``,
 ``obstacle_slots`` slots (default: as many as obstacles; empty slots are zeros, radius 0 means
 empty), so a one-obstacle env has the 22 numbers of the first release
-(:class:`~gpcbf_gym.envs.observation.ObservationLayout`, ``env.layout``). ``info["b"]`` and
-``info["distance_m"]`` are the minimum over the obstacles.
+(:class:`~gpcbf_gym.envs.observation.ObservationLayout`, ``env.layout``).
+
+Control points: ``control_points=["tool", "forearm", ...]`` (names of
+:data:`~gpcbf_gym.robot.UR3_CONTROL_POINTS` or :class:`~gpcbf_gym.robot.ControlPoint` objects;
+default the tool alone) are the balls on the arm that must stay out of every obstacle.
+``info["b"]`` and ``info["distance_m"]`` are the minimum over every (point, obstacle) pair (the
+ball's surface to the sphere's), ``info["closest_pair"]`` names that pair as ``(point name,
+obstacle index)``, and ``info["cost"]`` is 1 when any pair overlaps.
 
 ``reset(options=...)`` takes per-episode options (domain randomisation at reset), validated like
 the constructor's arguments; any other key is rejected:
@@ -46,14 +52,15 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym.barrier import Sphere
-from gpcbf_gym.envs.observation import MAX_OBSTACLES, ObservationLayout
+from gpcbf_gym.barrier import Sphere, pair_distances, spheres_from
+from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.envs.sim import PyBulletSim
-from gpcbf_gym.envs.tasks import TASKS, Task
+from gpcbf_gym.envs.tasks import TASKS, ReachTask, Task
 from gpcbf_gym.envs.ur3_sim import UR3Sim
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.nominal import ModelScales, NominalModel
+from gpcbf_gym.robot.points import TOOL_POINT, control_points_from
 from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
 
 RESET_OPTIONS = ("obstacles", "obstacle_center", "obstacle_radius")
@@ -68,44 +75,6 @@ def obstacle_from_observation(observation: NDArray[np.floating[Any]]) -> Sphere:
     if not spheres:
         raise ValueError("the observation holds no obstacle (every slot's radius is 0)")
     return spheres[0]
-
-
-def spheres_from(name: str, value: Any) -> tuple[Sphere, ...]:
-    """1 to :data:`MAX_OBSTACLES` spheres from ``Sphere`` objects, ``(centre, radius)`` pairs
-    or ``{"center": [x, y, z], "radius": r}`` mappings (m).
-
-    Raises:
-        ValueError: naming ``name`` and the item, for anything else or a count out of range.
-    """
-    if isinstance(value, Sphere | Mapping) or not isinstance(value, Sequence):
-        raise ValueError(f"{name} must be a list of spheres, got {value!r}")
-    spheres = []
-    for i, item in enumerate(value):
-        try:
-            if isinstance(item, Sphere):
-                sphere = item
-            elif isinstance(item, Mapping):
-                if set(item) != {"center", "radius"}:
-                    raise ValueError(
-                        f"needs exactly the keys center and radius, got {sorted(item)}"
-                    )
-                sphere = _sphere(item["center"], item["radius"])
-            else:
-                center, radius = item
-                sphere = _sphere(center, radius)
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"{name}[{i}] is not a sphere ((x, y, z), r): {error}") from error
-        spheres.append(sphere)
-    if not 1 <= len(spheres) <= MAX_OBSTACLES:
-        raise ValueError(f"{name} must hold 1 to {MAX_OBSTACLES} spheres, got {len(spheres)}")
-    return tuple(spheres)
-
-
-def _sphere(center: Any, radius: Any) -> Sphere:
-    c = _real_array("center", center)
-    if c.shape != (3,):
-        raise ValueError(f"center must be 3 numbers in m, got {center!r}")
-    return Sphere((float(c[0]), float(c[1]), float(c[2])), _real_scalar("radius", radius))
 
 
 def _real_array(name: str, value: ArrayLike) -> NDArray[np.float64]:
@@ -141,6 +110,9 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         obstacles: 1 to 8 spheres instead of the one-sphere shorthand (module docstring).
         obstacle_slots: obstacle slots in the observation (>= the obstacles; default: as many
             as obstacles), so that envs with different obstacle counts share one space.
+        control_points: the points on the arm kept out of the obstacles (module docstring).
+        obstacle_count: Reach only: spheres drawn per episode (1 to 8,
+            :class:`~gpcbf_gym.envs.tasks.ReachTask`), unless ``obstacles`` fixes them.
         mass_scale, coriolis_scale, gravity_scale: the nominal model's scale factors (eq. 43).
         payload_kg: unknown payload at the tool, kg: part of the true plant and the true model,
             never of the nominal model.
@@ -161,6 +133,8 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         obstacle_radius: float | None = None,
         obstacles: Sequence[Any] | None = None,
         obstacle_slots: int | None = None,
+        control_points: Sequence[Any] | None = None,
+        obstacle_count: int = 1,
         mass_scale: float = 0.8,
         coriolis_scale: float = 0.9,
         gravity_scale: float = 0.0,
@@ -187,6 +161,8 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.noise_std = float(noise_std)
         self.render_mode = render_mode
 
+        self.control_points = control_points_from(control_points)
+        """The balls on the arm kept out of every obstacle (:mod:`gpcbf_gym.robot.points`)."""
         self.true_model = RobotModel(payload_kg=payload_kg)
         self.nominal_model = NominalModel(
             RobotModel(), ModelScales(mass_scale, coriolis_scale, gravity_scale)
@@ -199,7 +175,14 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         else:
             one = self._obstacle_option(task, obstacle_center, obstacle_radius)
             scene = None if one is None else (one,)
-        self.task: Task = TASKS[task](self.nominal_model.robot, scene)
+        robot = self.nominal_model.robot
+        if task == "reach":
+            points = self.control_points
+            self.task: Task = ReachTask(robot, scene, obstacle_count=obstacle_count, points=points)
+        elif obstacle_count != 1:
+            raise ValueError(f"obstacle_count is for the reach task, got task={task!r}")
+        else:
+            self.task = TASKS[task](robot, scene)
         count = len(self.task.obstacles)
         self.layout = ObservationLayout(count if obstacle_slots is None else obstacle_slots)
         """Where everything is in the observation (:mod:`gpcbf_gym.envs.observation`)."""
@@ -396,12 +379,22 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         p = self.true_model.tool_position(q)
         target, _ = self.task.target(self.time)
         obstacles = self.task.obstacles
-        b = min(sphere.barrier(p) for sphere in obstacles)
+        points = self.control_points
+        tool_only = points == (TOOL_POINT,)
+        positions = p[None] if tool_only else self.true_model.point_positions(q, points)
+        pairs = [
+            (sphere.inflated(point.radius).barrier(position), point.name, j)
+            for point, position in zip(points, positions, strict=True)
+            for j, sphere in enumerate(obstacles)
+        ]
+        b, name, index = min(pairs)
+        distances = pair_distances(obstacles, points, positions)
         observation = self.layout.build(q, qd, p, target, obstacles)
         info = {
             "cost": float(b < 0.0),
             "b": b,
-            "distance_m": min(sphere.surface_distance(p) for sphere in obstacles),
+            "distance_m": float(distances.min()),
+            "closest_pair": (name, index),
             "tool_position": p,
             "target": target,
             "torque": torque.copy(),

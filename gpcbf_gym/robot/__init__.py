@@ -15,6 +15,12 @@ from gpcbf_gym.robot.nominal import (
     model_uncertainty_along,
     split_state,
 )
+from gpcbf_gym.robot.points import (
+    TOOL_POINT,
+    UR3_CONTROL_POINTS,
+    ControlPoint,
+    control_points_from,
+)
 from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING, TorqueScaling
 from gpcbf_gym.robot.urdf import resolved_ur3_urdf, ur3_urdf_path
 
@@ -22,14 +28,18 @@ __all__ = [
     "JOINT_NAMES",
     "N_JOINTS",
     "POSITION_LIMITS",
+    "TOOL_POINT",
     "TORQUE_LIMITS",
+    "UR3_CONTROL_POINTS",
     "UR3_TORQUE_SCALING",
     "VELOCITY_LIMITS",
+    "ControlPoint",
     "ModelScales",
     "NominalModel",
     "RobotModel",
     "ToolKinematics",
     "TorqueScaling",
+    "control_points_from",
     "model_uncertainty",
     "model_uncertainty_along",
     "resolved_ur3_urdf",

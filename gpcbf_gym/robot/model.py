@@ -13,6 +13,7 @@ The equation of motion is ``M(q) qdd + C(q, qd) qd + G(q) = u``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import JOINT_NAMES, N_JOINTS
+from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.robot.urdf import ur3_urdf_xml
 
 TOOL_FRAME = "tool0"
@@ -79,6 +81,7 @@ class RobotModel:
         self.tool_frame = tool_frame
         self._tool_id = self.model.getFrameId(tool_frame)
         self._zero = np.zeros(N_JOINTS)
+        self._point_ids: dict[ControlPoint, int] = {}
 
     @classmethod
     def from_urdf(cls, path: str | Path, tool_frame: str = TOOL_FRAME) -> RobotModel:
@@ -147,3 +150,71 @@ class RobotModel:
         pin.computeJointJacobians(model, data, q)
         J = pin.getFrameJacobian(model, data, self._tool_id, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
         return ToolKinematics(p=p, J=J, jdot_qd=jdot_qd)
+
+    # -- control points ---------------------------------------------------------------------
+    def point_frame_id(self, point: ControlPoint) -> int:
+        """The frame whose origin is ``point``: its own frame if the offset is zero, else an
+        operational frame added to the model on first use (named ``control_point_<name>``).
+
+        Raises:
+            ValueError: the model has no frame named ``point.frame``.
+        """
+        known = self._point_ids.get(point)
+        if known is not None:
+            return known
+        if not self.model.existFrame(point.frame):
+            raise ValueError(f"control point {point.name!r}: the URDF has no frame {point.frame!r}")
+        parent = self.model.getFrameId(point.frame)
+        if point.at_frame_origin:
+            frame_id = parent
+        else:
+            placement = self.model.frames[parent].placement * pin.SE3(
+                np.eye(3), np.asarray(point.offset)
+            )
+            frame = pin.Frame(
+                f"control_point_{point.name}_{len(self._point_ids)}",
+                self.model.frames[parent].parentJoint,
+                parent,
+                placement,
+                pin.FrameType.OP_FRAME,
+            )
+            frame_id = self.model.addFrame(frame)
+            self.data = self.model.createData()
+        self._point_ids[point] = frame_id
+        return frame_id
+
+    def point_positions(self, q: ArrayLike, points: Sequence[ControlPoint]) -> NDArray[np.float64]:
+        """(n, 3) world positions of ``points`` at ``q``, m."""
+        q = as_vector("q", q, N_JOINTS)
+        ids = [self.point_frame_id(point) for point in points]
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return np.array([self.data.oMf[i].translation for i in ids]).reshape(len(ids), 3)
+
+    def points_kinematics(
+        self, q: ArrayLike, qd: ArrayLike, points: Sequence[ControlPoint]
+    ) -> tuple[ToolKinematics, ...]:
+        """Position, world-aligned Jacobian and ``Jdot qd`` of every point at ``(q, qd)``, from
+        one kinematics pass (the tool point's values equal :meth:`tool_kinematics`')."""
+        q = as_vector("q", q, N_JOINTS)
+        qd = as_vector("qd", qd, N_JOINTS)
+        ids = [self.point_frame_id(point) for point in points]
+        model, data = self.model, self.data
+        pin.forwardKinematics(model, data, q, qd, self._zero)
+        positions, accelerations = [], []
+        for frame_id in ids:
+            pin.updateFramePlacement(model, data, frame_id)
+            positions.append(data.oMf[frame_id].translation.copy())
+            accelerations.append(
+                pin.getFrameClassicalAcceleration(
+                    model, data, frame_id, pin.LOCAL_WORLD_ALIGNED
+                ).linear.copy()
+            )
+        pin.computeJointJacobians(model, data, q)
+        return tuple(
+            ToolKinematics(
+                p=p,
+                J=pin.getFrameJacobian(model, data, frame_id, pin.LOCAL_WORLD_ALIGNED)[:3].copy(),
+                jdot_qd=a,
+            )
+            for frame_id, p, a in zip(ids, positions, accelerations, strict=True)
+        )

@@ -17,6 +17,7 @@ Only the acceleration rows are uncertain; the kinematics of the nominal model ar
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.model import RobotModel, ToolKinematics
+from gpcbf_gym.robot.points import ControlPoint
 
 
 @dataclass(frozen=True)
@@ -108,6 +110,12 @@ class NominalModel:
     def tool_kinematics(self, q: ArrayLike, qd: ArrayLike) -> ToolKinematics:
         """Exact tool kinematics (the scales touch only the dynamics)."""
         return self.robot.tool_kinematics(q, qd)
+
+    def points_kinematics(
+        self, q: ArrayLike, qd: ArrayLike, points: Sequence[ControlPoint]
+    ) -> tuple[ToolKinematics, ...]:
+        """Exact kinematics of every control point (:meth:`RobotModel.points_kinematics`)."""
+        return self.robot.points_kinematics(q, qd, points)
 
 
 def model_uncertainty(

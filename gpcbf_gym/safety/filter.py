@@ -65,6 +65,7 @@ from numpy.typing import ArrayLike, NDArray
 from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS
+from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.safety.bounds import UncertaintySource
 from gpcbf_gym.safety.certificate import FeasibilityCertificate, certify
 from gpcbf_gym.safety.config import FilterConfig
@@ -145,6 +146,9 @@ class GPHOCBFFilter:
         config: gains and options.
         control_dt: control period, s (each torque is held that long); needed only with
             ``config.joint_speed_limits``.
+        points: control points on the arm (:mod:`gpcbf_gym.robot.points`), each kept out of
+            every obstacle: one row per (point, obstacle) pair, point-major; None: the tool
+            point alone (the model's ``tool_kinematics``).
     """
 
     def __init__(
@@ -154,8 +158,10 @@ class GPHOCBFFilter:
         uncertainty: UncertaintySource,
         config: FilterConfig | None = None,
         control_dt: float | None = None,
+        points: Sequence[ControlPoint] | None = None,
     ) -> None:
         self.model = model
+        self.points = points
         self.config = config if config is not None else FilterConfig()
         window = self.config.online_window
         conditioned = getattr(uncertainty, "conditioned", None)
@@ -190,6 +196,27 @@ class GPHOCBFFilter:
             raise ValueError(f"obstacles must be a non-empty sequence of Sphere, got {spheres}")
         self._obstacles = spheres
         self._model_rows = None
+
+    @property
+    def points(self) -> tuple[ControlPoint, ...] | None:
+        """The control points guarded (None: the tool point); may be replaced between calls."""
+        return self._points
+
+    @points.setter
+    def points(self, points: Sequence[ControlPoint] | None) -> None:
+        if points is not None:
+            points = tuple(points)
+            if not points or not all(isinstance(p, ControlPoint) for p in points):
+                raise ValueError(
+                    f"points must be a non-empty sequence of ControlPoint, got {points}"
+                )
+        self._points = points
+        self._model_rows = None
+
+    @property
+    def n_pairs(self) -> int:
+        """Obstacle rows: (control points) x (obstacles)."""
+        return (1 if self._points is None else len(self._points)) * len(self._obstacles)
 
     @property
     def learns_online(self) -> bool:
@@ -255,6 +282,7 @@ class GPHOCBFFilter:
                 self.control_dt,
                 c.speed_decay,
                 c.sampled_data,
+                self._points,
             )
             self._model_rows = (key, part)
         part = self._model_rows[1]

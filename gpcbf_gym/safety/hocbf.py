@@ -46,7 +46,9 @@ speed after one control period ``dt``, ``qd_j + dt qdd_j``, must not use more th
 rows of the same form with directions ``a = -dt e_j`` and ``a = +dt e_j`` in joint-acceleration
 space, bounded by the same uncertainty source (units: rad/s).
 
-Rows are ordered: one per obstacle, then one per joint.
+Rows are ordered: one per obstacle, then one per joint. With control points (``points``, see
+:mod:`gpcbf_gym.robot.points`) the obstacle rows are one per (point, obstacle) pair, point-major,
+each point's ball kept out of every sphere (:func:`~gpcbf_gym.barrier.pair_terms`).
 """
 
 from __future__ import annotations
@@ -58,7 +60,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym.barrier import BarrierTerms, Sphere, barrier_terms
+from gpcbf_gym.barrier import BarrierTerms, Sphere, barrier_terms, pair_terms
+from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.safety.bounds import RowBounds, UncertaintySource
 from gpcbf_gym.types import ControlModel
 
@@ -141,14 +144,31 @@ def model_rows(
     control_dt: float = 0.002,
     speed_decay: float = 0.5,
     sampled_data: bool = False,
+    points: Sequence[ControlPoint] | None = None,
 ) -> ModelRows:
-    """The nominal-model part of :func:`hocbf_rows` (same arguments)."""
+    """The nominal-model part of :func:`hocbf_rows` (same arguments).
+
+    Raises:
+        TypeError: ``points`` with a model that has no ``points_kinematics``.
+    """
     start = time.perf_counter()
     q, qd = x[:6], x[6:]
-    kinematics = model.tool_kinematics(q, qd)
+    if points is None:
+        kinematics = model.tool_kinematics(q, qd)
+    else:
+        points_kinematics = getattr(model, "points_kinematics", None)
+        if points_kinematics is None:
+            raise TypeError(
+                f"control points need a model with points_kinematics; {type(model).__name__} "
+                "has none"
+            )
+        many = points_kinematics(q, qd, points)
     f0_low, g0_low = model.acceleration_terms(x)
     modelled = time.perf_counter()
-    barriers = tuple(barrier_terms(sphere, kinematics, qd) for sphere in obstacles)
+    if points is None:
+        barriers = tuple(barrier_terms(sphere, kinematics, qd) for sphere in obstacles)
+    else:
+        barriers = pair_terms(obstacles, points, many, qd)
     A = np.array([t.a for t in barriers]).reshape(len(barriers), 6)
     b = np.array([t.b for t in barriers])
     bd = np.array([t.bd for t in barriers])
@@ -215,14 +235,16 @@ def hocbf_rows(
     sampled_data: bool = False,
     centre: NDArray[np.float64] | None = None,
     gradient: bool = False,
+    points: Sequence[ControlPoint] | None = None,
 ) -> HOCBFRows:
-    """Assemble the rows for ``obstacles`` at state ``x`` (12,) from the nominal model, and two
+    """Assemble the rows for ``obstacles`` (for every control point of ``points``, None: the
+    tool point) at state ``x`` (12,) from the nominal model, and two
     joint-speed rows per joint if ``speed_limits`` (6,) rad/s are given (control period
     ``control_dt`` s, headroom fraction ``speed_decay``); ``sampled_data`` takes the obstacle
     rows at the end of the hold (see the module docstring); ``centre`` (6,) Nm asks the
     uncertainty source to centre its input-gain bound there (``gradient``: on the exact cone's
     tangent, see :class:`~gpcbf_gym.learning.AffineGPUncertainty`)."""
     part = model_rows(
-        x, model, obstacles, k1, k2, speed_limits, control_dt, speed_decay, sampled_data
+        x, model, obstacles, k1, k2, speed_limits, control_dt, speed_decay, sampled_data, points
     )
     return bounded_rows(x, part, uncertainty, k_delta, centre, gradient)

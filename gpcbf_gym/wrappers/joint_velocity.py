@@ -39,7 +39,7 @@ from gpcbf_gym.agents.velocity_command import (
 )
 from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.robot.limits import N_JOINTS
-from gpcbf_gym.wrappers.safety_filter import SafetyFilter, scene_obstacles
+from gpcbf_gym.wrappers.safety_filter import SafetyFilter, scene_obstacles, scene_points
 
 
 def has_safety_filter(env: gym.Env[Any, Any]) -> bool:
@@ -85,7 +85,9 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
                     "velocity_shield needs a UR3 obstacle env (nominal_model, obstacle)"
                 )
             robot = base.nominal_model.robot
-            shield = VelocityShield(robot, scene_obstacles(base), self.config.max_speed)
+            shield = VelocityShield(
+                robot, scene_obstacles(base), self.config.max_speed, points=scene_points(base)
+            )
         self.tracker = VelocityCommandTracker(self.config, float(control_dt), shield)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(N_JOINTS,), dtype=np.float32)
         self._observation: NDArray[np.float64] | None = None

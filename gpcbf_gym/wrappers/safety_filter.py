@@ -46,6 +46,7 @@ from gpcbf_gym.learning.uncertainty import (
     UncertaintySource,
 )
 from gpcbf_gym.robot.limits import N_JOINTS
+from gpcbf_gym.robot.points import TOOL_POINT, ControlPoint
 from gpcbf_gym.robot.scaling import TorqueScaling
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.safety.filter import GPHOCBFFilter
@@ -56,6 +57,15 @@ INFO_KEY = "safety"
 
 
 _NEEDED = ("state", "nominal_model", "obstacle", "torque_limits")
+
+
+def scene_points(base: Any) -> tuple[ControlPoint, ...] | None:
+    """The control points of an unwrapped env (None: it has none, or the tool point alone, which
+    the filter guards through the model's ``tool_kinematics``)."""
+    points = getattr(base, "control_points", None)
+    if points is None or tuple(points) == (TOOL_POINT,):
+        return None
+    return tuple(points)
 
 
 def scene_obstacles(base: Any) -> list[Sphere]:
@@ -151,6 +161,7 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
             uncertainty_for(mode, env, uncertainty),
             config,
             control_dt=getattr(base, "control_dt", None),
+            points=scene_points(base),
         )
         scaling = getattr(base, "torque_scaling", None)
         self._scaling = scaling if scaling is not None else TorqueScaling(base.torque_limits)
