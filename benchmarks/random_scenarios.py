@@ -42,10 +42,12 @@ GP_VARIANTS = {
     "interval": ["--gp-model", "interval"],
     "affine": ["--gp-model", "affine"],
     "affine-offline": ["--gp-model", "affine", "--online-window", "0"],
+    "affine-pose": ["--gp-model", "affine", "--gain-kernel", "pose"],
 }
 """``--gp-models`` entries and their gpcbf-eval options: the paper's interval model, the affine
-model (the default, conditioned online on the closed loop's samples) and the same without the
-online window (the fitted posterior alone)."""
+model (the default, conditioned online on the closed loop's samples), the same without the
+online window (the fitted posterior alone) and with the input-gain kernels on the pose ``q``
+alone (``--gain-kernel pose``)."""
 
 
 def draw(index: int, task: str, seed: int) -> dict[str, Any]:

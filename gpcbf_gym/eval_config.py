@@ -22,7 +22,7 @@ import gymnasium as gym
 
 import gpcbf_gym
 from gpcbf_gym.barrier import spheres_from
-from gpcbf_gym.learning.affine_gp import AffineGPFitConfig
+from gpcbf_gym.learning.affine_gp import GAIN_KERNELS, AffineGPFitConfig
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS
 from gpcbf_gym.learning.gp import GPFitConfig
 from gpcbf_gym.robot.points import control_points_from
@@ -117,6 +117,8 @@ class EvalConfig:
         online_window: online conditioning window, samples, >= 0.
         online_stride: control steps between online samples, >= 1.
         max_lengthscale: affine GP lengthscale cap, scaled units, > 0.
+        gain_kernel: affine GP: the input-gain kernels on the state or on the pose
+            (``AffineGPFitConfig.gain_kernel``).
         iterations: rounds of Algorithm 1 iterated, >= 0.
 
     Raises:
@@ -153,6 +155,7 @@ class EvalConfig:
     online_window: int = FilterConfig().online_window
     online_stride: int = FilterConfig().online_stride
     max_lengthscale: float = AffineGPFitConfig().max_lengthscale
+    gain_kernel: str = AffineGPFitConfig().gain_kernel
     iterations: int = 0
 
     def __post_init__(self) -> None:
@@ -201,6 +204,8 @@ class EvalConfig:
             raise ValueError(f"collect_episodes must be >= 1, got {self.collect_episodes}")
         if self.data not in EXCITATION_PRESETS:
             raise ValueError(f"data must be one of {sorted(EXCITATION_PRESETS)}, got {self.data!r}")
+        if self.gain_kernel not in GAIN_KERNELS:
+            raise ValueError(f"gain_kernel must be one of {GAIN_KERNELS}, got {self.gain_kernel!r}")
         if self.gp_model not in GP_MODELS:
             raise ValueError(f"gp_model must be one of {GP_MODELS}, got {self.gp_model!r}")
         self.filter_config()  # FilterConfig names the field of a bad filter option

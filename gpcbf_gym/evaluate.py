@@ -44,7 +44,7 @@ from gpcbf_gym.eval_config import (
     EvalConfig,
 )
 from gpcbf_gym.figures import plot_barriers, plot_closest_distance, plot_trajectories
-from gpcbf_gym.learning.affine_gp import AffineGPFitConfig
+from gpcbf_gym.learning.affine_gp import GAIN_KERNELS, AffineGPFitConfig
 from gpcbf_gym.learning.affine_uncertainty import fit_affine_uncertainty
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS, collect
 from gpcbf_gym.learning.dataset import UncertaintyDataset
@@ -271,6 +271,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="affine GP: cap on every lengthscale, scaled units (1 rad, 1 rad/s)",
     )
     p.add_argument(
+        "--gain-kernel",
+        choices=GAIN_KERNELS,
+        default=AffineGPFitConfig().gain_kernel,
+        help="affine GP: the input-gain kernels see the state [q, qd] or the pose q alone "
+        "(Dm depends on q only)",
+    )
+    p.add_argument(
         "--timings",
         choices=("inline", "separate"),
         default="inline",
@@ -353,6 +360,7 @@ def _fitter(
             iterations=steps,
             seed=config.seed,
             max_lengthscale=config.max_lengthscale,
+            gain_kernel=config.gain_kernel,
         )
         return (lambda d: fit_affine_uncertainty(d, affine, k_delta=config.k_delta)), n_max, steps
     n_max, steps = (60, 15) if config.smoke else (config.n_train, GPFitConfig().iterations)

@@ -59,6 +59,18 @@ N_COEFFICIENTS = N_JOINTS + 1
 TORQUE_SCALES = 0.25 * TORQUE_LIMITS
 """(6,) ``s``: torques enter the kernel as ``u / s`` (a quarter of the limits, Nm)."""
 
+GAIN_KERNELS = ("state", "pose")
+"""``AffineGPFitConfig.gain_kernel``: the input-gain kernels on ``[q, qd]`` or on ``q``."""
+
+
+def state_mask(pose_gain: bool) -> NDArray[np.float64]:
+    """(7, 12) which state entries each coefficient's kernel sees (1) or ignores (0): all for
+    every coefficient, or with ``pose_gain`` the joint speeds hidden from the six gains."""
+    mask = np.ones((N_COEFFICIENTS, 2 * N_JOINTS))
+    if pose_gain:
+        mask[1:, N_JOINTS:] = 0.0
+    return mask
+
 
 @dataclass(frozen=True)
 class AffineGPFitConfig:
@@ -75,6 +87,9 @@ class AffineGPFitConfig:
         max_lengthscale: cap on every lengthscale, scaled units (> 0).
         noise_floor: lower bound on the noise variance, standardised units (> 0).
         seed: seeds the subset choice.
+        gain_kernel: what the six input-gain coefficients' kernels see: ``"state"`` (``[q, qd]``,
+            like the drift's) or ``"pose"`` (``q`` alone: ``Dm(x) = M(q)^-1 - Mh(q)^-1`` does not
+            depend on the joint speeds, so a known pose at new speeds is not new data).
     """
 
     n_max: int = 400
@@ -84,8 +99,14 @@ class AffineGPFitConfig:
     max_lengthscale: float = 2.0
     noise_floor: float = 1e-4
     seed: int = 0
+    gain_kernel: str = "state"
 
     def __post_init__(self) -> None:
+        if self.gain_kernel not in GAIN_KERNELS:
+            raise ValueError(
+                f"AffineGPFitConfig.gain_kernel must be one of {GAIN_KERNELS}, "
+                f"got {self.gain_kernel!r}"
+            )
         if self.n_max < 2 or self.n_hyper < 2 or self.iterations < 0:
             raise ValueError(
                 "AffineGPFitConfig needs n_max >= 2, n_hyper >= 2 and iterations >= 0, got "
@@ -122,11 +143,20 @@ class AffineCompoundKernel(gpytorch.kernels.Kernel):
         n_state: ``d``, the state's dimension.
         batch_shape: ``[6]``, one kernel per output.
         max_lengthscale: upper bound of the lengthscale constraint.
+        pose_gain: the gains' kernels see ``q`` only (:func:`state_mask`).
     """
 
-    def __init__(self, n_state: int, batch_shape: torch.Size, max_lengthscale: float) -> None:
+    def __init__(
+        self,
+        n_state: int,
+        batch_shape: torch.Size,
+        max_lengthscale: float,
+        pose_gain: bool = False,
+    ) -> None:
         super().__init__(batch_shape=batch_shape)
         self.n_state = n_state
+        self.pose_gain = pose_gain
+        self._mask = torch.as_tensor(state_mask(pose_gain))[:, None, :]  # (7, 1, d)
         inner = torch.Size([*batch_shape, N_COEFFICIENTS])
         self.components = gpytorch.kernels.ScaleKernel(
             gpytorch.kernels.RBFKernel(
@@ -150,9 +180,10 @@ class AffineCompoundKernel(gpytorch.kernels.Kernel):
         self, x1: torch.Tensor, x2: torch.Tensor, diag: bool = False, **params: Any
     ) -> torch.Tensor:
         d = self.n_state
-        # states (..., 1, n, d) against every coefficient's kernel; y (..., 7, n)
-        s1, y1 = x1[..., :d].unsqueeze(-3), x1[..., d:].transpose(-1, -2)
-        s2, y2 = x2[..., :d].unsqueeze(-3), x2[..., d:].transpose(-1, -2)
+        # states (..., 7, n, d) (each coefficient's visible part) against its kernel; y (..., 7, n)
+        mask = self._mask.to(x1.dtype)
+        s1, y1 = x1[..., :d].unsqueeze(-3) * mask, x1[..., d:].transpose(-1, -2)
+        s2, y2 = x2[..., :d].unsqueeze(-3) * mask, x2[..., d:].transpose(-1, -2)
         if diag:
             K = self.components(s1, s2, diag=True)  # (..., 7, n)
             return (K * y1 * y2).sum(-2)
@@ -176,12 +207,13 @@ class BatchAffineGP(gpytorch.models.ExactGP):
         train_y: torch.Tensor,
         likelihood: gpytorch.likelihoods.GaussianLikelihood,
         max_lengthscale: float,
+        pose_gain: bool = False,
     ) -> None:
         super().__init__(train_x, train_y, likelihood)
         batch = torch.Size([train_y.shape[0]])
         self.mean_module = gpytorch.means.ConstantMean(batch_shape=batch)
         n_state = train_x.shape[-1] - N_COEFFICIENTS
-        self.covar_module = AffineCompoundKernel(n_state, batch, max_lengthscale)
+        self.covar_module = AffineCompoundKernel(n_state, batch, max_lengthscale, pose_gain)
 
     def forward(self, x: torch.Tensor) -> gpytorch.distributions.MultivariateNormal:
         # the constant mean belongs to the drift coefficient (y_0 = 1 everywhere)
@@ -222,6 +254,9 @@ class AffineGP:
         self.target_mean = checked_array("target_mean", target_mean, (N_JOINTS,))
         self.target_std = checked_array("target_std", target_std, (N_JOINTS,), positive=True)
         self.max_lengthscale = float(max_lengthscale)
+        self.pose_gain = bool(model.covar_module.pose_gain)
+        """Whether the input-gain kernels see ``q`` only (``AffineGPFitConfig.gain_kernel``)."""
+        self._mask = state_mask(self.pose_gain)  # (7, 12)
         self._cache_posterior()
 
     @property
@@ -253,7 +288,8 @@ class AffineGP:
             h["mean"],
             h["noise"],
         )
-        self._Xn = Z[None, None, :, :d] / self._lengthscale[:, :, None, :]  # (6, 7, N, d)
+        visible = Z[None, None, :, :d] * self._mask[None, :, None, :]
+        self._Xn = visible / self._lengthscale[:, :, None, :]  # (6, 7, N, d)
         self._Xn_sq = (self._Xn**2).sum(-1)  # (6, 7, N)
         self._Y = Z[:, d:].T  # (7, N)
         self._prior_cov = np.einsum("ij,jl->ijl", self._outputscale, np.eye(N_COEFFICIENTS))
@@ -309,8 +345,8 @@ class AffineGP:
     def normalised_query(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """(6, 7, 1, 12) state ``x`` (12,) scaled and divided by every coefficient's
         lengthscales."""
-        scaled = x / STATE_SCALES
-        return np.asarray(scaled[None, None, None, :] / self._lengthscale[:, :, None, :])
+        scaled = (x / STATE_SCALES)[None, None, None, :] * self._mask[None, :, None, :]
+        return np.asarray(scaled / self._lengthscale[:, :, None, :])
 
     @staticmethod
     def kernel_coordinates(u: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -382,6 +418,7 @@ class AffineGP:
         arrays["target_mean"] = self.target_mean
         arrays["target_std"] = self.target_std
         arrays["max_lengthscale"] = np.array(self.max_lengthscale)
+        arrays["pose_gain"] = np.array(self.pose_gain)
         return arrays
 
     @classmethod
@@ -402,19 +439,28 @@ class AffineGP:
         if train_y.shape != (N_JOINTS, len(train_x)):
             raise ValueError(f"train_y must have shape (6, {len(train_x)}), got {train_y.shape}")
         cap = float(checked_array("max_lengthscale", arrays["max_lengthscale"], (), positive=True))
-        model = _build(torch.as_tensor(train_x), torch.as_tensor(train_y), cap, 1e-12)
+        pose = arrays.get("pose_gain", np.array(False))  # files before the option: "state"
+        if np.shape(pose) != () or np.asarray(pose).dtype.kind != "b":
+            raise ValueError(f"pose_gain must be one boolean, got {pose!r}")
+        model = _build(torch.as_tensor(train_x), torch.as_tensor(train_y), cap, 1e-12, bool(pose))
         load_parameters(model, arrays)
         return cls(model, arrays["target_mean"], arrays["target_std"], cap)
 
 
 def _build(
-    train_x: torch.Tensor, train_y: torch.Tensor, max_lengthscale: float, noise_floor: float
+    train_x: torch.Tensor,
+    train_y: torch.Tensor,
+    max_lengthscale: float,
+    noise_floor: float,
+    pose_gain: bool = False,
 ) -> BatchAffineGP:
     likelihood = gpytorch.likelihoods.GaussianLikelihood(
         batch_shape=torch.Size([N_JOINTS]),
         noise_constraint=gpytorch.constraints.GreaterThan(noise_floor),
     )
-    model = BatchAffineGP(train_x.expand(N_JOINTS, -1, -1), train_y, likelihood, max_lengthscale)
+    model = BatchAffineGP(
+        train_x.expand(N_JOINTS, -1, -1), train_y, likelihood, max_lengthscale, pose_gain
+    )
     return model.double()
 
 
@@ -443,9 +489,12 @@ def fit_affine_gp(
     train_x = torch.as_tensor(affine_inputs(x, u))
     train_y = torch.as_tensor(((r - mean) / std).T.copy())
     hyper = min(config.n_hyper, len(x))
-    model = _build(train_x[:hyper], train_y[:, :hyper], config.max_lengthscale, config.noise_floor)
+    pose = config.gain_kernel == "pose"
+    model = _build(
+        train_x[:hyper], train_y[:, :hyper], config.max_lengthscale, config.noise_floor, pose
+    )
     model.likelihood.noise = max(1e-2, 10 * config.noise_floor)
     maximise_marginal_likelihood(model, train_y[:, :hyper], config.iterations, config.learning_rate)
-    full = _build(train_x, train_y, config.max_lengthscale, config.noise_floor)
+    full = _build(train_x, train_y, config.max_lengthscale, config.noise_floor, pose)
     full.load_state_dict(model.state_dict())  # the hyperparameters; the data are all n_max
     return AffineGP(full, mean, std, config.max_lengthscale)
