@@ -132,3 +132,30 @@ def test_readers_see_every_sphere() -> None:
     command, _ = ResolvedRateCommander().predict(observation)
     assert command.shape == (6,)
     env.close()
+
+
+class _Commander:
+    """A stand-in for a saved SB3 agent trained on the one-obstacle observation (22,)."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (22,), np.float32)
+
+    def predict(self, observation: object, **kwargs: object) -> tuple[np.ndarray, None]:
+        assert np.shape(observation) == (22,)
+        return np.zeros(6, np.float32), None
+
+
+def test_one_obstacle_agents_run_on_one_obstacle_envs_and_refuse_others_clearly() -> None:
+    from gpcbf_gym.agents import VelocityCommandConfig, VelocityCommandPolicy
+
+    policy = VelocityCommandPolicy(_Commander(), VelocityCommandConfig(), 0.002, shield=True)
+    assert policy.layout == ObservationLayout(1)
+    env = UR3ObstacleEnv(task="reach")
+    observation, _ = env.reset(seed=0)
+    action, _ = policy.predict(observation)
+    assert action.shape == (6,)
+    three = UR3ObstacleEnv(task="reach", obstacle_count=3)
+    observation, _ = three.reset(seed=0)
+    with pytest.raises(ValueError, match="\\(22,\\)"):
+        policy.predict(observation)
+    env.close()
+    three.close()
