@@ -107,12 +107,6 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         task: ``"track"`` (the paper's path) or ``"reach"`` (sampled start and goal).
         obstacle_center: (3,) obstacle centre, m; default: the task's.
         obstacle_radius: obstacle radius, m (> 0); default: the task's.
-        obstacles: 1 to 8 spheres instead of the one-sphere shorthand (module docstring).
-        obstacle_slots: obstacle slots in the observation (>= the obstacles; default: as many
-            as obstacles), so that envs with different obstacle counts share one space.
-        control_points: the points on the arm kept out of the obstacles (module docstring).
-        obstacle_count: Reach only: spheres drawn per episode (1 to 8,
-            :class:`~gpcbf_gym.envs.tasks.ReachTask`), unless ``obstacles`` fixes them.
         mass_scale, coriolis_scale, gravity_scale: the nominal model's scale factors (eq. 43).
         payload_kg: unknown payload at the tool, kg: part of the true plant and the true model,
             never of the nominal model.
@@ -122,6 +116,12 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         physics_substeps: physics steps per control step (torque held constant).
         episode_s: episode length, s; default: the task's.
         render_mode: ``None``, ``"rgb_array"`` (headless TinyRenderer) or ``"human"`` (GUI).
+        obstacles: 1 to 8 spheres instead of the one-sphere shorthand (module docstring).
+        obstacle_slots: obstacle slots in the observation (>= the obstacles; default: as many
+            as obstacles), so that envs with different obstacle counts share one space.
+        control_points: the points on the arm kept out of the obstacles (module docstring).
+        obstacle_count: Reach only: spheres drawn per episode (1 to 8,
+            :class:`~gpcbf_gym.envs.tasks.ReachTask`), unless ``obstacles`` fixes them.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 25}  # noqa: RUF012
@@ -131,10 +131,6 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         task: str = "track",
         obstacle_center: ArrayLike | None = None,
         obstacle_radius: float | None = None,
-        obstacles: Sequence[Any] | None = None,
-        obstacle_slots: int | None = None,
-        control_points: Sequence[Any] | None = None,
-        obstacle_count: int = 1,
         mass_scale: float = 0.8,
         coriolis_scale: float = 0.9,
         gravity_scale: float = 0.0,
@@ -144,6 +140,10 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         physics_substeps: int = 1,
         episode_s: float | None = None,
         render_mode: str | None = None,
+        obstacles: Sequence[Any] | None = None,
+        obstacle_slots: int | None = None,
+        control_points: Sequence[Any] | None = None,
+        obstacle_count: int = 1,
     ) -> None:
         if task not in TASKS:
             raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
