@@ -40,14 +40,16 @@ from gpcbf_gym.scenarios import draw as sweep_draw
 FLAGS = {"rmse_ratio": 1.3, "intervention_ratio": 3.0}
 GP_VARIANTS = {
     "interval": ["--gp-model", "interval"],
+    "affine-state-offline": [
+        *("--gp-model", "affine", "--gain-kernel", "state", "--online-window", "0"),
+    ],
+    "affine-state": ["--gp-model", "affine", "--gain-kernel", "state"],
     "affine": ["--gp-model", "affine"],
-    "affine-offline": ["--gp-model", "affine", "--online-window", "0"],
-    "affine-pose": ["--gp-model", "affine", "--gain-kernel", "pose"],
 }
-"""``--gp-models`` entries and their gpcbf-eval options: the paper's interval model, the affine
-model (the default, conditioned online on the closed loop's samples), the same without the
-online window (the fitted posterior alone) and with the input-gain kernels on the pose ``q``
-alone (``--gain-kernel pose``)."""
+"""``--gp-models`` entries and their gpcbf-eval options: the paper's interval model; the affine
+model with its input-gain kernels on the whole state ``[q, qd]``, without and with online
+conditioning (the defaults of the two earlier releases); the affine model as it is now (gain
+kernels on the pose ``q``, conditioned online)."""
 
 
 def draw(index: int, task: str, seed: int) -> dict[str, Any]:
@@ -211,7 +213,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="scenario draw seed (default 0)")
     parser.add_argument(
         "--gp-models",
-        default="interval,affine-offline,affine",
+        default="interval,affine-state-offline,affine-state,affine",
         help=f"gp filters to compare, of {sorted(GP_VARIANTS)} (default all)",
     )
     parser.add_argument("--workers", type=int, default=2, help="processes (default 2)")

@@ -186,22 +186,27 @@ def test_filter_meets_the_exact_cone_near_the_cone_programs_optimum(
     assert len(cost["cone"]) >= 10
     scale = 1e-9 * max(1.0, float(cost["origin"].max()))
     assert np.all(cost["nominal"] <= cost["origin"] + scale)  # the origin form is one candidate
-    assert np.all(cost["cone"] <= cost["nominal"] * (1 + 1e-4) + scale)  # inner: never cheaper
+    # inner approximations are never cheaper than the cone, up to the cone solver's and the
+    # margin's tolerances (the filter's answer may sit 1e-7 outside a row: on steps whose cost
+    # is ~1e-6, i.e. barely active, that alone moves the cost by ~1e-7)
+    assert np.all(cost["cone"] <= cost["nominal"] * (1 + 1e-4) + max(scale, 1e-6))
     print({name: float(np.median(v)) for name, v in cost.items()})
 
 
 @pytest.fixture(scope="module")
-def pose_gain(data: UncertaintyDataset) -> AffineGPUncertainty:
-    config = AffineGPFitConfig(n_max=200, iterations=20, gain_kernel="pose")
+def state_gain(data: UncertaintyDataset) -> AffineGPUncertainty:
+    config = AffineGPFitConfig(n_max=200, iterations=20, gain_kernel="state")
     return fit_affine_uncertainty(data, config)
 
 
 def test_pose_gain_kernel_is_gpytorchs_and_ignores_joint_speeds(
-    pose_gain: AffineGPUncertainty,
     affine: AffineGPUncertainty,
+    state_gain: AffineGPUncertainty,
     held_out: UncertaintyDataset,
     tmp_path: Path,
 ) -> None:
+    pose_gain = affine  # the default
+    assert AffineGPFitConfig().gain_kernel == "pose"
     X, U = held_out.total_x[:15], held_out.total_u[:15]
     mean_ref, std_ref = pose_gain.gp.predict_gpytorch(X, U)
     _, _, mean, std = pose_gain.predict_error(X, U)
@@ -211,7 +216,7 @@ def test_pose_gain_kernel_is_gpytorchs_and_ignores_joint_speeds(
     x = X[0]
     faster = x.copy()
     faster[6:] += 0.7
-    for gp, ignores in ((pose_gain.gp, True), (affine.gp, False)):
+    for gp, ignores in ((pose_gain.gp, True), (state_gain.gp, False)):
         a, b = gp.posterior(x), gp.posterior(faster)
         same_gain = np.allclose(a.mean[:, 1:], b.mean[:, 1:], rtol=0, atol=1e-12) and np.allclose(
             a.cov[:, 1:, 1:], b.cov[:, 1:, 1:], rtol=0, atol=1e-12
@@ -221,7 +226,7 @@ def test_pose_gain_kernel_is_gpytorchs_and_ignores_joint_speeds(
     path = tmp_path / "pose.npz"
     pose_gain.save(path)
     loaded = load_uncertainty(path)
-    assert loaded.gp.pose_gain and not affine.gp.pose_gain
+    assert loaded.gp.pose_gain and not state_gain.gp.pose_gain
     np.testing.assert_array_equal(loaded.gp.posterior(x).cov, pose_gain.gp.posterior(x).cov)
     with pytest.raises(ValueError, match="gain_kernel"):
         AffineGPFitConfig(gain_kernel="speed")

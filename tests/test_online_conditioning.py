@@ -83,7 +83,9 @@ def test_window_posterior_is_the_exact_gp_on_training_plus_window_data(
     before = np.einsum("ijj->ij", gp.posterior(x).cov)
     after = np.einsum("ijj->ij", gp.posterior(x, window).cov)
     assert np.all(after <= before + 1e-12)
-    assert np.sum(after) < 0.9 * np.sum(before)  # and near the window's samples it shrinks
+    # and near the window's samples it shrinks (by 10 % with the state gain kernels; the pose
+    # kernels, the default, start tighter there)
+    assert np.sum(after) < 0.95 * np.sum(before)
     window.clear()
     np.testing.assert_array_equal(gp.posterior(x, window).cov, gp.posterior(x).cov)
 

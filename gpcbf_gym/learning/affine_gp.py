@@ -87,9 +87,13 @@ class AffineGPFitConfig:
         max_lengthscale: cap on every lengthscale, scaled units (> 0).
         noise_floor: lower bound on the noise variance, standardised units (> 0).
         seed: seeds the subset choice.
-        gain_kernel: what the six input-gain coefficients' kernels see: ``"state"`` (``[q, qd]``,
-            like the drift's) or ``"pose"`` (``q`` alone: ``Dm(x) = M(q)^-1 - Mh(q)^-1`` does not
-            depend on the joint speeds, so a known pose at new speeds is not new data).
+        gain_kernel: what the six input-gain coefficients' kernels see: ``"pose"`` (the
+            default: ``q`` alone, since ``Dm(x) = M(q)^-1 - Mh(q)^-1`` does not depend on the
+            joint speeds, so a known pose at new speeds is not new data) or ``"state"``
+            (``[q, qd]``, like the drift's; the default before: on 30 random Track and 10 Reach
+            scenarios the pose kernels corrected 1.02x / 1.05x the oracle's (median / worst)
+            against 1.04x / 1.12x on Track, and kept a three-obstacle Reach out where the state
+            kernels entered; ``benchmarks/random_scenarios.py``).
     """
 
     n_max: int = 400
@@ -99,7 +103,7 @@ class AffineGPFitConfig:
     max_lengthscale: float = 2.0
     noise_floor: float = 1e-4
     seed: int = 0
-    gain_kernel: str = "state"
+    gain_kernel: str = "pose"
 
     def __post_init__(self) -> None:
         if self.gain_kernel not in GAIN_KERNELS:
