@@ -7,8 +7,9 @@ step (GPHOCBFFilter.filter + observe) is timed on the same seeded states near th
 * 12 rows: 4 control points (tool, wrist, forearm, elbow) x 3 spheres (the Track sphere and two
   near the forearm's and the wrist's paths), the issue's goal being <= 1.5x the 1-row time.
 
-Rows alternate so that both see the same machine load; medians and the ratio of medians come
-from one run. Prints a markdown table and writes JSON.
+The two filters alternate step by step, and which goes first swaps every step (both share the
+GP's cached factors; the second reads them from cache), so that both see the same machine load;
+medians and the ratio of medians come from one run. Prints a markdown table and writes JSON.
 
     python benchmarks/bench_pairs.py            # 1000 timed steps per configuration
     python benchmarks/bench_pairs.py --smoke    # seconds
@@ -76,8 +77,12 @@ def main() -> None:
     }
     times: dict[str, list[float]] = {name: [] for name in filters}
     active: dict[str, int] = {name: 0 for name in filters}
+    names = list(filters)
     for k in tqdm(range(len(picks)), desc="steps"):
-        for name, flt in filters.items():  # alternate: the same load for both
+        # alternate, and swap who goes first each step: the same load for both, and the one that
+        # goes second (the GP's factors still in cache) is not always the same
+        for name in names if k % 2 == 0 else names[::-1]:
+            flt = filters[name]
             start = time.perf_counter()
             u_safe, report = flt.filter(states[k], torques[k])
             flt.observe(states[k], u_safe, qdd[k])
