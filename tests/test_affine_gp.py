@@ -230,3 +230,12 @@ def test_pose_gain_kernel_is_gpytorchs_and_ignores_joint_speeds(
     np.testing.assert_array_equal(loaded.gp.posterior(x).cov, pose_gain.gp.posterior(x).cov)
     with pytest.raises(ValueError, match="gain_kernel"):
         AffineGPFitConfig(gain_kernel="speed")
+    # a file written before the option has no pose_gain: it is the state kernels it was fitted with
+    state_path = tmp_path / "state.npz"
+    state_gain.save(state_path)
+    with np.load(state_path) as archive:
+        arrays = {k: archive[k] for k in archive.files if k != "gp/pose_gain"}
+    np.savez(tmp_path / "old.npz", **arrays)
+    old = load_uncertainty(tmp_path / "old.npz")
+    assert not old.gp.pose_gain
+    np.testing.assert_array_equal(old.gp.posterior(x).cov, state_gain.gp.posterior(x).cov)

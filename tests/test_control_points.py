@@ -29,6 +29,7 @@ POINTS = tuple(UR3_CONTROL_POINTS.values())
 Q = np.array([0.1, -1.4, 1.5, -1.6, -1.5, 0.2])
 QD = np.array([0.3, -0.2, 0.5, 0.1, -0.4, 0.2])
 FOREARM = Path(__file__).parents[1] / "scenarios" / "forearm_track.json"
+THREE_REACH = Path(__file__).parents[1] / "scenarios" / "three_obstacle_reach.json"
 
 
 def test_tool_point_is_the_tool_kinematics_bit_for_bit() -> None:
@@ -155,3 +156,17 @@ def test_forearm_scenario_pid_and_nominal_enter_gp_and_oracle_stay_out() -> None
         for s in [Sphere(tuple(config.obstacles[0][:3]), config.obstacles[0][3])]  # type: ignore[index]
     )
     assert tool_distance > 0.05  # the tool alone is far from the sphere: the forearm is what hits
+
+
+@pytest.mark.slow
+def test_three_obstacle_reach_pid_enters_gp_and_oracle_keep_tool_and_wrist_out() -> None:
+    config = EvalConfig.from_argv(
+        ["--scenario", str(THREE_REACH), "--controllers", "pid,gp,oracle"]
+    )
+    rows = evaluate(config).controllers
+    assert config.episodes == 5 and config.obstacle_count == 3
+    assert rows["pid"]["violation_steps"] > 0
+    for name in ("gp", "oracle"):
+        assert rows[name]["violation_steps"] == 0 and rows[name]["min_distance_m"] >= 0.0
+        assert rows[name]["infeasible_steps"] == 0
+    assert rows["gp"]["success"] >= rows["pid"]["success"] - 0.2
