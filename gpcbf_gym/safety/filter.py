@@ -243,7 +243,11 @@ class GPHOCBFFilter:
         self._observed += 1
         if (self._observed - 1) % self.config.online_stride:
             return
-        f0_low, g0_low = self.model.acceleration_terms(x)
+        cached = self._model_rows
+        if cached is not None and cached[0] == x.tobytes() and cached[1].f0_low is not None:
+            f0_low, g0_low = cached[1].f0_low, cached[1].g0_low  # the state just filtered
+        else:
+            f0_low, g0_low = self.model.acceleration_terms(x)
         self.uncertainty.observe(x, u, qdd - f0_low - g0_low @ u)  # type: ignore[attr-defined]
 
     def reset(self) -> None:

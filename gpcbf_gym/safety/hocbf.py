@@ -124,7 +124,8 @@ class ModelRows:
     """The nominal-model part of the rows at one state, before any error bound: ``A`` (k, 6)
     (the rows' ``grad_b``, scaled for sampled-data rows), ``c_model`` (k,), the barrier terms,
     ``g0_low`` (6, 6) and ``f0_low`` (6,). One per state: the filter bounds it at several
-    centres."""
+    centres, and learns from the state's measured acceleration with the same ``f0_low`` and
+    ``g0_low``."""
 
     A: NDArray[np.float64]
     c_model: NDArray[np.float64]
@@ -132,6 +133,7 @@ class ModelRows:
     g0_low: NDArray[np.float64]
     model_s: float
     assembly_s: float
+    f0_low: NDArray[np.float64] | None = None
 
 
 def model_rows(
@@ -191,7 +193,9 @@ def model_rows(
         c_speed = speed_decay * headroom + A_speed @ f0_low
         A = np.vstack([A, A_speed])
         c_model = np.concatenate([c_model, c_speed])
-    return ModelRows(A, c_model, barriers, g0_low, modelled - start, time.perf_counter() - modelled)
+    return ModelRows(
+        A, c_model, barriers, g0_low, modelled - start, time.perf_counter() - modelled, f0_low
+    )
 
 
 def bounded_rows(
