@@ -303,7 +303,8 @@ class AffineGP:
         centred = R - self._mean[:, None]
         whitened = np.einsum("iab,ib->ia", self._L_inv, centred)  # L^-1 (r - m)
         self._alpha = np.einsum("iba,ib->ia", self._L_inv, whitened)  # A^-1 (r - m)
-        self._rows: tuple[bytes, Any, Any, Any] | None = None
+        self._rows: dict[bytes, tuple[Any, Any, Any]] = {}  # state bytes -> (Q, C, V)
+        self._capacity = 1  # the last state, and the last prefetch's
 
     def _component_kernels(
         self, Q: NDArray[np.float64], Q_sq: NDArray[np.float64]
@@ -368,18 +369,57 @@ class AffineGP:
         covariances with the training targets ``C`` (6, 7, N) (``c_ij``) and ``V = L^-1 C^T``
         (6, N, 7); cached for the last state (a window's new sample is usually the state the
         filter has just asked about, so adding it costs no kernel row and no ``N^2`` product).
+        The cache holds the last state and whatever :meth:`prefetch_rows` computed since.
 
         Raises:
             ValueError: if ``x`` is not 12 finite numbers.
         """
         x = checked_array("x", x, (2 * N_JOINTS,))
         key = x.tobytes()
-        if self._rows is None or self._rows[0] != key:
+        rows = self._rows.get(key)
+        if rows is None:
             Q = self.normalised_query(x)  # (6, 7, 1, d)
             C = self.training_kernels(Q)[:, :, 0, :] * self._Y[None]  # (6, 7, N): c_ij
             V = self._L_inv @ C.transpose(0, 2, 1)  # (6, N, 7): batched BLAS
-            self._rows = (key, Q, C, V)
-        return self._rows[1], self._rows[2], self._rows[3]
+            rows = (Q, C, V)
+            self._remember(key, rows, self._capacity)
+        return rows
+
+    def prefetch_rows(self, states: ArrayLike) -> None:
+        """Compute :meth:`training_rows` for every state of ``states`` (n, 12) at once (one
+        ``L^-1`` product for all: the matrix is read once instead of ``n`` times) and cache them
+        until the next call, so that filters asking about these states next (one per env of a
+        vector env sharing this GP) find them. Equal to the one-state path to rounding.
+
+        Raises:
+            ValueError: if a state is not 12 finite numbers.
+        """
+        X = checked_array("states", states)
+        if X.ndim != 2 or X.shape[1] != 2 * N_JOINTS:
+            raise ValueError(f"states must have shape (n, 12), got {X.shape}")
+        self._rows = {}
+        self._capacity = len(X) + 1  # a state asked about besides them keeps them
+        if len(X) == 0:
+            return
+        scaled = (X / STATE_SCALES)[None, None, :, :] * self._mask[None, :, None, :]
+        Qn = scaled / self._lengthscale[:, :, None, :]  # (6, 7, n, d)
+        C = self.training_kernels(Qn) * self._Y[None, :, None, :]  # (6, 7, n, N)
+        n, N = len(X), self.n_train
+        stacked = C.transpose(0, 2, 1, 3).reshape(N_JOINTS, n * N_COEFFICIENTS, N)
+        V = (self._L_inv @ stacked.transpose(0, 2, 1)).reshape(N_JOINTS, N, n, N_COEFFICIENTS)
+        for k, x in enumerate(X):
+            rows = (
+                Qn[:, :, k : k + 1, :],
+                np.ascontiguousarray(C[:, :, k, :]),
+                np.ascontiguousarray(V[:, :, k, :]),
+            )
+            self._remember(x.tobytes(), rows, self._capacity)
+
+    def _remember(self, key: bytes, rows: tuple[Any, Any, Any], limit: int) -> None:
+        """Cache ``rows`` for state ``key``, keeping at most ``limit`` (oldest out first)."""
+        while len(self._rows) >= limit:
+            self._rows.pop(next(iter(self._rows)))
+        self._rows[key] = rows
 
     def posterior(self, x: ArrayLike, window: ConditioningWindow | None = None) -> AffinePosterior:
         """The exact posterior of ``beta_i`` at state ``x`` (12,), physical units: given the

@@ -168,6 +168,11 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         dt = getattr(base, "control_dt", None)
         self._dt = None if dt is None else float(dt)
 
+    @property
+    def plant_state(self) -> NDArray[np.float64]:
+        """(12,) the state ``[q, qd]`` the filter will read at the next step."""
+        return self._plant.state
+
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
