@@ -372,7 +372,7 @@ def _policy(spec: ControllerSpec, env: gym.Env[Any, Any]) -> PolicyPredictor:
     if spec.policy == "baseline":
         return PlannerPIDPolicy.from_env(env)
     base: Any = env.unwrapped
-    return load_controller(spec.policy, base.control_dt)
+    return load_controller(spec.policy, base.control_dt, points=scene_points(base))
 
 
 def _coverage(

@@ -159,3 +159,20 @@ def test_one_obstacle_agents_run_on_one_obstacle_envs_and_refuse_others_clearly(
         policy.predict(observation)
     env.close()
     three.close()
+
+
+def test_a_loaded_velocity_agents_shield_guards_the_scenes_control_points() -> None:
+    from gpcbf_gym.agents import VelocityCommandConfig, VelocityCommandPolicy
+    from gpcbf_gym.robot import UR3_CONTROL_POINTS
+
+    points = [UR3_CONTROL_POINTS["tool"], UR3_CONTROL_POINTS["forearm"]]
+    policy = VelocityCommandPolicy(
+        _Commander(), VelocityCommandConfig(), 0.002, shield=True, points=points
+    )
+    env = UR3ObstacleEnv(task="reach", control_points=["tool", "forearm"])
+    observation, _ = env.reset(seed=0)
+    policy.predict(observation)
+    slot = policy._slots[0]
+    assert slot is not None and slot.tracker.shield is not None
+    assert slot.tracker.shield.planner.points == tuple(points)
+    env.close()

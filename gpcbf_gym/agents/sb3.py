@@ -12,10 +12,12 @@ the unwrapped env whatever the agent commands: an agent trained on joint-velocit
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandPolicy
+from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.types import PolicyPredictor
 
 ALGORITHMS = ("ppo", "sac", "td3")
@@ -72,13 +74,17 @@ def _run_record(path: Path) -> dict[str, Any]:
 
 
 def load_controller(
-    path: str | Path, control_dt: float, algo: str | None = None
+    path: str | Path,
+    control_dt: float,
+    algo: str | None = None,
+    points: Sequence[ControlPoint] | None = None,
 ) -> PolicyPredictor:
     """Load a saved agent as a torque-level policy for an env with control period ``control_dt``.
 
     What the agent commands is read from the ``run.json`` beside it (``"action"``, default
     ``"torque"`` when there is none, as for a model saved by hand), and whether its commands
-    passed the upper-level velocity CBF in training (``"velocity_shield"``, default False).
+    passed the upper-level velocity CBF in training (``"velocity_shield"``, default False);
+    ``points`` are the control points that shield keeps out of the obstacles (None: the tool).
 
     Raises:
         FileNotFoundError, ValueError: as :func:`load_agent`, or a bad ``run.json``.
@@ -95,4 +101,4 @@ def load_controller(
     shield = record.get("velocity_shield", False)
     if not isinstance(shield, bool):
         raise ValueError(f"run.json velocity_shield must be true or false, got {shield!r}")
-    return VelocityCommandPolicy(agent, command, control_dt, shield=shield)
+    return VelocityCommandPolicy(agent, command, control_dt, shield=shield, points=points)

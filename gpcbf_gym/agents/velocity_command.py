@@ -207,6 +207,7 @@ class VelocityCommandPolicy:
             did when it had a filter inside.
         layout: the observation's slots (default: the commander's ``observation_space``
             length, else one obstacle slot).
+        points: control points the shield keeps out of the obstacles (None: the tool point).
     """
 
     def __init__(
@@ -216,8 +217,10 @@ class VelocityCommandPolicy:
         control_dt: float,
         shield: bool = False,
         layout: ObservationLayout | None = None,
+        points: Sequence[ControlPoint] | None = None,
     ) -> None:
         self.commander = commander
+        self.points = None if points is None else tuple(points)
         self.config = config
         self.control_dt = float(control_dt)
         self.shield = bool(shield)
@@ -237,7 +240,9 @@ class VelocityCommandPolicy:
         shield = None
         if self._robot is not None:
             obstacles = self.layout.obstacles(observation)
-            shield = VelocityShield(self._robot, obstacles, self.config.max_speed)
+            shield = VelocityShield(
+                self._robot, obstacles, self.config.max_speed, points=self.points
+            )
         tracker = VelocityCommandTracker(self.config, self.control_dt, shield)
         tracker.reset(observation[ObservationLayout.q])
         return _Slot(tracker, np.zeros(N_JOINTS))
