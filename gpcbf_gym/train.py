@@ -39,7 +39,7 @@ from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
 from gpcbf_gym.learning.model_file import load_uncertainty
 from gpcbf_gym.learning.uncertainty import LearnedUncertainty
 from gpcbf_gym.safety.config import FilterConfig
-from gpcbf_gym.train_config import DEFAULT_ENV, FILTERS, TrainConfig
+from gpcbf_gym.train_config import DEFAULT_ENV, FILTERS, VEC_ENVS, TrainConfig
 from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
 from gpcbf_gym.wrappers.infeasible_log import RecordInfeasible, summarise_infeasible
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
@@ -178,7 +178,14 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         )
         for i in range(args.n_envs)
     ]
-    vec_env = SubprocVecEnv(fns) if args.n_envs > 1 else DummyVecEnv(fns)
+    if args.vec_env == "subproc" or (args.vec_env == "auto" and args.n_envs > 1):
+        vec_env: Any = SubprocVecEnv(fns)
+    else:
+        vec_env = DummyVecEnv(fns)
+        if args.filter == "gp" and args.n_envs > 1:
+            from gpcbf_gym.wrappers.vec_prefetch import VecPrefetchPosterior
+
+            vec_env = VecPrefetchPosterior(vec_env)
     vec_env.seed(args.seed)
     tensorboard = str(args.out / "tb") if importlib.util.find_spec("tensorboard") else None
     model = algorithm_class(args.algo)(
@@ -328,7 +335,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--timesteps", type=int, default=100_000, help="agent steps to train")
     p.add_argument("--seed", type=int, default=0, help="seeds the agent, the envs and the GP data")
-    p.add_argument("--n-envs", type=int, default=1, help="parallel environments (DummyVecEnv)")
+    p.add_argument("--n-envs", type=int, default=1, help="parallel environments")
+    p.add_argument(
+        "--vec-env",
+        choices=VEC_ENVS,
+        default="auto",
+        help="SB3 vector env: auto (SubprocVecEnv for several envs), dummy (one process; the gp "
+        "filters' shared GP rows prefetched per step), subproc",
+    )
     p.add_argument(
         "--out", type=Path, default=Path("runs/latest"), help="folder for the model and logs"
     )

@@ -25,6 +25,8 @@ from gpcbf_gym.wrappers.safety_filter import MODES
 FILTERS = ("none", *MODES)
 """``filter``: no filter, or the safety filter's mode."""
 DEFAULT_ENV = "gpcbf_gym/UR3ObstacleReach-v0"
+VEC_ENVS = ("auto", "dummy", "subproc")
+"""``vec_env``: SB3's vector env; ``auto`` is ``SubprocVecEnv`` for several envs."""
 VELOCITY_SHIELDS = ("auto", "on", "off")
 """``velocity_shield``: ``auto`` is on when a filter guards the learner."""
 
@@ -46,6 +48,9 @@ class TrainConfig:
         timesteps: agent steps to train, >= 1.
         seed: seeds the agent, the envs and the GP data.
         n_envs: parallel environments, >= 1.
+        vec_env: ``auto`` (``SubprocVecEnv`` for ``n_envs > 1``), ``dummy`` (one process; with
+            the gp filter the envs' shared GP rows are prefetched per step,
+            :class:`~gpcbf_gym.wrappers.vec_prefetch.VecPrefetchPosterior`) or ``subproc``.
         out: folder for the model and logs.
         uncertainty: a saved GP model file (``filter = "gp"``) instead of fitting one.
         env_kwargs: ``gym.make`` keywords (a JSON object's values).
@@ -70,6 +75,7 @@ class TrainConfig:
     timesteps: int = 100_000
     seed: int = 0
     n_envs: int = 1
+    vec_env: str = "auto"
     out: Path = Path("runs/latest")
     uncertainty: Path | None = None
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)
@@ -84,6 +90,7 @@ class TrainConfig:
             ("filter", FILTERS),
             ("action", ACTIONS),
             ("velocity_shield", VELOCITY_SHIELDS),
+            ("vec_env", VEC_ENVS),
             ("env", tuple(sorted(gpcbf_gym.ENV_IDS))),
         ):
             if getattr(self, name) not in choices:

@@ -138,3 +138,24 @@ def test_gp_data_come_from_the_env_kwargs_scenario(
             ]
         )
     assert seen["mass_scale"] == 0.6
+
+
+def test_dummy_vec_env_with_the_gp_filter_prefetches_its_shared_rows(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from gpcbf_gym.wrappers import vec_prefetch
+
+    calls = []
+    original = vec_prefetch.prefetch_posteriors
+
+    def counting(envs):  # type: ignore[no-untyped-def]
+        calls.append(original(envs))
+        return calls[-1]
+
+    monkeypatch.setattr(vec_prefetch, "prefetch_posteriors", counting)
+    argv = ["--algo", "ppo", "--filter", "gp", "--action", "torque", "--n-envs", "2"]
+    argv += ["--vec-env", "dummy", "--smoke", "--timesteps", "64", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["config"]["vec_env"] == "dummy" and run["n_envs"] == 2
+    assert calls and max(calls) == 2  # both envs' states in one product
