@@ -100,7 +100,8 @@ class EvalConfig:
         payload: unknown payload at the tool, kg, >= 0.
         noise: acceleration noise std, rad/s^2, >= 0.
         seed: seeds the data collection and the GP fit.
-        episodes: evaluation episodes (seeds ``0..episodes-1``), >= 1.
+        episodes: evaluation episodes (seeds ``episode_seed..episode_seed+episodes-1``), >= 1.
+        episode_seed: the first evaluation episode's seed, >= 0.
         controllers: comma-separated controllers (:func:`parse_controllers`).
         smoke: short episodes and a small GP (for CI).
         uncertainty: a saved GP model file to load instead of collecting and fitting.
@@ -140,6 +141,7 @@ class EvalConfig:
     noise: float = 0.0
     seed: int = 0
     episodes: int = 1
+    episode_seed: int = 0
     controllers: str = "pid,nominal,gp,oracle"
     smoke: bool = False
     uncertainty: Path | None = None
@@ -197,7 +199,7 @@ class EvalConfig:
             )
         if self.obstacle_count > 1 and (self.task != "reach" or self.obstacles is not None):
             raise ValueError("obstacle_count is for the reach task without obstacles")
-        for name, low in (("episodes", 1), ("n_train", 2), ("iterations", 0)):
+        for name, low in (("episodes", 1), ("n_train", 2), ("iterations", 0), ("episode_seed", 0)):
             if int(getattr(self, name)) < low:
                 raise ValueError(f"{name} must be >= {low}, got {getattr(self, name)}")
         if self.collect_episodes is not None and self.collect_episodes < 1:

@@ -178,7 +178,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--noise", type=float, default=0.0, help="acceleration noise std, rad/s^2")
     p.add_argument("--seed", type=int, default=0, help="seeds the data collection and GP fit")
-    p.add_argument("--episodes", type=int, default=1, help="evaluation episodes, seeds 0..n-1")
+    p.add_argument("--episodes", type=int, default=1, help="evaluation episodes, seeds S..S+n-1")
+    p.add_argument(
+        "--episode-seed", type=int, default=0, help="S: the first evaluation episode's seed"
+    )
     p.add_argument(
         "--controllers",
         default="pid,nominal,gp,oracle",
@@ -523,14 +526,14 @@ def evaluate(config: EvalConfig) -> EvalResult:
                 if spec.mode is not None:
                     gp = model if spec.mode == "gp" else None
                     env = SafetyFilter(env, spec.mode, gp, filter_config)
-                runs[spec.name].append(rollout(env, policy, seed=episode))
+                runs[spec.name].append(rollout(env, policy, seed=config.episode_seed + episode))
                 env.close()
                 bar.update()
     if model is not None:
         name = "gp" if "gp" in runs else next(iter(runs))
         env = config.make_env().unwrapped
         assert isinstance(env, UR3ObstacleEnv)
-        env.reset(seed=0)  # episode 0's scene (Reach draws it)
+        env.reset(seed=config.episode_seed)  # the first episode's scene (Reach draws it)
         coverage = _coverage(model, env, runs[name][0], filter_config)
         log.setdefault("uncertainty", {})["coverage_on_" + name] = coverage
         env.close()
@@ -601,7 +604,7 @@ def _cpu_count() -> int:
 def _write_figures(result: EvalResult, out: Path) -> list[str]:
     env = result.config.make_env().unwrapped
     assert isinstance(env, UR3ObstacleEnv)
-    observation, _ = env.reset(seed=0)
+    observation, _ = env.reset(seed=result.config.episode_seed)
     first = {name: trs[0] for name, trs in result.runs.items()}
     plan = PlannerPIDPolicy.from_env(env).plan_for(observation)
     written = []

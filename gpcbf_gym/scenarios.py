@@ -12,7 +12,8 @@ A scenario is a mapping of these fields (all optional but ``task``; defaults are
 ``payload``        unknown payload at the tool, kg (>= 0)
 ``noise``          acceleration noise std, rad/s^2 (>= 0)
 ``seed``           seeds the data collection and GP fit (default: the scenario's index)
-``episodes``       evaluation episodes, seeds 0..n-1 (>= 1)
+``episodes``       evaluation episodes, seeds S..S+n-1 (>= 1)
+``episode_seed``   S, the first evaluation episode's seed (>= 0; default 0)
 ``obstacle_center``  [x, y, z] m (Track; Reach draws its own per episode)
 ``obstacle_radius``  m (> 0)
 ``obstacles``      1 to 8 spheres, each ``[x, y, z, r]`` or ``{"center": [x, y, z],
@@ -59,7 +60,7 @@ FIELDS: dict[str, tuple[str, float | None]] = {
 """Numeric fields: their ``gpcbf-eval`` option and an exclusive lower bound (None: >= 0)."""
 
 KNOWN = {"name", "task", "seed", "episodes", "obstacle_center", "obstacles", "control_points"}
-KNOWN |= {"obstacle_count"}
+KNOWN |= {"obstacle_count", "episode_seed"}
 KNOWN |= set(FIELDS)
 
 RANDOM_RANGES: dict[str, Any] = {
@@ -137,6 +138,10 @@ def validated(scenario: Mapping[str, Any], index: int) -> dict[str, Any]:
         value = out.setdefault(key, index if key == "seed" else 1)
         if isinstance(value, bool) or not isinstance(value, int) or value < least:
             raise ValueError(f"{where}: {key} must be an integer >= {least}, got {value!r}")
+    if "episode_seed" in out:
+        first = out["episode_seed"]
+        if isinstance(first, bool) or not isinstance(first, int) or first < 0:
+            raise ValueError(f"{where}: episode_seed must be an integer >= 0, got {first!r}")
     if "obstacle_count" in out:
         count = out["obstacle_count"]
         if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= 8:
@@ -249,6 +254,8 @@ def scenario_options(scenario: Mapping[str, Any]) -> list[str]:
         argv += ["--control-points", ",".join(scenario["control_points"])]
     if "obstacle_count" in scenario:
         argv += ["--obstacle-count", str(scenario["obstacle_count"])]
+    if scenario.get("episode_seed", 0):
+        argv += ["--episode-seed", str(scenario["episode_seed"])]
     return argv
 
 

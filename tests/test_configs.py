@@ -44,6 +44,7 @@ def test_every_train_option_is_a_config_field_with_the_same_default() -> None:
             "control_points": ("elbow",),
         },
         {"env": "gpcbf_gym/UR3ObstacleReach-v0", "obstacle_count": 3},
+        {"episode_seed": 7, "episodes": 2},
     ],
 )
 def test_to_argv_rebuilds_the_config(changes: dict[str, object]) -> None:
@@ -73,6 +74,7 @@ def test_to_argv_rebuilds_the_config(changes: dict[str, object]) -> None:
         ({"obstacles": ((0.3, 0.1, 0.2, 0.05),), "obstacle_radius": 0.04}, "not both"),
         ({"control_points": ("knee",)}, "unknown point"),
         ({"obstacle_count": 3}, "obstacle_count"),
+        ({"episode_seed": -1}, "episode_seed"),
     ],
 )
 def test_eval_config_names_the_bad_field(changes: dict[str, object], field: str) -> None:
@@ -130,3 +132,18 @@ def test_evaluate_computes_without_writing_and_write_results_records_it(
         np.testing.assert_array_equal(arrays["nominal/0/b"], tr.b)
     with pytest.raises(ValueError, match="timings"):
         write_results(result, out, timings="later")
+
+
+def test_episode_seed_shifts_the_evaluation_episodes() -> None:
+    from gpcbf_gym.envs import UR3ObstacleEnv
+
+    config = EvalConfig(
+        env="gpcbf_gym/UR3ObstacleReach-v0", controllers="pid", smoke=True, episode_seed=3
+    )
+    after_one_step = evaluate(config).runs["pid"][0].x[0, :6]
+    env = UR3ObstacleEnv(task="reach", episode_s=1.6)
+    env.reset(seed=3)
+    assert np.abs(after_one_step - env.state[:6]).max() < 1e-3  # one 2 ms step from seed 3's
+    env.reset(seed=0)
+    assert np.abs(after_one_step - env.state[:6]).max() > 0.05
+    env.close()

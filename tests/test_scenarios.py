@@ -26,12 +26,15 @@ def test_examples_in_the_repository_are_valid() -> None:
         "payload_grid.json",
         "small_low_obstacle_track.json",
         "three_obstacle_reach.json",
+        "three_obstacle_reach_grid.json",
     ]
     assert read_scenario(EXAMPLES / "heavy_payload_reach.json")["payload"] == 0.6
     forearm = read_scenario(EXAMPLES / "forearm_track.json")
     assert forearm["obstacles"] == [[0.205, 0.025, 0.24, 0.04]]
     assert "forearm" in forearm["control_points"]
     assert read_scenario(EXAMPLES / "three_obstacle_reach.json")["obstacle_count"] == 3
+    grid3 = read_scenarios(EXAMPLES / "three_obstacle_reach_grid.json")
+    assert len(grid3) == 12 and {s["episode_seed"] for s in grid3} == {0, 5, 10}
     grid = read_scenarios(EXAMPLES / "payload_grid.json")
     assert len(grid) == 9 and {s["mass_scale"] for s in grid} == {0.6, 0.8, 0.95}
 
