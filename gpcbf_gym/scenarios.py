@@ -108,6 +108,16 @@ def draw(index: int, task: str, seed: int) -> dict[str, Any]:
     return scenario
 
 
+def _own_layouts(scenario: dict[str, Any], index: int) -> dict[str, Any]:
+    """A ``random:N:reach`` scenario evaluated on its own episodes: seeds ``episodes * index``
+    onwards, so that every scenario meets other goals and obstacles (Reach draws them from the
+    episode seed; with seeds 0..n-1 everywhere, N scenarios would share n layouts).
+    :func:`draw` itself keeps seeds from 0: ``benchmarks/random_scenarios.py``'s recorded runs."""
+    if scenario["task"] == "reach":
+        scenario["episode_seed"] = scenario["episodes"] * index
+    return scenario
+
+
 def validated(scenario: Mapping[str, Any], index: int) -> dict[str, Any]:
     """``scenario`` checked and completed (``name``, ``seed``).
 
@@ -227,7 +237,9 @@ def scenarios_from(sources: str, seed: int = 0) -> list[dict[str, Any]]:
                 raise ValueError(
                     f"expected random:N:TASK with TASK in {sorted(TASKS)}, got {source!r}"
                 )
-            scenarios += [validated(draw(i, parts[2], seed), i) for i in range(int(parts[1]))]
+            scenarios += [
+                validated(_own_layouts(draw(i, parts[2], seed), i), i) for i in range(int(parts[1]))
+            ]
         else:
             scenarios += read_scenarios(source)
     if not scenarios:

@@ -29,7 +29,8 @@ def test_random_draws_are_seeded_and_valid() -> None:
     assert [s["name"] for s in first] == names
     assert first != scenarios_from(source, seed=8)
     assert all("obstacle_center" in s for s in first[:3]) and "obstacle_center" not in first[3]
-    assert draw(1, "reach", 7) == first[4]
+    assert {**draw(1, "reach", 7), "episode_seed": 2} == first[4]  # its own Reach layouts
+    assert "episode_seed" not in first[1] and first[3]["episode_seed"] == 0
     argv = eval_argv(first[0], "nominal,gp")
     assert argv[:4] == ["--env", "gpcbf_gym/UR3ObstacleTrack-v0", "--controllers", "nominal,gp"]
     assert "--obstacle-center" in argv and argv[argv.index("--seed") + 1] == "0"
