@@ -71,10 +71,14 @@ def test_train_with_gp_filter_save_load_predict(
     assert run["online_window"] == 25  # the learner's own data, the filter's default
     # 0.2 s episodes = 100 control steps = 10 velocity commands held for 10 steps each
     assert run["training"]["episodes"] == timesteps // (10 if action == "velocity" else 100)
-    assert run["training"]["interventions"] > 0
     monitor = (out / "monitor_0.monitor.csv").read_text().splitlines()
     assert "episode_interventions" in monitor[1] and "episode_cost" in monitor[1]
     assert "is_success" in monitor[1]
+    column = monitor[1].split(",").index("episode_interventions")
+    counted = sum(float(line.split(",")[column]) for line in monitor[2:])
+    assert run["training"]["interventions"] == counted  # run.json sums the monitor's episodes
+    if action == "torque":  # an untrained torque agent runs into the joint-speed rows at once;
+        assert counted > 0  # behind the velocity shield the torque filter may have nothing to do
     controller = load_controller(out / "model.zip", 0.002)
     expected = VelocityCommandPolicy if action == "velocity" else algorithm_class(algo)
     assert isinstance(controller, expected)
