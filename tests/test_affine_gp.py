@@ -47,10 +47,17 @@ def affine(data: UncertaintyDataset) -> AffineGPUncertainty:
 def test_posterior_equals_gpytorch(
     affine: AffineGPUncertainty, held_out: UncertaintyDataset
 ) -> None:
+    _assert_posterior_is_gpytorchs(affine, held_out)
+
+
+def _assert_posterior_is_gpytorchs(
+    model: AffineGPUncertainty, held_out: UncertaintyDataset
+) -> None:
+    """The cached posterior's mean and std of ``Delta`` equal GPyTorch's on 15 held-out states."""
     X, U = held_out.total_x[:15], held_out.total_u[:15]
-    mean_ref, std_ref = affine.gp.predict_gpytorch(X, U)
-    _, _, mean, std = affine.predict_error(X, U)
-    scale = affine.gp.target_std
+    mean_ref, std_ref = model.gp.predict_gpytorch(X, U)
+    _, _, mean, std = model.predict_error(X, U)
+    scale = model.gp.target_std
     np.testing.assert_allclose(mean / scale, mean_ref / scale, atol=1e-7)
     np.testing.assert_allclose(std / scale, std_ref / scale, atol=1e-7)
 
@@ -207,13 +214,8 @@ def test_pose_gain_kernel_is_gpytorchs_and_ignores_joint_speeds(
 ) -> None:
     pose_gain = affine  # the default
     assert AffineGPFitConfig().gain_kernel == "pose"
-    X, U = held_out.total_x[:15], held_out.total_u[:15]
-    mean_ref, std_ref = pose_gain.gp.predict_gpytorch(X, U)
-    _, _, mean, std = pose_gain.predict_error(X, U)
-    scale = pose_gain.gp.target_std
-    np.testing.assert_allclose(mean / scale, mean_ref / scale, atol=1e-7)
-    np.testing.assert_allclose(std / scale, std_ref / scale, atol=1e-7)
-    x = X[0]
+    _assert_posterior_is_gpytorchs(state_gain, held_out)  # the pose default is checked above
+    x = held_out.total_x[0]
     faster = x.copy()
     faster[6:] += 0.7
     for gp, ignores in ((pose_gain.gp, True), (state_gain.gp, False)):

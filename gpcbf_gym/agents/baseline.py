@@ -31,7 +31,7 @@ from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.envs.tasks import TrackTask
 from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
 from gpcbf_gym.robot.model import RobotModel
-from gpcbf_gym.robot.points import TOOL_POINT, ControlPoint
+from gpcbf_gym.robot.points import ControlPoint, beyond_tool
 from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
 
 
@@ -73,7 +73,7 @@ class PlannerPIDPolicy:
         self.robot = robot
         self.layout = layout if layout is not None else ObservationLayout()
         """The observation's slots (the env's ``layout``; default: one obstacle slot)."""
-        self.points = None if points is None or tuple(points) == (TOOL_POINT,) else tuple(points)
+        self.points = beyond_tool(points)
         """Control points the plan keeps out of the obstacles (None: the tool point)."""
         self.control_dt = float(control_dt)
         self.horizon_s = float(horizon_s)

@@ -152,11 +152,10 @@ class CBFVelocityPlanner:
         many = self.robot.points_kinematics(q, zero, self.points)
         return pair_terms(self.obstacles, self.points, many, zero)
 
-    def _barriers(self, q: NDArray[np.float64]) -> list[float]:
-        """Every row's ``b`` at ``q``, m^2."""
+    def _barriers(self, q: NDArray[np.float64], tool: NDArray[np.float64]) -> list[float]:
+        """Every row's ``b`` at ``q`` (``tool``: the tool position there), m^2."""
         if self.points is None:
-            p = self.robot.tool_position(q)
-            return [s.barrier(p) for s in self.obstacles]
+            return [s.barrier(tool) for s in self.obstacles]
         positions = self.robot.point_positions(q, self.points)
         return [
             s.inflated(point.radius).barrier(p)
@@ -235,7 +234,7 @@ class CBFVelocityPlanner:
                     f"start configuration puts the tool inside the obstacle {sphere} "
                     f"(tool at {p0}, distance {sphere.surface_distance(p0):.4f} m)"
                 )
-        if self.points is not None and min(self._barriers(q), default=0.0) < 0.0:
+        if self.points is not None and min(self._barriers(q, p0), default=0.0) < 0.0:
             names = [p.name for p in self.points]
             raise ValueError(f"start configuration puts a control point {names} in an obstacle")
         n = max(1, round(duration_s / dt))
@@ -250,7 +249,7 @@ class CBFVelocityPlanner:
             qds.append(qd)
             tools.append(p)
             refs.append(np.asarray(P, dtype=np.float64))
-            bs.append(self._barriers(q))
+            bs.append(self._barriers(q, p))
             infeasible[k] = not feasible
             q = q + qd * dt
         qd_array = np.array(qds)

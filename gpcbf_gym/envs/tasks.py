@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from gpcbf_gym.barrier import Sphere, pair_distances
 from gpcbf_gym.robot.model import RobotModel
-from gpcbf_gym.robot.points import TOOL_POINT, ControlPoint
+from gpcbf_gym.robot.points import ControlPoint, beyond_tool
 
 HOME_Q: Final = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
 """(6,) home configuration, rad: tool at about (0.30, 0.11, 0.31) m, pointing down."""
@@ -163,7 +163,7 @@ class ReachTask(Task):
         if not (isinstance(obstacle_count, int) and 1 <= obstacle_count <= 8):
             raise ValueError(f"obstacle_count must be an integer in [1, 8], got {obstacle_count}")
         self.obstacle_count = obstacle_count
-        self.points = None if points is None or tuple(points) == (TOOL_POINT,) else tuple(points)
+        self.points = beyond_tool(points)
         self.robot = robot
         self.fixed_obstacles = tuple(obstacles) if obstacles else None
         self.success_m = success_m

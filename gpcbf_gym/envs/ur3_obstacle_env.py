@@ -60,7 +60,7 @@ from gpcbf_gym.envs.ur3_sim import UR3Sim
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.nominal import ModelScales, NominalModel
-from gpcbf_gym.robot.points import TOOL_POINT, control_points_from
+from gpcbf_gym.robot.points import beyond_tool, control_points_from
 from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
 
 RESET_OPTIONS = ("obstacles", "obstacle_center", "obstacle_radius")
@@ -380,7 +380,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         target, _ = self.task.target(self.time)
         obstacles = self.task.obstacles
         points = self.control_points
-        tool_only = points == (TOOL_POINT,)
+        tool_only = beyond_tool(points) is None
         positions = p[None] if tool_only else self.true_model.point_positions(q, points)
         pairs = [
             (sphere.inflated(point.radius).barrier(position), point.name, j)

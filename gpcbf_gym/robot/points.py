@@ -108,3 +108,11 @@ def control_points_from(spec: Any) -> tuple[ControlPoint, ...]:
     if not points or len(set(names)) != len(names):
         raise ValueError(f"control_points must be non-empty with distinct names, got {names}")
     return tuple(points)
+
+
+def beyond_tool(points: Sequence[ControlPoint] | None) -> tuple[ControlPoint, ...] | None:
+    """``points`` as a tuple, or None when they are the tool point alone (or None): the form the
+    filter, the planner and the tasks take, None meaning the model's own ``tool_kinematics``."""
+    if points is None or tuple(points) == (TOOL_POINT,):
+        return None
+    return tuple(points)

@@ -244,7 +244,7 @@ class GPHOCBFFilter:
         if (self._observed - 1) % self.config.online_stride:
             return
         cached = self._model_rows
-        if cached is not None and cached[0] == x.tobytes() and cached[1].f0_low is not None:
+        if cached is not None and cached[0] == x.tobytes():
             f0_low, g0_low = cached[1].f0_low, cached[1].g0_low  # the state just filtered
         else:
             f0_low, g0_low = self.model.acceleration_terms(x)

@@ -133,7 +133,7 @@ class ModelRows:
     g0_low: NDArray[np.float64]
     model_s: float
     assembly_s: float
-    f0_low: NDArray[np.float64] | None = None
+    f0_low: NDArray[np.float64]
 
 
 def model_rows(

@@ -46,7 +46,7 @@ from gpcbf_gym.learning.uncertainty import (
     UncertaintySource,
 )
 from gpcbf_gym.robot.limits import N_JOINTS
-from gpcbf_gym.robot.points import TOOL_POINT, ControlPoint
+from gpcbf_gym.robot.points import ControlPoint, beyond_tool
 from gpcbf_gym.robot.scaling import TorqueScaling
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.safety.filter import GPHOCBFFilter
@@ -62,10 +62,7 @@ _NEEDED = ("state", "nominal_model", "obstacle", "torque_limits")
 def scene_points(base: Any) -> tuple[ControlPoint, ...] | None:
     """The control points of an unwrapped env (None: it has none, or the tool point alone, which
     the filter guards through the model's ``tool_kinematics``)."""
-    points = getattr(base, "control_points", None)
-    if points is None or tuple(points) == (TOOL_POINT,):
-        return None
-    return tuple(points)
+    return beyond_tool(getattr(base, "control_points", None))
 
 
 def scene_obstacles(base: Any) -> list[Sphere]:
