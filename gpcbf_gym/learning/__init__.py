@@ -1,7 +1,12 @@
 """Learning the model error: data collection, exact GPs, and bounds for the safety filter."""
 
 from gpcbf_gym.learning.affine_gp import AffineGP, AffineGPFitConfig, fit_affine_gp
-from gpcbf_gym.learning.affine_uncertainty import AffineGPUncertainty, fit_affine_uncertainty
+from gpcbf_gym.learning.affine_uncertainty import (
+    AffineGPUncertainty,
+    AffinePosteriorModel,
+    fit_affine_uncertainty,
+)
+from gpcbf_gym.learning.anchored import POSTERIORS, AnchoredConfig, AnchoredProjection
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS, Excitation, collect, residual
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.gp import GPFitConfig, IndependentGP, fit_gp
@@ -17,9 +22,13 @@ from gpcbf_gym.learning.uncertainty import (
 
 __all__ = [
     "EXCITATION_PRESETS",
+    "POSTERIORS",
     "AffineGP",
     "AffineGPFitConfig",
     "AffineGPUncertainty",
+    "AffinePosteriorModel",
+    "AnchoredConfig",
+    "AnchoredProjection",
     "Excitation",
     "GPFitConfig",
     "GPUncertainty",

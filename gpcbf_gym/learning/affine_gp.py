@@ -286,6 +286,7 @@ class AffineGP:
         for name in ("outputscale", "noise"):
             checked_array(name, h[name], positive=True)
         d = Z.shape[1] - N_COEFFICIENTS
+        self._states = np.ascontiguousarray(Z[:, :d])  # (N, 12) scaled
         self._lengthscale, self._outputscale, self._mean, self._noise = (
             h["lengthscale"],
             h["outputscale"],
@@ -297,8 +298,13 @@ class AffineGP:
         self._Xn_sq = (self._Xn**2).sum(-1)  # (6, 7, N)
         self._Y = Z[:, d:].T  # (7, N)
         self._prior_cov = np.einsum("ij,jl->ijl", self._outputscale, np.eye(N_COEFFICIENTS))
-        K = self._component_kernels(self._Xn, self._Xn_sq)  # (6, 7, N, N)
-        compound = np.einsum("ijab,ja,jb->iab", K, self._Y, self._Y)  # sum_j y_j y'_j k_ij
+        compound = np.empty((N_JOINTS, len(Z), len(Z)))  # sum_j y_j y'_j k_ij
+        for i in range(N_JOINTS):  # one output at a time: (6, 7, N, N) is 5 GB at N = 4000
+            Xn, Xn_sq = self._Xn[i], self._Xn_sq[i]
+            sq = Xn_sq[:, :, None] + Xn_sq[:, None, :] - 2.0 * Xn @ Xn.swapaxes(-1, -2)
+            K = self._outputscale[i, :, None, None] * np.exp(-0.5 * np.maximum(sq, 0.0))
+            compound[i] = np.einsum("jab,ja,jb->ab", K, self._Y, self._Y)
+        del sq, K
         _, self._L_inv = cholesky_factors(compound, h["noise"])
         centred = R - self._mean[:, None]
         whitened = np.einsum("iab,ib->ia", self._L_inv, centred)  # L^-1 (r - m)
@@ -318,9 +324,32 @@ class AffineGP:
     """7: the drift and one input gain per torque."""
 
     @property
+    def state_mask(self) -> NDArray[np.float64]:
+        """(7, 12) which state entries each coefficient's kernel sees (:func:`state_mask`)."""
+        return self._mask
+
+    @property
+    def training_states(self) -> NDArray[np.float64]:
+        """(N, 12) the training states in scaled units (divided by the state scales)."""
+        return self._states
+
+    @property
     def L_inv(self) -> NDArray[np.float64]:
         """(6, N, N) ``L^-1`` of ``K + s^2 I`` per output (standardised units)."""
         return self._L_inv
+
+    version = 0
+    """The exact posterior's feature space never changes (a :class:`~gpcbf_gym.learning.
+    conditioning.RowSource`)."""
+
+    @property
+    def n_features(self) -> int:
+        """``N``: the exact rows ``V = L^-1 C^T`` have one feature per training point."""
+        return self.n_train
+
+    def features(self, c: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``L^-1 c`` (6, N, n) for training-covariance columns ``c`` (6, N, n)."""
+        return np.asarray(self._L_inv @ c)
 
     @property
     def alpha(self) -> NDArray[np.float64]:
@@ -421,6 +450,10 @@ class AffineGP:
             self._rows.pop(next(iter(self._rows)))
         self._rows[key] = rows
 
+    def reset(self) -> None:
+        """Nothing to forget: the exact posterior depends on the state alone (the
+        :class:`~gpcbf_gym.learning.affine_uncertainty.AffinePosteriorModel` protocol)."""
+
     def posterior(self, x: ArrayLike, window: ConditioningWindow | None = None) -> AffinePosterior:
         """The exact posterior of ``beta_i`` at state ``x`` (12,), physical units: given the
         training data, and the samples of ``window`` too if one is given.
@@ -428,7 +461,22 @@ class AffineGP:
         Raises:
             ValueError: if ``x`` is not 12 finite numbers, or ``window`` belongs to another GP.
         """
-        Q, C, V = self.training_rows(x)
+        return self.posterior_from_rows(*self.training_rows(x), window)
+
+    def posterior_from_rows(
+        self,
+        Q: NDArray[np.float64],
+        C: NDArray[np.float64],
+        V: NDArray[np.float64],
+        window: ConditioningWindow | None = None,
+    ) -> AffinePosterior:
+        """The posterior from a query's rows (:meth:`training_rows`, or a sound approximation's
+        with ``V^T V`` in place of ``C A^-1 C^T``): the mean ``C A^-1 (r - m)`` exact, the
+        covariance ``P - V^T V``, the window conditioned on if given, in physical units.
+
+        Raises:
+            ValueError: if ``window`` belongs to another GP.
+        """
         mean = np.einsum("ijn,in->ij", C, self._alpha)
         mean[:, 0] += self._mean
         cov = self._prior_cov - V.transpose(0, 2, 1) @ V

@@ -32,8 +32,10 @@ was 2.4x (median; 2.2-2.7x p10-p90) the exact cone's standard deviation at the a
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,11 +46,24 @@ from gpcbf_gym.learning.affine_gp import (
     AffinePosterior,
     fit_affine_gp,
 )
+from gpcbf_gym.learning.anchored import POSTERIORS, AnchoredConfig, AnchoredProjection
 from gpcbf_gym.learning.conditioning import ConditioningWindow
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.model_file import prefixed, read_model_file, write_model_file
 from gpcbf_gym.learning.uncertainty import RowBounds
 from gpcbf_gym.safety.bounds import cone_bounds
+
+
+class AffinePosteriorModel(Protocol):
+    """A posterior of the affine GP's coefficients at a state: the exact GP
+    (:class:`~gpcbf_gym.learning.affine_gp.AffineGP`) or a sound approximation of it (never a
+    smaller covariance: :class:`~gpcbf_gym.learning.anchored.AnchoredProjection`)."""
+
+    def posterior(
+        self, x: NDArray[np.float64], window: ConditioningWindow | None = None
+    ) -> AffinePosterior: ...
+
+    def reset(self) -> None: ...
 
 
 @dataclass
@@ -70,23 +85,59 @@ class AffineGPUncertainty:
     """The closed-loop samples the posterior is also conditioned on (None: the training data
     alone); make one with :meth:`conditioned`."""
 
+    approximation: AnchoredConfig | None = None
+    """None: the exact posterior (:meth:`AffineGP.posterior`); an
+    :class:`~gpcbf_gym.learning.anchored.AnchoredConfig`: the sound fast one (exact mean,
+    covariance never below the exact, :class:`~gpcbf_gym.learning.anchored.AnchoredProjection`),
+    whose anchors belong to this object (a filter makes its own copy)."""
+
     def __post_init__(self) -> None:
         if not (np.isfinite(self.k_delta) and self.k_delta >= 0.0):
             raise ValueError(f"k_delta must be finite and >= 0, got {self.k_delta}")
-        if self.window is not None and self.window.gp is not self.gp:
-            raise ValueError("the conditioning window belongs to another GP")
+        if self.approximation is not None and not isinstance(self.approximation, AnchoredConfig):
+            raise ValueError(
+                f"approximation must be None or an AnchoredConfig, got {self.approximation!r}"
+            )
+        self.model: AffinePosteriorModel = (
+            self.gp
+            if self.approximation is None
+            else AnchoredProjection(self.gp, self.approximation)
+        )
+        """The posterior the bounds are computed from (the GP, or its sound approximation)."""
+        if self.window is not None:
+            if self.window.gp is not self.gp:
+                raise ValueError("the conditioning window belongs to another GP")
+            if self.window.source is not self.model:
+                raise ValueError("the conditioning window reads another posterior's rows")
         self._last: tuple[bytes, int, AffinePosterior] | None = None
+
+    @property
+    def posterior_kind(self) -> str:
+        """``"exact"`` or ``"anchored"`` (:data:`~gpcbf_gym.learning.anchored.POSTERIORS`)."""
+        return "exact" if self.approximation is None else "anchored"
+
+    @property
+    def stateful(self) -> bool:
+        """Whether the posterior depends on the states asked about before (the anchored one):
+        a filter then makes its own copy (:meth:`conditioned`), window or not."""
+        return self.approximation is not None
 
     # -- online conditioning (gpcbf_gym.learning.conditioning) ------------------------------
     def conditioned(self, size: int) -> AffineGPUncertainty:
         """A copy (sharing the fitted GP) whose posterior is also conditioned on the last
-        ``size`` samples given to :meth:`observe`: the filter makes one of its own, so that
-        filters never share a window.
+        ``size`` samples given to :meth:`observe` (``size = 0``: a plain copy, with anchors of
+        its own for the anchored posterior): the filter makes one of its own, so that filters
+        never share a window or anchors.
 
         Raises:
-            ValueError: if ``size < 1``.
+            ValueError: if ``size < 0``.
         """
-        return AffineGPUncertainty(self.gp, self.k_delta, ConditioningWindow(self.gp, size))
+        if int(size) != size or size < 0:
+            raise ValueError(f"a conditioning window needs size >= 0, got {size}")
+        copy = AffineGPUncertainty(self.gp, self.k_delta, approximation=self.approximation)
+        if size > 0:
+            copy.window = ConditioningWindow(self.gp, int(size), source=copy.model)
+        return copy
 
     @property
     def learns_online(self) -> bool:
@@ -106,9 +157,12 @@ class AffineGPUncertainty:
             self.window.add(x, u, r)
 
     def forget(self) -> None:
-        """Drop the window's samples (the training data stay)."""
+        """Drop the window's samples and the anchored posterior's anchors (the training data
+        stay): at an episode's start."""
         if self.window is not None:
             self.window.clear()
+        self.model.reset()
+        self._last = None
 
     @property
     def online_samples(self) -> int | None:
@@ -138,19 +192,23 @@ class AffineGPUncertainty:
         """The posterior at ``x`` (given the window too), cached for the last state and window
         (the filter asks several times per step)."""
         key = np.asarray(x, dtype=np.float64).tobytes()
-        version = -1 if self.window is None else self.window.version
-        if self._last is None or self._last[:2] != (key, version):
-            self._last = (key, version, self.gp.posterior(x, self.window))
+        if self._last is None or self._last[:2] != (key, self._window_version()):
+            posterior = self.model.posterior(x, self.window)  # may re-project the window
+            self._last = (key, self._window_version(), posterior)
         return self._last[2]
+
+    def _window_version(self) -> int:
+        return -1 if self.window is None else self.window.version
 
     def predict_error(
         self, X: NDArray[np.float64], U: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], ...]:
         """Mean and std (n, 6) of ``Da`` and of ``Delta(x, u)`` along states ``X`` (n, 12) and
-        torques ``U`` (n, 6) Nm (the exact posterior at each state)."""
+        torques ``U`` (n, 6) Nm (the posterior at each state, given the training data: the
+        exact one, or the anchored one along ``X`` in order)."""
         out = np.zeros((4, len(X), 6))
         for n, (x, u) in enumerate(zip(X, U, strict=True)):
-            post = self.gp.posterior(x)
+            post = self.model.posterior(x)
             y = np.concatenate([[1.0], u])
             out[0, n], out[1, n] = post.mean[:, 0], np.sqrt(np.maximum(post.cov[:, 0, 0], 0))
             var = np.einsum("j,ijl,l->i", y, post.cov, y)
@@ -158,8 +216,12 @@ class AffineGPUncertainty:
         return out[0], out[1], out[2], out[3]
 
     def save(self, path: str | Path) -> None:
-        """Write the GP to one file (kind ``"affine"``, atomically)."""
+        """Write the GP to one file (kind ``"affine"``, atomically), with the posterior's kind
+        (``posterior/kind``; files without it load as ``"exact"``) and its settings."""
         arrays = {f"gp/{key}": value for key, value in self.gp.state().items()}
+        arrays["posterior/kind"] = np.array(self.posterior_kind)
+        if self.approximation is not None:
+            arrays["posterior/config"] = np.array(json.dumps(self.approximation.as_dict()))
         write_model_file(path, "affine", self.k_delta, arrays)
 
     @classmethod
@@ -175,9 +237,27 @@ class AffineGPUncertainty:
         if kind != "affine":
             raise ValueError(f"{path} holds an {kind!r} model: use load_uncertainty")
         try:
-            return cls(AffineGP.from_state(prefixed(arrays, "gp")), k_delta)
+            approximation = _approximation(prefixed(arrays, "posterior"))
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{path} is incomplete or invalid: posterior: {error}") from error
+        try:
+            gp = AffineGP.from_state(prefixed(arrays, "gp"))
         except (KeyError, RuntimeError, ValueError) as error:
             raise ValueError(f"{path} is incomplete or invalid: affine GP: {error}") from error
+        return cls(gp, k_delta, approximation=approximation)
+
+
+def _approximation(arrays: dict[str, NDArray[Any]]) -> AnchoredConfig | None:
+    """The posterior settings of a model file's ``posterior/`` arrays (none: exact)."""
+    kind = str(arrays["kind"]) if "kind" in arrays else "exact"
+    if kind not in POSTERIORS:
+        raise ValueError(f"kind {kind!r}, expected one of {POSTERIORS}")
+    if kind == "exact":
+        return None
+    settings = json.loads(str(arrays["config"])) if "config" in arrays else {}
+    if not isinstance(settings, dict):
+        raise ValueError(f"config must be a JSON object, got {settings!r}")
+    return AnchoredConfig(**settings)
 
 
 def fit_affine_uncertainty(

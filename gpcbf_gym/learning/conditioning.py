@@ -29,7 +29,7 @@ gp's mean correction (0.287 -> 0.144 Nm; the oracle's 0.134) with the tool still
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -41,25 +41,52 @@ if TYPE_CHECKING:
     from gpcbf_gym.learning.affine_gp import AffineGP
 
 
+class RowSource(Protocol):
+    """What a window reads of the training-data posterior (the exact GP, or a sound
+    approximation of it): the query rows ``(Q, C, V)`` with ``V^T V`` the covariance reduction,
+    the same map for any training-covariance columns, and a counter that changes with it."""
+
+    version: int
+
+    @property
+    def n_features(self) -> int: ...
+
+    def training_rows(
+        self, x: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]: ...
+
+    def features(self, c: NDArray[np.float64]) -> NDArray[np.float64]: ...
+
+
 class ConditioningWindow:
     """The last ``size`` samples ``(x, u, r)`` an :class:`AffineGP` is conditioned on.
 
     Args:
         gp: the fitted GP (its factors are read, never changed).
         size: how many samples to keep (>= 1).
+        source: where the training-data posterior's rows come from: the GP itself (exact,
+            ``V = L^-1 C^T``) or a sound approximation of it with the same interface
+            (:class:`RowSource`; :class:`~gpcbf_gym.learning.anchored.AnchoredProjection`),
+            whose feature space may change between calls (the window re-projects its samples
+            then).
 
     Raises:
-        ValueError: if ``size < 1``.
+        ValueError: if ``size < 1``, or ``source`` belongs to another GP.
     """
 
-    def __init__(self, gp: AffineGP, size: int) -> None:
+    def __init__(self, gp: AffineGP, size: int, source: RowSource | None = None) -> None:
         if int(size) != size or size < 1:
             raise ValueError(f"a conditioning window needs size >= 1, got {size}")
         self.gp, self.size = gp, int(size)
+        self.source: RowSource = gp if source is None else source
+        if getattr(self.source, "gp", gp) is not gp:
+            raise ValueError("the row source belongs to another GP")
+        self._basis = self.source.version
         n_train, d = gp.n_train, 2 * N_JOINTS
         self._Wn = np.zeros((N_JOINTS, gp.n_coefficients, self.size, d))  # states / lengthscale
         self._Yw = np.zeros((gp.n_coefficients, self.size))  # y = [1, u / s] per sample
-        self._V = np.zeros((N_JOINTS, n_train, self.size))  # L^-1 K(X, w)
+        self._c = np.zeros((N_JOINTS, n_train, self.size))  # K(X, w): to re-project
+        self._V = np.zeros((N_JOINTS, self.source.n_features, self.size))  # L^-1 K(X, w)
         self._e = np.zeros((N_JOINTS, self.size))  # t_w - mu(w)
         self._P = np.zeros((N_JOINTS, self.size, self.size))  # latent posterior cov of window
         self._count, self._next = 0, 0
@@ -89,7 +116,8 @@ class ConditioningWindow:
         x = checked_array("x", x, (2 * N_JOINTS,))
         u = checked_array("u", u, (N_JOINTS,))
         r = checked_array("r", r, (N_JOINTS,))
-        Qn, C, V = gp.training_rows(x)
+        Qn, C, V = self.source.training_rows(x)
+        self._sync()  # the rows may have come in a new feature space
         y = gp.kernel_coordinates(u)
         c = np.einsum("ijn,j->in", C, y)  # K_i(X, w) = sum_j y_j c_ij
         v = V @ y  # L^-1 K_i(X, w)
@@ -98,6 +126,7 @@ class ConditioningWindow:
         slot, n = self._next, self._count
         self._Wn[:, :, slot] = Qn[:, :, 0]
         self._Yw[:, slot] = y
+        self._c[:, :, slot] = c
         self._V[:, :, slot] = v
         self._e[:, slot] = target - mean
         valid = np.arange(max(n, slot + 1))  # the filled slots, this one included
@@ -117,8 +146,9 @@ class ConditioningWindow:
         cov: NDArray[np.float64],
     ) -> None:
         """Update, in place, the training-data posterior ``mean`` (6, 7) and ``cov`` (6, 7, 7)
-        (standardised) at the query ``Qn`` (6, 7, 1, d) with ``V = L^-1 C^T`` (6, N, 7) to the
-        posterior given the window too (module docstring)."""
+        (standardised) at the query ``Qn`` (6, 7, 1, d) with ``V = L^-1 C^T`` (6, N, 7) (or
+        the row source's features) to the posterior given the window too (module docstring)."""
+        self._sync()
         factor = self._factorised() if self._count else None
         if factor is None:
             return
@@ -129,6 +159,26 @@ class ConditioningWindow:
         Z = L_inv @ Q.transpose(0, 2, 1)  # (6, n, 7)
         mean += np.einsum("inj,in->ij", Z, whitened)
         cov -= Z.transpose(0, 2, 1) @ Z
+
+    def _sync(self) -> None:
+        """Re-project the samples if the row source's feature space changed: ``V_w`` and the
+        window's training-data posterior covariance ``P`` in the new features."""
+        version = self.source.version
+        if version == self._basis:
+            return
+        self._basis = version
+        n = self._count
+        self._V = np.zeros((N_JOINTS, self.source.n_features, self.size))
+        if n:
+            self._V[:, :, :n] = self.source.features(self._c[:, :, :n])
+            slots = np.arange(n)
+            for w in slots:
+                kw = self._compound(self._Wn[:, :, w : w + 1], self._Yw[:, w], slots)
+                self._P[:, w, :n] = kw - np.einsum(
+                    "in,inw->iw", self._V[:, :, w], self._V[:, :, :n]
+                )
+        self._factor = None
+        self.version += 1
 
     def _factorised(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         """``S^-1/2`` (6, n, n) and ``S^-1/2 e`` (6, n), refactored after every change; None

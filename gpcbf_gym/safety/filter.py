@@ -166,7 +166,9 @@ class GPHOCBFFilter:
         window = self.config.online_window
         conditioned = getattr(uncertainty, "conditioned", None)
         self.uncertainty: UncertaintySource = (
-            conditioned(window) if window > 0 and conditioned is not None else uncertainty
+            conditioned(window)
+            if conditioned is not None and (window > 0 or getattr(uncertainty, "stateful", False))
+            else uncertainty
         )
         self._observed = 0
         self.limits = np.asarray(self.config.torque_limits)

@@ -1,0 +1,270 @@
+"""A sound fast posterior for the affine-kernel GP: the exact mean, a covariance never below the
+exact one, at ``O(N r)`` per step instead of ``O(N^2)``.
+
+The exact posterior covariance of the seven coefficients of output ``i`` at a state is
+``S = P - C A^-1 C^T`` (``P`` the prior, ``C`` (7, N) the coefficients' covariances with the
+training targets, ``A = K + s^2 I``); each step reads the cached ``L^-1`` (N x N per output), which
+is memory-bound (``make bench``: 5 ms at N = 1000). For any basis ``W`` (N x r),
+``W (W^T A W)^+ W^T <= A^-1`` in the PSD order (``A^1/2 W (W^T A W)^+ W^T A^1/2`` is an orthogonal
+projector), so the **Galerkin covariance**
+
+    S_W = P - (W^T C^T)^T (W^T A W)^+ (W^T C^T)  >=  S
+
+is never below the exact one (NOTES section 8), for every ``W``. It equals ``S`` wherever the
+query's ``A^-1 C^T`` lies in the span of ``W``. :class:`AnchoredProjection` takes ``W = A^-1
+C(z)^T`` over the last few **anchor** states ``z`` the filter asked about (7 columns each, exact
+at an anchor), adds a new anchor every ``refresh_steps`` queries or when the state has moved
+``refresh_distance`` from the newest (the ``O(N^2)`` product, once per anchor), and per query
+evaluates the kernel rows against all N points (``O(N)``), projects them (``O(N r)``) and keeps
+the exact mean ``C A^-1 (y - m)``. Numerically, the basis is formed as the exact path does its
+products, through the cached ``L^-1`` (two triangular products per anchor): ``V_z = L^-1 C(z)^T``
+and ``B = L^-T V_z``, so that the Gram ``W^T A W = V_Z^T V_Z`` is a sum of squares, PSD to
+rounding; the Gram of anchors a few steps apart is nearly singular, and its eigenvalues below
+``rtol`` times the largest are dropped, a Galerkin projection on a smaller basis (still sound).
+The covariance is then the squared norm of the projection of ``L^-1 C^T`` onto the span of
+``V_Z``, never more than the exact ``||L^-1 C^T||^2`` (``tests/test_anchored.py`` checks
+``S_W >= S`` on states near and far from the data).
+
+The covariance depends on the anchors, so on the states asked about before: a posterior along a
+trajectory, deterministic for a given sequence of queries; :meth:`AnchoredProjection.reset`
+(called by the filter's ``reset`` at an episode's start) forgets them.
+
+With a :class:`~gpcbf_gym.learning.conditioning.ConditioningWindow` the window is conditioned on
+exactly, on top of this covariance: conditioning a Gaussian on the same noisy samples keeps the
+PSD order of the covariances, and the corrected mean is a linear estimate whose true error
+covariance is below the one reported, so the pair stays sound.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg.blas import dtrmm
+
+from gpcbf_gym.learning.gp import STATE_SCALES, checked_array
+from gpcbf_gym.robot.limits import N_JOINTS
+
+if TYPE_CHECKING:
+    from gpcbf_gym.learning.affine_gp import AffineGP, AffinePosterior
+    from gpcbf_gym.learning.conditioning import ConditioningWindow
+
+
+POSTERIORS = ("exact", "anchored")
+"""``AffineGPUncertainty.posterior``: the exact posterior, or :class:`AnchoredProjection`."""
+
+
+@dataclass(frozen=True)
+class AnchoredConfig:
+    """How :class:`AnchoredProjection` keeps its basis.
+
+    Attributes:
+        anchors: anchor states in the basis (7 columns per output each), >= 1.
+        refresh_steps: a new anchor after at most this many new states asked about, >= 1.
+        refresh_distance: or as soon as the state is this far from the newest anchor, in
+            scaled units (1 rad, 1 rad/s; Euclidean over the 12 entries), > 0.
+        rtol: eigenvalues of the basis Gram below this times the largest are dropped, in
+            (0, 1).
+        lag: 0: a new anchor's ``O(N^2)`` product is computed at once, in the query that asks
+            for it; ``lag > 0``: in a worker thread, and the basis takes it in at the
+            ``lag``-th query after (waiting for it then if need be), so that the control loop
+            does not pay for it while the other core does. Which basis answers which query
+            depends on the queries alone, never on timing: runs stay reproducible.
+    """
+
+    anchors: int = 3
+    refresh_steps: int = 10
+    refresh_distance: float = 0.1
+    rtol: float = 1e-9
+    lag: int = 0
+
+    def __post_init__(self) -> None:
+        for name, least in (("anchors", 1), ("refresh_steps", 1), ("lag", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < least:
+                raise ValueError(
+                    f"AnchoredConfig.{name} must be an integer >= {least}, got {value}"
+                )
+        if not (np.isfinite(self.refresh_distance) and self.refresh_distance > 0):
+            raise ValueError(
+                f"AnchoredConfig.refresh_distance must be finite and > 0, got "
+                f"{self.refresh_distance}"
+            )
+        if not (np.isfinite(self.rtol) and 0.0 < self.rtol < 1.0):
+            raise ValueError(f"AnchoredConfig.rtol must be in (0, 1), got {self.rtol}")
+
+    def as_dict(self) -> dict[str, float]:
+        """The fields, for a model file or a results file."""
+        return {
+            "anchors": self.anchors,
+            "refresh_steps": self.refresh_steps,
+            "refresh_distance": self.refresh_distance,
+            "rtol": self.rtol,
+            "lag": self.lag,
+        }
+
+
+class AnchoredProjection:
+    """The Galerkin posterior of an :class:`~gpcbf_gym.learning.affine_gp.AffineGP` on the
+    basis ``A^-1 C(z)^T`` of recent anchor states (module docstring).
+
+    It offers what the exact GP offers a :class:`~gpcbf_gym.learning.conditioning.
+    ConditioningWindow` (:meth:`training_rows`, :meth:`features`, :attr:`version`) and a
+    :meth:`posterior` in physical units.
+
+    Args:
+        gp: the fitted GP (its factors are read, never changed).
+        config: the basis settings.
+    """
+
+    def __init__(self, gp: AffineGP, config: AnchoredConfig | None = None) -> None:
+        self.gp = gp
+        self.config = config if config is not None else AnchoredConfig()
+        h = gp.hyperparameters()
+        mask = np.tile(gp.state_mask, (N_JOINTS, 1))  # (42, 12)
+        inv_sq = mask / h["lengthscale"].reshape(-1, 2 * N_JOINTS) ** 2  # (42, 12)
+        X = gp.training_states  # (N, 12) scaled
+        self._inv_sq = inv_sq
+        self._XT = np.ascontiguousarray(X.T)  # (12, N)
+        self._offset = -0.5 * (inv_sq @ (X**2).T) + np.log(h["outputscale"]).reshape(-1, 1)
+        self._Y = gp.training_coordinates  # (7, N)
+        self._pool: ThreadPoolExecutor | None = None
+        self.version = 0
+        """Changes whenever the basis does (a new anchor)."""
+        self.refreshes = 0
+        """Anchors added since the last :meth:`reset`."""
+        self.reset()
+
+    @property
+    def n_features(self) -> int:
+        """``r``: the basis' columns per output now (7 per anchor)."""
+        return int(self._BRt.shape[1])
+
+    def reset(self) -> None:
+        """Forget the anchors (the next query becomes the first)."""
+        self._wait()
+        n = self.gp.n_train
+        self._anchors: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []  # (C, B)
+        self._newest: NDArray[np.float64] | None = None  # the last anchor asked for, scaled
+        self._since = 0
+        self._queries = 0
+        self._pending: tuple[int, NDArray[np.float64], Future[Any] | NDArray[np.float64]] | None
+        self._pending = None  # (due query, C, B or its future)
+        self._BRt = np.zeros((N_JOINTS, 0, n))
+        self._last: tuple[bytes, tuple[Any, Any, Any]] | None = None
+        self.refreshes = 0
+        self.version += 1
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickles (e.g. into a ``SubprocVecEnv`` worker) with a pending anchor finished and
+        without the thread pool."""
+        self._wait()
+        state = dict(self.__dict__)
+        state["_pool"] = None
+        return state
+
+    def _wait(self) -> None:
+        """Finish a pending anchor's product (it keeps its due query)."""
+        pending = getattr(self, "_pending", None)
+        if pending is not None and isinstance(pending[2], Future):
+            self._pending = (pending[0], pending[1], pending[2].result())
+
+    def kernel_rows(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``c_ij = [y_aj k_ij(x, x_a)]_a`` (6, 7, N) at state ``x`` (12,), one matrix product
+        for all 42 kernels (equal to the GP's own to rounding)."""
+        s = x / STATE_SCALES
+        weighted = self._inv_sq * s  # (42, 12)
+        e = weighted @ self._XT  # (42, N)
+        e += self._offset
+        e -= (0.5 * (weighted * s).sum(axis=1))[:, None]
+        np.exp(e, out=e)
+        return e.reshape(N_JOINTS, self.gp.n_coefficients, -1) * self._Y[None]
+
+    def training_rows(
+        self, x: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """At state ``x`` (12,): the normalised query ``Q`` (6, 7, 1, 12), ``C`` (6, 7, N) and
+        the projected ``V`` (6, r, 7) with ``V^T V = C W (W^T A W)^+ W^T C^T`` (in place of the
+        exact ``L^-1 C^T``); may add an anchor first (module docstring). Cached for the last
+        state.
+
+        Raises:
+            ValueError: if ``x`` is not 12 finite numbers.
+        """
+        x = checked_array("x", x, (2 * N_JOINTS,))
+        key = x.tobytes()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]  # type: ignore[no-any-return]
+        C = self.kernel_rows(x)
+        self._queries += 1
+        self._since += 1
+        scaled = x / STATE_SCALES
+        if self._pending is not None and self._queries >= self._pending[0]:
+            self._install()
+        if self._pending is None and (
+            self._newest is None
+            or self._since >= self.config.refresh_steps
+            or np.linalg.norm(scaled - self._newest) > self.config.refresh_distance
+        ):
+            self._request(scaled, C)
+        rows = (self.gp.normalised_query(x), C, self.features(C.transpose(0, 2, 1)))
+        self._last = (key, rows)
+        return rows
+
+    def features(self, c: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(6, r, n) projected features of training-covariance columns ``c`` (6, N, n)."""
+        return np.asarray(self._BRt @ c)
+
+    def _request(self, scaled: NDArray[np.float64], C: NDArray[np.float64]) -> None:
+        """A new anchor at this state: its ``O(N^2)`` product ``B = A^-1 C^T`` now (``lag =
+        0``, taken in at once) or in the worker thread (taken in ``lag`` queries later)."""
+        self._newest, self._since = scaled, 0
+        lag = self.config.lag
+        if lag == 0 or not self._anchors:  # the first anchor at once: no basis to use before
+            self._pending = (self._queries, C, self._product(C))
+            self._install()
+            return
+        if getattr(self, "_pool", None) is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="anchored")
+        self._pending = (self._queries + lag, C, self._pool.submit(self._product, C))
+
+    def _product(self, C: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``[B, V]`` (6, N, 14): ``V = L^-1 C^T`` (whitened) and ``B = L^-T V = A^-1 C^T``."""
+        out = np.empty((N_JOINTS, self.gp.n_train, 2 * self.gp.n_coefficients))
+        for i, L_inv in enumerate(self.gp.L_inv):  # triangular products: half of a full one
+            upper = L_inv.T  # a Fortran-ordered view of L^-1: the upper triangle U = L^-T
+            V = dtrmm(1.0, upper, np.asfortranarray(C[i].T), side=0, lower=0, trans_a=1)
+            out[i, :, 7:] = V  # U^T C^T = L^-1 C^T
+            out[i, :, :7] = dtrmm(1.0, upper, V, side=0, lower=0, trans_a=0)  # U V = L^-T V
+        return out
+
+    def _install(self) -> None:
+        """Take the pending anchor into the basis: the Gram of the kept anchors and its
+        truncated eigenbasis."""
+        self._wait()
+        assert self._pending is not None
+        _, C, B = self._pending
+        self._pending = None
+        self._anchors = [*self._anchors, (C, B)][-self.config.anchors :]  # type: ignore[list-item]
+        Bz = np.concatenate([b[:, :, :7] for _, b in self._anchors], axis=2)  # (6, N, r)
+        Vz = np.concatenate([b[:, :, 7:] for _, b in self._anchors], axis=2)  # (6, N, r)
+        G = Vz.transpose(0, 2, 1) @ Vz  # B^T A B in the exact path's metric: a Gram, PSD
+        w, U = np.linalg.eigh(G)  # ascending, per output
+        keep = w > self.config.rtol * w[:, -1:]
+        root = np.where(keep, 1.0 / np.sqrt(np.where(keep, w, 1.0)), 0.0)  # dropped: 0
+        R = U * root[:, None, :]  # (6, r, r): G^+ = R R^T on the kept eigenvectors
+        self._BRt = np.ascontiguousarray((Bz @ R).transpose(0, 2, 1))  # (6, r, N)
+        self.refreshes += 1
+        self.version += 1
+
+    def posterior(self, x: ArrayLike, window: ConditioningWindow | None = None) -> AffinePosterior:
+        """The posterior at state ``x`` (12,), physical units: the exact mean, the Galerkin
+        covariance (never below the exact one), the ``window`` conditioned on if given.
+
+        Raises:
+            ValueError: if ``x`` is not 12 finite numbers, or ``window`` belongs to another GP.
+        """
+        return self.gp.posterior_from_rows(*self.training_rows(x), window)

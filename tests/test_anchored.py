@@ -1,0 +1,217 @@
+"""The anchored posterior (a Galerkin projection of the affine GP's exact posterior): its mean is
+the exact one, its covariance never below the exact one (in the PSD order, on states near and far
+from the data, with and without the online window), exact at an anchor, reproducible with a
+worker thread, and it is saved and loaded with its kind."""
+
+from __future__ import annotations
+
+import json
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gpcbf_gym.agents import PlannerPIDPolicy
+from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.learning import (
+    AffineGPFitConfig,
+    AffineGPUncertainty,
+    AnchoredConfig,
+    AnchoredProjection,
+    UncertaintyDataset,
+    collect,
+    fit_affine_uncertainty,
+    load_uncertainty,
+)
+from gpcbf_gym.learning.affine_gp import AffinePosterior
+from gpcbf_gym.learning.conditioning import ConditioningWindow
+from gpcbf_gym.learning.model_file import read_model_file, write_model_file
+from gpcbf_gym.rollout import rollout
+from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
+
+
+@pytest.fixture(scope="module")
+def env() -> UR3ObstacleEnv:
+    return UR3ObstacleEnv(task="track", payload_kg=0.3, mass_scale=0.7, episode_s=1.0)
+
+
+@pytest.fixture(scope="module")
+def data(env: UR3ObstacleEnv) -> UncertaintyDataset:
+    return collect(env, PlannerPIDPolicy.from_env(env), episodes=1, stride=2, seed=0)
+
+
+@pytest.fixture(scope="module")
+def affine(data: UncertaintyDataset) -> AffineGPUncertainty:
+    return fit_affine_uncertainty(data, AffineGPFitConfig(n_max=300, iterations=20))
+
+
+@pytest.fixture(scope="module")
+def path(env: UR3ObstacleEnv) -> np.ndarray:
+    """States in the order a filter meets them: a closed-loop episode shifted off the data
+    (0.02 rad, 0.1 rad/s), then a smooth walk far from it (poses 1 rad, speeds 3 rad/s off)."""
+    env.reset(seed=5)
+    states = rollout(env, PlannerPIDPolicy.from_env(env)).x[::2]
+    rng = np.random.default_rng(0)
+    near = states + rng.normal(0.0, 1.0, 12) * np.r_[[0.02] * 6, [0.1] * 6]
+    walk = np.cumsum(rng.normal(0.0, 0.005, (150, 12)), axis=0)
+    far = states[-1] + np.r_[[1.0] * 6, [3.0] * 6] + walk
+    return np.vstack([near, far])
+
+
+def _excess(approx: AffinePosterior, exact: AffinePosterior) -> float:
+    """The smallest eigenvalue of ``cov_approx - cov_exact`` over the outputs, relative to the
+    largest of ``cov_exact`` (>= 0 means never below exact)."""
+    scale = np.linalg.eigvalsh(exact.cov).max()
+    return float(np.linalg.eigvalsh(approx.cov - exact.cov).min() / scale)
+
+
+@pytest.mark.parametrize("lag", [0, 3])
+def test_covariance_never_below_the_exact_and_the_mean_is_exact(
+    affine: AffineGPUncertainty, path: np.ndarray, lag: int
+) -> None:
+    gp = affine.gp
+    projection = AnchoredProjection(gp, AnchoredConfig(anchors=3, refresh_steps=8, lag=lag))
+    ratios, worst = [], np.inf
+    rng = np.random.default_rng(1)
+    for x in path:
+        approx, exact = projection.posterior(x), gp.posterior(x)
+        np.testing.assert_allclose(approx.mean, exact.mean, rtol=1e-9, atol=1e-9)
+        worst = min(worst, _excess(approx, exact))
+        y = np.concatenate([[1.0], rng.uniform(-20.0, 20.0, 6)])
+        var = lambda p: np.einsum("j,ijl,l->i", y, p.cov, y)  # noqa: E731
+        ratios.append(np.sqrt(var(approx) / var(exact)))
+    assert worst >= -1e-9, worst
+    ratios = np.concatenate(ratios)
+    assert ratios.min() >= 1.0 - 1e-9
+    assert projection.refreshes > len(path) / 8  # anchors kept coming
+    if lag == 0:  # tight along the path: the anchors span the query's direction mostly
+        assert np.median(ratios) < 1.05, np.median(ratios)
+
+
+def test_exact_at_an_anchor(affine: AffineGPUncertainty, path: np.ndarray) -> None:
+    projection = AnchoredProjection(affine.gp, AnchoredConfig(refresh_distance=10.0))
+    anchors = 0
+    for x in path[:12]:
+        first = projection.posterior(x)
+        if projection._since == 0:  # this query became an anchor: exact but for the dropped
+            anchors += 1  # near-null directions of the basis (rtol)
+            np.testing.assert_allclose(first.cov, affine.gp.posterior(x).cov, rtol=1e-6)
+    assert projection.refreshes == anchors == 2  # the first query and the tenth
+
+
+def test_a_worker_thread_changes_no_answer_and_pickles(
+    affine: AffineGPUncertainty, path: np.ndarray
+) -> None:
+    config = AnchoredConfig(refresh_steps=5, lag=2)
+    first, second = AnchoredProjection(affine.gp, config), AnchoredProjection(affine.gp, config)
+    inline = AnchoredProjection(affine.gp, AnchoredConfig(refresh_steps=5))
+    differs = False
+    for k, x in enumerate(path[:60]):
+        a, b, c = first.posterior(x), second.posterior(x), inline.posterior(x)
+        np.testing.assert_array_equal(a.cov, b.cov)
+        differs |= not np.array_equal(a.cov, c.cov)
+        if k == 31:  # a pending anchor goes along
+            second = pickle.loads(pickle.dumps(second))
+    assert differs  # the lag does change which basis answers
+    second.reset()
+    assert second.refreshes == 0 and second.n_features == 0
+
+
+def test_window_on_top_stays_sound(
+    affine: AffineGPUncertainty, data: UncertaintyDataset, path: np.ndarray
+) -> None:
+    gp = affine.gp
+    projection = AnchoredProjection(gp, AnchoredConfig(refresh_steps=4))
+    approx_window = ConditioningWindow(gp, 6, source=projection)
+    exact_window = ConditioningWindow(gp, 6)
+    rng = np.random.default_rng(2)
+    worst = np.inf
+    for k, x in enumerate(path[:80]):
+        approx, exact = projection.posterior(x, approx_window), gp.posterior(x, exact_window)
+        worst = min(worst, _excess(approx, exact))
+        if k % 3 == 0:  # a sample of the model error at the state just asked about
+            u, r = rng.normal(0.0, 5.0, 6), data.total_r[k]
+            approx_window.add(x, u, r)
+            exact_window.add(x, u, r)
+    assert len(approx_window) == 6 and worst >= -1e-9, worst
+    with pytest.raises(ValueError, match="another GP"):
+        other = fit_affine_uncertainty(data, AffineGPFitConfig(n_max=40, iterations=2))
+        ConditioningWindow(other.gp, 3, source=projection)
+
+
+def test_filters_get_their_own_anchors_and_forget_them(
+    env: UR3ObstacleEnv, affine: AffineGPUncertainty, path: np.ndarray
+) -> None:
+    anchored = AffineGPUncertainty(affine.gp, approximation=AnchoredConfig(refresh_distance=10))
+    assert anchored.stateful and anchored.posterior_kind == "anchored"
+    config = FilterConfig(online_window=0)
+    core = GPHOCBFFilter(env.nominal_model, [env.obstacle], anchored, config, env.control_dt)
+    assert core.uncertainty is not anchored  # its own copy, window or not
+    for x in path[:15]:
+        u, report = core.filter(x, np.zeros(6))
+        assert report.feasible or report.solver_status.startswith(("relaxed", "max_margin"))
+    model = core.uncertainty.model  # type: ignore[attr-defined]
+    assert model.refreshes == 2
+    core.reset()
+    assert model.refreshes == 0
+    windowed = GPHOCBFFilter(env.nominal_model, [env.obstacle], anchored, FilterConfig())
+    assert windowed.learns_online
+    assert windowed.uncertainty.window.source is windowed.uncertainty.model  # type: ignore[attr-defined]
+
+
+def test_saved_with_its_kind_and_old_files_load_exact(
+    affine: AffineGPUncertainty, path: np.ndarray, tmp_path: Path
+) -> None:
+    config = AnchoredConfig(anchors=2, refresh_steps=7, refresh_distance=0.3, lag=1)
+    AffineGPUncertainty(affine.gp, 2.5, approximation=config).save(tmp_path / "a.npz")
+    loaded = load_uncertainty(tmp_path / "a.npz")
+    assert loaded.approximation == config and loaded.k_delta == 2.5
+    affine.save(tmp_path / "e.npz")
+    assert load_uncertainty(tmp_path / "e.npz").posterior_kind == "exact"
+    kind, k_delta, arrays = read_model_file(tmp_path / "a.npz")
+    old = {k: v for k, v in arrays.items() if not k.startswith(("posterior/", "format"))}
+    old = {k: v for k, v in old.items() if k not in ("version", "kind", "meta")}
+    write_model_file(tmp_path / "old.npz", kind, k_delta, old)  # as written before the tag
+    assert load_uncertainty(tmp_path / "old.npz").approximation is None
+    bad = {**old, "posterior/kind": np.array("sparse")}
+    write_model_file(tmp_path / "bad.npz", kind, k_delta, bad)
+    with pytest.raises(ValueError, match="posterior: kind 'sparse'"):
+        load_uncertainty(tmp_path / "bad.npz")
+    bad = {**old, "posterior/kind": np.array("anchored"), "posterior/config": np.array("[1]")}
+    write_model_file(tmp_path / "bad.npz", kind, k_delta, bad)
+    with pytest.raises(ValueError, match="posterior: config must be a JSON object"):
+        load_uncertainty(tmp_path / "bad.npz")
+    settings = json.dumps({"anchors": 0})
+    bad = {**old, "posterior/kind": np.array("anchored"), "posterior/config": np.array(settings)}
+    write_model_file(tmp_path / "bad.npz", kind, k_delta, bad)
+    with pytest.raises(ValueError, match="anchors must be an integer >= 1"):
+        load_uncertainty(tmp_path / "bad.npz")
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("anchors", 0, "anchors"),
+        ("refresh_steps", 1.5, "refresh_steps"),
+        ("refresh_distance", 0.0, "refresh_distance"),
+        ("refresh_distance", np.nan, "refresh_distance"),
+        ("rtol", 1.0, "rtol"),
+        ("lag", -1, "lag"),
+        ("lag", True, "lag"),
+    ],
+)
+def test_config_rejects_bad_values(field: str, value: object, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        AnchoredConfig(**{field: value})  # type: ignore[arg-type]
+
+
+def test_bad_input_is_refused(affine: AffineGPUncertainty) -> None:
+    projection = AnchoredProjection(affine.gp)
+    with pytest.raises(ValueError, match="x"):
+        projection.posterior(np.full(12, np.nan))
+    with pytest.raises(ValueError, match="x"):
+        projection.posterior(np.zeros(11))
+    assert projection.refreshes == 0  # nothing half-done
+    with pytest.raises(ValueError, match="approximation"):
+        AffineGPUncertainty(affine.gp, approximation={"anchors": 3})  # type: ignore[arg-type]
