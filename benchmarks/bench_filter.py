@@ -12,9 +12,20 @@ obstacle for
 posterior also conditioned on the last samples given to ``observe``, whose time is included),
 
 broken down into model terms (kinematics, nominal dynamics), GP posterior, bound and row
-assembly, and QP solve (median and 90th percentile after warm-up). Also: PyBullet env steps per
-second with and without the wrapper, GP fitting time for each N, and the planner's time per
-Track horizon. Prints markdown tables and writes JSON.
+assembly, and QP solve (median, 90th percentile and mean after warm-up). Also: PyBullet env
+steps per second with and without the wrapper, GP fitting time for each N, and the planner's
+time per Track horizon. Prints markdown tables and writes JSON.
+
+The affine rows are timed for each posterior of ``--posteriors``: ``exact`` (the cached
+``L^-1``) and ``anchored`` (``gpcbf_gym.learning.anchored``: exact mean, Galerkin covariance on
+recent anchor states; ``anchored-lag`` computes new anchors in a worker thread). The anchored
+posterior follows the states it is asked about, so every affine row is timed on the same
+closed-loop **sequence** of states (a held-out Track episode in order, shifted off the data),
+not on shuffled ones. Its **soundness** (``--soundness-states``, at every affine N): the minimum
+over states near the data (held-out episodes in order) and far from it (smooth walks 1 rad and
+3 rad/s away) of ``sigma_anchored / sigma_exact`` for ``Delta(x, u)`` and ``Da`` (>= 1 up to
+rounding by construction), and the 2-sigma coverage of the true ``Da`` and ``Delta`` on the near
+states for both posteriors.
 
     python benchmarks/bench_filter.py                 # make bench
     python benchmarks/bench_filter.py --smoke         # seconds, for a quick check
@@ -37,13 +48,16 @@ from tqdm.auto import tqdm
 from gpcbf_gym.agents import CBFVelocityPlanner, PlannerPIDPolicy
 from gpcbf_gym.envs import UR3ObstacleEnv
 from gpcbf_gym.learning import (
+    POSTERIORS,
     AffineGPFitConfig,
+    AffineGPUncertainty,
+    AnchoredConfig,
     GPFitConfig,
     collect,
     fit_affine_uncertainty,
     fit_uncertainty,
 )
-from gpcbf_gym.robot import TORQUE_LIMITS
+from gpcbf_gym.robot import TORQUE_LIMITS, model_uncertainty_along
 from gpcbf_gym.rollout import rollout
 from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
 from gpcbf_gym.wrappers import SafetyFilter
@@ -95,8 +109,76 @@ def _time_filter(
         "active_fraction": active / len(totals),
         "total_ms_median": float(np.median(ms(totals))),
         "total_ms_p90": float(np.percentile(ms(totals), 90)),
+        "total_ms_mean": float(np.mean(ms(totals))),
         **{f"{p[:-2]}_ms_median": float(np.median(ms(parts[p]))) for p in parts},
         **{f"{p[:-2]}_ms_p90": float(np.percentile(ms(parts[p]), 90)) for p in parts},
+    }
+
+
+def _sequence(env: UR3ObstacleEnv, n: int, seed: int) -> tuple[np.ndarray, ...]:
+    """``n`` states of held-out Track episodes **in order** (each shifted by one random offset
+    of 0.02 rad, 0.1 rad/s), torques perturbed as in :func:`_states`, and the accelerations."""
+    rng = np.random.default_rng(seed)
+    parts: list[list[np.ndarray]] = [[], [], []]
+    episode = 0
+    while sum(len(x) for x in parts[0]) < n:
+        env.reset(seed=seed + episode)
+        trajectory = rollout(env, PlannerPIDPolicy.from_env(env))
+        x = trajectory.x[1:] + rng.normal(0, 1, 12) * np.r_[[0.02] * 6, [0.1] * 6]
+        u = trajectory.u_nominal[1:] + rng.normal(0, 0.2, (len(x), 6)) * TORQUE_LIMITS
+        qdd = np.diff(trajectory.x[:, 6:], axis=0) / env.control_dt
+        for part, value in zip(
+            parts, (x, np.clip(u, -TORQUE_LIMITS, TORQUE_LIMITS), qdd), strict=True
+        ):
+            part.append(value)
+        episode += 1
+    return tuple(np.concatenate(part)[:n] for part in parts)
+
+
+def _soundness(
+    env: UR3ObstacleEnv, exact: AffineGPUncertainty, config: AnchoredConfig, n: int, seed: int
+) -> dict[str, float]:
+    """Soundness and coverage of the anchored posterior against the exact one (module
+    docstring): ``n / 2`` states near the data, ``n / 2`` far, in sequences of 500 with the
+    anchors forgotten between them (as a filter does at a reset)."""
+    fast = AffineGPUncertainty(exact.gp, exact.k_delta, approximation=config)
+    near_x, near_u, _ = _sequence(env, n - n // 2, seed)
+    rng = np.random.default_rng(seed)
+    far_x, far_u = [], []
+    for start in range(0, n // 2, 500):
+        length = min(500, n // 2 - start)
+        walk = np.cumsum(rng.normal(0.0, 0.005, (length, 12)), axis=0)
+        offset = rng.choice([-1.0, 1.0], 12) * np.r_[[1.0] * 6, [3.0] * 6]
+        far_x.append(near_x[start % len(near_x)] + offset + walk)
+        far_u.append(
+            np.clip(rng.normal(0, 0.2, (length, 6)) * TORQUE_LIMITS, -TORQUE_LIMITS, TORQUE_LIMITS)
+        )
+    sequences = [
+        (near_x[k : k + 500], near_u[k : k + 500], True) for k in range(0, len(near_x), 500)
+    ] + [(x, u, False) for x, u in zip(far_x, far_u, strict=True)]
+    ratio_delta, ratio_da, covered = [], [], {p: {"da": [], "delta": []} for p in POSTERIORS}
+    for X, U, near in tqdm(sequences, desc="soundness", leave=False):
+        fast.forget()
+        out = {"exact": exact.predict_error(X, U), "anchored": fast.predict_error(X, U)}
+        ratio_da.append(out["anchored"][1] / out["exact"][1])
+        ratio_delta.append(out["anchored"][3] / out["exact"][3])
+        if near:
+            truth_da, truth_delta = model_uncertainty_along(env.true_model, env.nominal_model, X, U)
+            for name, (mu_a, sd_a, mu, sd) in out.items():
+                covered[name]["da"].append(np.abs(truth_da - mu_a) <= 2 * sd_a)
+                covered[name]["delta"].append(np.abs(truth_delta - mu) <= 2 * sd)
+    rd, ra = np.concatenate(ratio_delta), np.concatenate(ratio_da)
+    return {
+        "states": n,
+        "ratio_delta_min": float(rd.min()),
+        "ratio_delta_median": float(np.median(rd)),
+        "ratio_delta_p90": float(np.percentile(rd, 90)),
+        "ratio_da_min": float(ra.min()),
+        **{
+            f"coverage_{kind}_{name}": float(np.mean(np.concatenate(covered[name][kind])))
+            for name in POSTERIORS
+            for kind in ("da", "delta")
+        },
     }
 
 
@@ -129,7 +211,28 @@ def main() -> None:
         help="Adam steps for the timed fits (the defaults use 150)",
     )
     parser.add_argument(
-        "--affine-sizes", default="200,400,1000", help="N for the affine-GP fast path rows"
+        "--affine-sizes",
+        default="200,400,1000,2000,4000",
+        help="N for the affine-GP fast path rows",
+    )
+    parser.add_argument(
+        "--posteriors",
+        default="exact,anchored,anchored-lag",
+        help="affine rows: the posteriors to time (exact; anchored: AnchoredConfig(); "
+        "anchored-lag: AnchoredConfig(lag=5), new anchors in a worker thread)",
+    )
+    parser.add_argument(
+        "--exact-steps-large",
+        type=int,
+        default=100,
+        help="timed exact-posterior steps for affine N > 1000 (26 ms per step at N = 2000)",
+    )
+    parser.add_argument(
+        "--soundness-states",
+        type=int,
+        default=10_000,
+        help="states of the soundness column at N <= 1000 (a fifth of them above: the exact "
+        "posterior they are compared with costs O(N^2) each)",
     )
     parser.add_argument(
         "--bound-centres",
@@ -144,7 +247,9 @@ def main() -> None:
         "alone; 25, the default: conditioned on the last 25 observed samples, observe() "
         "included in the step)",
     )
-    parser.add_argument("--smoke", action="store_true", help="N=200, 60 steps")
+    parser.add_argument(
+        "--smoke", action="store_true", help="N=200, 60 steps, 200 soundness states"
+    )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/bench_filter.json"))
     args = parser.parse_args()
     sizes = [200] if args.smoke else [int(s) for s in args.sizes.split(",")]
@@ -153,9 +258,10 @@ def main() -> None:
 
     env = UR3ObstacleEnv(task="track")
     policy = PlannerPIDPolicy.from_env(env)
-    data = collect(env, policy, episodes=2 if max(sizes) > 1500 else 1, stride=1, seed=0)
+    largest = max(sizes + affine_sizes)
+    data = collect(env, policy, episodes=1 + largest // 1500, stride=1, seed=0)
     longest = max([int(w) for w in args.online_windows.split(",") if w] or [0])
-    states, torques, accelerations = _states(env, steps + 20 + 2 * longest, seed=1)
+    states, torques, _ = _states(env, steps + 20 + 2 * longest, seed=1)
     rows, models = [], {}
     for n in tqdm(sizes, desc="N"):
         start = time.perf_counter()
@@ -189,37 +295,54 @@ def main() -> None:
             }
         )
 
-    affine_rows = []
+    affine_rows, soundness = [], {}
+    posteriors = {
+        "exact": None,
+        "anchored": AnchoredConfig(),
+        "anchored-lag": AnchoredConfig(lag=5),
+    }
+    chosen = [p for p in args.posteriors.split(",") if p]
+    unknown = set(chosen) - set(posteriors)
+    if unknown:
+        parser.error(f"--posteriors: unknown {sorted(unknown)}, choose from {list(posteriors)}")
+    windows = [int(w) for w in args.online_windows.split(",") if w]
+    sequence = _sequence(env, steps + 20 + 2 * max(windows or [0]), seed=500)
     for n in tqdm(affine_sizes, desc="N (affine)"):
         start = time.perf_counter()
         fit = AffineGPFitConfig(n_max=n, iterations=args.fit_iterations)
         affine = fit_affine_uncertainty(data, fit)
         fit_s = time.perf_counter() - start
-        windows = [int(w) for w in args.online_windows.split(",") if w]
-        for centre in args.bound_centres.split(","):
-            for window in windows:
-                config = FilterConfig(bound_centre=centre, online_window=window)
-                flt = GPHOCBFFilter(
-                    env.nominal_model, [env.obstacle], affine, config, control_dt=env.control_dt
-                )
-                count = steps + 20 + 2 * window  # the window fills during the warm-up
-                timed = _time_filter(
-                    flt,
-                    states[:count],
-                    torques[:count],
-                    20 + 2 * window,
-                    accelerations[:count],
-                )
-                affine_rows.append(
-                    {
-                        "N": n,
-                        "bound_centre": centre,
-                        "online_window": window,
-                        "fit_s": fit_s,
-                        "fit_iterations": args.fit_iterations,
-                        **timed,
-                    }
-                )
+        for name in chosen:
+            source = AffineGPUncertainty(affine.gp, approximation=posteriors[name])
+            timed_steps = steps if name != "exact" or n <= 1000 else args.exact_steps_large
+            for centre in args.bound_centres.split(","):
+                for window in windows:
+                    config = FilterConfig(bound_centre=centre, online_window=window)
+                    flt = GPHOCBFFilter(
+                        env.nominal_model, [env.obstacle], source, config, control_dt=env.control_dt
+                    )
+                    warmup = 20 + 2 * window  # the window fills during the warm-up
+                    count = timed_steps + warmup
+                    timed = _time_filter(
+                        flt, *(part[:count] for part in sequence[:2]), warmup, sequence[2][:count]
+                    )
+                    affine_rows.append(
+                        {
+                            "N": affine.gp.n_train,
+                            "posterior": name,
+                            "bound_centre": centre,
+                            "online_window": window,
+                            "fit_s": fit_s,
+                            "fit_iterations": args.fit_iterations,
+                            "refreshes": getattr(flt.uncertainty.model, "refreshes", None),
+                            **timed,
+                        }
+                    )
+        if "anchored" in chosen:
+            states = args.soundness_states if n <= 1000 else args.soundness_states // 5
+            soundness[n] = _soundness(
+                env, affine, posteriors["anchored"], 200 if args.smoke else states, seed=700
+            )
 
     model_500 = models.get(500, models[sizes[0]])
     raw = UR3ObstacleEnv(task="track")
@@ -261,17 +384,40 @@ def main() -> None:
                 f"{v['qp_ms_median']:.3f} | {v['active_fraction']:.2f} | {ratio} | "
                 f"{r['fit_s']:.1f} ({r['fit_iterations']} it) |"
             )
+    reference = {r["N"]: r["reference_total_ms_median"] for r in rows}
+    print(
+        "\nAffine GP (the default model), the same closed-loop sequence of states for every "
+        "row:\n\n| N | posterior | centre, window | timed steps | step median (ms) | "
+        "p90 (ms) | mean (ms) | model (ms) | GP posterior (ms) | assembly (ms) | QP (ms) | "
+        "QP active | vs reference (median) | fit (s) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in affine_rows:
-        online = f", window {r['online_window']}" if r["online_window"] else ""
+        ratio = r["N"] in reference and f"{reference[r['N']] / r['total_ms_median']:.0f}x"
         print(
-            f"| {r['N']} | fast (affine, {r['bound_centre']}{online}) | {r['steps']} | "
-            f"{r['total_ms_median']:.3f} | "
-            f"{r['total_ms_p90']:.3f} | {r['model_ms_median']:.3f} | "
+            f"| {r['N']} | {r['posterior']} | {r['bound_centre']}, {r['online_window']} | "
+            f"{r['steps']} | {r['total_ms_median']:.3f} | {r['total_ms_p90']:.3f} | "
+            f"{r['total_ms_mean']:.3f} | {r['model_ms_median']:.3f} | "
             f"{r['uncertainty_ms_median'] + r['observe_ms_median']:.3f} | "
             f"{r['assembly_ms_median']:.3f} | "
-            f"{r['qp_ms_median']:.3f} | {r['active_fraction']:.2f} |  | "
+            f"{r['qp_ms_median']:.3f} | {r['active_fraction']:.2f} | {ratio or ''} | "
             f"{r['fit_s']:.1f} ({r['fit_iterations']} it) |"
         )
+    if soundness:
+        print(
+            "\nSoundness of the anchored posterior (sigma_anchored / sigma_exact, >= 1 up to "
+            "rounding) and 2-sigma coverage of the true Da and Delta on held-out states near "
+            "the data:\n\n| N | states | min (Delta) | min (Da) | median (Delta) | p90 (Delta) "
+            "| coverage Da exact | Da anchored | Delta exact | Delta anchored |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for n, v in soundness.items():
+            print(
+                f"| {n} | {v['states']} | {v['ratio_delta_min']:.6f} | {v['ratio_da_min']:.6f} "
+                f"| {v['ratio_delta_median']:.4f} | {v['ratio_delta_p90']:.3f} | "
+                f"{v['coverage_da_exact']:.3f} | {v['coverage_da_anchored']:.3f} | "
+                f"{v['coverage_delta_exact']:.3f} | {v['coverage_delta_anchored']:.3f} |"
+            )
     print(
         f"\nenv steps/s: {env_rates['env_steps_per_s']:.0f} without the filter, "
         f"{env_rates['filtered_env_steps_per_s']:.0f} with the gp filter "
@@ -284,6 +430,7 @@ def main() -> None:
             {
                 "rows": rows,
                 "affine_rows": affine_rows,
+                "soundness": {str(n): v for n, v in soundness.items()},
                 **env_rates,
                 "planner_s_median": float(np.median(plan_times)),
                 "steps": steps,

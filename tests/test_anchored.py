@@ -79,8 +79,8 @@ def test_covariance_never_below_the_exact_and_the_mean_is_exact(
         np.testing.assert_allclose(approx.mean, exact.mean, rtol=1e-9, atol=1e-9)
         worst = min(worst, _excess(approx, exact))
         y = np.concatenate([[1.0], rng.uniform(-20.0, 20.0, 6)])
-        var = lambda p: np.einsum("j,ijl,l->i", y, p.cov, y)  # noqa: E731
-        ratios.append(np.sqrt(var(approx) / var(exact)))
+        var_approx, var_exact = (np.einsum("j,ijl,l->i", y, p.cov, y) for p in (approx, exact))
+        ratios.append(np.sqrt(var_approx / var_exact))
     assert worst >= -1e-9, worst
     ratios = np.concatenate(ratios)
     assert ratios.min() >= 1.0 - 1e-9
@@ -149,7 +149,7 @@ def test_filters_get_their_own_anchors_and_forget_them(
     core = GPHOCBFFilter(env.nominal_model, [env.obstacle], anchored, config, env.control_dt)
     assert core.uncertainty is not anchored  # its own copy, window or not
     for x in path[:15]:
-        u, report = core.filter(x, np.zeros(6))
+        _, report = core.filter(x, np.zeros(6))
         assert report.feasible or report.solver_status.startswith(("relaxed", "max_margin"))
     model = core.uncertainty.model  # type: ignore[attr-defined]
     assert model.refreshes == 2

@@ -136,7 +136,8 @@ class AffineGPUncertainty:
             raise ValueError(f"a conditioning window needs size >= 0, got {size}")
         copy = AffineGPUncertainty(self.gp, self.k_delta, approximation=self.approximation)
         if size > 0:
-            copy.window = ConditioningWindow(self.gp, int(size), source=copy.model)
+            source = copy.model if isinstance(copy.model, AnchoredProjection) else None
+            copy.window = ConditioningWindow(self.gp, int(size), source=source)
         return copy
 
     @property

@@ -197,7 +197,7 @@ class AnchoredProjection:
         x = checked_array("x", x, (2 * N_JOINTS,))
         key = x.tobytes()
         if self._last is not None and self._last[0] == key:
-            return self._last[1]  # type: ignore[no-any-return]
+            return self._last[1]
         C = self.kernel_rows(x)
         self._queries += 1
         self._since += 1
@@ -227,9 +227,10 @@ class AnchoredProjection:
             self._pending = (self._queries, C, self._product(C))
             self._install()
             return
-        if getattr(self, "_pool", None) is None:
-            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="anchored")
-        self._pending = (self._queries + lag, C, self._pool.submit(self._product, C))
+        pool = self._pool
+        if pool is None:
+            pool = self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="anchored")
+        self._pending = (self._queries + lag, C, pool.submit(self._product, C))
 
     def _product(self, C: NDArray[np.float64]) -> NDArray[np.float64]:
         """``[B, V]`` (6, N, 14): ``V = L^-1 C^T`` (whitened) and ``B = L^-T V = A^-1 C^T``."""
@@ -247,8 +248,9 @@ class AnchoredProjection:
         self._wait()
         assert self._pending is not None
         _, C, B = self._pending
+        assert not isinstance(B, Future)
         self._pending = None
-        self._anchors = [*self._anchors, (C, B)][-self.config.anchors :]  # type: ignore[list-item]
+        self._anchors = [*self._anchors, (C, B)][-self.config.anchors :]
         Bz = np.concatenate([b[:, :, :7] for _, b in self._anchors], axis=2)  # (6, N, r)
         Vz = np.concatenate([b[:, :, 7:] for _, b in self._anchors], axis=2)  # (6, N, r)
         G = Vz.transpose(0, 2, 1) @ Vz  # B^T A B in the exact path's metric: a Gram, PSD

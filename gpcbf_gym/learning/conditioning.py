@@ -170,13 +170,11 @@ class ConditioningWindow:
         n = self._count
         self._V = np.zeros((N_JOINTS, self.source.n_features, self.size))
         if n:
-            self._V[:, :, :n] = self.source.features(self._c[:, :, :n])
-            slots = np.arange(n)
-            for w in slots:
-                kw = self._compound(self._Wn[:, :, w : w + 1], self._Yw[:, w], slots)
-                self._P[:, w, :n] = kw - np.einsum(
-                    "in,inw->iw", self._V[:, :, w], self._V[:, :, :n]
-                )
+            V = self._V[:, :, :n] = self.source.features(self._c[:, :, :n])
+            k = self._kernel(self._Wn[:, :, :n], np.arange(n))  # (6, 7, n, n)
+            Y = self._Yw[:, :n]
+            compound = np.einsum("ijab,ja,jb->iab", k, Y, Y)
+            self._P[:, :n, :n] = compound - V.transpose(0, 2, 1) @ V
         self._factor = None
         self.version += 1
 
