@@ -23,6 +23,7 @@ import gymnasium as gym
 import gpcbf_gym
 from gpcbf_gym.barrier import spheres_from
 from gpcbf_gym.learning.affine_gp import GAIN_KERNELS, AffineGPFitConfig
+from gpcbf_gym.learning.anchored import POSTERIORS
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS
 from gpcbf_gym.learning.gp import GPFitConfig
 from gpcbf_gym.robot.points import control_points_from
@@ -120,6 +121,9 @@ class EvalConfig:
         max_lengthscale: affine GP lengthscale cap, scaled units, > 0.
         gain_kernel: affine GP: the input-gain kernels on the state or on the pose
             (``AffineGPFitConfig.gain_kernel``).
+        posterior: affine GP: ``"exact"`` or ``"anchored"`` (the sound fast approximation,
+            ``AnchoredConfig()``; :data:`~gpcbf_gym.learning.POSTERIORS`); None: the model's
+            own (exact for a fit, a file's tag for a loaded model).
         iterations: rounds of Algorithm 1 iterated, >= 0.
 
     Raises:
@@ -158,6 +162,7 @@ class EvalConfig:
     online_stride: int = FilterConfig().online_stride
     max_lengthscale: float = AffineGPFitConfig().max_lengthscale
     gain_kernel: str = AffineGPFitConfig().gain_kernel
+    posterior: str | None = None
     iterations: int = 0
 
     def __post_init__(self) -> None:
@@ -208,6 +213,10 @@ class EvalConfig:
             raise ValueError(f"data must be one of {sorted(EXCITATION_PRESETS)}, got {self.data!r}")
         if self.gain_kernel not in GAIN_KERNELS:
             raise ValueError(f"gain_kernel must be one of {GAIN_KERNELS}, got {self.gain_kernel!r}")
+        if self.posterior is not None and self.posterior not in POSTERIORS:
+            raise ValueError(f"posterior must be one of {POSTERIORS}, got {self.posterior!r}")
+        if self.posterior is not None and self.gp_model != "affine" and self.uncertainty is None:
+            raise ValueError("posterior is an option of the affine GP (gp_model='affine')")
         if self.gp_model not in GP_MODELS:
             raise ValueError(f"gp_model must be one of {GP_MODELS}, got {self.gp_model!r}")
         self.filter_config()  # FilterConfig names the field of a bad filter option

@@ -45,7 +45,8 @@ from gpcbf_gym.eval_config import (
 )
 from gpcbf_gym.figures import plot_barriers, plot_closest_distance, plot_trajectories
 from gpcbf_gym.learning.affine_gp import GAIN_KERNELS, AffineGPFitConfig
-from gpcbf_gym.learning.affine_uncertainty import fit_affine_uncertainty
+from gpcbf_gym.learning.affine_uncertainty import AffineGPUncertainty, fit_affine_uncertainty
+from gpcbf_gym.learning.anchored import POSTERIORS, AnchoredConfig
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS, collect
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.gp import GPFitConfig
@@ -281,6 +282,14 @@ def build_parser() -> argparse.ArgumentParser:
         "(Dm depends on q only)",
     )
     p.add_argument(
+        "--posterior",
+        choices=POSTERIORS,
+        default=None,
+        help="affine GP: the exact posterior or the anchored one (exact mean, covariance never "
+        "below the exact, O(N r) per step; gpcbf_gym.learning.anchored); default: the model's "
+        "own (exact for a fit, a loaded file's tag)",
+    )
+    p.add_argument(
         "--timings",
         choices=("inline", "separate"),
         default="inline",
@@ -348,6 +357,29 @@ def _uncertainty(config: EvalConfig, log: dict[str, Any]) -> LearnedUncertainty:
         log["uncertainty"]["rounds"] = history
         log["uncertainty"]["rounds_s"] = time.perf_counter() - start
     env.close()
+    return model
+
+
+def _with_posterior(
+    model: LearnedUncertainty, config: EvalConfig, log: dict[str, Any]
+) -> LearnedUncertainty:
+    """``model`` with the posterior ``config.posterior`` asks for (affine GP only), recorded in
+    ``log["uncertainty"]["posterior"]``.
+
+    Raises:
+        ValueError: a posterior asked for a model that has none (the interval GP).
+    """
+    if not isinstance(model, AffineGPUncertainty):
+        if config.posterior is not None:
+            raise ValueError(f"--posterior needs an affine GP, got {type(model).__name__}")
+        return model
+    if config.posterior is not None:
+        approximation = AnchoredConfig() if config.posterior == "anchored" else None
+        if approximation != model.approximation:
+            model = AffineGPUncertainty(model.gp, model.k_delta, approximation=approximation)
+    log["uncertainty"]["posterior"] = model.posterior_kind
+    if model.approximation is not None:
+        log["uncertainty"]["anchored"] = model.approximation.as_dict()
     return model
 
 
@@ -515,7 +547,7 @@ def evaluate(config: EvalConfig) -> EvalResult:
     filter_config = config.filter_config()
     log: dict[str, Any] = {}
     needs_gp = any(s.mode == "gp" for s in specs) or config.uncertainty is not None
-    model = _uncertainty(config, log) if needs_gp else None
+    model = _with_posterior(_uncertainty(config, log), config, log) if needs_gp else None
     runs: dict[str, list[Trajectory]] = {}
     with tqdm(total=len(specs) * config.episodes, desc="evaluating") as bar:
         for spec in specs:

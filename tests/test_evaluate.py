@@ -11,6 +11,7 @@ from matplotlib.image import imread
 
 from gpcbf_gym.eval_config import parse_controllers
 from gpcbf_gym.evaluate import main
+from gpcbf_gym.learning import AffineGPUncertainty, AnchoredConfig
 
 FIGURES = (
     "fig4_trajectories.png",
@@ -107,3 +108,24 @@ def test_an_invalid_model_file_is_one_line_and_exit_2(
     code = main(["--controllers", "gp", "--uncertainty", str(bad), "--out", str(tmp_path)])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "version" in err, err
+
+
+def test_the_anchored_posterior_is_an_option_and_recorded(smoke_run: Path, tmp_path: Path) -> None:
+    saved = smoke_run / "uncertainty.npz"
+    argv = ["--smoke", "--controllers", "gp", "--uncertainty", str(saved), "--out"]
+    assert main([*argv, str(tmp_path), "--posterior", "anchored"]) == 0
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert results["uncertainty"]["posterior"] == "anchored"
+    assert results["uncertainty"]["anchored"]["refresh_steps"] >= 1
+    assert "--posterior anchored" in " ".join(results["command"])
+    assert results["controllers"]["gp"]["violation_steps"] == 0
+    # a model file's kind is used when the option is not given
+    anchored = AffineGPUncertainty.load(saved)
+    anchored = AffineGPUncertainty(anchored.gp, approximation=AnchoredConfig(refresh_steps=4))
+    anchored.save(tmp_path / "anchored.npz")
+    again = tmp_path / "again"
+    assert main([*argv[:-2], str(tmp_path / "anchored.npz"), "--out", str(again)]) == 0
+    assert json.loads((again / "results.json").read_text())["uncertainty"]["posterior"] == (
+        "anchored"
+    )
+    assert main(["--smoke", "--gp-model", "interval", "--posterior", "anchored"]) == 2
