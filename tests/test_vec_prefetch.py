@@ -62,3 +62,17 @@ def test_vec_env_with_prefetch_steps_like_without(model) -> None:  # type: ignor
     assert prefetch_posteriors([UR3ObstacleEnv(task="track")]) == 0  # no filter: nothing to do
     with pytest.raises(TypeError, match="DummyVecEnv"):
         VecPrefetchPosterior(object())
+
+
+def test_anchored_filters_are_not_prefetched(model) -> None:  # type: ignore[no-untyped-def]
+    from gpcbf_gym.learning import AffineGPUncertainty, AnchoredConfig
+
+    anchored = AffineGPUncertainty(model.gp, approximation=AnchoredConfig())
+    envs = [SafetyFilter(UR3ObstacleEnv(task="reach", episode_s=0.2), "gp", anchored)] * 2
+    for env in envs:
+        env.reset(seed=0)
+    assert prefetch_posteriors(envs) == 0  # it would be the exact rows' O(N^2), unused
+    exact = [SafetyFilter(UR3ObstacleEnv(task="reach", episode_s=0.2), "gp", model)] * 2
+    for env in exact:
+        env.reset(seed=0)
+    assert prefetch_posteriors(exact) == 2

@@ -262,11 +262,15 @@ def _approximation(arrays: dict[str, NDArray[Any]]) -> AnchoredConfig | None:
 
 
 def fit_affine_uncertainty(
-    dataset: UncertaintyDataset, config: AffineGPFitConfig | None = None, k_delta: float = 2.0
+    dataset: UncertaintyDataset,
+    config: AffineGPFitConfig | None = None,
+    k_delta: float = 2.0,
+    approximation: AnchoredConfig | None = None,
 ) -> AffineGPUncertainty:
     """Fit the affine-kernel GP on both kinds of samples of ``dataset``: ``(x, 0, Da)`` and
-    ``(x, u, Delta)``."""
+    ``(x, u, Delta)``; its bounds from the exact posterior, or with ``approximation`` from the
+    anchored one (:mod:`gpcbf_gym.learning.anchored`)."""
     x = np.vstack([dataset.drift_x, dataset.total_x])
     u = np.vstack([np.zeros_like(dataset.drift_r), dataset.total_u])
     r = np.vstack([dataset.drift_r, dataset.total_r])
-    return AffineGPUncertainty(fit_affine_gp(x, u, r, config), k_delta)
+    return AffineGPUncertainty(fit_affine_gp(x, u, r, config), k_delta, approximation=approximation)

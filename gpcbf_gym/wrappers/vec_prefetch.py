@@ -40,7 +40,8 @@ def prefetch_posteriors(envs: Sequence[gym.Env[Any, Any]]) -> int:
     """Prefetch the posterior rows of every env's current state, one product per shared GP.
 
     Envs without a :class:`SafetyFilter`, or whose filter's source has no prefetch (the
-    interval model, the nominal and oracle modes), are left alone.
+    interval model, the nominal and oracle modes) or does not use the exact rows (the anchored
+    posterior), are left alone.
 
     Returns:
         How many states were prefetched (0 when no GP is shared by two or more envs).
@@ -48,10 +49,12 @@ def prefetch_posteriors(envs: Sequence[gym.Env[Any, Any]]) -> int:
     groups: dict[int, tuple[Any, list[np.ndarray]]] = {}
     for env in envs:
         wrapper = _safety_filter(env)
-        gp = getattr(getattr(wrapper, "filter", None), "uncertainty", None)
-        gp = getattr(gp, "gp", None)
+        source = getattr(getattr(wrapper, "filter", None), "uncertainty", None)
+        gp = getattr(source, "gp", None)
         if wrapper is None or not hasattr(gp, "prefetch_rows"):
             continue
+        if getattr(source, "approximation", None) is not None:
+            continue  # the anchored posterior does not read the exact rows
         groups.setdefault(id(gp), (gp, []))[1].append(wrapper.plant_state)
     prefetched = 0
     for gp, states in groups.values():
