@@ -206,10 +206,15 @@ class AffineGPUncertainty:
     ) -> tuple[NDArray[np.float64], ...]:
         """Mean and std (n, 6) of ``Da`` and of ``Delta(x, u)`` along states ``X`` (n, 12) and
         torques ``U`` (n, 6) Nm (the posterior at each state, given the training data: the
-        exact one, or the anchored one along ``X`` in order)."""
+        exact one, or the anchored one along ``X`` in order, from fresh anchors)."""
         out = np.zeros((4, len(X), 6))
+        model: AffinePosteriorModel = (
+            self.gp
+            if self.approximation is None
+            else AnchoredProjection(self.gp, self.approximation)
+        )
         for n, (x, u) in enumerate(zip(X, U, strict=True)):
-            post = self.model.posterior(x)
+            post = model.posterior(x)
             y = np.concatenate([[1.0], u])
             out[0, n], out[1, n] = post.mean[:, 0], np.sqrt(np.maximum(post.cov[:, 0, 0], 0))
             var = np.einsum("j,ijl,l->i", y, post.cov, y)

@@ -53,6 +53,10 @@ if TYPE_CHECKING:
     from gpcbf_gym.learning.conditioning import ConditioningWindow
 
 
+_LOG_TINY = -600.0
+"""Kernel exponents are clipped here (``exp(-600) = 3e-261``, far below rounding, and a normal
+number: products of subnormal ones cost a hundred times more)."""
+
 POSTERIORS = ("exact", "anchored")
 """``AffineGPUncertainty.posterior``: the exact posterior, or :class:`AnchoredProjection`."""
 
@@ -174,12 +178,14 @@ class AnchoredProjection:
 
     def kernel_rows(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """``c_ij = [y_aj k_ij(x, x_a)]_a`` (6, 7, N) at state ``x`` (12,), one matrix product
-        for all 42 kernels (equal to the GP's own to rounding)."""
+        for all 42 kernels (equal to the GP's own to rounding; values below ``3e-261`` are
+        raised to it)."""
         s = x / STATE_SCALES
         weighted = self._inv_sq * s  # (42, 12)
         e = weighted @ self._XT  # (42, N)
         e += self._offset
         e -= (0.5 * (weighted * s).sum(axis=1))[:, None]
+        np.maximum(e, _LOG_TINY, out=e)  # no subnormal results: they are 100x slower
         np.exp(e, out=e)
         return e.reshape(N_JOINTS, self.gp.n_coefficients, -1) * self._Y[None]
 
