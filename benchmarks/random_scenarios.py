@@ -45,11 +45,15 @@ GP_VARIANTS = {
     ],
     "affine-state": ["--gp-model", "affine", "--gain-kernel", "state"],
     "affine": ["--gp-model", "affine"],
+    "affine-anchored-all": [
+        *("--gp-model", "affine", "--posterior", "anchored", "--n-train", "100000"),
+    ],
 }
 """``--gp-models`` entries and their gpcbf-eval options: the paper's interval model; the affine
 model with its input-gain kernels on the whole state ``[q, qd]``, without and with online
 conditioning (the defaults of the two earlier releases); the affine model as it is now (gain
-kernels on the pose ``q``, conditioned online)."""
+kernels on the pose ``q``, conditioned online); and that model on all its collected data (not
+a random 400) with the anchored posterior (exact mean, covariance never below the exact one)."""
 
 
 def draw(index: int, task: str, seed: int) -> dict[str, Any]:
