@@ -51,6 +51,8 @@ from gpcbf_gym.agents import PlannerPIDPolicy
 from gpcbf_gym.envs import UR3ObstacleEnv
 from gpcbf_gym.learning import (
     AffineGPFitConfig,
+    AffineGPUncertainty,
+    AnchoredConfig,
     GPFitConfig,
     NominalUncertainty,
     OracleUncertainty,
@@ -64,10 +66,11 @@ from gpcbf_gym.rollout import rollout
 from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter, HOCBFRows
 
 DEFECTS = ("crash", "nan", "outside_box", "false_relaxed", "feasible_lie", "silent", "mismatch")
-MODES = ("gp", "gp-affine", "nominal", "oracle")
+MODES = ("gp", "gp-affine", "gp-anchored", "nominal", "oracle")
 """``gp``: the interval model; ``gp-affine``: the default model (affine kernel, the cone's
 inner approximations centred at the nominal torque, conditioned online: both paths observe the
-same samples)."""
+same samples); ``gp-anchored``: the same with the anchored posterior (both paths' filters keep
+their own anchors, from the same queries)."""
 TOL = 1e-7  # FilterConfig's default row tolerance
 
 
@@ -243,9 +246,11 @@ def _sources(env: UR3ObstacleEnv, smoke: bool) -> dict[str, tuple[Any, Any]]:
     oracle = OracleUncertainty(env.true_model, env.nominal_model)
     fit = AffineGPFitConfig(n_max=150, iterations=10 if smoke else 30)
     affine = fit_affine_uncertainty(collect(env, policy, stride=10), fit)
+    anchored = AffineGPUncertainty(affine.gp, approximation=AnchoredConfig())
     return {
         "gp": (gp, replace(gp, reference=True)),
         "gp-affine": (affine, affine),
+        "gp-anchored": (anchored, anchored),
         "nominal": (NominalUncertainty(), NominalUncertainty()),
         "oracle": (oracle, oracle),
     }
