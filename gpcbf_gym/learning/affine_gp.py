@@ -38,6 +38,7 @@ import gpytorch
 import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg.blas import dtrmm
 
 from gpcbf_gym.learning.gp import (
     STATE_SCALES,
@@ -348,8 +349,16 @@ class AffineGP:
         return self.n_train
 
     def features(self, c: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``L^-1 c`` (6, N, n) for training-covariance columns ``c`` (6, N, n)."""
-        return np.asarray(self._L_inv @ c)
+        """``L^-1 c`` (6, N, n) for training-covariance columns ``c`` (6, N, n).
+
+        One triangular product per output (BLAS ``dtrmm``): it reads only the triangle of
+        ``L^-1``, half the bytes of a full product, which is what the step's time is at
+        ``N`` in the hundreds (memory-bound; equal to the full product to rounding)."""
+        out = np.empty((N_JOINTS, self.n_train, c.shape[2]))
+        for i, L_inv in enumerate(self._L_inv):
+            # L_inv.T is a Fortran-ordered view of the upper triangle U = L^-T: U^T c = L^-1 c
+            out[i] = dtrmm(1.0, L_inv.T, np.asfortranarray(c[i]), side=0, lower=0, trans_a=1)
+        return out
 
     @property
     def alpha(self) -> NDArray[np.float64]:
@@ -409,7 +418,7 @@ class AffineGP:
         if rows is None:
             Q = self.normalised_query(x)  # (6, 7, 1, d)
             C = self.training_kernels(Q)[:, :, 0, :] * self._Y[None]  # (6, 7, N): c_ij
-            V = self._L_inv @ C.transpose(0, 2, 1)  # (6, N, 7): batched BLAS
+            V = self.features(C.transpose(0, 2, 1))  # (6, N, 7)
             rows = (Q, C, V)
             self._remember(key, rows, self._capacity)
         return rows
@@ -435,7 +444,7 @@ class AffineGP:
         C = self.training_kernels(Qn) * self._Y[None, :, None, :]  # (6, 7, n, N)
         n, N = len(X), self.n_train
         stacked = C.transpose(0, 2, 1, 3).reshape(N_JOINTS, n * N_COEFFICIENTS, N)
-        V = (self._L_inv @ stacked.transpose(0, 2, 1)).reshape(N_JOINTS, N, n, N_COEFFICIENTS)
+        V = self.features(stacked.transpose(0, 2, 1)).reshape(N_JOINTS, N, n, N_COEFFICIENTS)
         for k, x in enumerate(X):
             rows = (
                 Qn[:, :, k : k + 1, :],

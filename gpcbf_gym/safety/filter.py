@@ -56,7 +56,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -132,7 +132,18 @@ class SafetyReport:
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (for ``info["safety"]``); ``None`` entries are left out."""
-        return {k: v for k, v in asdict(self).items() if v is not None}
+        # Arrays copied, dicts one level deep (their entries are the call's own): asdict's
+        # recursive deep copy was 0.16 ms of each filter step.
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                out[f.name] = value.copy()
+            elif isinstance(value, dict):
+                out[f.name] = dict(value)
+            elif value is not None:
+                out[f.name] = value
+        return out
 
 
 class GPHOCBFFilter:
