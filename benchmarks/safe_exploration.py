@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from gpcbf_gym.agents.sb3 import load_controller
-from gpcbf_gym.learning import load_uncertainty
+from gpcbf_gym.learning import POSTERIORS, load_uncertainty, with_posterior
 from gpcbf_gym.learning.uncertainty import LearnedUncertainty
 from gpcbf_gym.rollout import rollout
 from gpcbf_gym.train import train
@@ -99,6 +99,12 @@ def main() -> None:
     parser.add_argument("--filters", default="none,gp")
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--env-kwargs", default="{}", help="gym.make options as JSON")
+    parser.add_argument(
+        "--posterior",
+        choices=POSTERIORS,
+        default=None,
+        help="the gp filter's posterior, in training and evaluation (default: the model's own)",
+    )
     parser.add_argument("--smoke", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/safe_exploration"))
     parser.add_argument("--tag", default="", help="suffix of the result files")
@@ -108,9 +114,14 @@ def main() -> None:
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     make_kwargs = json.loads(args.env_kwargs)
+    if args.smoke:  # a pipeline check: a few hundred agent steps, not the full budget
+        args.timesteps = min(args.timesteps, 200)
     pattern = f"{args.algo}_*_seed*{args.tag}/row.json"
     if not args.report:
-        model = _gp_model(args.out / f"reach{args.tag}.gpu.npz", make_kwargs, args.smoke)
+        model = with_posterior(
+            _gp_model(args.out / f"reach{args.tag}.gpu.npz", make_kwargs, args.smoke),
+            args.posterior,
+        )
         env_kwargs = {**make_kwargs, **({"episode_s": 0.2} if args.smoke else {})}
         control_dt = 1.0 / float(make_kwargs.get("control_hz", 500.0))
         for seed in (int(s) for s in args.seeds.split(",")):
@@ -129,6 +140,11 @@ def main() -> None:
                         *("--env-kwargs", args.env_kwargs, "--action", args.action),
                         *("--action-repeat", args.action_repeat),
                         *(["--smoke"] if args.smoke else []),
+                        *(
+                            ["--posterior", args.posterior]
+                            if args.posterior and filter_mode == "gp"
+                            else []
+                        ),
                     ]
                 )
                 result = train(train_args)
@@ -141,6 +157,7 @@ def main() -> None:
                     "timesteps": args.timesteps,
                     "action": args.action,
                     "action_repeat": int(args.action_repeat),
+                    "posterior": result.run.get("posterior"),
                     "training": result.run["training"],
                     "train_wall_s": result.run["wall_time_s"],
                     "eval_unfiltered": _evaluate(agent, model, False, episodes, env_kwargs),

@@ -45,8 +45,12 @@ from gpcbf_gym.eval_config import (
 )
 from gpcbf_gym.figures import plot_barriers, plot_closest_distance, plot_trajectories
 from gpcbf_gym.learning.affine_gp import GAIN_KERNELS, AffineGPFitConfig
-from gpcbf_gym.learning.affine_uncertainty import AffineGPUncertainty, fit_affine_uncertainty
-from gpcbf_gym.learning.anchored import POSTERIORS, AnchoredConfig
+from gpcbf_gym.learning.affine_uncertainty import (
+    AffineGPUncertainty,
+    fit_affine_uncertainty,
+    with_posterior,
+)
+from gpcbf_gym.learning.anchored import POSTERIORS
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS, collect
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.gp import GPFitConfig
@@ -369,14 +373,9 @@ def _with_posterior(
     Raises:
         ValueError: a posterior asked for a model that has none (the interval GP).
     """
+    model = with_posterior(model, config.posterior)
     if not isinstance(model, AffineGPUncertainty):
-        if config.posterior is not None:
-            raise ValueError(f"--posterior needs an affine GP, got {type(model).__name__}")
         return model
-    if config.posterior is not None:
-        approximation = AnchoredConfig() if config.posterior == "anchored" else None
-        if approximation != model.approximation:
-            model = AffineGPUncertainty(model.gp, model.k_delta, approximation=approximation)
     log["uncertainty"]["posterior"] = model.posterior_kind
     if model.approximation is not None:
         log["uncertainty"]["anchored"] = model.approximation.as_dict()

@@ -36,6 +36,8 @@ from gpcbf_gym.agents.hyperparams import HYPERPARAMS, SMOKE_OVERRIDES
 from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS, algorithm_class
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
 from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
+from gpcbf_gym.learning.affine_uncertainty import with_posterior
+from gpcbf_gym.learning.anchored import POSTERIORS
 from gpcbf_gym.learning.model_file import load_uncertainty
 from gpcbf_gym.learning.uncertainty import LearnedUncertainty
 from gpcbf_gym.safety.config import FilterConfig
@@ -55,6 +57,12 @@ class TrainResult:
 
 
 def _uncertainty(args: TrainConfig) -> LearnedUncertainty | None:
+    """The gp filter's model (loaded or fitted), with the posterior ``args.posterior``."""
+    model = _fitted_or_loaded(args)
+    return None if model is None else with_posterior(model, args.posterior)
+
+
+def _fitted_or_loaded(args: TrainConfig) -> LearnedUncertainty | None:
     if args.filter != "gp":
         return None
     if args.uncertainty is not None:
@@ -211,6 +219,7 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         "action": args.action,
         "joint_speed_limits": args.joint_speed_limits,
         "online_window": args.online_window if args.filter == "gp" else None,
+        "posterior": getattr(uncertainty, "posterior_kind", None),
         "command": command.as_dict() if command is not None else None,
         "velocity_shield": args.shielded if command is not None else False,
         "seed": args.seed,
@@ -348,6 +357,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--uncertainty", type=Path, default=None, help="reuse a saved GP model file (--filter gp)"
+    )
+    p.add_argument(
+        "--posterior",
+        choices=POSTERIORS,
+        default=None,
+        help="affine GP: the exact posterior or the anchored one (never below it; "
+        "gpcbf_gym.learning.anchored); default: the model's own (exact for a fit)",
     )
     p.add_argument(
         "--env-kwargs",

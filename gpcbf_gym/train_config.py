@@ -18,6 +18,7 @@ from typing import Any
 import gpcbf_gym
 from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
+from gpcbf_gym.learning.anchored import POSTERIORS
 from gpcbf_gym.robot.limits import VELOCITY_LIMITS
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.wrappers.safety_filter import MODES
@@ -53,6 +54,9 @@ class TrainConfig:
             :class:`~gpcbf_gym.wrappers.vec_prefetch.VecPrefetchPosterior`) or ``subproc``.
         out: folder for the model and logs.
         uncertainty: a saved GP model file (``filter = "gp"``) instead of fitting one.
+        posterior: the affine GP's posterior in the filter (:data:`~gpcbf_gym.learning.
+            anchored.POSTERIORS`: ``exact``, or ``anchored``, never below it and cheaper at
+            large ``N``); None: the model's own (exact for a fit, a file's tag).
         env_kwargs: ``gym.make`` keywords (a JSON object's values).
         record_infeasible: write every infeasible filter step to ``infeasible_<env>.jsonl``.
         torch_threads: ``torch.set_num_threads``, >= 1.
@@ -78,6 +82,7 @@ class TrainConfig:
     vec_env: str = "auto"
     out: Path = Path("runs/latest")
     uncertainty: Path | None = None
+    posterior: str | None = None
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)
     record_infeasible: bool = False
     torch_threads: int = 1
@@ -95,6 +100,11 @@ class TrainConfig:
         ):
             if getattr(self, name) not in choices:
                 raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
+        if self.posterior is not None:
+            if self.posterior not in POSTERIORS:
+                raise ValueError(f"posterior must be one of {POSTERIORS}, got {self.posterior!r}")
+            if self.filter != "gp":
+                raise ValueError(f"posterior needs filter 'gp', got {self.filter!r}")
         for name in ("timesteps", "n_envs", "torch_threads", "blas_threads"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:

@@ -19,10 +19,12 @@ from gpcbf_gym.learning import (
     AffineGPUncertainty,
     AnchoredConfig,
     AnchoredProjection,
+    NominalUncertainty,
     UncertaintyDataset,
     collect,
     fit_affine_uncertainty,
     load_uncertainty,
+    with_posterior,
 )
 from gpcbf_gym.learning.affine_gp import AffinePosterior
 from gpcbf_gym.learning.conditioning import ConditioningWindow
@@ -215,3 +217,23 @@ def test_bad_input_is_refused(affine: AffineGPUncertainty) -> None:
     assert projection.refreshes == 0  # nothing half-done
     with pytest.raises(ValueError, match="approximation"):
         AffineGPUncertainty(affine.gp, approximation={"anchors": 3})  # type: ignore[arg-type]
+
+
+def test_with_posterior_switches_and_shares_the_gp(
+    affine: AffineGPUncertainty, path: np.ndarray
+) -> None:
+    assert with_posterior(affine, None) is affine  # the model's own stands
+    assert with_posterior(affine, "exact") is affine  # already exact
+    anchored = with_posterior(affine, "anchored")
+    assert anchored.posterior_kind == "anchored" and anchored.gp is affine.gp
+    assert anchored.approximation == AnchoredConfig()
+    assert with_posterior(anchored, "anchored") is anchored
+    back = with_posterior(anchored, "exact")
+    assert back.posterior_kind == "exact" and back.gp is affine.gp
+    x = path[3]
+    exact, approx = affine.gp.posterior(x), anchored.model.posterior(x)
+    np.testing.assert_allclose(approx.mean, exact.mean, rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="posterior must be one of"):
+        with_posterior(affine, "sgpr")
+    with pytest.raises(ValueError, match="affine GP"):
+        with_posterior(NominalUncertainty(), "anchored")

@@ -105,6 +105,34 @@ def test_train_rejects_bad_arguments(tmp_path: Path) -> None:
     assert not (tmp_path / "run.json").exists()
 
 
+def test_train_with_the_anchored_posterior(reach_model: Path, tmp_path: Path) -> None:
+    """--posterior anchored reaches every training env's filter and run.json."""
+    import gpcbf_gym.train as train_module
+
+    seen: list[str] = []
+    original = train_module.make_env_fn
+
+    def recording(*args: object, **kwargs: object) -> object:
+        seen.append(args[2].posterior_kind)  # type: ignore[attr-defined]
+        return original(*args, **kwargs)  # type: ignore[arg-type]
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(train_module, "make_env_fn", recording)
+        code = main(
+            [
+                *("--filter", "gp", "--uncertainty", str(reach_model)),
+                *("--posterior", "anchored", "--timesteps", "32", "--smoke"),
+                *("--out", str(tmp_path)),
+            ]
+        )
+    assert code == 0
+    assert seen == ["anchored"]
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["posterior"] == "anchored" and run["config"]["posterior"] == "anchored"
+    assert main(["--posterior", "anchored", "--out", str(tmp_path / "none")]) == 2  # no gp
+    assert not (tmp_path / "none" / "run.json").exists()
+
+
 def test_load_agent_errors(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError):
         load_agent(tmp_path / "none.zip")

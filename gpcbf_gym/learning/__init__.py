@@ -5,6 +5,7 @@ from gpcbf_gym.learning.affine_uncertainty import (
     AffineGPUncertainty,
     AffinePosteriorModel,
     fit_affine_uncertainty,
+    with_posterior,
 )
 from gpcbf_gym.learning.anchored import POSTERIORS, AnchoredConfig, AnchoredProjection
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS, Excitation, collect, residual
@@ -45,4 +46,5 @@ __all__ = [
     "fit_uncertainty",
     "load_uncertainty",
     "residual",
+    "with_posterior",
 ]

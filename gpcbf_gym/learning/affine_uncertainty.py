@@ -35,7 +35,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -52,6 +52,8 @@ from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.model_file import prefixed, read_model_file, write_model_file
 from gpcbf_gym.learning.uncertainty import RowBounds
 from gpcbf_gym.safety.bounds import cone_bounds
+
+_Model = TypeVar("_Model")
 
 
 class AffinePosteriorModel(Protocol):
@@ -279,3 +281,25 @@ def fit_affine_uncertainty(
     u = np.vstack([np.zeros_like(dataset.drift_r), dataset.total_u])
     r = np.vstack([dataset.drift_r, dataset.total_r])
     return AffineGPUncertainty(fit_affine_gp(x, u, r, config), k_delta, approximation=approximation)
+
+
+def with_posterior(model: _Model, posterior: str | None) -> _Model:
+    """``model`` answering from the posterior ``posterior`` (:data:`~gpcbf_gym.learning.
+    anchored.POSTERIORS`; the default :class:`~gpcbf_gym.learning.anchored.AnchoredConfig` for
+    ``"anchored"``), sharing its fitted GP; ``model`` itself if it already does, or if
+    ``posterior`` is None (a model file's own tag stands).
+
+    Raises:
+        ValueError: an unknown ``posterior``, or one asked of a model without an affine GP
+            (the interval GP has no posterior choice).
+    """
+    if posterior is None:
+        return model
+    if posterior not in POSTERIORS:
+        raise ValueError(f"posterior must be one of {POSTERIORS}, got {posterior!r}")
+    if not isinstance(model, AffineGPUncertainty):
+        raise ValueError(f"a posterior choice needs an affine GP, got {type(model).__name__}")
+    approximation = AnchoredConfig() if posterior == "anchored" else None
+    if approximation == model.approximation:
+        return model
+    return cast(_Model, AffineGPUncertainty(model.gp, model.k_delta, approximation=approximation))
