@@ -26,7 +26,7 @@ from gpcbf_gym.learning import (
     load_uncertainty,
     with_posterior,
 )
-from gpcbf_gym.learning.affine_gp import AffinePosterior
+from gpcbf_gym.learning.affine_gp import STATE_SCALES, AffinePosterior
 from gpcbf_gym.learning.conditioning import ConditioningWindow
 from gpcbf_gym.learning.model_file import read_model_file, write_model_file
 from gpcbf_gym.rollout import rollout
@@ -89,6 +89,35 @@ def test_covariance_never_below_the_exact_and_the_mean_is_exact(
     assert projection.refreshes > len(path) / 8  # anchors kept coming
     if lag == 0:  # tight along the path: the anchors span the query's direction mostly
         assert np.median(ratios) < 1.05, np.median(ratios)
+
+
+def test_kernel_metric_counts_distance_in_lengthscales(
+    affine: AffineGPUncertainty, path: np.ndarray
+) -> None:
+    """A joint-speed change is measured in lengthscales by the kernel metric (the drift
+    kernels see the joint speeds at their lengthscales, the gains' pose kernels not at all):
+    with lengthscales above 1 scaled unit it takes fewer anchors than the scaled metric with
+    the same threshold, and stays sound."""
+    gp = affine.gp
+    ls = gp.hyperparameters()["lengthscale"][:, 0, 6:]  # (6, 6): the drift kernels' qd entries
+    step = np.r_[[0.0] * 6, [0.15] * 6]  # rad/s a query on every joint speed
+    scaled = (step / STATE_SCALES)[6:]
+    in_lengthscales = float(np.sqrt(((scaled / ls) ** 2).sum(axis=1)).max())
+    assert in_lengthscales < np.linalg.norm(scaled), "fixture: qd lengthscales below 1"
+    threshold = 0.5 * (in_lengthscales + float(np.linalg.norm(scaled)))
+    walk = path[0] + np.arange(60)[:, None] * step
+    counts = {}
+    for metric in ("scaled", "kernel"):
+        config = AnchoredConfig(
+            refresh_steps=1000, refresh_distance=threshold, refresh_metric=metric
+        )
+        projection = AnchoredProjection(gp, config)
+        worst = min(_excess(projection.posterior(x), gp.posterior(x)) for x in walk)
+        assert worst >= -1e-9, (metric, worst)
+        counts[metric] = projection.refreshes
+    assert counts["scaled"] == len(walk)  # every step is past the threshold: every query
+    every = int(np.floor(threshold / in_lengthscales)) + 1  # steps until past it in the kernel
+    assert counts["kernel"] == int(np.ceil(len(walk) / every)), (counts, every)
 
 
 def test_exact_at_an_anchor(affine: AffineGPUncertainty, path: np.ndarray) -> None:
@@ -165,7 +194,9 @@ def test_filters_get_their_own_anchors_and_forget_them(
 def test_saved_with_its_kind_and_old_files_load_exact(
     affine: AffineGPUncertainty, path: np.ndarray, tmp_path: Path
 ) -> None:
-    config = AnchoredConfig(anchors=2, refresh_steps=7, refresh_distance=0.3, lag=1)
+    config = AnchoredConfig(
+        anchors=2, refresh_steps=7, refresh_distance=0.3, lag=1, refresh_metric="kernel"
+    )
     AffineGPUncertainty(affine.gp, 2.5, approximation=config).save(tmp_path / "a.npz")
     loaded = load_uncertainty(tmp_path / "a.npz")
     assert loaded.approximation == config and loaded.k_delta == 2.5
@@ -201,6 +232,7 @@ def test_saved_with_its_kind_and_old_files_load_exact(
         ("rtol", 1.0, "rtol"),
         ("lag", -1, "lag"),
         ("lag", True, "lag"),
+        ("refresh_metric", "euclidean", "refresh_metric"),
     ],
 )
 def test_config_rejects_bad_values(field: str, value: object, match: str) -> None:

@@ -57,6 +57,8 @@ _LOG_TINY = -600.0
 """Kernel exponents are clipped here (``exp(-600) = 3e-261``, far below rounding, and a normal
 number: products of subnormal ones cost a hundred times more)."""
 
+REFRESH_METRICS = ("scaled", "kernel")
+"""``AnchoredConfig.refresh_metric``: how far the state is from the newest anchor."""
 POSTERIORS = ("exact", "anchored")
 """``AffineGPUncertainty.posterior``: the exact posterior, or :class:`AnchoredProjection`."""
 
@@ -68,8 +70,13 @@ class AnchoredConfig:
     Attributes:
         anchors: anchor states in the basis (7 columns per output each), >= 1.
         refresh_steps: a new anchor after at most this many new states asked about, >= 1.
-        refresh_distance: or as soon as the state is this far from the newest anchor, in
-            scaled units (1 rad, 1 rad/s; Euclidean over the 12 entries), > 0.
+        refresh_distance: or as soon as the state is this far from the newest anchor, > 0:
+            in scaled units (1 rad, 1 rad/s; Euclidean over the 12 entries) for
+            ``refresh_metric = "scaled"``, in lengthscales for ``"kernel"``.
+        refresh_metric: how that distance is measured: ``"scaled"``, or ``"kernel"``: the
+            largest over the 42 coefficient kernels of the lengthscale-normalised distance
+            (what the kernel's correlation with the anchor depends on: entries a kernel does
+            not see, or sees with a long lengthscale, do not count).
         rtol: eigenvalues of the basis Gram below this times the largest are dropped, in
             (0, 1).
         lag: 0: a new anchor's ``O(N^2)`` product is computed at once, in the query that asks
@@ -84,6 +91,7 @@ class AnchoredConfig:
     refresh_distance: float = 0.1
     rtol: float = 1e-9
     lag: int = 0
+    refresh_metric: str = "scaled"
 
     def __post_init__(self) -> None:
         for name, least in (("anchors", 1), ("refresh_steps", 1), ("lag", 0)):
@@ -97,10 +105,15 @@ class AnchoredConfig:
                 f"AnchoredConfig.refresh_distance must be finite and > 0, got "
                 f"{self.refresh_distance}"
             )
+        if self.refresh_metric not in REFRESH_METRICS:
+            raise ValueError(
+                f"AnchoredConfig.refresh_metric must be one of {REFRESH_METRICS}, got "
+                f"{self.refresh_metric!r}"
+            )
         if not (np.isfinite(self.rtol) and 0.0 < self.rtol < 1.0):
             raise ValueError(f"AnchoredConfig.rtol must be in (0, 1), got {self.rtol}")
 
-    def as_dict(self) -> dict[str, float]:
+    def as_dict(self) -> dict[str, float | str]:
         """The fields, for a model file or a results file."""
         return {
             "anchors": self.anchors,
@@ -108,6 +121,7 @@ class AnchoredConfig:
             "refresh_distance": self.refresh_distance,
             "rtol": self.rtol,
             "lag": self.lag,
+            "refresh_metric": self.refresh_metric,
         }
 
 
@@ -213,12 +227,18 @@ class AnchoredProjection:
         if self._pending is None and (
             self._newest is None
             or self._since >= self.config.refresh_steps
-            or np.linalg.norm(scaled - self._newest) > self.config.refresh_distance
+            or self._distance(scaled - self._newest) > self.config.refresh_distance
         ):
             self._request(scaled, C)
         rows = (self.gp.normalised_query(x), C, self.features(C.transpose(0, 2, 1)))
         self._last = (key, rows)
         return rows
+
+    def _distance(self, d: NDArray[np.float64]) -> float:
+        """The distance of a scaled state change ``d`` (12,) (``config.refresh_metric``)."""
+        if self.config.refresh_metric == "kernel":
+            return float(np.sqrt(np.max(self._inv_sq @ (d * d))))
+        return float(np.linalg.norm(d))
 
     def features(self, c: NDArray[np.float64]) -> NDArray[np.float64]:
         """(6, r, n) projected features of training-covariance columns ``c`` (6, N, n)."""
