@@ -115,7 +115,9 @@ def _explore(steps: int) -> tuple[AffineGP, NDArray[Any], NDArray[Any]]:
 def _rows(
     gp: AffineGP, X: NDArray[Any], U: NDArray[Any], settings: tuple[Any, ...], regime: str
 ) -> list[dict[str, Any]]:
+    start = time.perf_counter()
     exact = [gp.posterior(x) for x in tqdm(X, desc=f"{regime}: exact")]
+    exact_ms = 1e3 * (time.perf_counter() - start) / len(X)
     sd_exact = np.array([_sd(p, u) for p, u in zip(exact, U, strict=True)])
     rows = []
     for anchors, steps, distance, metric in tqdm(settings, desc=f"{regime}: settings"):
@@ -143,6 +145,7 @@ def _rows(
                 "ratio_max": float(ratio.max()),
                 "psd_excess_min": float(excess),
                 "ms_per_query": 1e3 * per_query,
+                "exact_ms_per_query": exact_ms,
             }
         )
     return rows
@@ -173,7 +176,10 @@ def main() -> None:
             rows += _rows(gp, X, U, settings, "explore")
     for regime in regimes:
         part = [r for r in rows if r["regime"] == regime]
-        print(f"\n{regime}: N = {part[0]['N']}, {part[0]['states']} closed-loop states\n")
+        print(
+            f"\n{regime}: N = {part[0]['N']}, {part[0]['states']} closed-loop states; the exact "
+            f"posterior {part[0]['exact_ms_per_query']:.2f} ms per query\n"
+        )
         print(
             "| anchors | refresh_steps | refresh_distance | metric | anchors per query | "
             "ratio min | median | p90 | max | PSD excess (min) | ms per query |"

@@ -61,17 +61,19 @@ def _evaluate(
 def _table(rows: list[dict[str, Any]]) -> str:
     lines = [
         "| algo | trained with | seed | agent steps | training: steps with cost 1 "
-        "| training: episodes | training: success, last 50 | train wall s "
-        "| success (no filter) | return (no filter) | success (gp filter) | return (gp filter) "
-        "| eval cost steps (no filter / gp) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| training: infeasible steps | training: episodes | training: success, last 50 "
+        "| train wall s | success (no filter) | return (no filter) | success (gp filter) "
+        "| return (gp filter) | eval cost steps (no filter / gp) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in sorted(rows, key=lambda r: (r["algo"], r["seed"], r["filter"])):
         u, f, t = r["eval_unfiltered"], r["eval_gp_filtered"], r["training"]
         late = t.get("success_rate_last_50")
+        infeasible = t.get("infeasible_steps")
         lines.append(
             f"| {r['algo']} | {r['filter']} | {r['seed']} | {r['timesteps']} | "
-            f"{t['cost_steps']:.0f} | {t['episodes']} | "
+            f"{t['cost_steps']:.0f} | {'-' if infeasible is None else f'{infeasible:.0f}'} | "
+            f"{t['episodes']} | "
             f"{'-' if late is None else f'{late:.2f}'} | {r['train_wall_s']:.0f} | "
             f"{u['success_rate']:.2f} | {u['mean_return']:.1f} | {f['success_rate']:.2f} | "
             f"{f['mean_return']:.1f} | {u['cost_steps']:.0f} / {f['cost_steps']:.0f} |"
