@@ -1,0 +1,117 @@
+"""The control step a learner pays for, with and without the gp filter.
+
+The training env of ``gpcbf-train`` (``Monitor(JointVelocityAction(RecordSafetyStats(
+SafetyFilter(env))))``, the double level behind a filter, the online window of 25) stepped with
+uniform random velocity commands, as an exploring agent early in training, with one BLAS thread
+as ``gpcbf-train`` sets; the GP is the one ``gpcbf-train`` fits (3 baseline Reach episodes,
+N = 400). Variants: no filter, the gp filter with the exact posterior, and with the anchored
+posterior (the default refresh rule, and the kernel metric at 0.2 lengthscales). Prints the
+median and mean time per control step (an agent step is 10 of them) and writes JSON.
+
+    python benchmarks/bench_learner_step.py           # about 2 min
+    python benchmarks/bench_learner_step.py --smoke   # seconds
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from threadpoolctl import threadpool_limits
+from tqdm.auto import tqdm
+
+from gpcbf_gym.learning import AffineGPUncertainty, AnchoredConfig
+from gpcbf_gym.train import make_env_fn
+from gpcbf_gym.train_config import TrainConfig
+from gpcbf_gym.wrappers import make_gp_filter
+
+VARIANTS: dict[str, AnchoredConfig | None] = {
+    "exact": None,
+    "anchored (scaled 0.1)": AnchoredConfig(),
+    "anchored (kernel 0.2)": AnchoredConfig(refresh_metric="kernel", refresh_distance=0.2),
+}
+
+
+def _time_steps(env: gym.Env[Any, Any], steps: int, seed: int) -> list[float]:
+    """Seconds per agent step for ``steps`` random velocity commands (after 50 untimed)."""
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    times = []
+    for k in range(50 + steps):
+        action = rng.uniform(-1.0, 1.0, 6)
+        start = time.perf_counter()
+        _, _, terminated, truncated, _ = env.step(action)
+        if k >= 50:
+            times.append(time.perf_counter() - start)
+        if terminated or truncated:
+            env.reset()
+    return times
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=400, help="timed agent steps per variant")
+    parser.add_argument("--smoke", action="store_true", help="N = 60, 20 steps")
+    parser.add_argument(
+        "--out", type=Path, default=Path("benchmarks/results/bench_learner_step.json")
+    )
+    args = parser.parse_args()
+    steps = 20 if args.smoke else args.steps
+    config = TrainConfig(filter="gp")
+    fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if args.smoke else {}
+    rows = []
+    with threadpool_limits(1):
+        fitted = make_gp_filter(
+            gym.make(config.env), episodes=1 if args.smoke else 3, **fit
+        ).filter.uncertainty
+        assert isinstance(fitted, AffineGPUncertainty)
+        variants: dict[str, AffineGPUncertainty | None] = {"none": None}
+        for name, approximation in VARIANTS.items():
+            variants[name] = AffineGPUncertainty(
+                fitted.gp, fitted.k_delta, approximation=approximation
+            )
+        for name, model in tqdm(variants.items(), desc="variants"):
+            mode = "none" if model is None else "gp"
+            env = make_env_fn(
+                config.env,
+                mode,
+                model,
+                None,
+                {},
+                config.command_config(),
+                config.filter_config() if model is not None else None,
+                model is not None,
+            )()
+            per_agent_step = np.array(_time_steps(env, steps, seed=0))
+            env.close()
+            per_control = per_agent_step / config.action_repeat
+            rows.append(
+                {
+                    "variant": name,
+                    "N": fitted.gp.n_train,
+                    "agent_steps": steps,
+                    "control_step_median_ms": 1e3 * float(np.median(per_control)),
+                    "control_step_mean_ms": 1e3 * float(np.mean(per_control)),
+                }
+            )
+    base = rows[0]["control_step_mean_ms"]
+    print(f"\nN = {rows[0]['N']}, {steps} agent steps (x{config.action_repeat} control steps)\n")
+    print("| variant | control step median (ms) | mean (ms) | mean vs no filter |")
+    print("|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['variant']} | {r['control_step_median_ms']:.3f} | "
+            f"{r['control_step_mean_ms']:.3f} | {r['control_step_mean_ms'] / base:.1f}x |"
+        )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    command = "python benchmarks/bench_learner_step.py" + (" --smoke" if args.smoke else "")
+    args.out.write_text(json.dumps({"command": command, "rows": rows}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
