@@ -171,6 +171,33 @@ def test_window_on_top_stays_sound(
         ConditioningWindow(other.gp, 3, source=projection)
 
 
+def test_window_reprojection_keeps_the_prior_block(
+    affine: AffineGPUncertainty, data: UncertaintyDataset, path: np.ndarray
+) -> None:
+    """After every basis change the window's posterior block is ``K(w, w') - V_w^T V_w`` with
+    ``K(w, w')`` the samples' prior covariance (kept from when they were added, not
+    recomputed): equal to the kernel evaluated afresh, in the ring buffer's slot order."""
+    gp = affine.gp
+    projection = AnchoredProjection(gp, AnchoredConfig(refresh_steps=3))
+    window = ConditioningWindow(gp, 5, source=projection)
+    rng = np.random.default_rng(4)
+    for k, x in enumerate(path[:40]):
+        projection.posterior(x, window)
+        if k % 2 == 0:
+            window.add(x, rng.normal(0.0, 5.0, 6), data.total_r[k])
+    assert projection.refreshes > 5 and len(window) == 5  # the ring wrapped, bases changed
+    window._sync()
+    n = len(window)
+    k = window._kernel(window._Wn[:, :, :n], np.arange(n))  # (6, 7, n, n)
+    Y = window._Yw[:, :n]
+    fresh = np.einsum("ijab,ja,jb->iab", k, Y, Y)
+    V = window._V[:, :, :n]
+    np.testing.assert_allclose(window._K[:, :n, :n], fresh, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        window._P[:, :n, :n], fresh - V.transpose(0, 2, 1) @ V, rtol=1e-9, atol=1e-12
+    )
+
+
 def test_filters_get_their_own_anchors_and_forget_them(
     env: UR3ObstacleEnv, affine: AffineGPUncertainty, path: np.ndarray
 ) -> None:

@@ -89,6 +89,8 @@ class ConditioningWindow:
         self._V = np.zeros((N_JOINTS, self.source.n_features, self.size))  # L^-1 K(X, w)
         self._e = np.zeros((N_JOINTS, self.size))  # t_w - mu(w)
         self._P = np.zeros((N_JOINTS, self.size, self.size))  # latent posterior cov of window
+        self._K = np.zeros((N_JOINTS, self.size, self.size))  # its prior cov K(w, w'): kept,
+        # since it does not depend on the feature space (a re-projection needs only V_w)
         self._count, self._next = 0, 0
         self._factor: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self.version = 0
@@ -131,6 +133,8 @@ class ConditioningWindow:
         self._e[:, slot] = target - mean
         valid = np.arange(max(n, slot + 1))  # the filled slots, this one included
         kw = self._compound(Qn, y, valid)  # (6, len(valid))
+        self._K[:, slot, valid] = kw
+        self._K[:, valid, slot] = kw
         row = kw - np.einsum("in,inw->iw", v, self._V[:, :, valid])
         self._P[:, slot, valid] = row
         self._P[:, valid, slot] = row
@@ -171,10 +175,7 @@ class ConditioningWindow:
         self._V = np.zeros((N_JOINTS, self.source.n_features, self.size))
         if n:
             V = self._V[:, :, :n] = self.source.features(self._c[:, :, :n])
-            k = self._kernel(self._Wn[:, :, :n], np.arange(n))  # (6, 7, n, n)
-            Y = self._Yw[:, :n]
-            compound = np.einsum("ijab,ja,jb->iab", k, Y, Y)
-            self._P[:, :n, :n] = compound - V.transpose(0, 2, 1) @ V
+            self._P[:, :n, :n] = self._K[:, :n, :n] - V.transpose(0, 2, 1) @ V
         self._factor = None
         self.version += 1
 
