@@ -66,6 +66,12 @@ def _table(rows: list[dict[str, Any]]) -> str:
         "| return (gp filter) | eval cost steps (no filter / gp) |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    extra = sorted(
+        {int(k.rsplit("_", 1)[1]) for r in rows for k in r if k.startswith("eval_unfiltered_")}
+    )
+    if extra:
+        lines[0] += "".join(f" success over {k} (no filter / gp filter) |" for k in extra)
+        lines[1] += "---|" * len(extra)
     for r in sorted(rows, key=lambda r: (r["algo"], r["seed"], r["filter"])):
         u, f, t = r["eval_unfiltered"], r["eval_gp_filtered"], r["training"]
         late = t.get("success_rate_last_50")
@@ -77,8 +83,17 @@ def _table(rows: list[dict[str, Any]]) -> str:
             f"{'-' if late is None else f'{late:.2f}'} | {r['train_wall_s']:.0f} | "
             f"{u['success_rate']:.2f} | {u['mean_return']:.1f} | {f['success_rate']:.2f} | "
             f"{f['mean_return']:.1f} | {u['cost_steps']:.0f} / {f['cost_steps']:.0f} |"
+            + "".join(_reevaluated(r, k) for k in extra)
         )
     return "\n".join(lines) + "\n"
+
+
+def _reevaluated(row: dict[str, Any], episodes: int) -> str:
+    """The table cell of a re-evaluation on ``episodes`` episodes ('-' if the row has none)."""
+    u, f = row.get(f"eval_unfiltered_{episodes}"), row.get(f"eval_gp_filtered_{episodes}")
+    if u is None or f is None:
+        return " - |"
+    return f" {u['success_rate']:.2f} / {f['success_rate']:.2f} |"
 
 
 def _gp_model(path: Path, env_kwargs: dict[str, Any], smoke: bool) -> LearnedUncertainty:
@@ -89,6 +104,21 @@ def _gp_model(path: Path, env_kwargs: dict[str, Any], smoke: bool) -> LearnedUnc
             gym.make(ENV_ID, **env_kwargs), save_path=path, episodes=1 if smoke else 3, **fit
         )
     return load_uncertainty(path)
+
+
+def _reevaluate(
+    paths: list[Path], rows: list[dict[str, Any]], args: argparse.Namespace, env_kwargs: Any
+) -> None:
+    """Evaluate each run's ``model.zip`` on ``args.reevaluate`` episodes, with the tag's GP
+    model file, and store the results in its ``row.json`` (and ``rows``)."""
+    model = with_posterior(load_uncertainty(args.out / f"reach{args.tag}.gpu.npz"), args.posterior)
+    control_dt = 1.0 / float(env_kwargs.get("control_hz", 500.0))
+    episodes = args.reevaluate
+    for path, row in zip(paths, rows, strict=True):
+        agent = load_controller(path.parent / "model.zip", control_dt, algo=row["algo"])
+        for key, filtered in (("eval_unfiltered", False), ("eval_gp_filtered", True)):
+            row[f"{key}_{episodes}"] = _evaluate(agent, model, filtered, episodes, env_kwargs)
+        path.write_text(json.dumps(row, indent=2))
 
 
 def main() -> None:
@@ -112,6 +142,15 @@ def main() -> None:
     parser.add_argument("--tag", default="", help="suffix of the result files")
     parser.add_argument(
         "--report", action="store_true", help="only rebuild the table from the runs' row.json"
+    )
+    parser.add_argument(
+        "--reevaluate",
+        type=int,
+        default=0,
+        metavar="K",
+        help="with --report: evaluate every run's saved agent again on K episodes (the first "
+        "10 are the original ones) without and behind the gp filter, into row.json's "
+        "eval_*_K entries, and add their success rates to the table",
     )
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -166,9 +205,13 @@ def main() -> None:
                     "eval_gp_filtered": _evaluate(agent, model, True, episodes, env_kwargs),
                 }
                 (out / "row.json").write_text(json.dumps(row, indent=2))
-    rows = [json.loads(p.read_text()) for p in sorted(args.out.glob(pattern))]
+    paths = sorted(args.out.glob(pattern))
+    rows = [json.loads(p.read_text()) for p in paths]
     if not rows:
         raise SystemExit(f"no {pattern} under {args.out}: nothing to report (kept old tables)")
+    if args.reevaluate:
+        eval_kwargs = {**json.loads(args.env_kwargs), **({"episode_s": 0.2} if args.smoke else {})}
+        _reevaluate(paths, rows, args, eval_kwargs)
     table = _table(rows)
     print(table)
     (args.out / f"results{args.tag}.md").write_text(table)
