@@ -43,7 +43,7 @@ from gpcbf_gym.learning import (
 )
 from gpcbf_gym.learning.affine_gp import AffinePosterior
 from gpcbf_gym.rollout import rollout
-from gpcbf_gym.train import make_env_fn
+from gpcbf_gym.train import training_env_fn
 from gpcbf_gym.train_config import TrainConfig
 from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
 
@@ -84,9 +84,7 @@ def _explore(steps: int) -> tuple[AffineGP, NDArray[Any], NDArray[Any]]:
     filtered = make_gp_filter(gym.make("gpcbf_gym/UR3ObstacleReach-v0"), episodes=3)
     model = filtered.filter.uncertainty
     config = TrainConfig(filter="gp")
-    env = make_env_fn(
-        config.env, "gp", model, None, {}, config.command_config(), config.filter_config(), True
-    )()
+    env = training_env_fn(config, model)()  # type: ignore[arg-type]
     inner = env
     while not isinstance(inner, SafetyFilter):
         inner = inner.env  # type: ignore[attr-defined]

@@ -26,7 +26,7 @@ from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from gpcbf_gym.learning import AffineGPUncertainty, AnchoredConfig
-from gpcbf_gym.train import make_env_fn
+from gpcbf_gym.train import training_env_fn
 from gpcbf_gym.train_config import TrainConfig
 from gpcbf_gym.wrappers import make_gp_filter
 
@@ -76,17 +76,8 @@ def main() -> None:
                 fitted.gp, fitted.k_delta, approximation=approximation
             )
         for name, model in tqdm(variants.items(), desc="variants"):
-            mode = "none" if model is None else "gp"
-            env = make_env_fn(
-                config.env,
-                mode,
-                model,
-                None,
-                {},
-                config.command_config(),
-                config.filter_config() if model is not None else None,
-                model is not None,
-            )()
+            run = TrainConfig(filter="none" if model is None else "gp")
+            env = training_env_fn(run, model)()
             per_agent_step = np.array(_time_steps(env, steps, seed=0))
             env.close()
             per_control = per_agent_step / config.action_repeat

@@ -110,6 +110,33 @@ def make_env_fn(
     return make
 
 
+def _env_kwargs(args: TrainConfig) -> dict[str, Any]:
+    """``gym.make`` keywords of the run's envs (0.2 s episodes with ``smoke``)."""
+    return {**args.env_kwargs, **({"episode_s": 0.2} if args.smoke else {})}
+
+
+def training_env_fn(
+    args: TrainConfig,
+    uncertainty: LearnedUncertainty | None,
+    monitor_path: Path | None = None,
+    infeasible_path: Path | None = None,
+) -> Callable[[], gym.Env[Any, Any]]:
+    """The factory of one of ``args``'s training envs (:func:`make_env_fn` with the run's
+    scenario, filter, velocity commands and double level), e.g. to time or replay what a
+    learner meets outside :func:`train`."""
+    return make_env_fn(
+        args.env,
+        args.filter,
+        uncertainty,
+        monitor_path,
+        _env_kwargs(args),
+        args.command_config(),
+        args.filter_config(),
+        args.shielded,
+        infeasible_path,
+    )
+
+
 def _algorithm_kwargs(algo: str, smoke: bool) -> dict[str, Any]:
     kwargs = {**HYPERPARAMS[algo], **(SMOKE_OVERRIDES[algo] if smoke else {})}
     noise_std = kwargs.pop("action_noise_std", None)
@@ -167,23 +194,11 @@ def _infeasible_path(args: TrainConfig, index: int) -> Path | None:
 def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainResult:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    filter_config = args.filter_config()
     args.out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     uncertainty = _uncertainty(args)
-    env_kwargs = {**args.env_kwargs, **({"episode_s": 0.2} if args.smoke else {})}
     fns = [
-        make_env_fn(
-            args.env,
-            args.filter,
-            uncertainty,
-            args.out / f"monitor_{i}",
-            env_kwargs,
-            command,
-            filter_config,
-            args.shielded,
-            _infeasible_path(args, i),
-        )
+        training_env_fn(args, uncertainty, args.out / f"monitor_{i}", _infeasible_path(args, i))
         for i in range(args.n_envs)
     ]
     if args.vec_env == "subproc" or (args.vec_env == "auto" and args.n_envs > 1):
@@ -215,7 +230,7 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         "algo": args.algo,
         "filter": args.filter,
         "env": args.env,
-        "env_kwargs": env_kwargs,
+        "env_kwargs": _env_kwargs(args),
         "action": args.action,
         "joint_speed_limits": args.joint_speed_limits,
         "online_window": args.online_window if args.filter == "gp" else None,
