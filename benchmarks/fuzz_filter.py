@@ -150,7 +150,7 @@ def _some_torque_meets_the_rows(rows: HOCBFRows, limits: np.ndarray) -> bool:
 
 def _check(
     fast: GPHOCBFFilter, ref: GPHOCBFFilter, x: np.ndarray, u_nom: np.ndarray
-) -> tuple[Counter[str], str]:
+) -> tuple[Counter[str], str, dict[str, Any]]:
     defects: Counter[str] = Counter()
     u, report = fast.filter(x, u_nom)
     u_ref, report_ref = ref.filter(x, u_nom)
@@ -171,15 +171,22 @@ def _check(
     nominal_ok = bool(np.all(np.abs(u_nom) <= limits) and np.all(rows.cone_margin(u_nom) >= 0.0))
     unchecked = status == "inactive" and not nominal_ok  # let through as if nothing were wrong
     defects["silent"] += int(report.intervened == passed or unchecked)
+    costs: list[float] | None = None
     if getattr(fast.uncertainty, "centres", False):  # the affine model: compare costs
         W = fast._cost_weight(rows)  # the paths may pick different points of the exact cone
-        cost, cost_ref = ((v - u_nom) @ W @ (v - u_nom) for v in (u, u_ref))
+        cost, cost_ref = costs = [float((v - u_nom) @ W @ (v - u_nom)) for v in (u, u_ref)]
         apart = abs(cost - cost_ref) > 1e-2 * max(cost, cost_ref) + 1e-9
     else:
         apart = bool(np.max(np.abs(u - u_ref)) > 1e-6)
     if report.feasible != report_ref.feasible or (report.feasible and apart):
         defects["mismatch"] += 1
-    return +defects, status  # unary plus drops the zero counts
+    detail = {  # what a failure record shows of both paths
+        "solver_status": [report.solver_status, report_ref.solver_status],
+        "feasible": [report.feasible, report_ref.feasible],
+        "max_abs_du_nm": float(np.max(np.abs(u - u_ref))),
+        **({"cost": costs} if costs is not None else {}),
+    }
+    return +defects, status, detail  # unary plus drops the zero counts
 
 
 def fuzz_mode(
@@ -205,6 +212,7 @@ def fuzz_mode(
         if rng.random() < 0.05:
             x, u_nom = _non_finite(rng, x, u_nom)
             found = Counter(crash=1)  # also when a non-finite input raises no error
+            detail: dict[str, Any] = {}
             try:
                 fast.filter(x, u_nom)
             except ValueError:
@@ -214,9 +222,9 @@ def fuzz_mode(
             statuses["rejected" if not found else "crash"] += 1
         else:
             try:
-                found, status = _check(fast, ref, x, u_nom)
+                found, status, detail = _check(fast, ref, x, u_nom)
             except Exception:
-                found, status = Counter(crash=1), "crash"
+                found, status, detail = Counter(crash=1), "crash", {}
             statuses[status] += 1
         defects.update(found)
         if found and len(failures) < 20:
@@ -227,6 +235,7 @@ def fuzz_mode(
                     "defects": dict(found),
                     "x": x.tolist(),
                     "u_nom": u_nom.tolist(),
+                    **detail,
                 }
             )
     return {
