@@ -4,9 +4,11 @@ The training env of ``gpcbf-train`` (``Monitor(JointVelocityAction(RecordSafetyS
 SafetyFilter(env))))``, the double level behind a filter, the online window of 25) stepped with
 uniform random velocity commands, as an exploring agent early in training, with one BLAS thread
 as ``gpcbf-train`` sets; the GP is the one ``gpcbf-train`` fits (3 baseline Reach episodes,
-N = 400). Variants: no filter, the gp filter with the exact posterior, and with the anchored
-posterior (the default refresh rule, and the kernel metric at 0.2 lengthscales). Prints the
-median and mean time per control step (an agent step is 10 of them) and writes JSON.
+N = 400). Variants: no filter, the gp filter with the exact posterior without and with the
+screen (``FilterConfig.screen``, ``gpcbf-train``'s default: the share of control steps it let
+through is reported), and with the anchored posterior (the default refresh rule, and the kernel
+metric at 0.2 lengthscales). Prints the median and mean time per control step (an agent step is
+10 of them) and writes JSON.
 
     python benchmarks/bench_learner_step.py           # about 2 min
     python benchmarks/bench_learner_step.py --smoke   # seconds
@@ -28,21 +30,27 @@ from tqdm.auto import tqdm
 from gpcbf_gym.learning import AffineGPUncertainty, AnchoredConfig
 from gpcbf_gym.train import training_env_fn
 from gpcbf_gym.train_config import TrainConfig
-from gpcbf_gym.wrappers import make_gp_filter
+from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
 
-VARIANTS: dict[str, AnchoredConfig | None] = {
-    "exact": None,
-    "anchored (scaled 0.1)": AnchoredConfig(),
-    "anchored (kernel 0.2)": AnchoredConfig(refresh_metric="kernel", refresh_distance=0.2),
+VARIANTS: dict[str, tuple[AnchoredConfig | None, bool]] = {
+    "exact": (None, False),
+    "exact, screened": (None, True),
+    "anchored (scaled 0.1)": (AnchoredConfig(), False),
+    "anchored (kernel 0.2)": (AnchoredConfig(refresh_metric="kernel", refresh_distance=0.2), False),
 }
+"""name: (posterior approximation, FilterConfig.screen)."""
 
 
-def _time_steps(env: gym.Env[Any, Any], steps: int, seed: int) -> list[float]:
-    """Seconds per agent step for ``steps`` random velocity commands (after 50 untimed)."""
+def _time_steps(env: gym.Env[Any, Any], steps: int, seed: int) -> tuple[list[float], float]:
+    """Seconds per agent step for ``steps`` random velocity commands (after 50 untimed), and
+    the share of the timed control steps the filter's screen let through."""
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
+    reports = _reports(env)
     times = []
     for k in range(50 + steps):
+        if k == 50:
+            reports.clear()
         action = rng.uniform(-1.0, 1.0, 6)
         start = time.perf_counter()
         _, _, terminated, truncated, _ = env.step(action)
@@ -50,7 +58,26 @@ def _time_steps(env: gym.Env[Any, Any], steps: int, seed: int) -> list[float]:
             times.append(time.perf_counter() - start)
         if terminated or truncated:
             env.reset()
-    return times
+    return times, float(np.mean(reports)) if reports else 0.0
+
+
+def _reports(env: gym.Env[Any, Any]) -> list[bool]:
+    """Whether each filter call of ``env``'s safety filter was screened, appended as it runs."""
+    screened: list[bool] = []
+    inner: Any = env
+    while inner is not None and not isinstance(inner, SafetyFilter):
+        inner = getattr(inner, "env", None)
+    if inner is not None:
+        core = inner.filter
+        call = core.filter
+
+        def counted(x: Any, u_nom: Any) -> Any:
+            u, report = call(x, u_nom)
+            screened.append(report.screened)
+            return u, report
+
+        core.filter = counted  # type: ignore[method-assign]
+    return screened
 
 
 def main() -> None:
@@ -70,15 +97,15 @@ def main() -> None:
             gym.make(config.env), episodes=1 if args.smoke else 3, **fit
         ).filter.uncertainty
         assert isinstance(fitted, AffineGPUncertainty)
-        variants: dict[str, AffineGPUncertainty | None] = {"none": None}
-        for name, approximation in VARIANTS.items():
-            variants[name] = AffineGPUncertainty(
-                fitted.gp, fitted.k_delta, approximation=approximation
-            )
-        for name, model in tqdm(variants.items(), desc="variants"):
-            run = TrainConfig(filter="none" if model is None else "gp")
+        variants: dict[str, tuple[AffineGPUncertainty | None, bool]] = {"none": (None, False)}
+        for name, (approximation, screen) in VARIANTS.items():
+            model = AffineGPUncertainty(fitted.gp, fitted.k_delta, approximation=approximation)
+            variants[name] = (model, screen)
+        for name, (model, screen) in tqdm(variants.items(), desc="variants"):
+            run = TrainConfig(filter="none" if model is None else "gp", screen=screen)
             env = training_env_fn(run, model)()
-            per_agent_step = np.array(_time_steps(env, steps, seed=0))
+            timed, screened = _time_steps(env, steps, seed=0)
+            per_agent_step = np.array(timed)
             env.close()
             per_control = per_agent_step / config.action_repeat
             rows.append(
@@ -88,16 +115,18 @@ def main() -> None:
                     "agent_steps": steps,
                     "control_step_median_ms": 1e3 * float(np.median(per_control)),
                     "control_step_mean_ms": 1e3 * float(np.mean(per_control)),
+                    "screened_share": screened,
                 }
             )
     base = rows[0]["control_step_mean_ms"]
     print(f"\nN = {rows[0]['N']}, {steps} agent steps (x{config.action_repeat} control steps)\n")
-    print("| variant | control step median (ms) | mean (ms) | mean vs no filter |")
-    print("|---|---|---|---|")
+    print("| variant | control step median (ms) | mean (ms) | mean vs no filter | screened |")
+    print("|---|---|---|---|---|")
     for r in rows:
         print(
             f"| {r['variant']} | {r['control_step_median_ms']:.3f} | "
-            f"{r['control_step_mean_ms']:.3f} | {r['control_step_mean_ms'] / base:.1f}x |"
+            f"{r['control_step_mean_ms']:.3f} | {r['control_step_mean_ms'] / base:.1f}x | "
+            f"{100 * r['screened_share']:.0f} % |"
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     command = "python benchmarks/bench_learner_step.py" + (" --smoke" if args.smoke else "")

@@ -235,6 +235,9 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         "joint_speed_limits": args.joint_speed_limits,
         "online_window": args.online_window if args.filter == "gp" else None,
         "posterior": getattr(uncertainty, "posterior_kind", None),
+        "screen": (args.screen and bool(getattr(uncertainty, "screens", False)))
+        if args.filter == "gp"
+        else None,  # whether the filter's screen ran (the exact posterior's only)
         "command": command.as_dict() if command is not None else None,
         "velocity_shield": args.shielded if command is not None else False,
         "seed": args.seed,
@@ -249,6 +252,7 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
             "cost_steps": float(sum(e.get("episode_cost", 0.0) for e in episodes)),
             "interventions": float(sum(e.get("episode_interventions", 0.0) for e in episodes)),
             "infeasible_steps": float(sum(e.get("episode_infeasible", 0.0) for e in episodes)),
+            "screened_steps": float(sum(e.get("episode_screened", 0.0) for e in episodes)),
             "success_rate_last_50": _last_success_rate(episodes, 50),
             **(
                 {"infeasible_report": _infeasible_report(args)}
@@ -385,6 +389,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=_json_object,
         default={},
         help='gym.make options as JSON, e.g. \'{"control_hz": 100, "physics_substeps": 5}\'',
+    )
+    p.add_argument(
+        "--screen",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="the filter's screen: check the nominal torque first against rows from the GP "
+        "prior's covariance (the exact posterior only where it does not pass; same torques, "
+        "about half the filter's time for an exploring learner)",
     )
     p.add_argument(
         "--record-infeasible",

@@ -44,6 +44,9 @@ class TrainConfig:
         action_repeat: control steps per agent command (velocity interface), >= 1.
         joint_speed_limits: add the filter's joint-speed rows at the UR3's limits.
         online_window: the filter's online conditioning window, samples, >= 0.
+        screen: the filter's screen (``FilterConfig.screen``: the nominal torque checked first
+            against rows from the prior's covariance, the same torques without the exact
+            posterior's ``N^2`` product on most of a learner's steps); on by default.
         max_speed: joint speed of a velocity command of 1, rad/s.
         velocity_shield: the upper-level velocity CBF before the PID (:data:`VELOCITY_SHIELDS`).
         timesteps: agent steps to train, >= 1.
@@ -74,6 +77,7 @@ class TrainConfig:
     action_repeat: int = 10
     joint_speed_limits: bool = False
     online_window: int = FilterConfig().online_window
+    screen: bool = True
     max_speed: float = 1.0
     velocity_shield: str = "auto"
     timesteps: int = 100_000
@@ -129,7 +133,9 @@ class TrainConfig:
     def filter_config(self) -> FilterConfig:
         """The filter around the learner (joint-speed rows if asked)."""
         speeds = tuple(float(v) for v in VELOCITY_LIMITS) if self.joint_speed_limits else None
-        return FilterConfig(joint_speed_limits=speeds, online_window=self.online_window)
+        return FilterConfig(
+            joint_speed_limits=speeds, online_window=self.online_window, screen=self.screen
+        )
 
     def command_config(self) -> VelocityCommandConfig | None:
         """How velocity commands become references (None for the torque interface)."""

@@ -101,6 +101,13 @@ def test_train_config_names_the_bad_field(changes: dict[str, object], field: str
         TrainConfig(**changes)  # type: ignore[arg-type]
 
 
+def test_train_config_screens_unless_told_not_to() -> None:
+    assert TrainConfig(filter="gp").filter_config().screen is True
+    assert TrainConfig.from_argv(["--no-screen"]).filter_config().screen is False
+    with pytest.raises(ValueError, match="screen must be a bool"):
+        TrainConfig(screen="off")  # type: ignore[arg-type]
+
+
 def test_train_config_shield_follows_the_filter() -> None:
     assert not TrainConfig().shielded and TrainConfig(filter="gp").shielded
     assert not TrainConfig(filter="gp", velocity_shield="off").shielded

@@ -16,6 +16,7 @@ from gpcbf_gym.learning import (
     UncertaintyDataset,
     collect,
     fit_affine_uncertainty,
+    with_posterior,
 )
 from gpcbf_gym.learning.affine_gp import AffineGP, affine_inputs
 from gpcbf_gym.learning.conditioning import ConditioningWindow
@@ -179,3 +180,111 @@ def test_online_window_config_is_validated() -> None:
     assert FilterConfig.from_dict({"online_window": "30", "online_stride": 3.0}).online_window == 30
     with pytest.raises(ValueError, match="online_window"):
         FilterConfig.from_dict({"online_window": 1.5})
+
+
+def test_window_samples_added_without_features_integrate_to_the_same_posterior(
+    affine: AffineGPUncertainty, data: UncertaintyDataset
+) -> None:
+    """A sample whose state the filter screened arrives without ``V``; the window computes it
+    later, for all such samples at once: the posterior is the one of samples with features."""
+    gp = affine.gp
+    samples = _samples(data, 7, seed=4)
+    eager, lazy = ConditioningWindow(gp, size=5), ConditioningWindow(gp, size=5)
+    for k, sample in enumerate(samples):
+        gp.training_rows(sample[0])  # the filter's exact path caches V for the state
+        eager.add(*sample)
+        assert gp.cached_features(sample[0]) is not None
+        gp.kernel_rows(samples[0][0] + 1.0)  # another state: the cache forgets V
+        assert gp.cached_features(sample[0]) is None
+        lazy.add(*sample)
+        assert lazy._pending.any()  # its features wait for the next query
+        if k in (2, 6):  # asked in between: the pending ones are integrated, then more come
+            x = sample[0] + 0.01
+            np.testing.assert_allclose(
+                gp.posterior(x, lazy).cov, gp.posterior(x, eager).cov, atol=1e-12
+            )
+    for x in (samples[-1][0] + 0.02, data.drift_x[5]):
+        a, b = gp.posterior(x, lazy), gp.posterior(x, eager)
+        np.testing.assert_allclose(a.mean, b.mean, atol=1e-9 * np.abs(b.mean).max())
+        np.testing.assert_allclose(a.cov, b.cov, atol=1e-10 * np.abs(b.cov).max())
+
+
+def test_screening_posterior_has_the_exact_mean_and_never_a_smaller_covariance(
+    affine: AffineGPUncertainty, data: UncertaintyDataset
+) -> None:
+    gp = affine.gp
+    rng = np.random.default_rng(5)
+    for x in [*data.total_x[::7], *(data.total_x[:5] + rng.normal(0, 0.5, (5, 12)))]:
+        exact, screen = gp.posterior(x), gp.screening_posterior(x)
+        np.testing.assert_allclose(screen.mean, exact.mean, atol=1e-10 * np.abs(exact.mean).max())
+        gap = np.linalg.eigvalsh(screen.cov - exact.cov)  # (6, 7): PSD up to rounding
+        assert gap.min() >= -1e-9 * np.abs(screen.cov).max()
+        # near the data it is much wider: the screen is for states where that does not matter
+    assert np.einsum("ijj->", screen.cov) > np.einsum("ijj->", exact.cov)
+    with pytest.raises(ValueError, match="screen needs the exact"):
+        with_posterior(affine, "anchored").screen_bounds(data.total_x[0], np.ones((1, 6)))
+
+
+def _screen_twins(
+    env: UR3ObstacleEnv, affine: AffineGPUncertainty, window: int
+) -> tuple[GPHOCBFFilter, GPHOCBFFilter]:
+    make = lambda screen: GPHOCBFFilter(  # noqa: E731
+        env.nominal_model,
+        [env.obstacle],
+        affine,
+        FilterConfig(online_window=window, screen=screen),
+        env.control_dt,
+    )
+    return make(False), make(True)
+
+
+def test_screened_filter_returns_the_exact_filters_torques(
+    env: UR3ObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
+) -> None:
+    exact, screened = _screen_twins(env, affine, window=0)
+    assert screened.screens and not exact.screens
+    rng = np.random.default_rng(6)
+    counts = {True: 0, False: 0}
+    for x in data.total_x[::3]:
+        for scale in (1.0, 10.0, 40.0):  # from nominal-like torques to ones the rows stop
+            u_nom = np.clip(rng.normal(0.0, scale, 6), -50, 50)
+            u_exact, r_exact = exact.filter(x, u_nom)
+            u_screen, r_screen = screened.filter(x, u_nom)
+            np.testing.assert_allclose(u_screen, u_exact, atol=1e-9)
+            counts[r_screen.screened] += 1
+            if r_screen.screened:  # let through where the exact filter lets it through, and
+                # the reported bound is on the safe side of the exact one
+                assert r_exact.solver_status == "inactive" and not r_screen.intervened
+                assert np.all(r_screen.margin <= r_exact.margin + 1e-9)
+                assert np.all(r_screen.margin >= 0.0)
+            else:
+                assert r_screen.solver_status == r_exact.solver_status
+    assert counts[True] > 5 and counts[False] > 5, counts  # both paths ran
+
+
+def test_screen_with_a_window_certifies_against_the_training_data_posterior(
+    env: UR3ObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
+) -> None:
+    """With a window the screen reads the training data's posterior (a proper posterior given
+    part of the data): every torque it lets through the window-free exact filter lets through;
+    the window still learns from screened steps."""
+    training_only, _ = _screen_twins(env, affine, window=0)
+    _, screened = _screen_twins(env, affine, window=4)
+    rng = np.random.default_rng(7)
+    let_through = 0
+    for x, u in zip(data.total_x[::5], data.total_u[::5], strict=True):
+        u_nom = u + rng.normal(0.0, 5.0, 6)
+        _, report = screened.filter(x, u_nom)
+        screened.observe(x, u_nom, rng.normal(0.0, 1.0, 6))
+        if report.screened:
+            let_through += 1
+            assert training_only.filter(x, u_nom)[1].solver_status == "inactive"
+    assert let_through > 3
+    assert screened.uncertainty.online_samples == 4  # type: ignore[attr-defined]
+
+
+def test_screen_is_configured_and_reported() -> None:
+    with pytest.raises(ValueError, match="screen must be a bool"):
+        FilterConfig(screen="yes")  # type: ignore[arg-type]
+    assert FilterConfig.from_dict({"screen": True}).screen is True
+    assert FilterConfig().screen is False  # reports stay the exact posterior's by default

@@ -69,6 +69,7 @@ def test_train_with_gp_filter_save_load_predict(
     assert report["records"] == run["training"]["infeasible_steps"]
     assert run["joint_speed_limits"] == (action == "torque")
     assert run["online_window"] == 25  # the learner's own data, the filter's default
+    assert run["screen"] is True  # gpcbf-train screens by default
     # 0.2 s episodes = 100 control steps = 10 velocity commands held for 10 steps each
     assert run["training"]["episodes"] == timesteps // (10 if action == "velocity" else 100)
     monitor = (out / "monitor_0.monitor.csv").read_text().splitlines()
@@ -77,6 +78,13 @@ def test_train_with_gp_filter_save_load_predict(
     column = monitor[1].split(",").index("episode_interventions")
     counted = sum(float(line.split(",")[column]) for line in monitor[2:])
     assert run["training"]["interventions"] == counted  # run.json sums the monitor's episodes
+    column = monitor[1].split(",").index("episode_screened")
+    screened = sum(float(line.split(",")[column]) for line in monitor[2:])
+    assert run["training"]["screened_steps"] == screened
+    steps = run["training"]["episodes"] * 100  # 0.2 s episodes of 100 control steps
+    if action == "velocity":  # the screen ran, and not on every step (an untrained torque
+        assert 0 < screened < steps  # agent's torques break the joint-speed rows at once)
+    assert screened <= steps
     if action == "torque":  # an untrained torque agent runs into the joint-speed rows at once;
         assert counted > 0  # behind the velocity shield the torque filter may have nothing to do
     controller = load_controller(out / "model.zip", 0.002)
@@ -129,6 +137,7 @@ def test_train_with_the_anchored_posterior(reach_model: Path, tmp_path: Path) ->
     assert seen == ["anchored"]
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["posterior"] == "anchored" and run["config"]["posterior"] == "anchored"
+    assert run["screen"] is False  # asked for, but only the exact posterior screens
     assert main(["--posterior", "anchored", "--out", str(tmp_path / "none")]) == 2  # no gp
     assert not (tmp_path / "none" / "run.json").exists()
 

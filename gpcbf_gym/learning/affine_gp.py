@@ -310,7 +310,7 @@ class AffineGP:
         centred = R - self._mean[:, None]
         whitened = np.einsum("iab,ib->ia", self._L_inv, centred)  # L^-1 (r - m)
         self._alpha = np.einsum("iba,ib->ia", self._L_inv, whitened)  # A^-1 (r - m)
-        self._rows: dict[bytes, tuple[Any, Any, Any]] = {}  # state bytes -> (Q, C, V)
+        self._rows: dict[bytes, list[Any]] = {}  # state bytes -> [Q, C, V, (Q, C, V)]
         self._capacity = 1  # the last state, and the last prefetch's
 
     def _component_kernels(
@@ -400,6 +400,17 @@ class AffineGP:
         """``k_ij(x, X)`` (6, 7, q, N) for normalised queries ``Qn`` (6, 7, q, 12)."""
         return self._component_kernels(Qn, (Qn**2).sum(-1))
 
+    def kernel_rows(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """At state ``x`` (12,): the normalised query ``Q`` (6, 7, 1, 12) and the coefficients'
+        covariances with the training targets ``C`` (6, 7, N) (``c_ij``): the ``O(N)`` part of
+        :meth:`training_rows`, enough for the exact mean (cached with it).
+
+        Raises:
+            ValueError: if ``x`` is not 12 finite numbers.
+        """
+        entry = self._entry(x)
+        return entry[0], entry[1]
+
     def training_rows(
         self, x: ArrayLike
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -412,14 +423,27 @@ class AffineGP:
         Raises:
             ValueError: if ``x`` is not 12 finite numbers.
         """
+        entry = self._entry(x)
+        if entry[2] is None:
+            entry[2] = self.features(entry[1].transpose(0, 2, 1))  # (6, N, 7)
+            entry[3] = (entry[0], entry[1], entry[2])
+        return entry[3]
+
+    def cached_features(self, x: ArrayLike) -> NDArray[np.float64] | None:
+        """``V`` (6, N, 7) of :meth:`training_rows` if it is cached for ``x``, else None."""
+        rows = self._rows.get(np.asarray(x, dtype=np.float64).tobytes())
+        return None if rows is None else rows[2]
+
+    def _entry(self, x: ArrayLike) -> list[Any]:
+        """The cache entry ``[Q, C, V, (Q, C, V)]`` of state ``x`` (made without ``V``: the last
+        two None until :meth:`training_rows` asks)."""
         x = checked_array("x", x, (2 * N_JOINTS,))
         key = x.tobytes()
         rows = self._rows.get(key)
         if rows is None:
             Q = self.normalised_query(x)  # (6, 7, 1, d)
             C = self.training_kernels(Q)[:, :, 0, :] * self._Y[None]  # (6, 7, N): c_ij
-            V = self.features(C.transpose(0, 2, 1))  # (6, N, 7)
-            rows = (Q, C, V)
+            rows = [Q, C, None, None]
             self._remember(key, rows, self._capacity)
         return rows
 
@@ -446,14 +470,12 @@ class AffineGP:
         stacked = C.transpose(0, 2, 1, 3).reshape(N_JOINTS, n * N_COEFFICIENTS, N)
         V = self.features(stacked.transpose(0, 2, 1)).reshape(N_JOINTS, N, n, N_COEFFICIENTS)
         for k, x in enumerate(X):
-            rows = (
-                Qn[:, :, k : k + 1, :],
-                np.ascontiguousarray(C[:, :, k, :]),
-                np.ascontiguousarray(V[:, :, k, :]),
-            )
+            Q_k = Qn[:, :, k : k + 1, :]
+            C_k, V_k = np.ascontiguousarray(C[:, :, k, :]), np.ascontiguousarray(V[:, :, k, :])
+            rows = [Q_k, C_k, V_k, (Q_k, C_k, V_k)]
             self._remember(x.tobytes(), rows, self._capacity)
 
-    def _remember(self, key: bytes, rows: tuple[Any, Any, Any], limit: int) -> None:
+    def _remember(self, key: bytes, rows: list[Any], limit: int) -> None:
         """Cache ``rows`` for state ``key``, keeping at most ``limit`` (oldest out first)."""
         while len(self._rows) >= limit:
             self._rows.pop(next(iter(self._rows)))
@@ -493,6 +515,27 @@ class AffineGP:
             if window.gp is not self:
                 raise ValueError("the conditioning window belongs to another GP")
             window.correct(Q, V, mean, cov)
+        return self._physical(mean, cov)
+
+    def screening_posterior(self, x: ArrayLike) -> AffinePosterior:
+        """At state ``x`` (12,): the exact posterior mean given the training data, with the
+        prior's covariance, never below that posterior's (``P`` where the exact one is
+        ``P - V^T V``), from the ``O(N)`` kernel rows alone (no ``L^-1`` product). A torque that
+        meets rows built from it meets the chance constraint of the posterior given the
+        training data (a proper posterior, given part of what a window-conditioned filter has
+        seen): the filter's screen (``FilterConfig.screen``).
+
+        Raises:
+            ValueError: if ``x`` is not 12 finite numbers.
+        """
+        _, C = self.kernel_rows(x)
+        mean = np.einsum("ijn,in->ij", C, self._alpha)
+        mean[:, 0] += self._mean
+        return self._physical(mean, self._prior_cov.copy())
+
+    def _physical(self, mean: NDArray[np.float64], cov: NDArray[np.float64]) -> AffinePosterior:
+        """The posterior of standardised coefficients ``mean`` (6, 7), ``cov`` (6, 7, 7) in
+        physical units (coefficients of ``[1, u]``, ``u`` in Nm)."""
         scale = np.concatenate([[1.0], 1.0 / TORQUE_SCALES])  # y = T [1, u]
         std = self.target_std
         mean = std[:, None] * mean * scale[None, :]

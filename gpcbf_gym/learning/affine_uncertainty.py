@@ -184,8 +184,43 @@ class AffineGPUncertainty:
         ``centre`` (6,) Nm centres the bound there (module docstring), else at zero;
         ``gradient`` (with a centre) takes the cone's tangent there (valid only where the
         tangent's value stays >= 0: check the answer with :meth:`RowBounds.cone_lower`)."""
+        return self._bounds(self._posterior(x), A, k_delta, centre, gradient)
+
+    @property
+    def screens(self) -> bool:
+        """Whether :meth:`screen_bounds` answers: for the exact posterior (whose mean the screen
+        shares)."""
+        return self.approximation is None
+
+    def screen_bounds(
+        self,
+        x: NDArray[np.float64],
+        A: NDArray[np.float64],
+        k_delta: float | None = None,
+        centre: NDArray[np.float64] | None = None,
+        gradient: bool = False,
+    ) -> RowBounds:
+        """As :meth:`row_bounds`, from :meth:`AffineGP.screening_posterior` (the training data's
+        exact mean, the prior's covariance; no ``N^2`` product, the window not read): every
+        bound is at most that posterior's, so a torque that meets rows built from it meets the
+        chance constraint of the posterior given the training data (``FilterConfig.screen``).
+
+        Raises:
+            ValueError: for the anchored posterior (:attr:`screens` is False).
+        """
+        if not self.screens:
+            raise ValueError("the screen needs the exact posterior (approximation=None)")
+        return self._bounds(self.gp.screening_posterior(x), A, k_delta, centre, gradient)
+
+    def _bounds(
+        self,
+        posterior: AffinePosterior,
+        A: NDArray[np.float64],
+        k_delta: float | None,
+        centre: NDArray[np.float64] | None,
+        gradient: bool,
+    ) -> RowBounds:
         k = self.k_delta if k_delta is None else k_delta
-        posterior = self._posterior(x)
         beta, cov = posterior.row(A)
         per_output = np.sqrt(np.maximum(np.einsum("ijj->ij", posterior.cov), 0.0))  # (6, 7)
         bounds = cone_bounds(beta, cov, k, centre, gradient)

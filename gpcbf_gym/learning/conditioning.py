@@ -91,6 +91,7 @@ class ConditioningWindow:
         self._P = np.zeros((N_JOINTS, self.size, self.size))  # latent posterior cov of window
         self._K = np.zeros((N_JOINTS, self.size, self.size))  # its prior cov K(w, w'): kept,
         # since it does not depend on the feature space (a re-projection needs only V_w)
+        self._pending = np.zeros(self.size, dtype=bool)  # V_w and P not computed yet
         self._count, self._next = 0, 0
         self._factor: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self.version = 0
@@ -118,26 +119,34 @@ class ConditioningWindow:
         x = checked_array("x", x, (2 * N_JOINTS,))
         u = checked_array("u", u, (N_JOINTS,))
         r = checked_array("r", r, (N_JOINTS,))
-        Qn, C, V = self.source.training_rows(x)
+        V: NDArray[np.float64] | None
+        if self.source is gp:  # the features if the filter computed them (not if it screened)
+            Qn, C = gp.kernel_rows(x)
+            V = gp.cached_features(x)
+        else:
+            Qn, C, V = self.source.training_rows(x)
         self._sync()  # the rows may have come in a new feature space
         y = gp.kernel_coordinates(u)
         c = np.einsum("ijn,j->in", C, y)  # K_i(X, w) = sum_j y_j c_ij
-        v = V @ y  # L^-1 K_i(X, w)
         mean = np.einsum("in,in->i", c, gp.alpha) + gp.prior_mean
         target = (r - gp.target_mean) / gp.target_std
         slot, n = self._next, self._count
         self._Wn[:, :, slot] = Qn[:, :, 0]
         self._Yw[:, slot] = y
         self._c[:, :, slot] = c
-        self._V[:, :, slot] = v
         self._e[:, slot] = target - mean
         valid = np.arange(max(n, slot + 1))  # the filled slots, this one included
         kw = self._compound(Qn, y, valid)  # (6, len(valid))
         self._K[:, slot, valid] = kw
         self._K[:, valid, slot] = kw
-        row = kw - np.einsum("in,inw->iw", v, self._V[:, :, valid])
-        self._P[:, slot, valid] = row
-        self._P[:, valid, slot] = row
+        if V is None:  # L^-1 K(X, w) later, for every such sample at once (_integrate)
+            self._pending[slot] = True
+        else:
+            v = self._V[:, :, slot] = V @ y  # L^-1 K_i(X, w)
+            self._pending[slot] = False
+            row = kw - np.einsum("in,inw->iw", v, self._V[:, :, valid])
+            self._P[:, slot, valid] = row  # entries with pending samples: set when they are
+            self._P[:, valid, slot] = row
         self._count, self._next = min(n + 1, self.size), (slot + 1) % self.size
         self._factor = None
         self.version += 1
@@ -153,6 +162,7 @@ class ConditioningWindow:
         (standardised) at the query ``Qn`` (6, 7, 1, d) with ``V = L^-1 C^T`` (6, N, 7) (or
         the row source's features) to the posterior given the window too (module docstring)."""
         self._sync()
+        self._integrate()
         factor = self._factorised() if self._count else None
         if factor is None:
             return
@@ -163,6 +173,24 @@ class ConditioningWindow:
         Z = L_inv @ Q.transpose(0, 2, 1)  # (6, n, 7)
         mean += np.einsum("inj,in->ij", Z, whitened)
         cov -= Z.transpose(0, 2, 1) @ Z
+
+    def _integrate(self) -> None:
+        """Compute ``V_w = L^-1 K(X, w)`` and the rows of ``P`` of the samples added without
+        the query's features (their state was screened, :meth:`GPHOCBFFilter.filter
+        <gpcbf_gym.safety.GPHOCBFFilter.filter>`): one triangular product for all of them, which
+        costs about what one sample's does (the product reads ``L^-1`` once either way)."""
+        n = self._count
+        pending = np.flatnonzero(self._pending[:n])
+        if not len(pending):
+            return
+        self._V[:, :, pending] = self.source.features(self._c[:, :, pending])
+        self._pending[pending] = False
+        valid = np.arange(n)
+        V = self._V[:, :, :n]
+        rows = self._K[:, pending, :n] - np.einsum("inp,inw->ipw", V[:, :, pending], V)
+        self._P[:, pending[:, None], valid[None, :]] = rows
+        self._P[:, valid[:, None], pending[None, :]] = rows.transpose(0, 2, 1)
+        self._factor = None
 
     def _sync(self) -> None:
         """Re-project the samples if the row source's feature space changed: ``V_w`` and the

@@ -61,6 +61,12 @@ class FilterConfig:
             GP); 0: the fitted posterior alone. Default 25.
         online_stride: take a sample every this many control steps (>= 1; default 2, so the
             default window spans the last 50 steps, 0.1 s at 500 Hz).
+        screen: check the nominal torque first against rows from a covariance never below the
+            exact posterior's (``filter.py`` step 0; the exact affine-kernel GP only): the same
+            torques, without the posterior's ``N^2`` product on the steps it lets through
+            (most of a learner's, away from the obstacles). Off by default so that the reports
+            (``sig_*``, ``margin``, ``error_lower``) are always the exact posterior's;
+            ``gpcbf-train`` turns it on.
     """
 
     k1: float = 10.0
@@ -78,6 +84,7 @@ class FilterConfig:
     bound_centre: str = "nominal"
     online_window: int = 25
     online_stride: int = 2
+    screen: bool = False
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> FilterConfig:
@@ -133,6 +140,9 @@ class FilterConfig:
             if not integral or value < least:
                 raise ValueError(f"FilterConfig.{name} must be an integer >= {least}, got {value}")
             object.__setattr__(self, name, int(value))
+        if not isinstance(self.screen, bool | np.bool_):
+            raise ValueError(f"FilterConfig.screen must be a bool, got {self.screen!r}")
+        object.__setattr__(self, "screen", bool(self.screen))
         if self.cost not in COST_METRICS:
             raise ValueError(f"FilterConfig.cost must be one of {COST_METRICS}, got {self.cost!r}")
         limits = np.asarray(self.torque_limits, dtype=np.float64)

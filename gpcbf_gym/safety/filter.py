@@ -20,6 +20,15 @@ Order of attempts, each reported in :class:`SafetyReport`. Whether the rows can 
 decided by a certificate (``certificate.py``), never by a solver's status flag alone; every
 answer is checked against the rows before it is called feasible.
 
+0. With ``FilterConfig.screen`` and a source that can screen (the exact affine-kernel GP):
+   ``u_nom`` inside the box is first checked against the rows built from a covariance never
+   below the exact posterior's (the GP's prior, reduced by the online window; its mean exact:
+   :meth:`AffineGP.covariance_bound <gpcbf_gym.learning.AffineGP.covariance_bound>`), which
+   needs only the ``O(N)`` kernel rows. Every such row is below the exact one, so if ``u_nom``
+   meets them it meets the exact rows and step 1 would return it: it is returned as is
+   (``"inactive"``, ``screened=True``; the report's ``margin``, ``sig_*`` and
+   ``error_lower`` are then the screen's, each on the safe side of the exact posterior's).
+   Otherwise the steps below run on the exact posterior. The torque is the same either way.
 1. ``u_nom`` inside the box and satisfying every row: it is the optimum; returned as is
    (``solver_status="inactive"``, ``intervened=False``).
 2. The hard QP on the configured backend, in its well-scaled form (``qp.py``), its answer made
@@ -66,7 +75,7 @@ from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.points import ControlPoint
-from gpcbf_gym.safety.bounds import UncertaintySource
+from gpcbf_gym.safety.bounds import RowBounds, UncertaintySource
 from gpcbf_gym.safety.certificate import FeasibilityCertificate, certify
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.safety.diagnosis import diagnose
@@ -108,6 +117,8 @@ class SafetyReport:
             units: a bound that holds is what makes the row sound (``gpcbf-eval``'s coverage).
         online_samples: samples the source is conditioned on beyond its training data
             (:meth:`GPHOCBFFilter.observe`), None if it does not learn online.
+        screened: whether the screen let ``u_nom`` through (step 0 of the module docstring):
+            the rows reported are then the screen's, not the exact posterior's.
     """
 
     mode: str
@@ -129,6 +140,7 @@ class SafetyReport:
     infeasibility: dict[str, Any] | None = None
     error_lower: NDArray[np.float64] | None = None
     online_samples: int | None = None
+    screened: bool = False
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (for ``info["safety"]``); ``None`` entries are left out."""
@@ -285,10 +297,17 @@ class GPHOCBFFilter:
         """The constraint rows at ``x`` (12,), the input-gain bound centred at ``centre`` (6,)
         Nm (``gradient``: on the exact cone's tangent there) if the uncertainty source can, else
         at zero."""
-        c = self.config
         can = getattr(self.uncertainty, "centres", False)
+        part = self._part(x)
+        return bounded_rows(
+            x, part, self.uncertainty, self.config.k_delta, centre if can else None, gradient
+        )
+
+    def _part(self, x: NDArray[np.float64]) -> ModelRows:
+        """The model's part of the rows at ``x`` (computed once per state)."""
+        c = self.config
         key = x.tobytes()
-        if self._model_rows is None or self._model_rows[0] != key:  # one per state
+        if self._model_rows is None or self._model_rows[0] != key:
             part = model_rows(
                 x,
                 self.model,
@@ -302,8 +321,21 @@ class GPHOCBFFilter:
                 self._points,
             )
             self._model_rows = (key, part)
-        part = self._model_rows[1]
-        return bounded_rows(x, part, self.uncertainty, c.k_delta, centre if can else None, gradient)
+        return self._model_rows[1]
+
+    @property
+    def screens(self) -> bool:
+        """Whether step 0 (the screen) runs: ``config.screen`` and a source that can."""
+        return self.config.screen and bool(getattr(self.uncertainty, "screens", False))
+
+    def _screen(
+        self, x: NDArray[np.float64], u_nom: NDArray[np.float64], centre: NDArray[np.float64] | None
+    ) -> HOCBFRows | None:
+        """Step 0 of the module docstring: the screen's rows if ``u_nom`` (in the box) meets
+        them, else None."""
+        screen = _Screen(self.uncertainty)
+        rows = bounded_rows(x, self._part(x), screen, self.config.k_delta, centre)
+        return rows if np.all(rows.margin(u_nom) >= 0.0) else None
 
     def filter(self, x: ArrayLike, u_nom: ArrayLike) -> tuple[NDArray[np.float64], SafetyReport]:
         """Safe torque (6,) Nm for state ``x`` (12,) and nominal torque ``u_nom`` (6,) Nm.
@@ -318,11 +350,14 @@ class GPHOCBFFilter:
             getattr(self.uncertainty, "centres", False)
         )
         centre = np.clip(u_nom, -self.limits, self.limits)
-        rows = self.rows(x, centre) if centred else self.rows(x)
         in_box = bool(np.all(np.abs(u_nom) <= self.limits))
+        screened = (
+            self._screen(x, u_nom, centre if centred else None) if in_box and self.screens else None
+        )
+        rows = screened if screened is not None else self.rows(x, centre if centred else None)
         solve_start = time.perf_counter()
-        if in_box and np.all(rows.margin(u_nom) >= 0.0):  # exact at u_c = u_nom
-            outcome = _Outcome(u_nom.copy(), "inactive", np.zeros(len(rows.c)))
+        if screened is not None or (in_box and np.all(rows.margin(u_nom) >= 0.0)):
+            outcome = _Outcome(u_nom.copy(), "inactive", np.zeros(len(rows.c)))  # exact at u_nom
         elif centred:
             rows, outcome = self._solve_centred(x, u_nom, centre, rows)
         else:
@@ -351,6 +386,7 @@ class GPHOCBFFilter:
             infeasibility=outcome.infeasibility,
             error_lower=rows.error_lower(u),
             online_samples=getattr(self.uncertainty, "online_samples", None),
+            screened=screened is not None,
         )
         return u, report
 
@@ -489,6 +525,30 @@ class GPHOCBFFilter:
             rows.centre,
         )
         return certify(scale(problem)).point
+
+
+class _Screen:
+    """A screening source seen as an uncertainty source: its ``row_bounds`` are the screen's
+    (``screen_bounds``, every bound at most the exact posterior's)."""
+
+    centres = True
+
+    def __init__(self, source: Any) -> None:
+        self.source = source
+        self.mode = source.mode
+
+    def row_bounds(
+        self,
+        x: NDArray[np.float64],
+        A: NDArray[np.float64],
+        k_delta: float | None = None,
+        centre: NDArray[np.float64] | None = None,
+        gradient: bool = False,
+    ) -> RowBounds:
+        bounds: RowBounds = self.source.screen_bounds(
+            x, A, k_delta, centre=centre, gradient=gradient
+        )
+        return bounds
 
 
 @dataclass(frozen=True)
