@@ -77,7 +77,8 @@ def _table(rows: list[dict[str, Any]]) -> str:
         late = t.get("success_rate_last_50")
         infeasible = t.get("infeasible_steps")
         lines.append(
-            f"| {r['algo']} | {r['filter']} | {r['seed']} | {r['timesteps']} | "
+            f"| {r['algo']} | {r['filter']}{' (screened)' if r.get('screen') else ''} | "
+            f"{r['seed']} | {r['timesteps']} | "
             f"{t['cost_steps']:.0f} | {'-' if infeasible is None else f'{infeasible:.0f}'} | "
             f"{t['episodes']} | "
             f"{'-' if late is None else f'{late:.2f}'} | {r['train_wall_s']:.0f} | "
@@ -137,6 +138,12 @@ def main() -> None:
         default=None,
         help="the gp filter's posterior, in training and evaluation (default: the model's own)",
     )
+    parser.add_argument(
+        "--screen",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="the gp filter's screen in training (gpcbf-train --screen, the default)",
+    )
     parser.add_argument("--smoke", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/safe_exploration"))
     parser.add_argument("--tag", default="", help="suffix of the result files")
@@ -181,6 +188,7 @@ def main() -> None:
                         *("--env-kwargs", args.env_kwargs, "--action", args.action),
                         *("--action-repeat", args.action_repeat),
                         *(["--smoke"] if args.smoke else []),
+                        *([] if args.screen else ["--no-screen"]),
                         *(
                             ["--posterior", args.posterior]
                             if args.posterior and filter_mode == "gp"
@@ -199,6 +207,7 @@ def main() -> None:
                     "action": args.action,
                     "action_repeat": int(args.action_repeat),
                     "posterior": result.run.get("posterior"),
+                    "screen": result.run.get("screen"),
                     "training": result.run["training"],
                     "train_wall_s": result.run["wall_time_s"],
                     "eval_unfiltered": _evaluate(agent, model, False, episodes, env_kwargs),
