@@ -26,6 +26,7 @@ never literal indices.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -102,20 +103,8 @@ class ObservationLayout:
 
     def space(self) -> spaces.Box:
         """The ``Box`` of these observations (float32)."""
-        w = np.full(3, WORKSPACE_M)
-        slot_high = np.concatenate([w, [WORKSPACE_M]])
-        slot_low = np.concatenate([-w, [0.0]])
-        high = np.concatenate(
-            [POSITION_LIMITS, np.full(N_JOINTS, MAX_JOINT_SPEED), w, w]
-            + [slot_high] * self.obstacle_slots
-        )
-        low = np.concatenate(
-            [-POSITION_LIMITS, np.full(N_JOINTS, -MAX_JOINT_SPEED), -w, -w]
-            + [slot_low] * self.obstacle_slots
-        )
-        return spaces.Box(
-            low=low.astype(np.float32), high=high.astype(np.float32), dtype=np.float32
-        )
+        low, high = _bounds(self.obstacle_slots)
+        return spaces.Box(low=low.copy(), high=high.copy(), dtype=np.float32)
 
     def build(
         self,
@@ -138,8 +127,8 @@ class ObservationLayout:
         for i, sphere in enumerate(obstacles):
             slots[OBSTACLE_SLOT * i : OBSTACLE_SLOT * (i + 1)] = (*sphere.center, sphere.radius)
         observation = np.concatenate([q, qd, tool, target, slots]).astype(np.float32)
-        space = self.space()
-        return np.clip(observation, space.low, space.high)
+        low, high = _bounds(self.obstacle_slots)  # the space's, without building a Box a step
+        return np.clip(observation, low, high)
 
     def checked(self, observation: ArrayLike) -> NDArray[np.float64]:
         """``observation`` as float64 if it has this layout's length.
@@ -176,3 +165,20 @@ def layout_of(observation: Any) -> ObservationLayout:
         ValueError: no layout has that length.
     """
     return ObservationLayout.for_size(int(np.shape(observation)[-1]))
+
+
+@functools.lru_cache(maxsize=MAX_OBSTACLES)
+def _bounds(obstacle_slots: int) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """``low`` and ``high`` (read-only, float32) of the observations with that many slots."""
+    w = np.full(3, WORKSPACE_M)
+    slot_high = np.concatenate([w, [WORKSPACE_M]])
+    slot_low = np.concatenate([-w, [0.0]])
+    high = np.concatenate(
+        [POSITION_LIMITS, np.full(N_JOINTS, MAX_JOINT_SPEED), w, w] + [slot_high] * obstacle_slots
+    ).astype(np.float32)
+    low = np.concatenate(
+        [-POSITION_LIMITS, np.full(N_JOINTS, -MAX_JOINT_SPEED), -w, -w]
+        + [slot_low] * obstacle_slots
+    ).astype(np.float32)
+    low.flags.writeable = high.flags.writeable = False
+    return low, high
