@@ -101,7 +101,7 @@ def _explore(steps: int) -> tuple[AffineGP, NDArray[Any], NDArray[Any]]:
     repeat = config.action_repeat
     for k in range(300 + steps // repeat):
         if k == 300:
-            core.filter = recording  # type: ignore[method-assign]
+            setattr(core, "filter", recording)  # noqa: B010 (a method replaced on the instance)
         _, _, terminated, truncated, _ = env.step(rng.uniform(-1.0, 1.0, 6))
         if terminated or truncated:
             env.reset()

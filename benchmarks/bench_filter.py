@@ -92,7 +92,9 @@ def _time_filter(
         u_safe, _ = flt.filter(x, u)
         if observe:
             flt.observe(x, u_safe, accelerations[k])  # type: ignore[index]
-    totals, parts, active = [], {p: [] for p in (*PARTS, "observe_s")}, 0
+    totals: list[float] = []
+    parts: dict[str, list[float]] = {p: [] for p in (*PARTS, "observe_s")}
+    active = 0
     for k, (x, u) in enumerate(zip(states[warmup:], torques[warmup:], strict=True)):
         u_safe, report = flt.filter(x, u)
         start = time.perf_counter()
@@ -156,7 +158,11 @@ def _soundness(
     sequences = [
         (near_x[k : k + 500], near_u[k : k + 500], True) for k in range(0, len(near_x), 500)
     ] + [(x, u, False) for x, u in zip(far_x, far_u, strict=True)]
-    ratio_delta, ratio_da, covered = [], [], {p: {"da": [], "delta": []} for p in POSTERIORS}
+    ratio_delta: list[np.ndarray] = []
+    ratio_da: list[np.ndarray] = []
+    covered: dict[str, dict[str, list[np.ndarray]]] = {
+        p: {"da": [], "delta": []} for p in POSTERIORS
+    }
     for X, U, near in tqdm(sequences, desc="soundness", leave=False):
         fast.forget()
         out = {"exact": exact.predict_error(X, U), "anchored": fast.predict_error(X, U)}
@@ -324,7 +330,11 @@ def main() -> None:
                     warmup = 20 + 2 * window  # the window fills during the warm-up
                     count = timed_steps + warmup
                     timed = _time_filter(
-                        flt, *(part[:count] for part in sequence[:2]), warmup, sequence[2][:count]
+                        flt,
+                        sequence[0][:count],
+                        sequence[1][:count],
+                        warmup,
+                        sequence[2][:count],
                     )
                     affine_rows.append(
                         {
@@ -334,14 +344,18 @@ def main() -> None:
                             "online_window": window,
                             "fit_s": fit_s,
                             "fit_iterations": args.fit_iterations,
-                            "refreshes": getattr(flt.uncertainty.model, "refreshes", None),
+                            "refreshes": getattr(
+                                getattr(flt.uncertainty, "model", None), "refreshes", None
+                            ),
                             **timed,
                         }
                     )
         if "anchored" in chosen:
             states = args.soundness_states if n <= 1000 else args.soundness_states // 5
+            anchored = posteriors["anchored"]
+            assert anchored is not None
             soundness[n] = _soundness(
-                env, affine, posteriors["anchored"], 200 if args.smoke else states, seed=700
+                env, affine, anchored, 200 if args.smoke else states, seed=700
             )
 
     model_500 = models.get(500, models[sizes[0]])
@@ -393,7 +407,7 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in affine_rows:
-        ratio = r["N"] in reference and f"{reference[r['N']] / r['total_ms_median']:.0f}x"
+        ratio = f"{reference[r['N']] / r['total_ms_median']:.0f}x" if r["N"] in reference else "-"
         print(
             f"| {r['N']} | {r['posterior']} | {r['bound_centre']}, {r['online_window']} | "
             f"{r['steps']} | {r['total_ms_median']:.3f} | {r['total_ms_p90']:.3f} | "

@@ -90,7 +90,7 @@ def main() -> None:
             if k >= 20:
                 times[name].append(elapsed)
                 active[name] += report.solver_status != "inactive"
-    rows = [
+    rows: list[dict[str, Any]] = [
         {
             "configuration": name,
             "rows": filters[name].n_pairs,

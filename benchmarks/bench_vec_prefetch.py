@@ -63,7 +63,7 @@ def main() -> None:
             venvs[name].step(actions)
             if k >= 20:
                 times[name].append(time.perf_counter() - start)
-    rows = [
+    rows: list[dict[str, Any]] = [
         {"vector env": name, "step_ms_median": float(1e3 * np.median(t))}
         for name, t in times.items()
     ]

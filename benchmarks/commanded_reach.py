@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -65,7 +65,7 @@ def main() -> None:
     env_kwargs = {"episode_s": 0.4} if args.smoke else {}
     fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if args.smoke else {}
     filtered = make_gp_filter(gym.make(ENV_ID), episodes=1 if args.smoke else 3, **fit)
-    model = filtered.filter.uncertainty
+    model = cast(LearnedUncertainty, filtered.filter.uncertainty)  # the gp mode's model
     rows = [_run(mode, model, episodes, env_kwargs) for mode in tqdm(MODES, desc="modes")]
     lines = [
         "| filter | episodes | steps with cost 1 | episodes entered | min distance (mm) "

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -49,7 +50,9 @@ def main() -> None:
         for centre in ("nominal", "origin")
     }
     k = model.k_delta
-    ratios, corrections, active = [], {"cone": [], "nominal": [], "origin": []}, 0
+    corrections: dict[str, list[float]] = {"cone": [], "nominal": [], "origin": []}
+    ratios: list[float] = []
+    active = 0
     for x, u_nom, u_applied in zip(X, U_nom, U_safe, strict=True):
         if np.max(np.abs(u_applied - u_nom)) < 1e-9:
             continue
@@ -70,7 +73,7 @@ def main() -> None:
         corrections["cone"].append(float(np.linalg.norm(u_cone - u_nom)))
         for name, f in filters.items():
             corrections[name].append(float(np.linalg.norm(f.filter(x, u_nom)[0] - u_nom)))
-    result = {
+    result: dict[str, Any] = {
         "run": str(args.run),
         "k_delta": k,
         "active_steps": active,

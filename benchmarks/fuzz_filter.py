@@ -94,7 +94,7 @@ def _filters(
                 )
                 for src, solver in ((source, "daqp"), (reference, "cvxpy"))
             )
-            out[(box, speed)] = pair
+            out[(box, speed)] = (pair[0], pair[1])
     return out
 
 

@@ -263,6 +263,7 @@ def main() -> None:
         for task in counts
     }
     summaries = {task: summary(r) for task, r in rows.items() if r}
+    found = {task: failures(r, args.smoke) for task, r in rows.items()}
     report = {
         "command": "python benchmarks/random_scenarios.py "
         + (
@@ -272,15 +273,15 @@ def main() -> None:
         )
         + f" --gp-models {args.gp_models}",
         "summary": summaries,
-        "failures": {task: failures(r, args.smoke) for task, r in rows.items()},
+        "failures": found,
         "scenarios": rows,
     }
     (args.out / tag).mkdir(parents=True, exist_ok=True)
     (args.out / tag / "summary.json").write_text(json.dumps(report, indent=2) + "\n")
     (args.out / tag / "summary.md").write_text(markdown(summaries))
     print(markdown(summaries))
-    for task, found in report["failures"].items():
-        for f in found:
+    for task, listed in found.items():
+        for f in listed:
             print(f"{task}: {f['controller']} {','.join(f['reasons'])}: {f['command']}")
     print(f"wrote {args.out / tag}/summary.json, summary.md")
 
