@@ -21,14 +21,16 @@ decided by a certificate (``certificate.py``), never by a solver's status flag a
 answer is checked against the rows before it is called feasible.
 
 0. With ``FilterConfig.screen`` and a source that can screen (the exact affine-kernel GP):
-   ``u_nom`` inside the box is first checked against the rows built from a covariance never
-   below the exact posterior's (the GP's prior, reduced by the online window; its mean exact:
-   :meth:`AffineGP.covariance_bound <gpcbf_gym.learning.AffineGP.covariance_bound>`), which
-   needs only the ``O(N)`` kernel rows. Every such row is below the exact one, so if ``u_nom``
-   meets them it meets the exact rows and step 1 would return it: it is returned as is
-   (``"inactive"``, ``screened=True``; the report's ``margin``, ``sig_*`` and
-   ``error_lower`` are then the screen's, each on the safe side of the exact posterior's).
-   Otherwise the steps below run on the exact posterior. The torque is the same either way.
+   ``u_nom`` inside the box is first checked against rows built from the training data's
+   exact posterior mean with the GP prior's covariance, never below that posterior's
+   (:meth:`AffineGP.screening_posterior <gpcbf_gym.learning.affine_gp.AffineGP.
+   screening_posterior>`), which needs only the ``O(N)`` kernel rows. Every such row is below
+   the training-data posterior's, so if ``u_nom`` meets them it is returned as is
+   (``"inactive"``, ``screened=True``; the report's ``margin``, ``sig_*`` and ``error_lower``
+   are then the screen's, each on the safe side). Otherwise the steps below run on the exact
+   posterior. Without an online window the torque is the same either way (step 1 would have
+   returned ``u_nom``); with one the screen does not read the window, so it certifies against
+   the posterior given the training data alone (a proper posterior given part of the data).
 1. ``u_nom`` inside the box and satisfying every row: it is the optimum; returned as is
    (``solver_status="inactive"``, ``intervened=False``).
 2. The hard QP on the configured backend, in its well-scaled form (``qp.py``), its answer made
