@@ -45,7 +45,7 @@ from gpcbf_gym.learning.affine_gp import AffinePosterior
 from gpcbf_gym.rollout import rollout
 from gpcbf_gym.train import training_env_fn
 from gpcbf_gym.train_config import TrainConfig
-from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
+from gpcbf_gym.wrappers import find_safety_filter, make_gp_filter
 
 SETTINGS = (
     (3, 10, 0.1, "scaled"),
@@ -85,9 +85,8 @@ def _explore(steps: int) -> tuple[AffineGP, NDArray[Any], NDArray[Any]]:
     model = filtered.filter.uncertainty
     config = TrainConfig(filter="gp")
     env = training_env_fn(config, model)()  # type: ignore[arg-type]
-    inner = env
-    while not isinstance(inner, SafetyFilter):
-        inner = inner.env  # type: ignore[attr-defined]
+    inner = find_safety_filter(env)
+    assert inner is not None
     core = inner.filter
     asked: list[tuple[NDArray[Any], NDArray[Any]]] = []
     plain = core.filter

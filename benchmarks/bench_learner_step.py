@@ -30,7 +30,7 @@ from tqdm.auto import tqdm
 from gpcbf_gym.learning import AffineGPUncertainty, AnchoredConfig
 from gpcbf_gym.train import training_env_fn
 from gpcbf_gym.train_config import TrainConfig
-from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
+from gpcbf_gym.wrappers import find_safety_filter, make_gp_filter
 
 VARIANTS: dict[str, tuple[AnchoredConfig | None, bool]] = {
     "exact": (None, False),
@@ -64,9 +64,7 @@ def _time_steps(env: gym.Env[Any, Any], steps: int, seed: int) -> tuple[list[flo
 def _reports(env: gym.Env[Any, Any]) -> list[bool]:
     """Whether each filter call of ``env``'s safety filter was screened, appended as it runs."""
     screened: list[bool] = []
-    inner: Any = env
-    while inner is not None and not isinstance(inner, SafetyFilter):
-        inner = getattr(inner, "env", None)
+    inner = find_safety_filter(env)
     if inner is not None:
         core = inner.filter
         call = core.filter

@@ -31,14 +31,7 @@ from gpcbf_gym.learning import AffineGPUncertainty
 from gpcbf_gym.safety import GPHOCBFFilter
 from gpcbf_gym.train import training_env_fn
 from gpcbf_gym.train_config import TrainConfig
-from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
-
-
-def _safety_filter(env: gym.Env[Any, Any]) -> SafetyFilter:
-    inner: Any = env
-    while not isinstance(inner, SafetyFilter):
-        inner = inner.env
-    return inner
+from gpcbf_gym.wrappers import find_safety_filter, make_gp_filter
 
 
 def _twinned(core: GPHOCBFFilter, counts: dict[str, Any]) -> None:
@@ -102,7 +95,9 @@ def main() -> None:
                 "examples": [],
             }
             env = training_env_fn(config, model)()
-            _twinned(_safety_filter(env).filter, counts)
+            wrapper = find_safety_filter(env)
+            assert wrapper is not None
+            _twinned(wrapper.filter, counts)
             rng = np.random.default_rng(seed)
             env.reset(seed=seed)
             for _ in range(steps):

@@ -9,7 +9,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import gpcbf_gym  # noqa: F401
-from gpcbf_gym.wrappers import SafetyFilter
+from gpcbf_gym.wrappers import RecordSafetyStats, SafetyFilter, find_safety_filter
 from tests.stubs import PointMassEnv
 
 REPORT_KEYS = {
@@ -143,3 +143,11 @@ def test_record_infeasible_writes_each_infeasible_step_and_counts_them(tmp_path)
     path.write_text("{broken\n")
     with pytest.raises(ValueError, match="JSON record"):
         summarise_infeasible(path)
+
+
+def test_find_safety_filter_walks_the_wrapper_chain() -> None:
+    env = gym.make("gpcbf_gym/UR3ObstacleReach-v0", episode_s=0.05)
+    assert find_safety_filter(env) is None
+    filtered = SafetyFilter(env, "nominal")
+    assert find_safety_filter(RecordSafetyStats(filtered)) is filtered
+    env.close()

@@ -3,7 +3,13 @@
 from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
 from gpcbf_gym.wrappers.infeasible_log import RecordInfeasible, summarise_infeasible
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
-from gpcbf_gym.wrappers.safety_filter import MODES, SafetyFilter, make_gp_filter, uncertainty_for
+from gpcbf_gym.wrappers.safety_filter import (
+    MODES,
+    SafetyFilter,
+    find_safety_filter,
+    make_gp_filter,
+    uncertainty_for,
+)
 
 __all__ = [
     "MODES",
@@ -12,6 +18,7 @@ __all__ = [
     "RecordInfeasible",
     "RecordSafetyStats",
     "SafetyFilter",
+    "find_safety_filter",
     "make_gp_filter",
     "summarise_infeasible",
     "uncertainty_for",

@@ -39,16 +39,16 @@ from gpcbf_gym.agents.velocity_command import (
 )
 from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.robot.limits import N_JOINTS
-from gpcbf_gym.wrappers.safety_filter import SafetyFilter, scene_obstacles, scene_points
+from gpcbf_gym.wrappers.safety_filter import (
+    find_safety_filter,
+    scene_obstacles,
+    scene_points,
+)
 
 
 def has_safety_filter(env: gym.Env[Any, Any]) -> bool:
     """Whether a :class:`SafetyFilter` is among ``env``'s wrappers."""
-    while isinstance(env, gym.Wrapper):
-        if isinstance(env, SafetyFilter):
-            return True
-        env = env.env
-    return False
+    return find_safety_filter(env) is not None
 
 
 class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):

@@ -218,6 +218,16 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         return u_safe / self._scaling.limits
 
 
+def find_safety_filter(env: gym.Env[Any, Any]) -> SafetyFilter | None:
+    """The outermost :class:`SafetyFilter` among ``env``'s wrappers (``env`` itself too), or
+    None."""
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, SafetyFilter):
+            return env
+        env = env.env
+    return None
+
+
 def make_gp_filter(
     env: gym.Env[Any, Any],
     save_path: str | Path | None = None,

@@ -25,21 +25,13 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from gpcbf_gym.wrappers.safety_filter import SafetyFilter
-
-
-def _safety_filter(env: gym.Env[Any, Any]) -> SafetyFilter | None:
-    while isinstance(env, gym.Wrapper):
-        if isinstance(env, SafetyFilter):
-            return env
-        env = env.env
-    return None
+from gpcbf_gym.wrappers.safety_filter import find_safety_filter
 
 
 def prefetch_posteriors(envs: Sequence[gym.Env[Any, Any]]) -> int:
     """Prefetch the posterior rows of every env's current state, one product per shared GP.
 
-    Envs without a :class:`SafetyFilter`, or whose filter's source has no prefetch (the
+    Envs without a :class:`~gpcbf_gym.wrappers.SafetyFilter`, or whose filter's source has no prefetch (the
     interval model, the nominal and oracle modes) or does not use the exact rows (the anchored
     posterior), are left alone.
 
@@ -48,7 +40,7 @@ def prefetch_posteriors(envs: Sequence[gym.Env[Any, Any]]) -> int:
     """
     groups: dict[int, tuple[Any, list[np.ndarray]]] = {}
     for env in envs:
-        wrapper = _safety_filter(env)
+        wrapper = find_safety_filter(env)
         source = getattr(getattr(wrapper, "filter", None), "uncertainty", None)
         gp = getattr(source, "gp", None)
         if wrapper is None or not hasattr(gp, "prefetch_rows"):
