@@ -209,20 +209,53 @@ def test_window_samples_added_without_features_integrate_to_the_same_posterior(
         np.testing.assert_allclose(a.cov, b.cov, atol=1e-10 * np.abs(b.cov).max())
 
 
-def test_screening_posterior_has_the_exact_mean_and_never_a_smaller_covariance(
+def test_screening_posteriors_have_the_exact_mean_and_never_a_smaller_covariance(
     affine: AffineGPUncertainty, data: UncertaintyDataset
 ) -> None:
+    """Level 0 (the prior's covariance) >= level 1 (given the subset) >= the exact posterior,
+    in the PSD order, all with the exact mean."""
     gp = affine.gp
+    assert gp.screening_levels == affine.screening_levels == 2
     rng = np.random.default_rng(5)
+    traces = np.zeros(3)
     for x in [*data.total_x[::7], *(data.total_x[:5] + rng.normal(0, 0.5, (5, 12)))]:
-        exact, screen = gp.posterior(x), gp.screening_posterior(x)
-        np.testing.assert_allclose(screen.mean, exact.mean, atol=1e-10 * np.abs(exact.mean).max())
-        gap = np.linalg.eigvalsh(screen.cov - exact.cov)  # (6, 7): PSD up to rounding
-        assert gap.min() >= -1e-9 * np.abs(screen.cov).max()
-        # near the data it is much wider: the screen is for states where that does not matter
-    assert np.einsum("ijj->", screen.cov) > np.einsum("ijj->", exact.cov)
+        exact = gp.posterior(x)
+        prior, subset = (gp.screening_posterior(x, level) for level in (0, 1))
+        for looser, tighter in ((prior, subset), (subset, exact)):
+            gap = np.linalg.eigvalsh(looser.cov - tighter.cov)  # (6, 7): PSD up to rounding
+            assert gap.min() >= -1e-9 * np.abs(looser.cov).max()
+        for screen in (prior, subset):
+            atol = 1e-10 * np.abs(exact.mean).max()
+            np.testing.assert_allclose(screen.mean, exact.mean, atol=atol)
+        traces += [np.einsum("ijj->", p.cov) for p in (prior, subset, exact)]
+    # near the data the subset's is far tighter than the prior's and near the exact one
+    assert traces[1] < 0.5 * traces[0] and traces[1] < 2.0 * traces[2], traces
+    with pytest.raises(ValueError, match="level must be in range"):
+        gp.screening_posterior(data.total_x[0], 2)
     with pytest.raises(ValueError, match="screen needs the exact"):
         with_posterior(affine, "anchored").screen_bounds(data.total_x[0], np.ones((1, 6)))
+    assert with_posterior(affine, "anchored").screening_levels == 0
+
+
+def test_screening_subset_level_is_the_posterior_given_those_points(
+    affine: AffineGPUncertainty, data: UncertaintyDataset
+) -> None:
+    """Level 1's covariance of output ``i`` is the exact posterior's of a GP rebuilt from the
+    subset's points alone (same hyperparameters); the subset is ``min(100, N // 2)`` distinct
+    points per output, chosen greedily (the first the point of largest prior variance)."""
+    gp = affine.gp
+    subset = gp.screening_subset
+    assert subset.shape == (6, gp.n_train // 2)
+    assert all(len(set(row.tolist())) == subset.shape[1] for row in subset)
+    arrays = dict(gp.state())
+    for i in (0, 4):
+        picked = dict(arrays, train_x=arrays["train_x"][subset[i]])
+        picked["train_y"] = arrays["train_y"][:, subset[i]]
+        reference = AffineGP.from_state(picked)
+        for x in (data.total_x[3], data.total_x[-2] + 0.05):
+            level, exact = gp.screening_posterior(x, 1), reference.posterior(x)
+            scale = np.abs(exact.cov[i]).max()
+            np.testing.assert_allclose(level.cov[i], exact.cov[i], atol=1e-8 * scale)
 
 
 def _screen_twins(

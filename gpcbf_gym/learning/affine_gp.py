@@ -60,6 +60,11 @@ N_COEFFICIENTS = N_JOINTS + 1
 TORQUE_SCALES = 0.25 * TORQUE_LIMITS
 """(6,) ``s``: torques enter the kernel as ``u / s`` (a quarter of the limits, Nm)."""
 
+SCREEN_SUBSET = 100
+"""Training points (at most half of them) given which level 1 of
+:meth:`AffineGP.screening_posterior` is the posterior: enough to be near the exact covariance
+on trajectory data, few enough for a product of ~0.05 ms."""
+
 GAIN_KERNELS = ("state", "pose")
 """``AffineGPFitConfig.gain_kernel``: the input-gain kernels on ``[q, qd]`` or on ``q``."""
 
@@ -307,6 +312,16 @@ class AffineGP:
             compound[i] = np.einsum("jab,ja,jb->ab", K, self._Y, self._Y)
         del sq, K
         _, self._L_inv = cholesky_factors(compound, h["noise"])
+        m = min(SCREEN_SUBSET, len(Z) // 2)
+        self._subset = np.stack(
+            [_greedy_subset(A, s2, m) for A, s2 in zip(compound, self._noise, strict=True)]
+        )  # (6, m)
+        picked = np.take_along_axis(
+            np.take_along_axis(compound, self._subset[:, :, None], axis=1),
+            self._subset[:, None, :],
+            axis=2,
+        )
+        self._subset_L_inv = cholesky_factors(picked, h["noise"])[1] if m else picked  # (6, m, m)
         centred = R - self._mean[:, None]
         whitened = np.einsum("iab,ib->ia", self._L_inv, centred)  # L^-1 (r - m)
         self._alpha = np.einsum("iba,ib->ia", self._L_inv, whitened)  # A^-1 (r - m)
@@ -517,21 +532,43 @@ class AffineGP:
             window.correct(Q, V, mean, cov)
         return self._physical(mean, cov)
 
-    def screening_posterior(self, x: ArrayLike) -> AffinePosterior:
-        """At state ``x`` (12,): the exact posterior mean given the training data, with the
-        prior's covariance, never below that posterior's (``P`` where the exact one is
-        ``P - V^T V``), from the ``O(N)`` kernel rows alone (no ``L^-1`` product). A torque that
-        meets rows built from it meets the chance constraint of the posterior given the
-        training data (a proper posterior, given part of what a window-conditioned filter has
-        seen): the filter's screen (``FilterConfig.screen``).
+    @property
+    def screening_levels(self) -> int:
+        """How many levels :meth:`screening_posterior` has: 2 (the prior's covariance, the
+        subset's), 1 if the training data are too few for a subset (``N < 2``)."""
+        return 2 if self._subset.shape[1] > 0 else 1
+
+    @property
+    def screening_subset(self) -> NDArray[np.intp]:
+        """(6, m) per output, the training points whose posterior is level 1 of
+        :meth:`screening_posterior`: ``m = min(SCREEN_SUBSET, N // 2)`` chosen greedily, each
+        the point with the largest variance left given those before (pivoted Cholesky of
+        ``K + s^2 I``)."""
+        return self._subset
+
+    def screening_posterior(self, x: ArrayLike, level: int = 0) -> AffinePosterior:
+        """At state ``x`` (12,): the exact posterior mean given the training data, with a
+        covariance never below that posterior's (``P - V^T V``), from the ``O(N)`` kernel rows
+        and no ``N^2`` product: level 0 the prior's ``P``; level 1 the covariance given the
+        :attr:`screening_subset` S alone, ``P - C_S A_S^-1 C_S^T`` (conditioning on more data
+        only shrinks a Gaussian's covariance, so it lies between the two; an ``m^2``
+        product). A torque that meets rows built from it meets the chance constraint of the
+        posterior given the training data (a proper posterior, given part of what a
+        window-conditioned filter has seen): the filter's screen (``FilterConfig.screen``).
 
         Raises:
-            ValueError: if ``x`` is not 12 finite numbers.
+            ValueError: if ``x`` is not 12 finite numbers or ``level`` is not a level.
         """
+        if level not in range(self.screening_levels):
+            raise ValueError(f"level must be in range({self.screening_levels}), got {level!r}")
         _, C = self.kernel_rows(x)
         mean = np.einsum("ijn,in->ij", C, self._alpha)
         mean[:, 0] += self._mean
-        return self._physical(mean, self._prior_cov.copy())
+        if level == 0:
+            return self._physical(mean, self._prior_cov.copy())
+        C_S = np.take_along_axis(C, self._subset[:, None, :], axis=2)  # (6, 7, m)
+        V_S = self._subset_L_inv @ C_S.transpose(0, 2, 1)  # (6, m, 7)
+        return self._physical(mean, self._prior_cov - V_S.transpose(0, 2, 1) @ V_S)
 
     def _physical(self, mean: NDArray[np.float64], cov: NDArray[np.float64]) -> AffinePosterior:
         """The posterior of standardised coefficients ``mean`` (6, 7), ``cov`` (6, 7, 7) in
@@ -589,6 +626,23 @@ class AffineGP:
         model = _build(torch.as_tensor(train_x), torch.as_tensor(train_y), cap, 1e-12, bool(pose))
         load_parameters(model, arrays)
         return cls(model, arrays["target_mean"], arrays["target_std"], cap)
+
+
+def _greedy_subset(A: NDArray[np.float64], noise: float, m: int) -> NDArray[np.intp]:
+    """(m,) indices into ``A + noise I`` (N, N), each the one with the largest variance left
+    given those before (the pivots of a partial pivoted Cholesky factorisation, ``O(N m^2)``)."""
+    residual = np.diag(A) + noise
+    rows = np.zeros((m, len(A)))
+    picked = np.zeros(m, dtype=np.intp)
+    for k in range(m):
+        p = int(np.argmax(residual))
+        picked[k] = p
+        column = A[p] - rows[:k, p] @ rows[:k]
+        column[p] += noise
+        rows[k] = column / np.sqrt(residual[p])
+        residual = residual - rows[k] ** 2
+        residual[picked[: k + 1]] = -np.inf
+    return picked
 
 
 def _build(

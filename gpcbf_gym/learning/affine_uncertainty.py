@@ -192,6 +192,11 @@ class AffineGPUncertainty:
         shares)."""
         return self.approximation is None
 
+    @property
+    def screening_levels(self) -> int:
+        """The levels of :meth:`screen_bounds`, loosest first (0 if it does not screen)."""
+        return self.gp.screening_levels if self.screens else 0
+
     def screen_bounds(
         self,
         x: NDArray[np.float64],
@@ -199,18 +204,21 @@ class AffineGPUncertainty:
         k_delta: float | None = None,
         centre: NDArray[np.float64] | None = None,
         gradient: bool = False,
+        level: int = 0,
     ) -> RowBounds:
-        """As :meth:`row_bounds`, from :meth:`AffineGP.screening_posterior` (the training data's
-        exact mean, the prior's covariance; no ``N^2`` product, the window not read): every
-        bound is at most that posterior's, so a torque that meets rows built from it meets the
+        """As :meth:`row_bounds`, from :meth:`AffineGP.screening_posterior` at ``level`` (the
+        training data's exact mean; the prior's covariance, or at level 1 the covariance given
+        a subset of the training points; no ``N^2`` product, the window not read): every bound
+        is at most that posterior's, so a torque that meets rows built from it meets the
         chance constraint of the posterior given the training data (``FilterConfig.screen``).
 
         Raises:
-            ValueError: for the anchored posterior (:attr:`screens` is False).
+            ValueError: for the anchored posterior (:attr:`screens` is False), or a ``level``
+                outside ``range(screening_levels)``.
         """
         if not self.screens:
             raise ValueError("the screen needs the exact posterior (approximation=None)")
-        return self._bounds(self.gp.screening_posterior(x), A, k_delta, centre, gradient)
+        return self._bounds(self.gp.screening_posterior(x, level), A, k_delta, centre, gradient)
 
     def _bounds(
         self,

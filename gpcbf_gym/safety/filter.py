@@ -22,10 +22,12 @@ answer is checked against the rows before it is called feasible.
 
 0. With ``FilterConfig.screen`` and a source that can screen (the exact affine-kernel GP):
    ``u_nom`` inside the box is first checked against rows built from the training data's
-   exact posterior mean with the GP prior's covariance, never below that posterior's
+   exact posterior mean with a covariance never below that posterior's, in two levels
    (:meth:`AffineGP.screening_posterior <gpcbf_gym.learning.affine_gp.AffineGP.
-   screening_posterior>`), which needs only the ``O(N)`` kernel rows. Every such row is below
-   the training-data posterior's, so if ``u_nom`` meets them it is returned as is
+   screening_posterior>`): the GP prior's covariance, then the covariance given a subset of
+   100 training points; both need only the ``O(N)`` kernel rows (and an ``m^2`` product for
+   the second). Every such row is below the training-data posterior's, so if ``u_nom`` meets
+   one level's it is returned as is
    (``"inactive"``, ``screened=True``; the report's ``margin``, ``sig_*`` and ``error_lower``
    are then the screen's, each on the safe side). Otherwise the steps below run on the exact
    posterior. Without an online window the torque is the same either way (step 1 would have
@@ -333,11 +335,15 @@ class GPHOCBFFilter:
     def _screen(
         self, x: NDArray[np.float64], u_nom: NDArray[np.float64], centre: NDArray[np.float64] | None
     ) -> HOCBFRows | None:
-        """Step 0 of the module docstring: the screen's rows if ``u_nom`` (in the box) meets
-        them, else None."""
-        screen = _Screen(self.uncertainty)
-        rows = bounded_rows(x, self._part(x), screen, self.config.k_delta, centre)
-        return rows if np.all(rows.margin(u_nom) >= 0.0) else None
+        """Step 0 of the module docstring: the rows of the first screening level that ``u_nom``
+        (in the box) meets, else None."""
+        levels = int(getattr(self.uncertainty, "screening_levels", 1))
+        for level in range(levels):
+            screen = _Screen(self.uncertainty, level)
+            rows = bounded_rows(x, self._part(x), screen, self.config.k_delta, centre)
+            if np.all(rows.margin(u_nom) >= 0.0):
+                return rows
+        return None
 
     def filter(self, x: ArrayLike, u_nom: ArrayLike) -> tuple[NDArray[np.float64], SafetyReport]:
         """Safe torque (6,) Nm for state ``x`` (12,) and nominal torque ``u_nom`` (6,) Nm.
@@ -535,9 +541,10 @@ class _Screen:
 
     centres = True
 
-    def __init__(self, source: Any) -> None:
+    def __init__(self, source: Any, level: int = 0) -> None:
         self.source = source
         self.mode = source.mode
+        self.level = level
 
     def row_bounds(
         self,
@@ -548,7 +555,7 @@ class _Screen:
         gradient: bool = False,
     ) -> RowBounds:
         bounds: RowBounds = self.source.screen_bounds(
-            x, A, k_delta, centre=centre, gradient=gradient
+            x, A, k_delta, centre=centre, gradient=gradient, level=self.level
         )
         return bounds
 

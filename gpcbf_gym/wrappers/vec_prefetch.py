@@ -31,9 +31,9 @@ from gpcbf_gym.wrappers.safety_filter import find_safety_filter
 def prefetch_posteriors(envs: Sequence[gym.Env[Any, Any]]) -> int:
     """Prefetch the posterior rows of every env's current state, one product per shared GP.
 
-    Envs without a :class:`~gpcbf_gym.wrappers.SafetyFilter`, or whose filter's source has no prefetch (the
-    interval model, the nominal and oracle modes) or does not use the exact rows (the anchored
-    posterior), are left alone.
+    Envs without a :class:`~gpcbf_gym.wrappers.SafetyFilter`, or whose filter's source has
+    no prefetch (the interval model, the nominal and oracle modes) or does not use the exact
+    rows (the anchored posterior), are left alone.
 
     Returns:
         How many states were prefetched (0 when no GP is shared by two or more envs).
