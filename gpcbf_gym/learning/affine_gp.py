@@ -303,6 +303,9 @@ class AffineGP:
         self._Xn = visible / self._lengthscale[:, :, None, :]  # (6, 7, N, d)
         self._Xn_sq = (self._Xn**2).sum(-1)  # (6, 7, N)
         self._Y = Z[:, d:].T  # (7, N)
+        # one query's kernel rows as one (42, 12) x (12, N) product (see _query_covariances)
+        self._states_T = np.ascontiguousarray(self._states.T)  # (12, N)
+        self._inv_lengthscale_sq = (self._mask[None] / self._lengthscale**2).reshape(-1, d)
         self._prior_cov = np.einsum("ij,jl->ijl", self._outputscale, np.eye(N_COEFFICIENTS))
         compound = np.empty((N_JOINTS, len(Z), len(Z)))  # sum_j y_j y'_j k_ij
         for i in range(N_JOINTS):  # one output at a time: (6, 7, N, N) is 5 GB at N = 4000
@@ -456,11 +459,28 @@ class AffineGP:
         key = x.tobytes()
         rows = self._rows.get(key)
         if rows is None:
-            Q = self.normalised_query(x)  # (6, 7, 1, d)
-            C = self.training_kernels(Q)[:, :, 0, :] * self._Y[None]  # (6, 7, N): c_ij
-            rows = [Q, C, None, None]
+            rows = [self.normalised_query(x), self._query_covariances(x), None, None]
             self._remember(key, rows, self._capacity)
         return rows
+
+    def _query_covariances(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``C`` (6, 7, N), ``c_ij = y_j k_ij(x, X)`` for one state ``x`` (12,): as
+        :meth:`training_kernels` of :meth:`normalised_query` times ``y``, with the 42 kernels'
+        cross terms in one product ``(x / l_ij^2) . X`` (the mask is 0 or 1) and the
+        exponentials in place (half the time of the batched form)."""
+        scaled = x / STATE_SCALES
+        weights = self._inv_lengthscale_sq * scaled  # (42, 12): x_d m_jd / l_ijd^2
+        sq = weights @ self._states_T  # (42, N)
+        sq *= -2.0
+        sq += (weights @ scaled)[:, None]
+        sq += self._Xn_sq.reshape(len(weights), -1)
+        np.maximum(sq, 0.0, out=sq)
+        sq *= -0.5
+        np.exp(sq, out=sq)
+        C = sq.reshape(self._Xn_sq.shape)
+        C *= self._outputscale[:, :, None]
+        C *= self._Y[None]
+        return C
 
     def prefetch_rows(self, states: ArrayLike) -> None:
         """Compute :meth:`training_rows` for every state of ``states`` (n, 12) at once (one
