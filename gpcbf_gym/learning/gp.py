@@ -288,7 +288,7 @@ def checked_array(
     array = array.astype(np.float64)
     if shape is not None and array.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise ValueError(f"{name} must be finite, got {array}")
     if positive and np.any(array <= 0.0):
         raise ValueError(f"{name} must be > 0, got {array}")

@@ -11,6 +11,6 @@ def as_vector(name: str, value: ArrayLike, size: int) -> NDArray[np.float64]:
     array = np.asarray(value, dtype=np.float64)
     if array.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {array.shape}")
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise ValueError(f"{name} must be finite, got {array}")
     return array
