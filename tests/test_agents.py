@@ -92,6 +92,32 @@ def test_safe_velocity_is_the_projection_onto_the_cbf_half_space(robot: RobotMod
     assert 0 < active < 20  # both cases were exercised
 
 
+def test_safe_velocity_by_daqp_equals_the_cvxpy_reference(robot: RobotModel) -> None:
+    """Two rows and the box active together: DAQP's answer is Clarabel's on the same QP."""
+    q = HOME_Q + 0.1
+    p = robot.tool_position(q)
+    spheres = [Sphere(tuple(p + [0.0, 0.0, -0.06]), 0.05), Sphere(tuple(p + [0.05, 0, 0]), 0.04)]
+    planner = CBFVelocityPlanner(robot, spheres)
+    rng = np.random.default_rng(3)
+    solved = 0
+    for _ in range(40):
+        qd_des = rng.normal(0.0, 2.0, 6)
+        rows = planner._pairs(q)
+        A = np.array([row.a for row in rows])
+        rhs = -planner.config.alpha * np.array([row.b for row in rows])
+        clipped = np.clip(qd_des, -planner._limits, planner._limits)
+        if np.all(A @ clipped >= rhs):
+            continue
+        qd, feasible = planner.safe_velocity(q, qd_des)
+        planner._qd_des.value, planner._A.value, planner._rhs.value = qd_des, A, rhs
+        planner._hard.solve(solver="CLARABEL")
+        assert feasible and planner._hard.status == "optimal"
+        np.testing.assert_allclose(qd, planner._qd.value, atol=1e-6)
+        assert np.all(A @ qd >= rhs - 1e-9) and np.all(np.abs(qd) <= planner._limits + 1e-9)
+        solved += 1
+    assert solved > 10
+
+
 def test_infeasible_step_is_flagged_and_best_effort(robot: RobotModel) -> None:
     q = HOME_Q.copy()
     p = robot.tool_position(q)

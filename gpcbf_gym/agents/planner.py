@@ -8,10 +8,13 @@ At every planning step, with tool error ``e = p(q) - P(t)``:
                     -qd_max <= qd <= qd_max
     q      <- q + qd_safe dt                               (the paper omits the dt)
 
-The planner is kinematic and uses only the (exact) kinematics of the nominal model. The QP is
-formulated once in cvxpy with Parameters (DPP). When the box-clipped ``qd_des`` already satisfies
-every row it is the QP's exact solution (the box is separable, so clipping is its projection, and
-a projection that meets the other constraints is the optimum); then cvxpy is not called.
+The planner is kinematic and uses only the (exact) kinematics of the nominal model. When the
+box-clipped ``qd_des`` already satisfies every row it is the QP's exact solution (the box is
+separable, so clipping is its projection, and a projection that meets the other constraints is
+the optimum); then no solver is called. Otherwise DAQP solves the QP (dense, dual active set:
+tens of microseconds) and its answer is kept if it meets every row and the box to 1e-9; if not,
+or if DAQP reports no solution, the QP formulated once in cvxpy with Parameters (DPP) is solved
+by Clarabel (the reference; the two agree to the solvers' tolerances, tested).
 
 If the QP is infeasible (e.g. velocity limits too tight for the barrier rows), the planner solves
 a relaxed QP with a heavily penalised slack on the rows, returns that best-effort velocity and
@@ -27,6 +30,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import cvxpy as cp
+import daqp
 import numpy as np
 from numpy.typing import NDArray
 
@@ -40,6 +44,8 @@ Reference = Callable[[float], tuple[NDArray[np.float64], NDArray[np.float64]]]
 """A tool reference: time (s) -> ``P(t)`` (3,) m and ``Pdot(t)`` (3,) m/s."""
 
 _SLACK_WEIGHT = 1e6
+_DAQP_OPTIMAL = (1, 2)  # optimal, optimal with soft-constraint violations (none here)
+_DAQP_TOLERANCE = 1e-9  # rad/s (rows: in their own units) a DAQP answer may miss by
 
 
 @dataclass(frozen=True)
@@ -206,6 +212,9 @@ class CBFVelocityPlanner:
         rhs = -self.config.alpha * np.array([row.b for row in rows])
         if np.all(A @ clipped >= rhs):
             return clipped, True
+        fast = self._solve_daqp(qd_des, A, rhs)
+        if fast is not None:
+            return fast, True
         self._qd_des.value, self._A.value, self._rhs.value = qd_des, A, rhs
         self._hard.solve(solver=cp.CLARABEL)
         if self._hard.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and self._qd.value is not None:
@@ -214,6 +223,25 @@ class CBFVelocityPlanner:
         if self._qd.value is None or not np.all(np.isfinite(self._qd.value)):
             raise RuntimeError(f"planner QP failed: status {self._relaxed.status}")
         return np.asarray(self._qd.value, dtype=np.float64), False
+
+    def _solve_daqp(
+        self, qd_des: NDArray[np.float64], A: NDArray[np.float64], rhs: NDArray[np.float64]
+    ) -> NDArray[np.float64] | None:
+        """The hard QP by DAQP (``H = 2 I``, ``f = -2 qd_des``): its answer (6,) rad/s if it
+        meets every row and the box to :data:`_DAQP_TOLERANCE`, else None."""
+        n = N_JOINTS
+        upper = np.concatenate([self._limits, np.full(len(rhs), 1e30)])
+        lower = np.concatenate([-self._limits, rhs])
+        sense = np.zeros(n + len(rhs), dtype=np.int32)
+        x, _, exitflag, _ = daqp.solve(
+            2.0 * np.eye(n), -2.0 * qd_des, np.ascontiguousarray(A), upper, lower, sense
+        )
+        if exitflag not in _DAQP_OPTIMAL:
+            return None
+        qd = np.asarray(x, dtype=np.float64)
+        tol = _DAQP_TOLERANCE
+        met = np.all(A @ qd >= rhs - tol) and np.all(np.abs(qd) <= self._limits + tol)
+        return qd if met and np.all(np.isfinite(qd)) else None
 
     def plan(
         self, q0: NDArray[np.float64], reference: Reference, duration_s: float, dt: float
