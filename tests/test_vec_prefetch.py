@@ -9,6 +9,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from gpcbf_gym.agents import PlannerPIDPolicy
 from gpcbf_gym.envs import UR3ObstacleEnv
 from gpcbf_gym.learning import AffineGPFitConfig, collect, fit_affine_uncertainty
+from gpcbf_gym.safety import FilterConfig
 from gpcbf_gym.wrappers import SafetyFilter
 from gpcbf_gym.wrappers.vec_prefetch import VecPrefetchPosterior, prefetch_posteriors
 
@@ -64,7 +65,7 @@ def test_vec_env_with_prefetch_steps_like_without(model) -> None:  # type: ignor
         VecPrefetchPosterior(object())
 
 
-def test_anchored_filters_are_not_prefetched(model) -> None:  # type: ignore[no-untyped-def]
+def test_anchored_and_screening_filters_are_not_prefetched(model) -> None:  # type: ignore[no-untyped-def]
     from gpcbf_gym.learning import AffineGPUncertainty, AnchoredConfig
 
     anchored = AffineGPUncertainty(model.gp, approximation=AnchoredConfig())
@@ -76,3 +77,8 @@ def test_anchored_filters_are_not_prefetched(model) -> None:  # type: ignore[no-
     for env in exact:
         env.reset(seed=0)
     assert prefetch_posteriors(exact) == 2
+    screening = FilterConfig(screen=True)
+    screened = [SafetyFilter(UR3ObstacleEnv(task="reach"), "gp", model, screening)] * 2
+    for env in screened:
+        env.reset(seed=0)
+    assert prefetch_posteriors(screened) == 0  # its screen needs no rows on most steps

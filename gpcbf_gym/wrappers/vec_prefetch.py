@@ -14,6 +14,8 @@ Where it helps: torque-level agents, whose every env step is one filter step. A 
 agent (:class:`~gpcbf_gym.wrappers.JointVelocityAction`) runs ``action_repeat`` control steps
 inside one env step, of which only the first is prefetched; for those, and whenever there are
 cores to spare, ``SubprocVecEnv`` (one process per env) is the better use of the machine.
+Filters that screen (``FilterConfig.screen``, as ``gpcbf-train``'s do) are not prefetched:
+their screen lets most steps through without the rows.
 """
 
 from __future__ import annotations
@@ -33,7 +35,8 @@ def prefetch_posteriors(envs: Sequence[gym.Env[Any, Any]]) -> int:
 
     Envs without a :class:`~gpcbf_gym.wrappers.SafetyFilter`, or whose filter's source has
     no prefetch (the interval model, the nominal and oracle modes) or does not use the exact
-    rows (the anchored posterior), are left alone.
+    rows (the anchored posterior), or whose filter screens (``FilterConfig.screen``: most of
+    its steps need no rows, so a prefetch would compute them for nothing), are left alone.
 
     Returns:
         How many states were prefetched (0 when no GP is shared by two or more envs).
@@ -47,6 +50,8 @@ def prefetch_posteriors(envs: Sequence[gym.Env[Any, Any]]) -> int:
             continue
         if getattr(source, "approximation", None) is not None:
             continue  # the anchored posterior does not read the exact rows
+        if wrapper.filter.screens:
+            continue  # its screen lets most steps through without the rows
         groups.setdefault(id(gp), (gp, []))[1].append(wrapper.plant_state)
     prefetched = 0
     for gp, states in groups.values():
