@@ -196,7 +196,10 @@ def test_dummy_vec_env_with_the_gp_filter_prefetches_its_shared_rows(
     monkeypatch.setattr(vec_prefetch, "prefetch_posteriors", counting)
     argv = ["--algo", "ppo", "--filter", "gp", "--action", "torque", "--n-envs", "2"]
     argv += ["--vec-env", "dummy", "--smoke", "--timesteps", "64", "--out", str(tmp_path)]
-    assert main(argv) == 0
+    assert main([*argv, "--no-screen"]) == 0
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["config"]["vec_env"] == "dummy" and run["n_envs"] == 2
     assert calls and max(calls) == 2  # both envs' states in one product
+    calls.clear()
+    assert main(argv) == 0  # gpcbf-train's default screen: its steps mostly need no rows
+    assert calls and max(calls) == 0
