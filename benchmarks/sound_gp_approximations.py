@@ -148,8 +148,7 @@ def _galerkin(
     scale = np.concatenate([[1.0], 1.0 / TORQUE_SCALES])
 
     def coefficients(x: NDArray[np.float64]) -> NDArray[np.float64]:
-        q = (x / STATE_SCALES)[None, None, None, :] / gp._lengthscale[:, :, None, :]
-        return gp._component_kernels(q, (q**2).sum(-1))[:, :, 0, :] * gp._Y[None]
+        return gp.kernel_rows(x)[1]  # c_ij, with the GP's own state mask
 
     def sd(S: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
         y = np.concatenate([[1.0], u]) * scale

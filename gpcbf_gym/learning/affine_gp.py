@@ -63,7 +63,8 @@ TORQUE_SCALES = 0.25 * TORQUE_LIMITS
 SCREEN_SUBSET = 100
 """Training points (at most half of them) given which level 1 of
 :meth:`AffineGP.screening_posterior` is the posterior: enough to be near the exact covariance
-on trajectory data, few enough for a product of ~0.05 ms."""
+on trajectory data, few enough for a product of ~0.1 ms at N = 400 (the level's extra cost,
+measured)."""
 
 GAIN_KERNELS = ("state", "pose")
 """``AffineGPFitConfig.gain_kernel``: the input-gain kernels on ``[q, qd]`` or on ``q``."""
@@ -331,13 +332,6 @@ class AffineGP:
         self._rows: dict[bytes, list[Any]] = {}  # state bytes -> [Q, C, V, (Q, C, V)]
         self._capacity = 1  # the last state, and the last prefetch's
 
-    def _component_kernels(
-        self, Q: NDArray[np.float64], Q_sq: NDArray[np.float64]
-    ) -> NDArray[np.float64]:
-        """``k_ij(q, X)`` (6, 7, n, N) for lengthscale-normalised queries ``Q`` (6, 7, n, d)."""
-        sq = Q_sq[..., :, None] + self._Xn_sq[..., None, :] - 2.0 * Q @ self._Xn.swapaxes(-1, -2)
-        return np.asarray(self._outputscale[:, :, None, None] * np.exp(-0.5 * np.maximum(sq, 0.0)))
-
     # -- the cached factors, read by a ConditioningWindow ------------------------------------
     n_coefficients = N_COEFFICIENTS
     """7: the drift and one input gain per torque."""
@@ -414,10 +408,6 @@ class AffineGP:
         """(7,) ``y = [1, u / s]`` of a torque ``u`` (6,) Nm."""
         return np.concatenate([[1.0], u / TORQUE_SCALES])
 
-    def training_kernels(self, Qn: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``k_ij(x, X)`` (6, 7, q, N) for normalised queries ``Qn`` (6, 7, q, 12)."""
-        return self._component_kernels(Qn, (Qn**2).sum(-1))
-
     def kernel_rows(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """At state ``x`` (12,): the normalised query ``Q`` (6, 7, 1, 12) and the coefficients'
         covariances with the training targets ``C`` (6, 7, N) (``c_ij``): the ``O(N)`` part of
@@ -464,10 +454,9 @@ class AffineGP:
         return rows
 
     def _query_covariances(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``C`` (6, 7, N), ``c_ij = y_j k_ij(x, X)`` for one state ``x`` (12,): as
-        :meth:`training_kernels` of :meth:`normalised_query` times ``y``, with the 42 kernels'
-        cross terms in one product ``(x / l_ij^2) . X`` (the mask is 0 or 1) and the
-        exponentials in place (half the time of the batched form)."""
+        """``C`` (6, 7, N), ``c_ij = y_j k_ij(x, X)`` for one state ``x`` (12,): the 42 kernels'
+        cross terms in one product ``(x / l_ij^2) . X`` (the mask is 0 or 1), the exponentials
+        in place."""
         scaled = x / STATE_SCALES
         weights = self._inv_lengthscale_sq * scaled  # (42, 12): x_d m_jd / l_ijd^2
         sq = weights @ self._states_T  # (42, N)
@@ -498,15 +487,12 @@ class AffineGP:
         self._capacity = len(X) + 1  # a state asked about besides them keeps them
         if len(X) == 0:
             return
-        scaled = (X / STATE_SCALES)[None, None, :, :] * self._mask[None, :, None, :]
-        Qn = scaled / self._lengthscale[:, :, None, :]  # (6, 7, n, d)
-        C = self.training_kernels(Qn) * self._Y[None, :, None, :]  # (6, 7, n, N)
+        Cs = [self._query_covariances(x) for x in X]  # O(N) each; the product is shared
         n, N = len(X), self.n_train
-        stacked = C.transpose(0, 2, 1, 3).reshape(N_JOINTS, n * N_COEFFICIENTS, N)
+        stacked = np.stack(Cs, axis=1).reshape(N_JOINTS, n * N_COEFFICIENTS, N)
         V = self.features(stacked.transpose(0, 2, 1)).reshape(N_JOINTS, N, n, N_COEFFICIENTS)
-        for k, x in enumerate(X):
-            Q_k = Qn[:, :, k : k + 1, :]
-            C_k, V_k = np.ascontiguousarray(C[:, :, k, :]), np.ascontiguousarray(V[:, :, k, :])
+        for k, (x, C_k) in enumerate(zip(X, Cs, strict=True)):
+            Q_k, V_k = self.normalised_query(x), np.ascontiguousarray(V[:, :, k, :])
             rows = [Q_k, C_k, V_k, (Q_k, C_k, V_k)]
             self._remember(x.tobytes(), rows, self._capacity)
 
@@ -660,8 +646,8 @@ def _greedy_subset(A: NDArray[np.float64], noise: float, m: int) -> NDArray[np.i
         column = A[p] - rows[:k, p] @ rows[:k]
         column[p] += noise
         rows[k] = column / np.sqrt(residual[p])
-        residual = residual - rows[k] ** 2
-        residual[picked[: k + 1]] = -np.inf
+        residual -= rows[k] ** 2
+        residual[p] = -np.inf  # stays -inf: never picked again
     return picked
 
 
