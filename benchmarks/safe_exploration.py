@@ -144,6 +144,16 @@ def main() -> None:
         default=True,
         help="the gp filter's screen in training (gpcbf-train --screen, the default)",
     )
+    parser.add_argument(
+        "--buffer-action",
+        default="agent",
+        help="gpcbf-train --buffer-action for the filtered runs (executed: the shielded command)",
+    )
+    parser.add_argument(
+        "--shield-penalty",
+        default="0",
+        help="gpcbf-train --shield-penalty for the filtered runs",
+    )
     parser.add_argument("--smoke", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/safe_exploration"))
     parser.add_argument("--tag", default="", help="suffix of the result files")
@@ -190,6 +200,14 @@ def main() -> None:
                         *(["--smoke"] if args.smoke else []),
                         *([] if args.screen else ["--no-screen"]),
                         *(
+                            [
+                                *("--buffer-action", args.buffer_action),
+                                *("--shield-penalty", args.shield_penalty),
+                            ]
+                            if filter_mode != "none"
+                            else []
+                        ),
+                        *(
                             ["--posterior", args.posterior]
                             if args.posterior and filter_mode == "gp"
                             else []
@@ -208,6 +226,8 @@ def main() -> None:
                     "action_repeat": int(args.action_repeat),
                     "posterior": result.run.get("posterior"),
                     "screen": result.run.get("screen"),
+                    "buffer_action": result.run.get("buffer_action"),
+                    "shield_penalty": result.run.get("shield_penalty"),
                     "training": result.run["training"],
                     "train_wall_s": result.run["wall_time_s"],
                     "eval_unfiltered": _evaluate(agent, model, False, episodes, env_kwargs),

@@ -33,7 +33,7 @@ import torch
 
 import gpcbf_gym
 from gpcbf_gym.agents.hyperparams import HYPERPARAMS, SMOKE_OVERRIDES
-from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS, algorithm_class
+from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS, BUFFER_ACTIONS, algorithm_class
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
 from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
 from gpcbf_gym.learning.affine_uncertainty import with_posterior
@@ -89,6 +89,7 @@ def make_env_fn(
     filter_config: FilterConfig | None = None,
     velocity_shield: bool | None = None,
     infeasible_path: Path | None = None,
+    shield_penalty: float = 0.0,
 ) -> Callable[[], gym.Env[Any, Any]]:
     """A picklable-enough factory for SB3's vec envs: env -> filter -> stats -> [velocity
     commands, if ``command`` is given] -> Monitor."""
@@ -103,7 +104,7 @@ def make_env_fn(
                 env = RecordInfeasible(env, infeasible_path)
         env = RecordSafetyStats(env)
         if command is not None:
-            env = JointVelocityAction(env, command, velocity_shield)
+            env = JointVelocityAction(env, command, velocity_shield, shield_penalty)
         filename = str(monitor_path) if monitor_path is not None else None
         return Monitor(env, filename=filename, info_keywords=(*SAFETY_KEYWORDS, "is_success"))
 
@@ -134,6 +135,7 @@ def training_env_fn(
         args.filter_config(),
         args.shielded,
         infeasible_path,
+        args.shield_penalty,
     )
 
 
@@ -211,7 +213,7 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
             vec_env = VecPrefetchPosterior(vec_env)
     vec_env.seed(args.seed)
     tensorboard = str(args.out / "tb") if importlib.util.find_spec("tensorboard") else None
-    model = algorithm_class(args.algo)(
+    model = algorithm_class(args.algo, args.buffer_action)(
         "MlpPolicy",
         vec_env,
         seed=args.seed,
@@ -240,6 +242,8 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         else None,  # whether the filter's screen ran (the exact posterior's only)
         "command": command.as_dict() if command is not None else None,
         "velocity_shield": args.shielded if command is not None else False,
+        "buffer_action": args.buffer_action,
+        "shield_penalty": args.shield_penalty,
         "seed": args.seed,
         "timesteps": args.timesteps,
         "n_envs": args.n_envs,
@@ -360,6 +364,20 @@ def build_parser() -> argparse.ArgumentParser:
         default="auto",
         help="velocity interface: pass each command through the upper-level velocity CBF QP "
         "before the PID (the double level); auto: on when --filter is not none",
+    )
+    p.add_argument(
+        "--buffer-action",
+        choices=BUFFER_ACTIONS,
+        default="agent",
+        help="sac/td3: store the agent's own command in the replay buffer, or the command the "
+        "velocity shield let through (info['executed_command'], the shielded-RL relabelling)",
+    )
+    p.add_argument(
+        "--shield-penalty",
+        type=float,
+        default=0.0,
+        help="reward cost per unit of normalised velocity-shield correction per control step "
+        "(the Reach reward is -distance in m per control step)",
     )
     p.add_argument("--timesteps", type=int, default=100_000, help="agent steps to train")
     p.add_argument("--seed", type=int, default=0, help="seeds the agent, the envs and the GP data")

@@ -15,8 +15,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 import gpcbf_gym
-from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS
+from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS, BUFFER_ACTIONS, OFF_POLICY
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
 from gpcbf_gym.learning.anchored import POSTERIORS
 from gpcbf_gym.robot.limits import VELOCITY_LIMITS
@@ -49,6 +51,11 @@ class TrainConfig:
             posterior's ``N^2`` product on most of a learner's steps); on by default.
         max_speed: joint speed of a velocity command of 1, rad/s.
         velocity_shield: the upper-level velocity CBF before the PID (:data:`VELOCITY_SHIELDS`).
+        buffer_action: what SAC or TD3 stores as a transition's action (:data:`~gpcbf_gym.
+            agents.sb3.BUFFER_ACTIONS`): the agent's own (``agent``) or the command the
+            velocity shield let through (``executed``; velocity interface, shield on).
+        shield_penalty: reward cost per unit of normalised velocity-shield correction per
+            control step, >= 0 (:class:`~gpcbf_gym.wrappers.JointVelocityAction`; shield on).
         timesteps: agent steps to train, >= 1.
         seed: seeds the agent, the envs and the GP data.
         n_envs: parallel environments, >= 1.
@@ -80,6 +87,8 @@ class TrainConfig:
     screen: bool = True
     max_speed: float = 1.0
     velocity_shield: str = "auto"
+    buffer_action: str = "agent"
+    shield_penalty: float = 0.0
     timesteps: int = 100_000
     seed: int = 0
     n_envs: int = 1
@@ -100,6 +109,7 @@ class TrainConfig:
             ("action", ACTIONS),
             ("velocity_shield", VELOCITY_SHIELDS),
             ("vec_env", VEC_ENVS),
+            ("buffer_action", BUFFER_ACTIONS),
             ("env", tuple(sorted(gpcbf_gym.ENV_IDS))),
         ):
             if getattr(self, name) not in choices:
@@ -113,6 +123,18 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if self.buffer_action == "executed" and not (
+            self.algo in OFF_POLICY and self.action == "velocity" and self.shielded
+        ):
+            raise ValueError(
+                f"buffer_action 'executed' needs an off-policy algo {OFF_POLICY}, the velocity "
+                "action and the velocity shield"
+            )
+        penalty = float(self.shield_penalty)
+        if not (np.isfinite(penalty) and penalty >= 0.0):
+            raise ValueError(f"shield_penalty must be finite and >= 0, got {self.shield_penalty!r}")
+        if penalty > 0.0 and not (self.action == "velocity" and self.shielded):
+            raise ValueError("shield_penalty > 0 needs the velocity action and the velocity shield")
         if not isinstance(self.env_kwargs, Mapping):
             raise ValueError(f"env_kwargs must be a mapping, got {type(self.env_kwargs).__name__}")
         try:

@@ -11,10 +11,13 @@ the unwrapped env whatever the agent commands: an agent trained on joint-velocit
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandPolicy
 from gpcbf_gym.robot.points import ControlPoint
@@ -25,14 +28,64 @@ ACTIONS = ("velocity", "torque")
 """What a trained agent commands: joint velocities (tracked by the PID) or normalised torques."""
 
 
-def algorithm_class(name: str) -> Any:
-    """The SB3 class for ``"ppo"``, ``"sac"`` or ``"td3"``."""
+BUFFER_ACTIONS = ("agent", "executed")
+"""What an off-policy learner stores as a transition's action: its own, or the command the
+velocity shield let through (``info["executed_command"]`` of
+:class:`~gpcbf_gym.wrappers.JointVelocityAction`)."""
+OFF_POLICY = ("sac", "td3")
+
+
+def algorithm_class(name: str, buffer_action: str = "agent") -> Any:
+    """The SB3 class for ``"ppo"``, ``"sac"`` or ``"td3"``.
+
+    ``buffer_action="executed"`` (SAC and TD3 only) returns a subclass that stores in its
+    replay buffer the action the env reports it executed (``info["executed_command"]``, in the
+    env's action space) instead of the one the policy chose: the shielded-RL relabelling, so
+    the critic learns the value of what was done. Its saved models load with the plain class.
+    """
     import stable_baselines3 as sb3
 
     classes = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}
     if name.lower() not in classes:
         raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {name!r}")
-    return classes[name.lower()]
+    if buffer_action not in BUFFER_ACTIONS:
+        raise ValueError(f"buffer_action must be one of {BUFFER_ACTIONS}, got {buffer_action!r}")
+    if buffer_action == "agent":
+        return classes[name.lower()]
+    if name.lower() not in OFF_POLICY:
+        raise ValueError(f"buffer_action 'executed' needs an off-policy algorithm {OFF_POLICY}")
+    return _executed_class(name.lower())
+
+
+@functools.cache
+def _executed_class(name: str) -> Any:
+    """SAC or TD3 storing ``info["executed_command"]`` as each transition's action."""
+    import stable_baselines3 as sb3
+
+    base: Any = {"sac": sb3.SAC, "td3": sb3.TD3}[name]
+
+    class ExecutedActions(base):
+        def _store_transition(
+            self,
+            replay_buffer: Any,
+            buffer_action: np.ndarray,
+            new_obs: Any,
+            reward: np.ndarray,
+            dones: np.ndarray,
+            infos: list[dict[str, Any]],
+        ) -> None:
+            try:
+                executed = np.stack([np.asarray(info["executed_command"]) for info in infos])
+            except KeyError as error:
+                raise KeyError(
+                    "buffer_action 'executed' needs envs that report info['executed_command'] "
+                    "(JointVelocityAction, the velocity interface)"
+                ) from error
+            stored = self.policy.scale_action(executed).astype(buffer_action.dtype)
+            super()._store_transition(replay_buffer, stored, new_obs, reward, dones, infos)
+
+    ExecutedActions.__name__ = ExecutedActions.__qualname__ = f"{base.__name__}ExecutedActions"
+    return ExecutedActions
 
 
 def load_agent(path: str | Path, algo: str | None = None) -> Any:

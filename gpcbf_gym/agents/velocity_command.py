@@ -138,6 +138,9 @@ class VelocityCommandTracker:
 
     Attributes:
         last_correction: ``max |qd_ref - c max_speed|`` of the last step, rad/s (0 unshielded).
+        last_correction_norm: ``||qd_ref - c max_speed||_2`` of the last step, rad/s.
+        last_reference: the last step's reference velocity ``qd_ref`` (6,), rad/s (after the
+            shield).
         last_feasible: whether the shield's QP was feasible at the last step.
     """
 
@@ -152,6 +155,8 @@ class VelocityCommandTracker:
         self.q_ref = np.zeros(N_JOINTS)
         self.shield = shield
         self.last_correction = 0.0
+        self.last_correction_norm = 0.0
+        self.last_reference = np.zeros(N_JOINTS)
         self.last_feasible = True
 
     def reset(self, q: ArrayLike) -> None:
@@ -170,7 +175,10 @@ class VelocityCommandTracker:
         if self.shield is not None:
             commanded = qd_ref
             qd_ref, self.last_feasible = self.shield(self.q_ref, commanded)
-            self.last_correction = float(np.max(np.abs(qd_ref - commanded)))
+            change = qd_ref - commanded
+            self.last_correction = float(np.max(np.abs(change)))
+            self.last_correction_norm = float(np.sqrt(change @ change))
+        self.last_reference = qd_ref
         lag = self.config.max_lag
         self.q_ref = np.clip(self.q_ref + qd_ref * self.pid.dt, q - lag, q + lag)
         return self.pid.torque(q, qd, self.q_ref, qd_ref)

@@ -21,6 +21,14 @@ rad/s, and whether its QP was feasible), and ``info["velocity_shield"]`` counts 
 the upper level changed the command at (``interventions``), its infeasible steps and its largest
 correction, rad/s. ``velocity_shield=False`` keeps the single level (the command straight to the
 PID) for comparison.
+
+**What the learner sees of the shield** (for the shielded-RL remedies of an off-policy learner):
+``info["executed_command"]`` is the normalised command the held steps' references actually
+followed, ``mean(qd_ref) / max_speed`` in ``[-1, 1]^6`` (the clipped command itself without the
+shield); ``gpcbf-train --buffer-action executed`` stores it in the replay buffer instead of the
+agent's own action. ``shield_penalty = k > 0`` subtracts ``k ||qd_ref - c max_speed||_2 /
+max_speed`` from every held control step's reward (a cost on asking for what the shield must
+change; the Reach reward is ``-distance`` in m per control step).
 """
 
 from __future__ import annotations
@@ -59,6 +67,11 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         config: command scaling, hold and lag bound.
         velocity_shield: the upper-level velocity CBF (module docstring); None: on when a
             safety filter is inside.
+        shield_penalty: reward cost per unit of normalised shield correction per control
+            step, >= 0 (module docstring; needs the shield when > 0).
+
+    Raises:
+        ValueError: a negative or non-finite ``shield_penalty``, or one > 0 without the shield.
     """
 
     def __init__(
@@ -66,8 +79,13 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         env: gym.Env[Any, Any],
         config: VelocityCommandConfig | None = None,
         velocity_shield: bool | None = None,
+        shield_penalty: float = 0.0,
     ) -> None:
         super().__init__(env)
+        penalty = float(shield_penalty)
+        if not (np.isfinite(penalty) and penalty >= 0.0):
+            raise ValueError(f"shield_penalty must be finite and >= 0, got {shield_penalty!r}")
+        self.shield_penalty = penalty
         self.config = config if config is not None else VelocityCommandConfig()
         base = env.unwrapped
         control_dt = getattr(base, "control_dt", None)
@@ -88,6 +106,8 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
             shield = VelocityShield(
                 robot, scene_obstacles(base), self.config.max_speed, points=scene_points(base)
             )
+        if penalty > 0.0 and not self.velocity_shield:
+            raise ValueError("shield_penalty > 0 needs the velocity shield")
         self.tracker = VelocityCommandTracker(self.config, float(control_dt), shield)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(N_JOINTS,), dtype=np.float32)
         self._observation: NDArray[np.float64] | None = None
@@ -111,10 +131,12 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         cost_steps = 0
         count = 0
         shielded, infeasible, largest = 0, 0, 0.0
+        executed = np.zeros(N_JOINTS)
         while count < self.config.action_repeat:
             count += 1
             torque = self.tracker.action(self._observation, command)
             observation, reward, terminated, truncated, info = self.env.step(torque)
+            executed += self.tracker.last_reference
             if self.tracker.shield is not None:
                 correction = self.tracker.last_correction
                 shielded += int(correction > 1e-9)
@@ -127,12 +149,23 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
                     }
             self._observation = np.asarray(observation, dtype=np.float64)
             total += float(reward)
+            if self.shield_penalty > 0.0:
+                total -= (
+                    self.shield_penalty * self.tracker.last_correction_norm / self.config.max_speed
+                )
             step_cost = float(info.get("cost", 0.0))
             cost = max(cost, step_cost)
             cost_steps += int(step_cost > 0.0)
             if terminated or truncated:
                 break
-        info = {**info, "cost": cost, "cost_steps": cost_steps, "control_steps": count}
+        executed_command = np.clip(executed / (count * self.config.max_speed), -1.0, 1.0)
+        info = {
+            **info,
+            "cost": cost,
+            "cost_steps": cost_steps,
+            "control_steps": count,
+            "executed_command": executed_command.astype(np.float32),
+        }
         if self.tracker.shield is not None:
             info["velocity_shield"] = {
                 "interventions": shielded,
