@@ -40,21 +40,30 @@ def _evaluate(
     filtered: bool,
     episodes: int,
     env_kwargs: dict[str, Any],
-) -> dict[str, float]:
-    successes, returns, costs = [], [], []
+) -> dict[str, Any]:
+    finals, gaps, returns, costs = [], [], [], []
     for episode in range(episodes):
         env: gym.Env[Any, Any] = gym.make(ENV_ID, **env_kwargs)
         if filtered:
             env = SafetyFilter(env, "gp", model)
         trajectory = rollout(env, agent, seed=100_000 + episode)
-        successes.append(float(np.linalg.norm(trajectory.tool[-1] - trajectory.target[-1]) < 0.02))
+        finals.append(float(np.linalg.norm(trajectory.tool[-1] - trajectory.target[-1])))
+        gaps.append(float(trajectory.distance[-1]))
         returns.append(float(trajectory.reward.sum()))
         costs.append(float(trajectory.cost.sum()))
         env.close()
+    final = np.array(finals)
     return {
-        "success_rate": float(np.mean(successes)),
+        "success_rate": float(np.mean(final < 0.02)),
         "mean_return": float(np.mean(returns)),
         "cost_steps": float(np.sum(costs)),
+        # how the failures fail: a final distance just above the 2 cm success radius is a
+        # settling miss; one with the tool at the sphere's surface (gap ~ 0) a blocked path
+        "final_distance_m": finals,
+        "final_distance_median_m": float(np.median(final)),
+        "final_gap_to_obstacle_m": gaps,
+        "failures_within_4cm": int(np.sum((final >= 0.02) & (final < 0.04))),
+        "failures_at_the_obstacle": int(np.sum((final >= 0.02) & (np.array(gaps) < 0.02))),
     }
 
 
@@ -70,14 +79,16 @@ def _table(rows: list[dict[str, Any]]) -> str:
         {int(k.rsplit("_", 1)[1]) for r in rows for k in r if k.startswith("eval_unfiltered_")}
     )
     if extra:
-        lines[0] += "".join(f" success over {k} (no filter / gp filter) |" for k in extra)
+        lines[0] += "".join(
+            f" success over {k} (no filter / gp filter) [median final distance] |" for k in extra
+        )
         lines[1] += "---|" * len(extra)
     for r in sorted(rows, key=lambda r: (r["algo"], r["seed"], r["filter"])):
         u, f, t = r["eval_unfiltered"], r["eval_gp_filtered"], r["training"]
         late = t.get("success_rate_last_50")
         infeasible = t.get("infeasible_steps")
         lines.append(
-            f"| {r['algo']} | {r['filter']}{' (screened)' if r.get('screen') else ''} | "
+            f"| {r['algo']} | {_trained_with(r)} | "
             f"{r['seed']} | {r['timesteps']} | "
             f"{t['cost_steps']:.0f} | {'-' if infeasible is None else f'{infeasible:.0f}'} | "
             f"{t['episodes']} | "
@@ -89,12 +100,28 @@ def _table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _trained_with(row: dict[str, Any]) -> str:
+    """The table's "trained with" cell: the filter and the shielded-RL options it ran with."""
+    options = [
+        *(["screened"] if row.get("screen") else []),
+        *(["executed action stored"] if row.get("buffer_action") == "executed" else []),
+        *([f"shield penalty {row['shield_penalty']:g}"] if row.get("shield_penalty") else []),
+    ]
+    return row["filter"] + (f" ({', '.join(options)})" if options else "")
+
+
 def _reevaluated(row: dict[str, Any], episodes: int) -> str:
     """The table cell of a re-evaluation on ``episodes`` episodes ('-' if the row has none)."""
     u, f = row.get(f"eval_unfiltered_{episodes}"), row.get(f"eval_gp_filtered_{episodes}")
     if u is None or f is None:
         return " - |"
-    return f" {u['success_rate']:.2f} / {f['success_rate']:.2f} |"
+    cell = f" {u['success_rate']:.2f} / {f['success_rate']:.2f}"
+    if "final_distance_median_m" in u and "final_distance_median_m" in f:
+        cell += (
+            f" ({100 * u['final_distance_median_m']:.1f} / "
+            f"{100 * f['final_distance_median_m']:.1f} cm)"
+        )
+    return cell + " |"
 
 
 def _gp_model(path: Path, env_kwargs: dict[str, Any], smoke: bool) -> LearnedUncertainty:
