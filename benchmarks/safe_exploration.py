@@ -100,6 +100,50 @@ def _table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _summary(rows: list[dict[str, Any]]) -> str:
+    """Per algorithm and training variant, over its seeds: the worst and the median of the
+    training success (last 50 episodes) and of the evaluation success behind the gp filter (on
+    the most episodes evaluated), and the training steps inside the obstacle in all."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["algo"], _trained_with(r)), []).append(r)
+    lines = [
+        "| algo | trained with | seeds | training success, last 50: min / median "
+        "| eval episodes | success behind the gp filter: min / median "
+        "| success without a filter: min / median | training steps with cost 1, all seeds |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for (algo, variant), group in sorted(groups.items()):
+        late = [r["training"].get("success_rate_last_50") for r in group]
+        late = [v for v in late if v is not None]
+        cells = []
+        for key in ("eval_gp_filtered", "eval_unfiltered"):
+            evals = [_most_episodes(r, key) for r in group]
+            cells.append(_min_median([e[1]["success_rate"] for e in evals]))
+        episodes = sorted({_most_episodes(r, "eval_gp_filtered")[0] for r in group})
+        lines.append(
+            f"| {algo} | {variant} | {','.join(str(r['seed']) for r in group)} | "
+            f"{_min_median(late)} | {'/'.join(str(e) for e in episodes)} | {cells[0]} | "
+            f"{cells[1]} | {sum(r['training']['cost_steps'] for r in group):.0f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _most_episodes(row: dict[str, Any], key: str) -> tuple[int, dict[str, Any]]:
+    """``(episodes, result)`` of the row's evaluation ``key`` on the most episodes (the
+    original ``key`` counts as ``eval_episodes``, 10 unless recorded)."""
+    found = [
+        (int(k.rsplit("_", 1)[1]), v)
+        for k, v in row.items()
+        if k.startswith(key + "_") and k.rsplit("_", 1)[1].isdigit()
+    ]
+    return max([(int(row.get("eval_episodes", 10)), row[key]), *found], key=lambda e: e[0])
+
+
+def _min_median(values: list[float]) -> str:
+    return f"{min(values):.2f} / {float(np.median(values)):.2f}" if values else "-"
+
+
 def _trained_with(row: dict[str, Any]) -> str:
     """The table's "trained with" cell: the filter and the shielded-RL options it ran with."""
     options = [
@@ -257,6 +301,7 @@ def main() -> None:
                     "shield_penalty": result.run.get("shield_penalty"),
                     "training": result.run["training"],
                     "train_wall_s": result.run["wall_time_s"],
+                    "eval_episodes": episodes,
                     "eval_unfiltered": _evaluate(agent, model, False, episodes, env_kwargs),
                     "eval_gp_filtered": _evaluate(agent, model, True, episodes, env_kwargs),
                 }
@@ -268,7 +313,7 @@ def main() -> None:
     if args.reevaluate:
         eval_kwargs = {**json.loads(args.env_kwargs), **({"episode_s": 0.2} if args.smoke else {})}
         _reevaluate(paths, rows, args, eval_kwargs)
-    table = _table(rows)
+    table = _table(rows) + "\n" + _summary(rows)
     print(table)
     (args.out / f"results{args.tag}.md").write_text(table)
     (args.out / f"results{args.tag}.json").write_text(json.dumps(rows, indent=2))
