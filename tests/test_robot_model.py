@@ -27,6 +27,24 @@ def test_mass_matrix_and_bias_match_pybullet(robot: RobotModel, bullet: UR3Sim) 
         np.testing.assert_allclose(robot.bias_forces(q, qd), bias_bullet, rtol=0, atol=1e-9)
 
 
+def test_inverse_mass_matrix_is_the_symmetric_inverse(robot: RobotModel) -> None:
+    heavy = RobotModel(payload_kg=0.5)
+    for q, _ in random_states(np.random.default_rng(4), 20):
+        for model in (robot, heavy):
+            M, M_inv = model.mass_matrix(q), model.inverse_mass_matrix(q)
+            np.testing.assert_array_equal(M, M.T)
+            np.testing.assert_array_equal(M_inv, M_inv.T)
+            np.testing.assert_allclose(M_inv @ M, np.eye(6), rtol=0, atol=1e-10)
+            np.testing.assert_allclose(M_inv, np.linalg.inv(M), rtol=1e-10, atol=1e-10)
+    nominal = NominalModel(robot, ModelScales(mass=0.8))
+    x = np.r_[q, np.full(6, 0.3)]
+    f0_low, g0_low = nominal.acceleration_terms(x)
+    np.testing.assert_allclose(g0_low, np.linalg.inv(nominal.mass_matrix(q)), rtol=1e-10)
+    np.testing.assert_allclose(
+        f0_low, -np.linalg.solve(nominal.mass_matrix(q), nominal.bias_forces(q, x[6:])), rtol=1e-9
+    )
+
+
 def test_tool_position_matches_pybullet(robot: RobotModel, bullet: UR3Sim) -> None:
     for q, qd in random_states(np.random.default_rng(1), 10):
         bullet.set_state(q, qd)

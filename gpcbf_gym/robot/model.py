@@ -96,8 +96,13 @@ class RobotModel:
     def mass_matrix(self, q: ArrayLike) -> NDArray[np.float64]:
         """(6, 6) joint-space inertia matrix ``M(q)``, kg m^2."""
         q = as_vector("q", q, N_JOINTS)
-        M = pin.crba(self.model, self.data, q)
-        return np.triu(M) + np.triu(M, 1).T
+        return _symmetric_from_upper(pin.crba(self.model, self.data, q))
+
+    def inverse_mass_matrix(self, q: ArrayLike) -> NDArray[np.float64]:
+        """(6, 6) ``M(q)^-1``, 1/(kg m^2), by Pinocchio's ``computeMinverse`` (the articulated-
+        body recursion: no factorisation of ``M``; equal to ``inv(M)`` to rounding)."""
+        q = as_vector("q", q, N_JOINTS)
+        return _symmetric_from_upper(pin.computeMinverse(self.model, self.data, q))
 
     def bias_forces(self, q: ArrayLike, qd: ArrayLike) -> NDArray[np.float64]:
         """(6,) ``C(q, qd) qd + G(q)``, Nm (inverse dynamics at ``qdd = 0``)."""
@@ -218,3 +223,15 @@ class RobotModel:
             )
             for frame_id, p, a in zip(ids, positions, accelerations, strict=True)
         )
+
+
+_LOWER = np.tril_indices(N_JOINTS, -1)
+
+
+def _symmetric_from_upper(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A copy of the (6, 6) ``matrix`` with its strict lower triangle mirrored from the upper
+    one (Pinocchio's ``crba`` and ``computeMinverse`` fill the upper triangle); index
+    assignment, a tenth of ``np.triu``'s cost at this size."""
+    out = np.array(matrix, dtype=np.float64)
+    out[_LOWER] = out.T[_LOWER]
+    return out

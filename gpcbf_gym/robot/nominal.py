@@ -93,7 +93,7 @@ class NominalModel:
             g0_low: (6, 6) ``Mh^-1``, rad/s^2 per Nm.
         """
         q, qd = split_state(x)
-        g0_low = np.asarray(np.linalg.inv(self.mass_matrix(q)), dtype=np.float64)
+        g0_low = self.robot.inverse_mass_matrix(q) / self.scales.mass  # Mh^-1 = M^-1 / s_m
         return -g0_low @ self.bias_forces(q, qd), g0_low
 
     def f0(self, x: ArrayLike) -> NDArray[np.float64]:
