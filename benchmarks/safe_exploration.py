@@ -182,11 +182,14 @@ def _reevaluate(
     paths: list[Path], rows: list[dict[str, Any]], args: argparse.Namespace, env_kwargs: Any
 ) -> None:
     """Evaluate each run's ``model.zip`` on ``args.reevaluate`` episodes, with the tag's GP
-    model file, and store the results in its ``row.json`` (and ``rows``)."""
+    model file, and store the results in its ``row.json`` (and ``rows``); rows that hold
+    that many episodes' results already are kept as they are."""
     model = with_posterior(load_uncertainty(args.out / f"reach{args.tag}.gpu.npz"), args.posterior)
     control_dt = 1.0 / float(env_kwargs.get("control_hz", 500.0))
     episodes = args.reevaluate
     for path, row in zip(paths, rows, strict=True):
+        if all(f"{key}_{episodes}" in row for key in ("eval_unfiltered", "eval_gp_filtered")):
+            continue  # evaluated on as many episodes before (the same seeds: the same result)
         agent = load_controller(path.parent / "model.zip", control_dt, algo=row["algo"])
         for key, filtered in (("eval_unfiltered", False), ("eval_gp_filtered", True)):
             row[f"{key}_{episodes}"] = _evaluate(agent, model, filtered, episodes, env_kwargs)
