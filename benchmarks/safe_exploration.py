@@ -75,9 +75,7 @@ def _table(rows: list[dict[str, Any]]) -> str:
         "| return (gp filter) | eval cost steps (no filter / gp) |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    extra = sorted(
-        {int(k.rsplit("_", 1)[1]) for r in rows for k in r if k.startswith("eval_unfiltered_")}
-    )
+    extra = sorted({k for r in rows for k in _reevaluations(r, "eval_unfiltered")})
     if extra:
         lines[0] += "".join(
             f" success over {k} (no filter / gp filter) [median final distance] |" for k in extra
@@ -132,12 +130,16 @@ def _summary(rows: list[dict[str, Any]]) -> str:
 def _most_episodes(row: dict[str, Any], key: str) -> tuple[int, dict[str, Any]]:
     """``(episodes, result)`` of the row's evaluation ``key`` on the most episodes (the
     original ``key`` counts as ``eval_episodes``, 10 unless recorded)."""
-    found = [
-        (int(k.rsplit("_", 1)[1]), v)
-        for k, v in row.items()
-        if k.startswith(key + "_") and k.rsplit("_", 1)[1].isdigit()
-    ]
+    found = [(k, row[f"{key}_{k}"]) for k in _reevaluations(row, key)]
     return max([(int(row.get("eval_episodes", 10)), row[key]), *found], key=lambda e: e[0])
+
+
+def _reevaluations(row: dict[str, Any], key: str) -> list[int]:
+    """The episode counts ``K`` of the row's ``{key}_K`` re-evaluations."""
+    prefix = key + "_"
+    return [
+        int(k[len(prefix) :]) for k in row if k.startswith(prefix) and k[len(prefix) :].isdigit()
+    ]
 
 
 def _min_median(values: list[float]) -> str:

@@ -128,7 +128,7 @@ def model_uncertainty(
         Dm: (6, 6) input-gain uncertainty ``M^-1 - Mh^-1``, rad/s^2 per Nm.
     """
     q, qd = split_state(x)
-    M_inv = np.linalg.inv(true_robot.mass_matrix(q))
+    M_inv = true_robot.inverse_mass_matrix(q)
     f0_low, g0_low = nominal.acceleration_terms(x)
     Da = -M_inv @ true_robot.bias_forces(q, qd) - f0_low
     return Da, M_inv - g0_low
