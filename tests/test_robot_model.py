@@ -45,6 +45,45 @@ def test_inverse_mass_matrix_is_the_symmetric_inverse(robot: RobotModel) -> None
     )
 
 
+def test_dynamics_terms_equal_the_separate_calls(robot: RobotModel) -> None:
+    for q, qd in random_states(np.random.default_rng(5), 10):
+        M_inv, bias, gravity = robot.dynamics_terms(q, qd)
+        np.testing.assert_array_equal(M_inv, robot.inverse_mass_matrix(q))
+        np.testing.assert_array_equal(bias, robot.bias_forces(q, qd))
+        assert gravity is not None
+        np.testing.assert_array_equal(gravity, robot.gravity(q))
+        assert robot.dynamics_terms(q, qd, gravity=False)[2] is None
+    # the nominal model's shortcut when Coriolis and gravity share one scale
+    for scales in (ModelScales(0.8, 0.9, 0.0), ModelScales(0.7, 0.5, 0.5)):
+        nominal = NominalModel(robot, scales)
+        x = np.r_[q, qd]
+        f0_low, _ = nominal.acceleration_terms(x)
+        expected = -np.linalg.solve(nominal.mass_matrix(q), nominal.bias_forces(q, qd))
+        np.testing.assert_allclose(f0_low, expected, rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="qd must be finite"):
+        robot.dynamics_terms(q, np.full(6, np.nan))
+
+
+def test_sim_state_is_read_once_per_physics_step_and_after_every_set_state(
+    bullet: UR3Sim,
+) -> None:
+    q0, qd0 = np.full(6, 0.1), np.full(6, 0.2)
+    bullet.set_state(q0, qd0)
+    q, qd = bullet.state()
+    np.testing.assert_allclose(q, q0)
+    np.testing.assert_allclose(qd, qd0)
+    q[:] = 9.0  # a copy: the next call is not changed
+    np.testing.assert_allclose(bullet.state()[0], q0)
+    bullet.set_state(q0 + 0.5, qd0)  # teleporting is seen at once
+    np.testing.assert_allclose(bullet.state()[0], q0 + 0.5)
+    bullet.apply_torque(np.full(6, 1.0))
+    bullet.sim.step()  # so is a physics step
+    client = bullet.sim.client
+    fresh = np.array([s[1] for s in client.getJointStates(bullet.body, bullet.joint_indices)])
+    np.testing.assert_array_equal(bullet.state()[1], fresh)
+    assert not np.allclose(fresh, qd0)
+
+
 def test_tool_position_matches_pybullet(robot: RobotModel, bullet: UR3Sim) -> None:
     for q, qd in random_states(np.random.default_rng(1), 10):
         bullet.set_state(q, qd)

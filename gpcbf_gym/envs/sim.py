@@ -31,6 +31,8 @@ class PyBulletSim:
         if not (np.isfinite(physics_dt) and physics_dt > 0.0):
             raise ValueError(f"physics_dt must be finite and > 0, got {physics_dt}")
         self.physics_dt = float(physics_dt)
+        self.steps = 0
+        """Physics steps taken (a key for caches of the simulated state)."""
         with stdout_to_stderr():  # "argv[0]=" at every connection
             self.client = BulletClient(connection_mode=p.GUI if gui else p.DIRECT)
         self.client.setPhysicsEngineParameter(fixedTimeStep=self.physics_dt, numSubSteps=0)
@@ -41,6 +43,7 @@ class PyBulletSim:
     def step(self) -> None:
         """Advance the physics by one ``physics_dt``."""
         self.client.stepSimulation()
+        self.steps += 1
 
     def add_marker(self, radius: float, rgba: tuple[float, float, float, float]) -> int:
         """Create a visual-only sphere (no collision shape, no mass); return its body id."""

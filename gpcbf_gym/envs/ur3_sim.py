@@ -49,6 +49,7 @@ class UR3Sim:
         client.setJointMotorControlArray(
             self.body, self.joint_indices, p.VELOCITY_CONTROL, forces=[0.0] * N_JOINTS
         )
+        self._state: tuple[int, NDArray[np.float64], NDArray[np.float64]] | None = None
 
     def set_state(self, q: ArrayLike, qd: ArrayLike) -> None:
         """Teleport the joints to ``q`` (6,) rad with velocity ``qd`` (6,) rad/s."""
@@ -56,13 +57,20 @@ class UR3Sim:
             self.joint_indices, np.asarray(q), np.asarray(qd), strict=True
         ):
             self.sim.client.resetJointState(self.body, index, float(angle), float(rate))
+        self._state = None
 
     def state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Current ``q`` (6,) rad and ``qd`` (6,) rad/s."""
-        states = self.sim.client.getJointStates(self.body, self.joint_indices)
-        q = np.array([s[0] for s in states], dtype=np.float64)
-        qd = np.array([s[1] for s in states], dtype=np.float64)
-        return q, qd
+        """Current ``q`` (6,) rad and ``qd`` (6,) rad/s (copies). Read from PyBullet once per
+        physics step (an env step asks several times: before and after the step, for the
+        observation and for a filter); :meth:`set_state` and every
+        :meth:`PyBulletSim.step` make the next call read again."""
+        cached = self._state
+        if cached is None or cached[0] != self.sim.steps:
+            states = self.sim.client.getJointStates(self.body, self.joint_indices)
+            q = np.array([s[0] for s in states], dtype=np.float64)
+            qd = np.array([s[1] for s in states], dtype=np.float64)
+            cached = self._state = (self.sim.steps, q, qd)
+        return cached[1].copy(), cached[2].copy()
 
     def apply_torque(self, u: ArrayLike) -> None:
         """Command joint torques ``u`` (6,) Nm for the next physics step."""

@@ -41,6 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import dtrmm
 
 from gpcbf_gym.learning.gp import (
+    LOG_TINY,
     STATE_SCALES,
     checked_array,
     cholesky_factors,
@@ -268,6 +269,9 @@ class AffineGP:
         self.pose_gain = bool(model.covar_module.pose_gain)
         """Whether the input-gain kernels see ``q`` only (``AffineGPFitConfig.gain_kernel``)."""
         self._mask = state_mask(self.pose_gain)  # (7, 12)
+        scale = np.concatenate([[1.0], 1.0 / TORQUE_SCALES])  # y = T [1, u]
+        self._mean_scale = self.target_std[:, None] * scale[None, :]  # (6, 7): to physical
+        self._cov_scale = (self.target_std**2)[:, None, None] * np.outer(scale, scale)[None]
         self._cache_posterior()
 
     @property
@@ -304,9 +308,11 @@ class AffineGP:
         self._Xn = visible / self._lengthscale[:, :, None, :]  # (6, 7, N, d)
         self._Xn_sq = (self._Xn**2).sum(-1)  # (6, 7, N)
         self._Y = Z[:, d:].T  # (7, N)
-        # one query's kernel rows as one (42, 12) x (12, N) product (see _query_covariances)
+        # one query's kernel rows as one (42, 12) x (12, N) product (see query_covariances)
         self._states_T = np.ascontiguousarray(self._states.T)  # (12, N)
         self._inv_lengthscale_sq = (self._mask[None] / self._lengthscale**2).reshape(-1, d)
+        log_scale = np.log(self._outputscale).reshape(-1, 1)
+        self._log_offset = log_scale - 0.5 * self._Xn_sq.reshape(len(log_scale), -1)  # (42, N)
         self._prior_cov = np.einsum("ij,jl->ijl", self._outputscale, np.eye(N_COEFFICIENTS))
         compound = np.empty((N_JOINTS, len(Z), len(Z)))  # sum_j y_j y'_j k_ij
         for i in range(N_JOINTS):  # one output at a time: (6, 7, N, N) is 5 GB at N = 4000
@@ -449,25 +455,24 @@ class AffineGP:
         key = x.tobytes()
         rows = self._rows.get(key)
         if rows is None:
-            rows = [self.normalised_query(x), self._query_covariances(x), None, None]
+            rows = [self.normalised_query(x), self.query_covariances(x), None, None]
             self._remember(key, rows, self._capacity)
         return rows
 
-    def _query_covariances(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``C`` (6, 7, N), ``c_ij = y_j k_ij(x, X)`` for one state ``x`` (12,): the 42 kernels'
-        cross terms in one product ``(x / l_ij^2) . X`` (the mask is 0 or 1), the exponentials
-        in place."""
+    def query_covariances(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``C`` (6, 7, N), ``c_ij = y_j k_ij(x, X)`` for one state ``x`` (12,) (finite; not
+        checked or cached: :meth:`kernel_rows` is): the 42 kernels' exponents ``log s_ij -
+        |x - x_a|^2_ij / 2`` as one product ``(x / l_ij^2) . X`` plus cached per-point terms,
+        the exponentials in place. Exponents are clipped at ``-600`` (``3e-261``): subnormal
+        results cost a hundred times more. Equal to the kernel's own to rounding."""
         scaled = x / STATE_SCALES
         weights = self._inv_lengthscale_sq * scaled  # (42, 12): x_d m_jd / l_ijd^2
-        sq = weights @ self._states_T  # (42, N)
-        sq *= -2.0
-        sq += (weights @ scaled)[:, None]
-        sq += self._Xn_sq.reshape(len(weights), -1)
-        np.maximum(sq, 0.0, out=sq)
-        sq *= -0.5
-        np.exp(sq, out=sq)
-        C = sq.reshape(self._Xn_sq.shape)
-        C *= self._outputscale[:, :, None]
+        e = weights @ self._states_T  # (42, N)
+        e += self._log_offset
+        e -= (0.5 * (weights @ scaled))[:, None]
+        np.maximum(e, LOG_TINY, out=e)
+        np.exp(e, out=e)
+        C = e.reshape(N_JOINTS, N_COEFFICIENTS, -1)
         C *= self._Y[None]
         return C
 
@@ -487,7 +492,7 @@ class AffineGP:
         self._capacity = len(X) + 1  # a state asked about besides them keeps them
         if len(X) == 0:
             return
-        Cs = [self._query_covariances(x) for x in X]  # O(N) each; the product is shared
+        Cs = [self.query_covariances(x) for x in X]  # O(N) each; the product is shared
         n, N = len(X), self.n_train
         stacked = np.stack(Cs, axis=1).reshape(N_JOINTS, n * N_COEFFICIENTS, N)
         V = self.features(stacked.transpose(0, 2, 1)).reshape(N_JOINTS, N, n, N_COEFFICIENTS)
@@ -579,11 +584,9 @@ class AffineGP:
     def _physical(self, mean: NDArray[np.float64], cov: NDArray[np.float64]) -> AffinePosterior:
         """The posterior of standardised coefficients ``mean`` (6, 7), ``cov`` (6, 7, 7) in
         physical units (coefficients of ``[1, u]``, ``u`` in Nm)."""
-        scale = np.concatenate([[1.0], 1.0 / TORQUE_SCALES])  # y = T [1, u]
-        std = self.target_std
-        mean = std[:, None] * mean * scale[None, :]
+        mean = mean * self._mean_scale
         mean[:, 0] += self.target_mean
-        cov = (std**2)[:, None, None] * cov * np.outer(scale, scale)[None]
+        cov = cov * self._cov_scale
         return AffinePosterior(mean, 0.5 * (cov + cov.swapaxes(-1, -2)))
 
     def predict_gpytorch(

@@ -33,7 +33,7 @@ was 2.4x (median; 2.2-2.7x p10-p90) the exact cone's standard deviation at the a
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, TypeVar, cast
 
@@ -231,8 +231,7 @@ class AffineGPUncertainty:
         k = self.k_delta if k_delta is None else k_delta
         beta, cov = posterior.row(A)
         per_output = np.sqrt(np.maximum(np.einsum("ijj->ij", posterior.cov), 0.0))  # (6, 7)
-        bounds = cone_bounds(beta, cov, k, centre, gradient)
-        return replace(bounds, sig_a=per_output[:, 0], sig_dm=per_output[:, 1:])
+        return cone_bounds(beta, cov, k, centre, gradient, per_output[:, 0], per_output[:, 1:])
 
     def _posterior(self, x: NDArray[np.float64]) -> AffinePosterior:
         """The posterior at ``x`` (given the window too), cached for the last state and window

@@ -53,10 +53,6 @@ if TYPE_CHECKING:
     from gpcbf_gym.learning.conditioning import ConditioningWindow
 
 
-_LOG_TINY = -600.0
-"""Kernel exponents are clipped here (``exp(-600) = 3e-261``, far below rounding, and a normal
-number: products of subnormal ones cost a hundred times more)."""
-
 REFRESH_METRICS = ("scaled", "kernel")
 """``AnchoredConfig.refresh_metric``: how far the state is from the newest anchor."""
 POSTERIORS = ("exact", "anchored")
@@ -143,12 +139,7 @@ class AnchoredProjection:
         self.config = config if config is not None else AnchoredConfig()
         h = gp.hyperparameters()
         mask = np.tile(gp.state_mask, (N_JOINTS, 1))  # (42, 12)
-        inv_sq = mask / h["lengthscale"].reshape(-1, 2 * N_JOINTS) ** 2  # (42, 12)
-        X = gp.training_states  # (N, 12) scaled
-        self._inv_sq = inv_sq
-        self._XT = np.ascontiguousarray(X.T)  # (12, N)
-        self._offset = -0.5 * (inv_sq @ (X**2).T) + np.log(h["outputscale"]).reshape(-1, 1)
-        self._Y = gp.training_coordinates  # (7, N)
+        self._inv_sq = mask / h["lengthscale"].reshape(-1, 2 * N_JOINTS) ** 2  # (42, 12)
         self._pool: ThreadPoolExecutor | None = None
         self.version = 0
         """Changes whenever the basis does (a new anchor)."""
@@ -191,17 +182,9 @@ class AnchoredProjection:
             self._pending = (pending[0], pending[1], pending[2].result())
 
     def kernel_rows(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``c_ij = [y_aj k_ij(x, x_a)]_a`` (6, 7, N) at state ``x`` (12,), one matrix product
-        for all 42 kernels (equal to the GP's own to rounding; values below ``3e-261`` are
-        raised to it)."""
-        s = x / STATE_SCALES
-        weighted = self._inv_sq * s  # (42, 12)
-        e = weighted @ self._XT  # (42, N)
-        e += self._offset
-        e -= (0.5 * (weighted * s).sum(axis=1))[:, None]
-        np.maximum(e, _LOG_TINY, out=e)  # no subnormal results: they are 100x slower
-        np.exp(e, out=e)
-        return e.reshape(N_JOINTS, self.gp.n_coefficients, -1) * self._Y[None]
+        """``c_ij = [y_aj k_ij(x, x_a)]_a`` (6, 7, N) at state ``x`` (12,): the GP's
+        :meth:`~gpcbf_gym.learning.affine_gp.AffineGP.query_covariances`."""
+        return self.gp.query_covariances(x)
 
     def training_rows(
         self, x: ArrayLike

@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym.learning.gp import checked_array
+from gpcbf_gym.learning.gp import LOG_TINY, checked_array
 from gpcbf_gym.robot.limits import N_JOINTS
 
 if TYPE_CHECKING:
@@ -84,6 +84,7 @@ class ConditioningWindow:
         self._basis = self.source.version
         n_train, d = gp.n_train, 2 * N_JOINTS
         self._Wn = np.zeros((N_JOINTS, gp.n_coefficients, self.size, d))  # states / lengthscale
+        self._Wsq = np.zeros((N_JOINTS, gp.n_coefficients, self.size))  # their squared norms
         self._Yw = np.zeros((gp.n_coefficients, self.size))  # y = [1, u / s] per sample
         self._c = np.zeros((N_JOINTS, n_train, self.size))  # K(X, w): to re-project
         self._V = np.zeros((N_JOINTS, self.source.n_features, self.size))  # L^-1 K(X, w)
@@ -132,6 +133,7 @@ class ConditioningWindow:
         target = (r - gp.target_mean) / gp.target_std
         slot, n = self._next, self._count
         self._Wn[:, :, slot] = Qn[:, :, 0]
+        self._Wsq[:, :, slot] = np.einsum("ijd,ijd->ij", Qn[:, :, 0], Qn[:, :, 0])
         self._Yw[:, slot] = y
         self._c[:, :, slot] = c
         self._e[:, slot] = target - mean
@@ -226,8 +228,10 @@ class ConditioningWindow:
 
     def _kernel(self, Qn: NDArray[np.float64], slots: NDArray[np.intp]) -> NDArray[np.float64]:
         """``k_ij(x, x_w)`` (6, 7, q, len(slots)) for normalised queries ``Qn`` (6, 7, q, d)."""
-        W = self._Wn[:, :, slots]
-        sq = ((Qn[:, :, :, None, :] - W[:, :, None, :, :]) ** 2).sum(-1)
+        W = self._Wn[:, :, slots]  # squared distances as norms and a product: no (.., d) temp
+        sq = np.einsum("ijqd,ijqd->ijq", Qn, Qn)[..., None] + self._Wsq[:, :, None, slots]
+        sq -= 2.0 * (Qn @ W.swapaxes(-1, -2))
+        np.clip(sq, 0.0, -2.0 * LOG_TINY, out=sq)  # no subnormal results: 100x slower
         return np.asarray(self.gp.outputscale[:, :, None, None] * np.exp(-0.5 * sq))
 
     def _compound(

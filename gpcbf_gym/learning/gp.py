@@ -37,6 +37,10 @@ from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 STATE_SCALES = np.ones(2 * N_JOINTS)
 """(12,) input scales of ``x = [q, qd]``: 1 rad, 1 rad/s."""
 
+LOG_TINY = -600.0
+"""Kernel exponents are clipped here (``exp(-600) = 3e-261``, far below rounding, and a normal
+number: products of subnormal ones cost a hundred times more)."""
+
 TOTAL_SCALES = np.concatenate([STATE_SCALES, 0.25 * TORQUE_LIMITS])
 """(18,) input scales of ``z = [x, u]``: 1 rad, 1 rad/s, a quarter of each torque limit (Nm)."""
 

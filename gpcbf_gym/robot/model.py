@@ -104,6 +104,21 @@ class RobotModel:
         q = as_vector("q", q, N_JOINTS)
         return _symmetric_from_upper(pin.computeMinverse(self.model, self.data, q))
 
+    def dynamics_terms(
+        self, q: ArrayLike, qd: ArrayLike, gravity: bool = True
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
+        """``M(q)^-1`` (6, 6), the bias forces ``C(q, qd) qd + G(q)`` (6,) Nm and, with
+        ``gravity``, ``G(q)`` (6,) Nm (else None), with the inputs checked once: what a
+        controller's model needs at every control step (the same numbers as
+        :meth:`inverse_mass_matrix`, :meth:`bias_forces` and :meth:`gravity`)."""
+        q = as_vector("q", q, N_JOINTS)
+        qd = as_vector("qd", qd, N_JOINTS)
+        model, data = self.model, self.data
+        M_inv = _symmetric_from_upper(pin.computeMinverse(model, data, q))
+        bias = np.array(pin.rnea(model, data, q, qd, self._zero))
+        g = np.array(pin.computeGeneralizedGravity(model, data, q)) if gravity else None
+        return M_inv, bias, g
+
     def bias_forces(self, q: ArrayLike, qd: ArrayLike) -> NDArray[np.float64]:
         """(6,) ``C(q, qd) qd + G(q)``, Nm (inverse dynamics at ``qdd = 0``)."""
         q = as_vector("q", q, N_JOINTS)

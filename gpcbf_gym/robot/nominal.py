@@ -93,8 +93,15 @@ class NominalModel:
             g0_low: (6, 6) ``Mh^-1``, rad/s^2 per Nm.
         """
         q, qd = split_state(x)
-        g0_low = self.robot.inverse_mass_matrix(q) / self.scales.mass  # Mh^-1 = M^-1 / s_m
-        return -g0_low @ self.bias_forces(q, qd), g0_low
+        s = self.scales
+        same = s.coriolis == s.gravity  # then Ch qd + Gh = s_c (C qd + G): no G(q) needed
+        M_inv, bias, gravity = self.robot.dynamics_terms(q, qd, gravity=not same)
+        g0_low = M_inv / s.mass  # Mh^-1 = M^-1 / s_m
+        if gravity is None:
+            nominal_bias = s.coriolis * bias
+        else:
+            nominal_bias = s.coriolis * (bias - gravity) + s.gravity * gravity
+        return -g0_low @ nominal_bias, g0_low
 
     def f0(self, x: ArrayLike) -> NDArray[np.float64]:
         """(12,) nominal drift ``[qd; -Mh^-1 (Ch qd + Gh)]``."""

@@ -92,6 +92,8 @@ def cone_bounds(
     k_delta: float,
     centre: NDArray[np.float64] | None = None,
     gradient: bool = False,
+    sig_a: NDArray[np.float64] | None = None,
+    sig_dm: NDArray[np.float64] | None = None,
 ) -> RowBounds:
     """Row bounds from an exact Gaussian row posterior ``a Delta(x, u) ~ N(beta^T y, y^T S y)``,
     ``y = [1, u]``, for ``k`` rows: ``beta`` (k, 7), ``cov`` (k, 7, 7) (``S``, positive
@@ -106,6 +108,8 @@ def cone_bounds(
       with ``phi = ||R y_c||``, ``g = S y_c / phi``, ``t_j^2 = S_jj - g_j^2``: valid where the
       tangent's value ``phi + g^T (y - y_c)`` is >= 0 (``sqrt(a^2 + b^2) <= a + |b|`` for
       ``a >= 0``), so an answer must be checked with :meth:`RowBounds.cone_lower`.
+
+    ``sig_a``, ``sig_dm`` are passed through to the result (:class:`RowBounds`).
     """
     k = float(k_delta)
     std = np.sqrt(np.maximum(np.einsum("kjj->kj", cov), 0.0))  # (k, 7)
@@ -129,4 +133,6 @@ def cone_bounds(
         drift_spread=spread,
         centre=None if centre is None else centre.copy(),
         cone=(beta, cov, k),
+        sig_a=sig_a,
+        sig_dm=sig_dm,
     )

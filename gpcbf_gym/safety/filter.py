@@ -151,15 +151,18 @@ class SafetyReport:
         # Arrays copied, dicts one level deep (their entries are the call's own): asdict's
         # recursive deep copy was 0.16 ms of each filter step.
         out: dict[str, Any] = {}
-        for f in fields(self):
-            value = getattr(self, f.name)
+        for name in _REPORT_FIELDS:  # dataclasses.fields at every call: 8 us more
+            value = getattr(self, name)
             if isinstance(value, np.ndarray):
-                out[f.name] = value.copy()
+                out[name] = value.copy()
             elif isinstance(value, dict):
-                out[f.name] = dict(value)
+                out[name] = dict(value)
             elif value is not None:
-                out[f.name] = value
+                out[name] = value
         return out
+
+
+_REPORT_FIELDS = tuple(f.name for f in fields(SafetyReport))
 
 
 class GPHOCBFFilter:
@@ -341,7 +344,7 @@ class GPHOCBFFilter:
         for level in range(levels):
             screen = _Screen(self.uncertainty, level)
             rows = bounded_rows(x, self._part(x), screen, self.config.k_delta, centre)
-            if np.all(rows.margin(u_nom) >= 0.0):
+            if (rows.margin(u_nom) >= 0.0).all():
                 return rows
         return None
 
@@ -357,14 +360,14 @@ class GPHOCBFFilter:
         centred = self.config.bound_centre == "nominal" and bool(
             getattr(self.uncertainty, "centres", False)
         )
-        centre = np.clip(u_nom, -self.limits, self.limits)
-        in_box = bool(np.all(np.abs(u_nom) <= self.limits))
+        centre = u_nom.clip(-self.limits, self.limits)
+        in_box = bool((np.abs(u_nom) <= self.limits).all())
         screened = (
             self._screen(x, u_nom, centre if centred else None) if in_box and self.screens else None
         )
         rows = screened if screened is not None else self.rows(x, centre if centred else None)
         solve_start = time.perf_counter()
-        if screened is not None or (in_box and np.all(rows.margin(u_nom) >= 0.0)):
+        if screened is not None or (in_box and (rows.margin(u_nom) >= 0.0).all()):
             outcome = _Outcome(u_nom.copy(), "inactive", np.zeros(len(rows.c)))  # exact at u_nom
         elif centred:
             rows, outcome = self._solve_centred(x, u_nom, centre, rows)
@@ -372,7 +375,8 @@ class GPHOCBFFilter:
             outcome = self._solve(rows, u_nom)
         u = outcome.u
         qp_s = time.perf_counter() - solve_start
-        margin = rows.cone_margin(u)  # the exact cone where there is one: every form is below it
+        # the exact cone where there is one: every form is below it
+        margin, error_lower = rows.cone_terms(u)
         psi1 = np.array([t.psi1(self.config.k1) for t in rows.barriers])
         report = SafetyReport(
             mode=self.mode,
@@ -383,7 +387,7 @@ class GPHOCBFFilter:
             psi1=psi1,
             margin=margin,
             slack=outcome.slack,
-            feasible=bool(np.all(margin >= -self._tol)),
+            feasible=bool((margin >= -self._tol).all()),
             solver_status=outcome.status,
             solve_time_s=time.perf_counter() - start,
             timings={**rows.timings, "qp_s": qp_s},
@@ -392,7 +396,7 @@ class GPHOCBFFilter:
             sig_dm=rows.bounds.sig_dm,
             certificate=None if outcome.certificate is None else outcome.certificate.as_dict(),
             infeasibility=outcome.infeasibility,
-            error_lower=rows.error_lower(u),
+            error_lower=error_lower,
             online_samples=getattr(self.uncertainty, "online_samples", None),
             screened=screened is not None,
         )

@@ -114,9 +114,16 @@ class HOCBFRows:
     def cone_margin(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
         """(k,) row values at ``u`` (6,) Nm with the exact cone bound in place of this one (the
         same as :meth:`margin` if the source has no cone)."""
+        return self.cone_terms(u)[0]
+
+    def cone_terms(self, u: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`cone_margin` and :meth:`error_lower` at ``u`` (6,) Nm, the cone evaluated
+        once."""
         exact = self.bounds.cone_lower(u)
         margin = self.margin(u)
-        return margin if exact is None else margin - self.bounds.lower(u) + exact
+        if exact is None:
+            return margin, self.bounds.lower(u)
+        return margin - self.bounds.lower(u) + exact, exact
 
 
 @dataclass(frozen=True)
