@@ -7,7 +7,8 @@ as ``gpcbf-train`` sets; the GP is the one ``gpcbf-train`` fits (3 baseline Reac
 N = 400). Variants: no filter, the gp filter with the exact posterior without and with the
 screen (``FilterConfig.screen``, ``gpcbf-train``'s default: the share of control steps it let
 through is reported), and with the anchored posterior (the default refresh rule, and the kernel
-metric at 0.2 lengthscales). Prints the median and mean time per control step (an agent step is
+metric at 0.2 lengthscales), without and with the screen (the anchored posterior screens from
+the exact mean). Prints the median and mean time per control step (an agent step is
 10 of them) and writes JSON.
 
     python benchmarks/bench_learner_step.py           # about 2 min
@@ -37,6 +38,10 @@ VARIANTS: dict[str, tuple[AnchoredConfig | None, bool]] = {
     "exact, screened": (None, True),
     "anchored (scaled 0.1)": (AnchoredConfig(), False),
     "anchored (kernel 0.2)": (AnchoredConfig(refresh_metric="kernel", refresh_distance=0.2), False),
+    "anchored (kernel 0.2), screened": (
+        AnchoredConfig(refresh_metric="kernel", refresh_distance=0.2),
+        True,
+    ),
 }
 """name: (posterior approximation, FilterConfig.screen)."""
 

@@ -232,9 +232,15 @@ def test_screening_posteriors_have_the_exact_mean_and_never_a_smaller_covariance
     assert traces[1] < 0.5 * traces[0] and traces[1] < 2.0 * traces[2], traces
     with pytest.raises(ValueError, match="level must be in range"):
         gp.screening_posterior(data.total_x[0], 2)
-    with pytest.raises(ValueError, match="screen needs the exact"):
-        with_posterior(affine, "anchored").screen_bounds(data.total_x[0], np.ones((1, 6)))
-    assert with_posterior(affine, "anchored").screening_levels == 0
+    # the anchored posterior screens from the same exact mean: the same bounds as the exact one
+    anchored = with_posterior(affine, "anchored")
+    assert anchored.screens and anchored.screening_levels == gp.screening_levels
+    A = np.array([[1.0, -0.5, 0.2, 0.0, 0.3, 0.1]])
+    for level in range(gp.screening_levels):
+        ours = anchored.screen_bounds(data.total_x[0], A, level=level)
+        theirs = affine.screen_bounds(data.total_x[0], A, level=level)
+        np.testing.assert_array_equal(ours.drift_lower, theirs.drift_lower)
+        np.testing.assert_array_equal(ours.rho, theirs.rho)
 
 
 def test_screening_subset_level_is_the_posterior_given_those_points(
@@ -293,6 +299,33 @@ def test_screened_filter_returns_the_exact_filters_torques(
             else:
                 assert r_screen.solver_status == r_exact.solver_status
     assert counts[True] > 5 and counts[False] > 5, counts  # both paths ran
+
+
+def test_screened_anchored_filter_lets_through_what_the_exact_filter_does(
+    env: UR3ObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
+) -> None:
+    """The anchored posterior screens from the exact mean: a torque its screen lets through,
+    the exact filter lets through; the others are filtered on the anchored rows (never above
+    the exact ones), so every answer meets them."""
+    exact, _ = _screen_twins(env, affine, window=0)
+    anchored = with_posterior(affine, "anchored")
+    screened = GPHOCBFFilter(
+        env.nominal_model, [env.obstacle], anchored, FilterConfig(online_window=0, screen=True)
+    )
+    assert screened.screens
+    rng = np.random.default_rng(8)
+    counts = {True: 0, False: 0}
+    for x in data.total_x[::3]:
+        for scale in (1.0, 40.0):
+            u_nom = np.clip(rng.normal(0.0, scale, 6), -50, 50)
+            u, report = screened.filter(x, u_nom)
+            counts[report.screened] += 1
+            if report.screened:
+                assert exact.filter(x, u_nom)[1].solver_status == "inactive"
+                np.testing.assert_array_equal(u, u_nom)
+            else:
+                assert report.feasible and np.all(report.margin >= -1e-7)
+    assert counts[True] > 0 and counts[False] > 0, counts
 
 
 def test_screen_with_a_window_certifies_against_the_training_data_posterior(

@@ -137,7 +137,7 @@ def test_train_with_the_anchored_posterior(reach_model: Path, tmp_path: Path) ->
     assert seen == ["anchored"]
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["posterior"] == "anchored" and run["config"]["posterior"] == "anchored"
-    assert run["screen"] is False  # asked for, but only the exact posterior screens
+    assert run["screen"] is True  # the screen is the exact mean's: the anchored one screens too
     assert main(["--posterior", "anchored", "--out", str(tmp_path / "none")]) == 2  # no gp
     assert not (tmp_path / "none" / "run.json").exists()
 

@@ -186,16 +186,16 @@ class AffineGPUncertainty:
         tangent's value stays >= 0: check the answer with :meth:`RowBounds.cone_lower`)."""
         return self._bounds(self._posterior(x), A, k_delta, centre, gradient)
 
-    @property
-    def screens(self) -> bool:
-        """Whether :meth:`screen_bounds` answers: for the exact posterior (whose mean the screen
-        shares)."""
-        return self.approximation is None
+    screens: bool = field(default=True, init=False)
+    """:meth:`screen_bounds` answers, whatever the posterior: the screen certifies against the
+    exact posterior given the training data (the anchored posterior shares its mean and is
+    never tighter, so a torque it lets through meets the exact chance constraint the anchored
+    rows approximate from the safe side)."""
 
     @property
     def screening_levels(self) -> int:
-        """The levels of :meth:`screen_bounds`, loosest first (0 if it does not screen)."""
-        return self.gp.screening_levels if self.screens else 0
+        """The levels of :meth:`screen_bounds`, loosest first."""
+        return self.gp.screening_levels
 
     def screen_bounds(
         self,
@@ -213,11 +213,8 @@ class AffineGPUncertainty:
         chance constraint of the posterior given the training data (``FilterConfig.screen``).
 
         Raises:
-            ValueError: for the anchored posterior (:attr:`screens` is False), or a ``level``
-                outside ``range(screening_levels)``.
+            ValueError: for a ``level`` outside ``range(screening_levels)``.
         """
-        if not self.screens:
-            raise ValueError("the screen needs the exact posterior (approximation=None)")
         return self._bounds(self.gp.screening_posterior(x, level), A, k_delta, centre, gradient)
 
     def _bounds(

@@ -182,9 +182,10 @@ class AnchoredProjection:
             self._pending = (pending[0], pending[1], pending[2].result())
 
     def kernel_rows(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``c_ij = [y_aj k_ij(x, x_a)]_a`` (6, 7, N) at state ``x`` (12,): the GP's
-        :meth:`~gpcbf_gym.learning.affine_gp.AffineGP.query_covariances`."""
-        return self.gp.query_covariances(x)
+        """``c_ij = [y_aj k_ij(x, x_a)]_a`` (6, 7, N) at state ``x`` (12,): the GP's own
+        (:meth:`~gpcbf_gym.learning.affine_gp.AffineGP.kernel_rows`, cached for the last state:
+        a filter's screen has usually just asked for them)."""
+        return self.gp.kernel_rows(x)[1]
 
     def training_rows(
         self, x: ArrayLike

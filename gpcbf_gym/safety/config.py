@@ -63,10 +63,11 @@ class FilterConfig:
             default window spans the last 50 steps, 0.1 s at 500 Hz).
         screen: check the nominal torque first against rows from the training data's exact
             mean and the GP prior's covariance, then the covariance given a subset of the
-            training points (``filter.py`` step 0; the exact affine-kernel GP only),
-            skipping the posterior's ``N^2`` product on the steps it lets through (most of a
-            learner's, away from the obstacles): the same torques without an online window;
-            with one, the screen certifies against the training-data posterior. Off by
+            training points (``filter.py`` step 0; the affine-kernel GP, exact or anchored
+            posterior), skipping the posterior's ``N^2`` product on the steps it lets
+            through (most of a learner's, away from the obstacles): the same torques
+            without an online window; with one, the screen certifies against the
+            training-data posterior. Off by
             default so that the reports (``sig_*``, ``margin``, ``error_lower``) are always
             the exact posterior's; ``gpcbf-train`` turns it on.
     """

@@ -20,7 +20,7 @@ Order of attempts, each reported in :class:`SafetyReport`. Whether the rows can 
 decided by a certificate (``certificate.py``), never by a solver's status flag alone; every
 answer is checked against the rows before it is called feasible.
 
-0. With ``FilterConfig.screen`` and a source that can screen (the exact affine-kernel GP):
+0. With ``FilterConfig.screen`` and a source that can screen (the affine-kernel GP):
    ``u_nom`` inside the box is first checked against rows built from the training data's
    exact posterior mean with a covariance never below that posterior's, in two levels
    (:meth:`AffineGP.screening_posterior <gpcbf_gym.learning.affine_gp.AffineGP.
@@ -29,10 +29,13 @@ answer is checked against the rows before it is called feasible.
    the second). Every such row is below the training-data posterior's, so if ``u_nom`` meets
    one level's it is returned as is
    (``"inactive"``, ``screened=True``; the report's ``margin``, ``sig_*`` and ``error_lower``
-   are then the screen's, each on the safe side). Otherwise the steps below run on the exact
-   posterior. Without an online window the torque is the same either way (step 1 would have
-   returned ``u_nom``); with one the screen does not read the window, so it certifies against
-   the posterior given the training data alone (a proper posterior given part of the data).
+   are then the screen's, each on the safe side). Otherwise the steps below run on the
+   source's posterior. Without an online window the exact posterior's torque is the same either
+   way (step 1 would have returned ``u_nom``); with one the screen does not read the window, so
+   it certifies against the posterior given the training data alone (a proper posterior given
+   part of the data). The anchored posterior shares the exact mean, so its screen is the
+   exact posterior's: it lets through torques that meet the exact chance constraint, which
+   the anchored rows (never tighter) might have changed.
 1. ``u_nom`` inside the box and satisfying every row: it is the optimum; returned as is
    (``solver_status="inactive"``, ``intervened=False``).
 2. The hard QP on the configured backend, in its well-scaled form (``qp.py``), its answer made
