@@ -6,7 +6,8 @@ final policy with and without the gp filter (success rate within 2 cm at the end
 mean return, steps with cost = 1). Each run writes ``row.json`` in its folder; the table
 (markdown and JSON) is made from every ``row.json`` of the algorithm and tag, so runs can be
 started as parallel invocations (one per filter or seed; the first fits the GP model, the others
-reuse it) and ``--report`` rebuilds the table.
+reuse it) and ``--report`` rebuilds the table, with each run's training-success curve (per 100
+episodes, from its Monitor logs).
 
     python benchmarks/safe_exploration.py --algo sac --timesteps 100000 --seeds 0
     python benchmarks/safe_exploration.py --smoke
@@ -15,6 +16,7 @@ reuse it) and ``--report`` rebuilds the table.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 from pathlib import Path
 from typing import Any
@@ -125,6 +127,47 @@ def _summary(rows: list[dict[str, Any]]) -> str:
             f"{cells[1]} | {sum(r['training']['cost_steps'] for r in group):.0f} |"
         )
     return "\n".join(lines) + "\n"
+
+
+CURVE_BLOCK = 100
+"""Episodes per block of the training-success curves of :func:`_curves`."""
+
+
+def _curves(paths: list[Path]) -> str:
+    """Each run's training success per block of :data:`CURVE_BLOCK` episodes, in the order
+    they ended (from its Monitor logs; several envs' logs are interleaved by end time): how
+    fast it learned, not only where it stood at the end."""
+    curves = []
+    for path in paths:
+        logs = sorted(path.parent.glob("monitor_*.monitor.csv"))
+        ends: list[tuple[float, float]] = []
+        for log in logs:
+            with log.open() as f:
+                next(f)  # the Monitor's JSON header line
+                for entry in csv.DictReader(f):
+                    ends.append((float(entry["t"]), float(entry["is_success"] in _TRUE)))
+        if ends:
+            success = [s for _, s in sorted(ends)]
+            blocks = [
+                float(np.mean(success[i : i + CURVE_BLOCK]))
+                for i in range(0, len(success), CURVE_BLOCK)
+            ]
+            curves.append((path.parent.name, blocks))
+    if not curves:
+        return ""
+    width = max(len(blocks) for _, blocks in curves)
+    header = " | ".join(f"{CURVE_BLOCK * k + 1}-{CURVE_BLOCK * (k + 1)}" for k in range(width))
+    lines = [
+        f"| run (training success per {CURVE_BLOCK} episodes) | {header} |",
+        "|---|" + "---|" * width,
+    ]
+    for name, blocks in curves:
+        cells = [f"{b:.2f}" for b in blocks] + ["-"] * (width - len(blocks))
+        lines.append(f"| {name} | {' | '.join(cells)} |")
+    return "\n".join(lines) + "\n"
+
+
+_TRUE = ("True", "true", "1", "1.0")
 
 
 def _most_episodes(row: dict[str, Any], key: str) -> tuple[int, dict[str, Any]]:
@@ -319,6 +362,9 @@ def main() -> None:
         eval_kwargs = {**json.loads(args.env_kwargs), **({"episode_s": 0.2} if args.smoke else {})}
         _reevaluate(paths, rows, args, eval_kwargs)
     table = _table(rows) + "\n" + _summary(rows)
+    curves = _curves(paths)
+    if curves:
+        table += "\n" + curves
     print(table)
     (args.out / f"results{args.tag}.md").write_text(table)
     (args.out / f"results{args.tag}.json").write_text(json.dumps(rows, indent=2))
