@@ -19,7 +19,7 @@ from gpcbf_gym.learning import (
     with_posterior,
 )
 from gpcbf_gym.learning.affine_gp import AffineGP, affine_inputs
-from gpcbf_gym.learning.conditioning import ConditioningWindow
+from gpcbf_gym.learning.conditioning import ConditioningWindow, _triangular_inverse
 from gpcbf_gym.robot import model_uncertainty
 from gpcbf_gym.rollout import rollout
 from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
@@ -105,6 +105,28 @@ def test_window_is_checked(affine: AffineGPUncertainty, data: UncertaintyDataset
         other.gp.posterior(data.total_x[0], window)
     with pytest.raises(ValueError, match="another GP"):
         AffineGPUncertainty(other.gp, 2.0, window)
+
+
+def test_window_that_rounding_made_indefinite_is_cleared(
+    affine: AffineGPUncertainty, data: UncertaintyDataset
+) -> None:
+    gp = affine.gp
+    window = ConditioningWindow(gp, 3)
+    for k in range(3):
+        window.add(data.total_x[k], data.total_u[k], data.total_r[k])
+    x = data.total_x[5]
+    assert not np.allclose(gp.posterior(x, window).cov, gp.posterior(x).cov)
+    window._P[:, 0, 0] = -1e6  # as if rounding had made the window's covariance indefinite
+    window._factor = None
+    posterior = gp.posterior(x, window)  # the training-data posterior stands
+    np.testing.assert_array_equal(posterior.cov, gp.posterior(x).cov)
+    assert window.failures == 1 and len(window) == 0
+    # the window's factor inverse is the triangular one, and refuses a singular factor
+    L = np.linalg.cholesky(np.eye(4) + 0.1 * np.ones((4, 4)))[None].repeat(2, axis=0)
+    np.testing.assert_allclose(_triangular_inverse(L), np.linalg.inv(L), atol=1e-14)
+    L[1, 2, 2] = 0.0
+    with pytest.raises(np.linalg.LinAlgError, match="singular"):
+        _triangular_inverse(L)
 
 
 def test_filter_learns_from_observed_steps_on_its_own_copy(

@@ -29,10 +29,11 @@ gp's mean correction (0.287 -> 0.144 Nm; the oracle's 0.134) with the tool still
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg.lapack import dtrtri
 
 from gpcbf_gym.learning.gp import LOG_TINY, checked_array
 from gpcbf_gym.robot.limits import N_JOINTS
@@ -218,7 +219,7 @@ class ConditioningWindow:
             P = self._P[:, :n, :n]
             S = 0.5 * (P + P.transpose(0, 2, 1)) + self.gp.noise[:, None, None] * np.eye(n)
             try:
-                L_inv = np.linalg.inv(np.linalg.cholesky(S))
+                L_inv = _triangular_inverse(np.linalg.cholesky(S))
             except np.linalg.LinAlgError:
                 self.failures += 1
                 self.clear()
@@ -240,3 +241,19 @@ class ConditioningWindow:
         """``K_i(w, w')`` (6, len(slots)) between a new sample and the window's."""
         k = self._kernel(Qn, slots)[:, :, 0, :]  # (6, 7, n)
         return np.einsum("ijw,j,jw->iw", k, y, self._Yw[:, slots])
+
+
+def _triangular_inverse(L: NDArray[np.floating[Any]]) -> NDArray[np.float64]:
+    """``L^-1`` (k, n, n) of lower-triangular ``L`` (k, n, n) by LAPACK's ``dtrtri`` (a quarter
+    of ``np.linalg.inv``'s time on the window's 6 x 25 x 25: it knows the matrix is triangular).
+
+    Raises:
+        numpy.linalg.LinAlgError: if a diagonal entry is zero.
+    """
+    out = np.empty(L.shape)
+    for i, factor in enumerate(L):
+        inverse, info = dtrtri(factor, lower=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"singular triangular factor (dtrtri info {info})")
+        out[i] = inverse
+    return out
