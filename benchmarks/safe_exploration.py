@@ -80,7 +80,9 @@ def _table(rows: list[dict[str, Any]]) -> str:
     extra = sorted({k for r in rows for k in _reevaluations(r, "eval_unfiltered")})
     if extra:
         lines[0] += "".join(
-            f" success over {k} (no filter / gp filter) [median final distance] |" for k in extra
+            f" success over {k} (no filter / gp filter) [median final distance; "
+            f"within {100 * NEAR_M:.0f} cm] |"
+            for k in extra
         )
         lines[1] += "---|" * len(extra)
     for r in sorted(rows, key=lambda r: (r["algo"], r["seed"], r["filter"])):
@@ -132,11 +134,14 @@ def _summary(rows: list[dict[str, Any]]) -> str:
 CURVE_BLOCK = 100
 """Episodes per block of the training-success curves of :func:`_curves`."""
 
+_TRUE = ("True", "true", "1", "1.0")
+
 
 def _curves(paths: list[Path]) -> str:
     """Each run's training success per block of :data:`CURVE_BLOCK` episodes, in the order
     they ended (from its Monitor logs; several envs' logs are interleaved by end time): how
-    fast it learned, not only where it stood at the end."""
+    fast it learned, not only where it stood at the end; and the wall time at the end of each
+    block, s (to compare runs that shared the machine over the same stretch)."""
     curves = []
     for path in paths:
         logs = sorted(path.parent.glob("monitor_*.monitor.csv"))
@@ -147,27 +152,29 @@ def _curves(paths: list[Path]) -> str:
                 for entry in csv.DictReader(f):
                     ends.append((float(entry["t"]), float(entry["is_success"] in _TRUE)))
         if ends:
-            success = [s for _, s in sorted(ends)]
-            blocks = [
-                float(np.mean(success[i : i + CURVE_BLOCK]))
-                for i in range(0, len(success), CURVE_BLOCK)
-            ]
-            curves.append((path.parent.name, blocks))
+            ends.sort()
+            starts = range(0, len(ends), CURVE_BLOCK)
+            success = [float(np.mean([s for _, s in ends[i : i + CURVE_BLOCK]])) for i in starts]
+            wall = [ends[min(i + CURVE_BLOCK, len(ends)) - 1][0] for i in starts]
+            curves.append((path.parent.name, success, wall))
     if not curves:
         return ""
-    width = max(len(blocks) for _, blocks in curves)
+    width = max(len(success) for _, success, _ in curves)
     header = " | ".join(f"{CURVE_BLOCK * k + 1}-{CURVE_BLOCK * (k + 1)}" for k in range(width))
-    lines = [
-        f"| run (training success per {CURVE_BLOCK} episodes) | {header} |",
-        "|---|" + "---|" * width,
-    ]
-    for name, blocks in curves:
-        cells = [f"{b:.2f}" for b in blocks] + ["-"] * (width - len(blocks))
-        lines.append(f"| {name} | {' | '.join(cells)} |")
-    return "\n".join(lines) + "\n"
-
-
-_TRUE = ("True", "true", "1", "1.0")
+    out = []
+    for title, column, fmt in (
+        ("training success", 1, "{:.2f}"),
+        ("wall s at the end", 2, "{:.0f}"),
+    ):
+        out += [
+            f"| run ({title} per {CURVE_BLOCK} episodes) | {header} |",
+            "|---|" + "---|" * width,
+        ]
+        for curve in curves:
+            cells = [fmt.format(v) for v in curve[column]]
+            out.append(f"| {curve[0]} | {' | '.join(cells + ['-'] * (width - len(cells)))} |")
+        out.append("")
+    return "\n".join(out)
 
 
 def _most_episodes(row: dict[str, Any], key: str) -> tuple[int, dict[str, Any]]:
@@ -206,11 +213,17 @@ def _reevaluated(row: dict[str, Any], episodes: int) -> str:
         return " - |"
     cell = f" {u['success_rate']:.2f} / {f['success_rate']:.2f}"
     if "final_distance_median_m" in u and "final_distance_median_m" in f:
+        near = [np.mean(np.asarray(e["final_distance_m"]) < NEAR_M) for e in (u, f)]
         cell += (
             f" ({100 * u['final_distance_median_m']:.1f} / "
-            f"{100 * f['final_distance_median_m']:.1f} cm)"
+            f"{100 * f['final_distance_median_m']:.1f} cm; within {100 * NEAR_M:.0f} cm "
+            f"{near[0]:.2f} / {near[1]:.2f})"
         )
     return cell + " |"
+
+
+NEAR_M = 0.03
+"""A looser radius than the task's 2 cm, m: how many evaluation episodes end near the goal."""
 
 
 def _gp_model(path: Path, env_kwargs: dict[str, Any], smoke: bool) -> LearnedUncertainty:

@@ -50,10 +50,8 @@ def test_dynamics_terms_equal_the_separate_calls(robot: RobotModel) -> None:
         M_inv, bias, gravity = robot.dynamics_terms(q, qd)
         np.testing.assert_array_equal(M_inv, robot.inverse_mass_matrix(q))
         np.testing.assert_array_equal(bias, robot.bias_forces(q, qd))
-        assert gravity is not None
         np.testing.assert_array_equal(gravity, robot.gravity(q))
-        assert robot.dynamics_terms(q, qd, gravity=False)[2] is None
-    # the nominal model's shortcut when Coriolis and gravity share one scale
+    # the nominal model's acceleration terms from them, with and without gravity known
     for scales in (ModelScales(0.8, 0.9, 0.0), ModelScales(0.7, 0.5, 0.5)):
         nominal = NominalModel(robot, scales)
         x = np.r_[q, qd]
@@ -65,11 +63,17 @@ def test_dynamics_terms_equal_the_separate_calls(robot: RobotModel) -> None:
 
 
 def test_sim_state_is_read_once_per_physics_step_and_after_every_set_state(
-    bullet: UR3Sim,
+    bullet: UR3Sim, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    client = bullet.sim.client
+    read = client.getJointStates
+    reads: list[int] = []
+    monkeypatch.setattr(client, "getJointStates", lambda *a: reads.append(1) or read(*a))
     q0, qd0 = np.full(6, 0.1), np.full(6, 0.2)
     bullet.set_state(q0, qd0)
     q, qd = bullet.state()
+    bullet.state()
+    assert len(reads) == 1  # the second call reads the cache
     np.testing.assert_allclose(q, q0)
     np.testing.assert_allclose(qd, qd0)
     q[:] = 9.0  # a copy: the next call is not changed
@@ -78,8 +82,7 @@ def test_sim_state_is_read_once_per_physics_step_and_after_every_set_state(
     np.testing.assert_allclose(bullet.state()[0], q0 + 0.5)
     bullet.apply_torque(np.full(6, 1.0))
     bullet.sim.step()  # so is a physics step
-    client = bullet.sim.client
-    fresh = np.array([s[1] for s in client.getJointStates(bullet.body, bullet.joint_indices)])
+    fresh = np.array([s[1] for s in read(bullet.body, bullet.joint_indices)])
     np.testing.assert_array_equal(bullet.state()[1], fresh)
     assert not np.allclose(fresh, qd0)
 

@@ -348,6 +348,12 @@ class AffineGP:
         return self._mask
 
     @property
+    def inverse_lengthscales_sq(self) -> NDArray[np.float64]:
+        """(42, 12) ``mask / lengthscale^2`` of the 42 coefficient kernels (output-major): a
+        state change ``d`` (scaled) moves kernel ``k`` by ``sqrt(row_k . d^2)`` lengthscales."""
+        return self._inv_lengthscale_sq
+
+    @property
     def training_states(self) -> NDArray[np.float64]:
         """(N, 12) the training states in scaled units (divided by the state scales)."""
         return self._states

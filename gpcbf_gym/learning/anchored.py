@@ -137,9 +137,6 @@ class AnchoredProjection:
     def __init__(self, gp: AffineGP, config: AnchoredConfig | None = None) -> None:
         self.gp = gp
         self.config = config if config is not None else AnchoredConfig()
-        h = gp.hyperparameters()
-        mask = np.tile(gp.state_mask, (N_JOINTS, 1))  # (42, 12)
-        self._inv_sq = mask / h["lengthscale"].reshape(-1, 2 * N_JOINTS) ** 2  # (42, 12)
         self._pool: ThreadPoolExecutor | None = None
         self.version = 0
         """Changes whenever the basis does (a new anchor)."""
@@ -221,7 +218,7 @@ class AnchoredProjection:
     def _distance(self, d: NDArray[np.float64]) -> float:
         """The distance of a scaled state change ``d`` (12,) (``config.refresh_metric``)."""
         if self.config.refresh_metric == "kernel":
-            return float(np.sqrt(np.max(self._inv_sq @ (d * d))))
+            return float(np.sqrt(np.max(self.gp.inverse_lengthscales_sq @ (d * d))))
         return float(np.linalg.norm(d))
 
     def features(self, c: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -244,8 +244,8 @@ class ConditioningWindow:
 
 
 def _triangular_inverse(L: NDArray[np.floating[Any]]) -> NDArray[np.float64]:
-    """``L^-1`` (k, n, n) of lower-triangular ``L`` (k, n, n) by LAPACK's ``dtrtri`` (a quarter
-    of ``np.linalg.inv``'s time on the window's 6 x 25 x 25: it knows the matrix is triangular).
+    """``L^-1`` (k, n, n) of lower-triangular ``L`` (k, n, n) by LAPACK's ``dtrtri`` (it knows the
+    matrix is triangular, which ``np.linalg.inv`` does not)
 
     Raises:
         numpy.linalg.LinAlgError: if a diagonal entry is zero.

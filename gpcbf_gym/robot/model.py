@@ -101,23 +101,25 @@ class RobotModel:
     def inverse_mass_matrix(self, q: ArrayLike) -> NDArray[np.float64]:
         """(6, 6) ``M(q)^-1``, 1/(kg m^2), by Pinocchio's ``computeMinverse`` (the articulated-
         body recursion: no factorisation of ``M``; equal to ``inv(M)`` to rounding)."""
-        q = as_vector("q", q, N_JOINTS)
-        return _symmetric_from_upper(pin.computeMinverse(self.model, self.data, q))
+        return self._inverse_mass(as_vector("q", q, N_JOINTS))
 
     def dynamics_terms(
-        self, q: ArrayLike, qd: ArrayLike, gravity: bool = True
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
-        """``M(q)^-1`` (6, 6), the bias forces ``C(q, qd) qd + G(q)`` (6,) Nm and, with
-        ``gravity``, ``G(q)`` (6,) Nm (else None), with the inputs checked once: what a
-        controller's model needs at every control step (the same numbers as
-        :meth:`inverse_mass_matrix`, :meth:`bias_forces` and :meth:`gravity`)."""
+        self, q: ArrayLike, qd: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """``M(q)^-1`` (6, 6), the bias forces ``C(q, qd) qd + G(q)`` (6,) Nm and ``G(q)`` (6,)
+        Nm with the inputs checked once: what a controller's model needs at every control step
+        (the numbers of :meth:`inverse_mass_matrix`, :meth:`bias_forces` and
+        :meth:`gravity`)."""
         q = as_vector("q", q, N_JOINTS)
         qd = as_vector("qd", qd, N_JOINTS)
         model, data = self.model, self.data
-        M_inv = _symmetric_from_upper(pin.computeMinverse(model, data, q))
         bias = np.array(pin.rnea(model, data, q, qd, self._zero))
-        g = np.array(pin.computeGeneralizedGravity(model, data, q)) if gravity else None
-        return M_inv, bias, g
+        gravity = np.array(pin.computeGeneralizedGravity(model, data, q))
+        return self._inverse_mass(q), bias, gravity
+
+    def _inverse_mass(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """:meth:`inverse_mass_matrix` of a checked ``q``."""
+        return _symmetric_from_upper(pin.computeMinverse(self.model, self.data, q))
 
     def bias_forces(self, q: ArrayLike, qd: ArrayLike) -> NDArray[np.float64]:
         """(6,) ``C(q, qd) qd + G(q)``, Nm (inverse dynamics at ``qdd = 0``)."""

@@ -81,9 +81,13 @@ class NominalModel:
 
     def bias_forces(self, q: ArrayLike, qd: ArrayLike) -> NDArray[np.float64]:
         """(6,) nominal ``Ch(q, qd) qd + Gh(q)``, Nm."""
-        gravity = self.robot.gravity(q)
-        coriolis = self.robot.bias_forces(q, qd) - gravity
-        return self.scales.coriolis * coriolis + self.scales.gravity * gravity
+        return self._scaled_bias(self.robot.bias_forces(q, qd), self.robot.gravity(q))
+
+    def _scaled_bias(
+        self, bias: NDArray[np.float64], gravity: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """``s_c C qd + s_g G`` (6,) Nm from the true ``C qd + G`` and ``G``."""
+        return self.scales.coriolis * (bias - gravity) + self.scales.gravity * gravity
 
     def acceleration_terms(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Lower (acceleration) rows of ``f0`` and ``g0``.
@@ -93,15 +97,9 @@ class NominalModel:
             g0_low: (6, 6) ``Mh^-1``, rad/s^2 per Nm.
         """
         q, qd = split_state(x)
-        s = self.scales
-        same = s.coriolis == s.gravity  # then Ch qd + Gh = s_c (C qd + G): no G(q) needed
-        M_inv, bias, gravity = self.robot.dynamics_terms(q, qd, gravity=not same)
-        g0_low = M_inv / s.mass  # Mh^-1 = M^-1 / s_m
-        if gravity is None:
-            nominal_bias = s.coriolis * bias
-        else:
-            nominal_bias = s.coriolis * (bias - gravity) + s.gravity * gravity
-        return -g0_low @ nominal_bias, g0_low
+        M_inv, bias, gravity = self.robot.dynamics_terms(q, qd)
+        g0_low = M_inv / self.scales.mass  # Mh^-1 = M^-1 / s_m
+        return -g0_low @ self._scaled_bias(bias, gravity), g0_low
 
     def f0(self, x: ArrayLike) -> NDArray[np.float64]:
         """(12,) nominal drift ``[qd; -Mh^-1 (Ch qd + Gh)]``."""
