@@ -34,6 +34,7 @@ states for both posteriors.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import platform
@@ -94,7 +95,7 @@ def _time_filter(
             flt.observe(x, u_safe, accelerations[k])  # type: ignore[index]
     totals: list[float] = []
     parts: dict[str, list[float]] = {p: [] for p in (*PARTS, "observe_s")}
-    active = 0
+    active = screened = 0
     for k, (x, u) in enumerate(zip(states[warmup:], torques[warmup:], strict=True)):
         u_safe, report = flt.filter(x, u)
         start = time.perf_counter()
@@ -105,10 +106,12 @@ def _time_filter(
         for p in PARTS:
             parts[p].append(report.timings[p])
         active += report.solver_status != "inactive"
+        screened += report.screened
     ms = lambda v: 1e3 * np.asarray(v)  # noqa: E731
     return {
         "steps": len(totals),
         "active_fraction": active / len(totals),
+        "screened_fraction": screened / len(totals),
         "total_ms_median": float(np.median(ms(totals))),
         "total_ms_p90": float(np.percentile(ms(totals), 90)),
         "total_ms_mean": float(np.mean(ms(totals))),
@@ -254,6 +257,12 @@ def main() -> None:
         "included in the step)",
     )
     parser.add_argument(
+        "--screens",
+        default="off,on",
+        help="affine rows: FilterConfig.screen values to time (on: the nominal torque is first "
+        "checked against the screening posterior's rows, gpcbf-train's default)",
+    )
+    parser.add_argument(
         "--smoke", action="store_true", help="N=200, 60 steps, 200 soundness states"
     )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/bench_filter.json"))
@@ -312,6 +321,8 @@ def main() -> None:
     if unknown:
         parser.error(f"--posteriors: unknown {sorted(unknown)}, choose from {list(posteriors)}")
     windows = [int(w) for w in args.online_windows.split(",") if w]
+    screen_names = {"off": False, "on": True}
+    screens = [screen_names[v] for v in args.screens.split(",") if v]
     sequence = _sequence(env, steps + 20 + 2 * max(windows or [0]), seed=500)
     for n in tqdm(affine_sizes, desc="N (affine)"):
         start = time.perf_counter()
@@ -321,35 +332,37 @@ def main() -> None:
         for name in chosen:
             source = AffineGPUncertainty(affine.gp, approximation=posteriors[name])
             timed_steps = steps if name != "exact" or n <= 1000 else args.exact_steps_large
-            for centre in args.bound_centres.split(","):
-                for window in windows:
-                    config = FilterConfig(bound_centre=centre, online_window=window)
-                    flt = GPHOCBFFilter(
-                        env.nominal_model, [env.obstacle], source, config, control_dt=env.control_dt
-                    )
-                    warmup = 20 + 2 * window  # the window fills during the warm-up
-                    count = timed_steps + warmup
-                    timed = _time_filter(
-                        flt,
-                        sequence[0][:count],
-                        sequence[1][:count],
-                        warmup,
-                        sequence[2][:count],
-                    )
-                    affine_rows.append(
-                        {
-                            "N": affine.gp.n_train,
-                            "posterior": name,
-                            "bound_centre": centre,
-                            "online_window": window,
-                            "fit_s": fit_s,
-                            "fit_iterations": args.fit_iterations,
-                            "refreshes": getattr(
-                                getattr(flt.uncertainty, "model", None), "refreshes", None
-                            ),
-                            **timed,
-                        }
-                    )
+            for centre, window, screen in itertools.product(
+                args.bound_centres.split(","), windows, screens
+            ):
+                config = FilterConfig(bound_centre=centre, online_window=window, screen=screen)
+                flt = GPHOCBFFilter(
+                    env.nominal_model, [env.obstacle], source, config, control_dt=env.control_dt
+                )
+                warmup = 20 + 2 * window  # the window fills during the warm-up
+                count = timed_steps + warmup
+                timed = _time_filter(
+                    flt,
+                    sequence[0][:count],
+                    sequence[1][:count],
+                    warmup,
+                    sequence[2][:count],
+                )
+                affine_rows.append(
+                    {
+                        "N": affine.gp.n_train,
+                        "posterior": name,
+                        "bound_centre": centre,
+                        "online_window": window,
+                        "screen": screen,
+                        "fit_s": fit_s,
+                        "fit_iterations": args.fit_iterations,
+                        "refreshes": getattr(
+                            getattr(flt.uncertainty, "model", None), "refreshes", None
+                        ),
+                        **timed,
+                    }
+                )
         if "anchored" in chosen:
             states = args.soundness_states if n <= 1000 else args.soundness_states // 5
             anchored = posteriors["anchored"]
@@ -401,20 +414,22 @@ def main() -> None:
     reference = {r["N"]: r["reference_total_ms_median"] for r in rows}
     print(
         "\nAffine GP (the default model), the same closed-loop sequence of states for every "
-        "row:\n\n| N | posterior | centre, window | timed steps | step median (ms) | "
+        "row:\n\n| N | posterior | centre, window, screen | timed steps | step median (ms) | "
         "p90 (ms) | mean (ms) | model (ms) | GP posterior (ms) | assembly (ms) | QP (ms) | "
-        "QP active | vs reference (median) | fit (s) |"
+        "QP active | screened | vs reference (median) | fit (s) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in affine_rows:
         ratio = f"{reference[r['N']] / r['total_ms_median']:.0f}x" if r["N"] in reference else "-"
         print(
-            f"| {r['N']} | {r['posterior']} | {r['bound_centre']}, {r['online_window']} | "
+            f"| {r['N']} | {r['posterior']} | {r['bound_centre']}, {r['online_window']}, "
+            f"{'on' if r['screen'] else 'off'} | "
             f"{r['steps']} | {r['total_ms_median']:.3f} | {r['total_ms_p90']:.3f} | "
             f"{r['total_ms_mean']:.3f} | {r['model_ms_median']:.3f} | "
             f"{r['uncertainty_ms_median'] + r['observe_ms_median']:.3f} | "
             f"{r['assembly_ms_median']:.3f} | "
-            f"{r['qp_ms_median']:.3f} | {r['active_fraction']:.2f} | {ratio or ''} | "
+            f"{r['qp_ms_median']:.3f} | {r['active_fraction']:.2f} | "
+            f"{r['screened_fraction']:.2f} | {ratio or ''} | "
             f"{r['fit_s']:.1f} ({r['fit_iterations']} it) |"
         )
     if soundness:

@@ -21,7 +21,11 @@ from gpcbf_gym.learning import (
     fit_uncertainty,
     load_uncertainty,
 )
+from gpcbf_gym.learning.gp import LOG_TINY, STATE_SCALES
 from gpcbf_gym.robot import model_uncertainty
+
+STATE_SCALES_FAR = 40.0
+"""A state this many times a held-out one: far enough for exponents below -600."""
 
 
 @pytest.fixture(scope="module")
@@ -241,3 +245,30 @@ def test_pose_gain_kernel_is_gpytorchs_and_ignores_joint_speeds(
     old = load_uncertainty(tmp_path / "old.npz")
     assert not old.gp.pose_gain
     np.testing.assert_array_equal(old.gp.posterior(x).cov, state_gain.gp.posterior(x).cov)
+
+
+def test_kernel_values_are_the_kernels_near_and_far_without_subnormal_numbers(
+    affine: AffineGPUncertainty, held_out: UncertaintyDataset
+) -> None:
+    """``query_kernels`` (one product, per-point terms cached) equals the ARD kernel written out,
+    near the data (no clip needed there) and far from it, where exponents below -600 are
+    clipped so that no subnormal number (100x slower arithmetic) comes out."""
+    gp = affine.gp
+    h = gp.hyperparameters()
+    inverse = gp.state_mask[None] / h["lengthscale"] ** 2  # (6, 7, 12)
+    far = held_out.total_x[0] * STATE_SCALES_FAR
+    for x in (*held_out.total_x[:3], far):
+        d = x / STATE_SCALES - gp.training_states  # (N, 12)
+        exponent = np.log(h["outputscale"])[:, :, None] - 0.5 * np.einsum(
+            "ijd,nd->ijn", inverse, d * d
+        )
+        reference = np.exp(np.maximum(exponent, LOG_TINY))
+        ours = gp.query_kernels(x)
+        np.testing.assert_allclose(ours, reference, rtol=1e-9, atol=0)
+        assert np.all(ours >= np.finfo(np.float64).tiny)
+    assert np.exp(exponent).min() < np.exp(LOG_TINY)  # the far state needed the clip
+    near = held_out.total_x[1]
+    C = gp.query_covariances(near)
+    np.testing.assert_allclose(
+        C, gp.query_kernels(near) * gp.training_coordinates[None], rtol=1e-15
+    )

@@ -175,8 +175,8 @@ def test_window_reprojection_keeps_the_prior_block(
     affine: AffineGPUncertainty, data: UncertaintyDataset, path: np.ndarray
 ) -> None:
     """After every basis change the window's posterior block is ``K(w, w') - V_w^T V_w`` with
-    ``K(w, w')`` the samples' prior covariance (kept from when they were added, not
-    recomputed): equal to the kernel evaluated afresh, in the ring buffer's slot order."""
+    ``K(w, w')`` the samples' prior covariance (computed once per sample, not at every basis
+    change): equal to the kernel evaluated afresh, in the ring buffer's slot order."""
     gp = affine.gp
     projection = AnchoredProjection(gp, AnchoredConfig(refresh_steps=3))
     window = ConditioningWindow(gp, 5, source=projection)
@@ -187,6 +187,7 @@ def test_window_reprojection_keeps_the_prior_block(
             window.add(x, rng.normal(0.0, 5.0, 6), data.total_r[k])
     assert projection.refreshes > 5 and len(window) == 5  # the ring wrapped, bases changed
     window._sync()
+    window._integrate()  # what the next query does first
     n = len(window)
     k = window._kernel(window._Wn[:, :, :n], np.arange(n))  # (6, 7, n, n)
     Y = window._Yw[:, :n]

@@ -23,6 +23,7 @@ from gpcbf_gym.learning.conditioning import ConditioningWindow, _triangular_inve
 from gpcbf_gym.robot import model_uncertainty
 from gpcbf_gym.rollout import rollout
 from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
+from gpcbf_gym.safety.bounds import cone_bounds
 from gpcbf_gym.wrappers import SafetyFilter
 
 
@@ -258,11 +259,49 @@ def test_screening_posteriors_have_the_exact_mean_and_never_a_smaller_covariance
     anchored = with_posterior(affine, "anchored")
     assert anchored.screens and anchored.screening_levels == gp.screening_levels
     A = np.array([[1.0, -0.5, 0.2, 0.0, 0.3, 0.1]])
+    u = np.array([3.0, -8.0, 2.0, 0.5, -0.2, 0.1])
     for level in range(gp.screening_levels):
-        ours = anchored.screen_bounds(data.total_x[0], A, level=level)
-        theirs = affine.screen_bounds(data.total_x[0], A, level=level)
-        np.testing.assert_array_equal(ours.drift_lower, theirs.drift_lower)
-        np.testing.assert_array_equal(ours.rho, theirs.rho)
+        ours = anchored.screen_terms(data.total_x[0], A, u, level=level)
+        theirs = affine.screen_terms(data.total_x[0], A, u, level=level)
+        np.testing.assert_array_equal(ours.lower, theirs.lower)
+        np.testing.assert_array_equal(ours.cone, theirs.cone)
+
+
+def test_screen_terms_are_the_screening_posteriors_row_bounds(
+    affine: AffineGPUncertainty, data: UncertaintyDataset
+) -> None:
+    """The screen's short path (no (6, 7, 7) covariance, no row object) gives what the
+    screening posterior's rows give at the torque: centred there, the cone itself; centred at
+    zero, the triangle inequality; the report's sigmas are the posterior's."""
+    gp = affine.gp
+    rng = np.random.default_rng(11)
+    states = [*data.total_x[::11], *(data.total_x[:4] + rng.normal(0, 0.5, (4, 12)))]
+    for n, x in enumerate(states):
+        A = rng.normal(0.0, 1.0, (3, 6))
+        u = rng.normal(0.0, 10.0, 6)
+        for level in range(gp.screening_levels):
+            post = gp.screening_posterior(x, level)
+            beta, cov = post.row(A)
+            centred = cone_bounds(beta, cov, affine.k_delta, centre=u)
+            at_zero = cone_bounds(beta, cov, affine.k_delta)
+            scale = 1e-9 * (np.abs(beta).max() + np.sqrt(np.abs(cov).max())) * (1 + np.abs(u).max())
+            terms = affine.screen_terms(x, A, u, level=level)
+            cone = centred.cone_lower(u)
+            assert cone is not None
+            np.testing.assert_allclose(terms.cone, cone, atol=scale)
+            np.testing.assert_allclose(terms.lower, centred.lower(u), atol=scale)
+            loose = affine.screen_terms(x, A, u, centred=False, level=level)
+            np.testing.assert_allclose(loose.lower, at_zero.lower(u), atol=scale)
+            np.testing.assert_allclose(loose.cone, cone, atol=scale)
+            assert np.all(loose.lower <= terms.lower + scale)  # the cone is the tightest
+            std = np.sqrt(np.einsum("ijj->ij", post.cov))
+            np.testing.assert_allclose(terms.sig_a, std[:, 0], rtol=1e-9)
+            np.testing.assert_allclose(terms.sig_dm, std[:, 1:], rtol=1e-9)
+        if n == 0:
+            with pytest.raises(ValueError, match="level must be in range"):
+                affine.screen_terms(x, A, u, level=gp.screening_levels)
+            with pytest.raises(ValueError, match="u"):
+                affine.screen_terms(x, A, np.full(6, np.nan))
 
 
 def test_screening_subset_level_is_the_posterior_given_those_points(

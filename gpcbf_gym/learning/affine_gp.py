@@ -270,8 +270,10 @@ class AffineGP:
         """Whether the input-gain kernels see ``q`` only (``AffineGPFitConfig.gain_kernel``)."""
         self._mask = state_mask(self.pose_gain)  # (7, 12)
         scale = np.concatenate([[1.0], 1.0 / TORQUE_SCALES])  # y = T [1, u]
+        self._coordinate_scale = scale  # (7,)
         self._mean_scale = self.target_std[:, None] * scale[None, :]  # (6, 7): to physical
         self._cov_scale = (self.target_std**2)[:, None, None] * np.outer(scale, scale)[None]
+        self._variance_scale = (self.target_std**2)[:, None] * (scale**2)[None, :]  # (6, 7)
         self._cache_posterior()
 
     @property
@@ -308,11 +310,17 @@ class AffineGP:
         self._Xn = visible / self._lengthscale[:, :, None, :]  # (6, 7, N, d)
         self._Xn_sq = (self._Xn**2).sum(-1)  # (6, 7, N)
         self._Y = Z[:, d:].T  # (7, N)
-        # one query's kernel rows as one (42, 12) x (12, N) product (see query_covariances)
-        self._states_T = np.ascontiguousarray(self._states.T)  # (12, N)
+        # one query's kernel exponents as one (42, 13) x (13, N) product (see query_kernels)
+        self._states_1 = np.ascontiguousarray(np.vstack([self._states.T, np.ones((1, len(Z)))]))
         self._inv_lengthscale_sq = (self._mask[None] / self._lengthscale**2).reshape(-1, d)
         log_scale = np.log(self._outputscale).reshape(-1, 1)
         self._log_offset = log_scale - 0.5 * self._Xn_sq.reshape(len(log_scale), -1)  # (42, N)
+        # no exponent is below LOG_TINY for a query within `reach` of the data's centre in
+        # every kernel's metric: |x - x_a|_k <= |x - c|_k + |x_a - c|_k (no clip needed there)
+        self._centre = self._states.mean(axis=0)
+        spread = self._inv_lengthscale_sq @ ((self._states - self._centre) ** 2).T  # (42, N)
+        reach = np.sqrt(2.0 * (log_scale[:, 0] - LOG_TINY)) - np.sqrt(spread.max(axis=1))
+        self._unclipped_reach_sq = np.where(reach > 0.0, reach**2, -1.0)  # (42,)
         self._prior_cov = np.einsum("ij,jl->ijl", self._outputscale, np.eye(N_COEFFICIENTS))
         compound = np.empty((N_JOINTS, len(Z), len(Z)))  # sum_j y_j y'_j k_ij
         for i in range(N_JOINTS):  # one output at a time: (6, 7, N, N) is 5 GB at N = 4000
@@ -335,7 +343,15 @@ class AffineGP:
         centred = R - self._mean[:, None]
         whitened = np.einsum("iab,ib->ia", self._L_inv, centred)  # L^-1 (r - m)
         self._alpha = np.einsum("iba,ib->ia", self._L_inv, whitened)  # A^-1 (r - m)
-        self._rows: dict[bytes, list[Any]] = {}  # state bytes -> [Q, C, V, (Q, C, V)]
+        n = len(Z)
+        # the mean given the training data as 42 dot products of kernel values with y_aj alpha_ia
+        self._alpha_Y = (self._alpha[:, None, :] * self._Y[None]).reshape(-1, n, 1)  # (42, N, 1)
+        # the subset's kernel values in one take from a query's (6, 7, N), and their y_aj
+        self._subset_flat = (
+            np.arange(N_JOINTS)[:, None, None] * N_COEFFICIENTS + np.arange(N_COEFFICIENTS)[:, None]
+        ) * n + self._subset[:, None, :]  # (6, 7, m)
+        self._subset_Y = self._Y[:, self._subset].transpose(1, 0, 2)  # (6, 7, m)
+        self._rows: dict[bytes, _QueryRows] = {}  # state bytes -> its rows
         self._capacity = 1  # the last state, and the last prefetch's
 
     # -- the cached factors, read by a ConditioningWindow ------------------------------------
@@ -412,7 +428,12 @@ class AffineGP:
     def normalised_query(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """(6, 7, 1, 12) state ``x`` (12,) scaled and divided by every coefficient's
         lengthscales."""
-        scaled = (x / STATE_SCALES)[None, None, None, :] * self._mask[None, :, None, :]
+        return self.normalised_query_many(x[None])
+
+    def normalised_query_many(self, X: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(6, 7, n, 12) :meth:`normalised_query` of states ``X`` (n, 12) (finite; not
+        checked)."""
+        scaled = (X / STATE_SCALES)[None, None, :, :] * self._mask[None, :, None, :]
         return np.asarray(scaled / self._lengthscale[:, :, None, :])
 
     @staticmethod
@@ -429,7 +450,7 @@ class AffineGP:
             ValueError: if ``x`` is not 12 finite numbers.
         """
         entry = self._entry(x)
-        return entry[0], entry[1]
+        return entry.query(self), entry.covariances(self)
 
     def training_rows(
         self, x: ArrayLike
@@ -444,41 +465,53 @@ class AffineGP:
             ValueError: if ``x`` is not 12 finite numbers.
         """
         entry = self._entry(x)
-        if entry[2] is None:
-            entry[2] = self.features(entry[1].transpose(0, 2, 1))  # (6, N, 7)
-            entry[3] = (entry[0], entry[1], entry[2])
-        return entry[3]
+        if entry.rows is None:
+            C = entry.covariances(self)
+            if entry.V is None:
+                entry.V = self.features(C.transpose(0, 2, 1))  # (6, N, 7)
+            entry.rows = (entry.query(self), C, entry.V)
+        return entry.rows
 
     def cached_features(self, x: ArrayLike) -> NDArray[np.float64] | None:
         """``V`` (6, N, 7) of :meth:`training_rows` if it is cached for ``x``, else None."""
         rows = self._rows.get(np.asarray(x, dtype=np.float64).tobytes())
-        return None if rows is None else rows[2]
+        return None if rows is None else rows.V
 
-    def _entry(self, x: ArrayLike) -> list[Any]:
-        """The cache entry ``[Q, C, V, (Q, C, V)]`` of state ``x`` (made without ``V``: the last
-        two None until :meth:`training_rows` asks)."""
+    def _entry(self, x: ArrayLike) -> _QueryRows:
+        """The cache entry of state ``x``: made with the kernel values alone, the rest computed
+        when asked for."""
         x = checked_array("x", x, (2 * N_JOINTS,))
         key = x.tobytes()
         rows = self._rows.get(key)
         if rows is None:
-            rows = [self.normalised_query(x), self.query_covariances(x), None, None]
+            rows = _QueryRows(x, self.query_kernels(x))
             self._remember(key, rows, self._capacity)
         return rows
 
+    def query_kernels(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``K`` (6, 7, N), ``k_ij(x, X)`` for one state ``x`` (12,) (finite; not checked or
+        cached: :meth:`kernel_rows` is): the 42 kernels' exponents ``log s_ij - |x -
+        x_a|^2_ij / 2`` as one product ``[x / l_ij^2, -|x|^2_ij / 2] . [X, 1]`` plus cached
+        per-point terms, the exponentials in place. Exponents are clipped at ``-600``
+        (``3e-261``: subnormal results cost a hundred times more) unless the query is near
+        enough to the data for none to be that low. Equal to the kernel's own to rounding."""
+        scaled = x / STATE_SCALES
+        weights = np.empty((len(self._inv_lengthscale_sq), 2 * N_JOINTS + 1))  # (42, 13)
+        np.multiply(self._inv_lengthscale_sq, scaled, out=weights[:, :-1])  # x_d m_jd / l_ijd^2
+        weights[:, -1] = -0.5 * (weights[:, :-1] @ scaled)
+        e = weights @ self._states_1  # (42, N)
+        e += self._log_offset
+        offset = scaled - self._centre
+        if np.any(self._inv_lengthscale_sq @ (offset * offset) > self._unclipped_reach_sq):
+            np.maximum(e, LOG_TINY, out=e)
+        np.exp(e, out=e)
+        return e.reshape(N_JOINTS, N_COEFFICIENTS, -1)
+
     def query_covariances(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """``C`` (6, 7, N), ``c_ij = y_j k_ij(x, X)`` for one state ``x`` (12,) (finite; not
-        checked or cached: :meth:`kernel_rows` is): the 42 kernels' exponents ``log s_ij -
-        |x - x_a|^2_ij / 2`` as one product ``(x / l_ij^2) . X`` plus cached per-point terms,
-        the exponentials in place. Exponents are clipped at ``-600`` (``3e-261``): subnormal
-        results cost a hundred times more. Equal to the kernel's own to rounding."""
-        scaled = x / STATE_SCALES
-        weights = self._inv_lengthscale_sq * scaled  # (42, 12): x_d m_jd / l_ijd^2
-        e = weights @ self._states_T  # (42, N)
-        e += self._log_offset
-        e -= (0.5 * (weights @ scaled))[:, None]
-        np.maximum(e, LOG_TINY, out=e)
-        np.exp(e, out=e)
-        C = e.reshape(N_JOINTS, N_COEFFICIENTS, -1)
+        checked or cached: :meth:`kernel_rows` is): :meth:`query_kernels` times the training
+        points' coordinates."""
+        C = self.query_kernels(x)
         C *= self._Y[None]
         return C
 
@@ -503,11 +536,10 @@ class AffineGP:
         stacked = np.stack(Cs, axis=1).reshape(N_JOINTS, n * N_COEFFICIENTS, N)
         V = self.features(stacked.transpose(0, 2, 1)).reshape(N_JOINTS, N, n, N_COEFFICIENTS)
         for k, (x, C_k) in enumerate(zip(X, Cs, strict=True)):
-            Q_k, V_k = self.normalised_query(x), np.ascontiguousarray(V[:, :, k, :])
-            rows = [Q_k, C_k, V_k, (Q_k, C_k, V_k)]
+            rows = _QueryRows(x, None, C_k, np.ascontiguousarray(V[:, :, k, :]))
             self._remember(x.tobytes(), rows, self._capacity)
 
-    def _remember(self, key: bytes, rows: list[Any], limit: int) -> None:
+    def _remember(self, key: bytes, rows: _QueryRows, limit: int) -> None:
         """Cache ``rows`` for state ``key``, keeping at most ``limit`` (oldest out first)."""
         while len(self._rows) >= limit:
             self._rows.pop(next(iter(self._rows)))
@@ -571,21 +603,62 @@ class AffineGP:
         only shrinks a Gaussian's covariance, so it lies between the two; an ``m^2``
         product). A torque that meets rows built from it meets the chance constraint of the
         posterior given the training data (a proper posterior, given part of what a
-        window-conditioned filter has seen): the filter's screen (``FilterConfig.screen``).
+        window-conditioned filter has seen): the filter's screen (``FilterConfig.screen``),
+        which reads only what :meth:`screening_moments` returns of it.
 
         Raises:
             ValueError: if ``x`` is not 12 finite numbers or ``level`` is not a level.
         """
-        if level not in range(self.screening_levels):
-            raise ValueError(f"level must be in range({self.screening_levels}), got {level!r}")
-        _, C = self.kernel_rows(x)
-        mean = np.einsum("ijn,in->ij", C, self._alpha)
-        mean[:, 0] += self._mean
+        self._check_level(level)
+        entry = self._entry(x)
+        mean = entry.mean(self).copy()
         if level == 0:
             return self._physical(mean, self._prior_cov.copy())
-        C_S = np.take_along_axis(C, self._subset[:, None, :], axis=2)  # (6, 7, m)
-        V_S = self._subset_L_inv @ C_S.transpose(0, 2, 1)  # (6, m, 7)
+        V_S = self._subset_features(entry)  # (6, m, 7)
         return self._physical(mean, self._prior_cov - V_S.transpose(0, 2, 1) @ V_S)
+
+    def screening_moments(
+        self, x: ArrayLike, u: ArrayLike, level: int = 0
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """What the screen needs of :meth:`screening_posterior` at state ``x`` (12,) and torque
+        ``u`` (6,) Nm, without its (6, 7, 7) covariances: the mean (6, 7) of ``beta_i``, the
+        variance (6,) of ``Delta_i(x, u) = beta_i^T [1, u]`` and the variances (6, 7) of the
+        coefficients, physical units (equal to the posterior's to rounding). Level 0 reads the
+        kernel values and the cached ``A^-1 (r - m)`` alone (the coordinates ``y_a`` folded
+        into it), level 1 also an ``m^2`` product for one vector and the coefficients.
+
+        Raises:
+            ValueError: if ``x`` is not 12 finite numbers, ``u`` not 6, or ``level`` is not a
+                level.
+        """
+        self._check_level(level)
+        u = checked_array("u", u, (N_JOINTS,))
+        entry = self._entry(x)
+        ys = np.empty(N_COEFFICIENTS)  # standardised [1, u]
+        ys[0] = 1.0
+        np.divide(u, TORQUE_SCALES, out=ys[1:])
+        variance = self._outputscale @ (ys * ys)  # (6,): y^T P y, P diagonal
+        coefficients = self._outputscale
+        if level == 1:
+            V_S = self._subset_features(entry)  # (6, m, 7)
+            Vy = V_S @ ys  # (6, m)
+            variance = variance - np.einsum("im,im->i", Vy, Vy)
+            coefficients = coefficients - np.einsum("imj,imj->ij", V_S, V_S)
+        mean = entry.mean(self) * self._mean_scale
+        mean[:, 0] += self.target_mean
+        return mean, self.target_std**2 * variance, coefficients * self._variance_scale
+
+    def _check_level(self, level: int) -> None:
+        if level not in range(self.screening_levels):
+            raise ValueError(f"level must be in range({self.screening_levels}), got {level!r}")
+
+    def _subset_features(self, entry: _QueryRows) -> NDArray[np.float64]:
+        """``V_S = L_S^-1 C_S^T`` (6, m, 7) of a query's rows on the :attr:`screening_subset`."""
+        if entry.C is not None:
+            C_S = np.take(entry.C, self._subset_flat)  # (6, 7, m)
+        else:
+            C_S = np.take(entry.kernels(self), self._subset_flat) * self._subset_Y
+        return np.asarray(self._subset_L_inv @ C_S.transpose(0, 2, 1))
 
     def _physical(self, mean: NDArray[np.float64], cov: NDArray[np.float64]) -> AffinePosterior:
         """The posterior of standardised coefficients ``mean`` (6, 7), ``cov`` (6, 7, 7) in
@@ -641,6 +714,56 @@ class AffineGP:
         model = _build(torch.as_tensor(train_x), torch.as_tensor(train_y), cap, 1e-12, bool(pose))
         load_parameters(model, arrays)
         return cls(model, arrays["target_mean"], arrays["target_std"], cap)
+
+
+class _QueryRows:
+    """One state's rows in :class:`AffineGP`'s cache, each computed when first asked for: the
+    kernel values ``K`` (6, 7, N), the normalised query ``Q`` (6, 7, 1, 12), ``C = K y_a``
+    (6, 7, N), ``V = L^-1 C^T`` (6, N, 7) and the mean (6, 7) given the training data
+    (standardised, the prior mean included). A screened step needs ``K`` and the mean alone."""
+
+    __slots__ = ("C", "K", "M", "Q", "V", "rows", "x")
+
+    def __init__(
+        self,
+        x: NDArray[np.float64],
+        K: NDArray[np.float64] | None,
+        C: NDArray[np.float64] | None = None,
+        V: NDArray[np.float64] | None = None,
+    ) -> None:
+        self.x = x.copy()  # the key's state: a caller may change its own array later
+        self.K, self.C, self.V = K, C, V
+        self.Q: NDArray[np.float64] | None = None
+        self.M: NDArray[np.float64] | None = None
+        self.rows: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None = (
+            None
+        )
+
+    def kernels(self, gp: AffineGP) -> NDArray[np.float64]:
+        if self.K is None:  # a prefetched entry carries C
+            self.K = gp.query_kernels(self.x)
+        return self.K
+
+    def query(self, gp: AffineGP) -> NDArray[np.float64]:
+        if self.Q is None:
+            self.Q = gp.normalised_query(self.x)
+        return self.Q
+
+    def covariances(self, gp: AffineGP) -> NDArray[np.float64]:
+        if self.C is None:
+            self.C = self.kernels(gp) * gp.training_coordinates[None]
+        return self.C
+
+    def mean(self, gp: AffineGP) -> NDArray[np.float64]:
+        if self.M is None:
+            if self.C is not None:
+                self.M = np.einsum("ijn,in->ij", self.C, gp.alpha)
+            else:  # 42 dot products: a quarter of the einsum's time
+                K = self.kernels(gp)
+                M = K.reshape(len(gp._alpha_Y), 1, -1) @ gp._alpha_Y  # (42, 1, 1)
+                self.M = M.reshape(N_JOINTS, N_COEFFICIENTS)
+            self.M[:, 0] += gp.prior_mean
+        return self.M
 
 
 def _greedy_subset(A: NDArray[np.float64], noise: float, m: int) -> NDArray[np.intp]:

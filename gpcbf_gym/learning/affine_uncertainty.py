@@ -51,7 +51,7 @@ from gpcbf_gym.learning.conditioning import ConditioningWindow
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.model_file import prefixed, read_model_file, write_model_file
 from gpcbf_gym.learning.uncertainty import RowBounds
-from gpcbf_gym.safety.bounds import cone_bounds
+from gpcbf_gym.safety.bounds import ScreenTerms, cone_bounds
 
 _Model = TypeVar("_Model")
 
@@ -187,35 +187,53 @@ class AffineGPUncertainty:
         return self._bounds(self._posterior(x), A, k_delta, centre, gradient)
 
     screens: bool = field(default=True, init=False)
-    """:meth:`screen_bounds` answers, whatever the posterior: the screen certifies against the
+    """:meth:`screen_terms` answers, whatever the posterior: the screen certifies against the
     exact posterior given the training data (the anchored posterior shares its mean and is
     never tighter, so a torque it lets through meets the exact chance constraint the anchored
     rows approximate from the safe side)."""
 
     @property
     def screening_levels(self) -> int:
-        """The levels of :meth:`screen_bounds`, loosest first."""
+        """The levels of :meth:`screen_terms`, loosest first."""
         return self.gp.screening_levels
 
-    def screen_bounds(
+    def screen_terms(
         self,
         x: NDArray[np.float64],
         A: NDArray[np.float64],
+        u: NDArray[np.float64],
         k_delta: float | None = None,
-        centre: NDArray[np.float64] | None = None,
-        gradient: bool = False,
+        centred: bool = True,
         level: int = 0,
-    ) -> RowBounds:
-        """As :meth:`row_bounds`, from :meth:`AffineGP.screening_posterior` at ``level`` (the
-        training data's exact mean; the prior's covariance, or at level 1 the covariance given
-        a subset of the training points; no ``N^2`` product, the window not read): every bound
-        is at most that posterior's, so a torque that meets rows built from it meets the
-        chance constraint of the posterior given the training data (``FilterConfig.screen``).
+    ) -> ScreenTerms:
+        """The screen's bounds for rows ``A`` (k, 6) at state ``x`` (12,) and torque ``u`` (6,)
+        Nm, from :meth:`AffineGP.screening_posterior` at ``level`` (the training data's exact
+        mean; the prior's covariance, or at level 1 the covariance given a subset of the
+        training points; no ``N^2`` product, the window not read) through
+        :meth:`AffineGP.screening_moments`: the cone ``beta_a^T y - k sqrt(y^T S_a y)`` at ``y
+        = [1, u]`` and, in the row form, the same (``centred``: :meth:`row_bounds` centred at
+        ``u`` is exact there) or the triangle inequality at zero, ``beta_a^T y - k sum_j
+        s_a,j |y_j|``. Every bound is at most that posterior's, so a torque whose rows hold
+        with them meets the chance constraint of the posterior given the training data
+        (``FilterConfig.screen``).
 
         Raises:
-            ValueError: for a ``level`` outside ``range(screening_levels)``.
+            ValueError: for a ``level`` outside ``range(screening_levels)``, or a misshapen or
+                non-finite ``x`` or ``u``.
         """
-        return self._bounds(self.gp.screening_posterior(x, level), A, k_delta, centre, gradient)
+        k = self.k_delta if k_delta is None else k_delta
+        mean, variance, coefficients = self.gp.screening_moments(x, u, level)
+        y = np.concatenate([[1.0], u])
+        mean_a = A @ (mean @ y)  # (k,)
+        squares = A * A  # S_a = sum_i a_i^2 S_i: the outputs are independent
+        cone = mean_a - k * np.sqrt(np.maximum(squares @ variance, 0.0))
+        if centred:
+            lower = cone
+        else:
+            spread = np.sqrt(np.maximum(squares @ coefficients, 0.0)) @ np.abs(y)
+            lower = mean_a - k * spread
+        std = np.sqrt(np.maximum(coefficients, 0.0))
+        return ScreenTerms(lower, cone, std[:, 0], std[:, 1:])
 
     def _bounds(
         self,

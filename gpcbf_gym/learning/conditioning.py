@@ -19,7 +19,11 @@ window's observations ``t_w`` (noise ``s_i^2``, the fitted one):
 which is the Schur complement of the joint Gaussian: a posterior given more data, never a
 shortcut, so its variance is the exact GP's on ``N + m`` points. Cost: ``6 N`` kernel values and
 one ``(6, N, N)`` product per added sample, ``6 m^3 / 3`` to refactor ``S``, and ``6 x 7 x N x m``
-per query (0.8 Mflop at ``N = 400``, ``m = 50``). The window is a ring: the oldest sample leaves
+per query (0.8 Mflop at ``N = 400``, ``m = 50``). Adding a sample only stores it with its
+``O(N)`` row ``K_i(X, w)`` (from the query's cached kernel values); its kernel values with the
+window, its features and its rows of ``P`` wait for the next query that reads the window, which
+computes them for every sample added since at once (a filter that screened those steps never
+asked). The window is a ring: the oldest sample leaves
 when a new one arrives (a GP's posterior does not depend on the data's order).
 
 Measured (``benchmarks/random_scenarios.py``): on the Reach scenario with the largest
@@ -93,7 +97,9 @@ class ConditioningWindow:
         self._P = np.zeros((N_JOINTS, self.size, self.size))  # latent posterior cov of window
         self._K = np.zeros((N_JOINTS, self.size, self.size))  # its prior cov K(w, w'): kept,
         # since it does not depend on the feature space (a re-projection needs only V_w)
+        self._x = np.zeros((self.size, d))  # the samples' states
         self._pending = np.zeros(self.size, dtype=bool)  # V_w and P not computed yet
+        self._unkerneled = np.zeros(self.size, dtype=bool)  # nor K(w, .), nor the normalised w
         self._count, self._next = 0, 0
         self._factor: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self.version = 0
@@ -123,34 +129,27 @@ class ConditioningWindow:
         r = checked_array("r", r, (N_JOINTS,))
         V: NDArray[np.float64] | None
         if self.source is gp:  # the features if the filter computed them (not if it screened)
-            Qn, C = gp.kernel_rows(x)
+            _, C = gp.kernel_rows(x)
             V = gp.cached_features(x)
         else:
-            Qn, C, V = self.source.training_rows(x)
+            _, C, V = self.source.training_rows(x)
         self._sync()  # the rows may have come in a new feature space
         y = gp.kernel_coordinates(u)
         c = np.einsum("ijn,j->in", C, y)  # K_i(X, w) = sum_j y_j c_ij
         mean = np.einsum("in,in->i", c, gp.alpha) + gp.prior_mean
         target = (r - gp.target_mean) / gp.target_std
-        slot, n = self._next, self._count
-        self._Wn[:, :, slot] = Qn[:, :, 0]
-        self._Wsq[:, :, slot] = np.einsum("ijd,ijd->ij", Qn[:, :, 0], Qn[:, :, 0])
+        slot = self._next
+        self._x[slot] = x
         self._Yw[:, slot] = y
         self._c[:, :, slot] = c
         self._e[:, slot] = target - mean
-        valid = np.arange(max(n, slot + 1))  # the filled slots, this one included
-        kw = self._compound(Qn, y, valid)  # (6, len(valid))
-        self._K[:, slot, valid] = kw
-        self._K[:, valid, slot] = kw
-        if V is None:  # L^-1 K(X, w) later, for every such sample at once (_integrate)
+        self._unkerneled[slot] = True  # K(w, .) and P's row: at the next query (_integrate)
+        if V is None:  # L^-1 K(X, w) later too, for every such sample at once
             self._pending[slot] = True
         else:
-            v = self._V[:, :, slot] = V @ y  # L^-1 K_i(X, w)
+            self._V[:, :, slot] = V @ y  # L^-1 K_i(X, w)
             self._pending[slot] = False
-            row = kw - np.einsum("in,inw->iw", v, self._V[:, :, valid])
-            self._P[:, slot, valid] = row  # entries with pending samples: set when they are
-            self._P[:, valid, slot] = row
-        self._count, self._next = min(n + 1, self.size), (slot + 1) % self.size
+        self._count, self._next = min(self._count + 1, self.size), (slot + 1) % self.size
         self._factor = None
         self.version += 1
 
@@ -178,35 +177,47 @@ class ConditioningWindow:
         cov -= Z.transpose(0, 2, 1) @ Z
 
     def _integrate(self) -> None:
-        """Compute ``V_w = L^-1 K(X, w)`` and the rows of ``P`` of the samples added without
-        the query's features (their state was screened, :meth:`GPHOCBFFilter.filter
-        <gpcbf_gym.safety.GPHOCBFFilter.filter>`): one triangular product for all of them, which
-        costs about what one sample's does (the product reads ``L^-1`` once either way)."""
+        """Complete the samples added since the last query: their kernel values with the window
+        (``K(w, w')``, one kernel evaluation for all of them), ``V_w = L^-1 K(X, w)`` of those
+        added without the query's features (their state was screened, :meth:`GPHOCBFFilter.
+        filter <gpcbf_gym.safety.GPHOCBFFilter.filter>`, or the feature space changed: one
+        triangular product for all of them, which costs about what one sample's does, the
+        product reading ``L^-1`` once either way) and their rows of ``P``. An added sample
+        thus costs a query that screens nothing but its own ``O(N)`` row."""
         n = self._count
-        pending = np.flatnonzero(self._pending[:n])
-        if not len(pending):
-            return
-        self._V[:, :, pending] = self.source.features(self._c[:, :, pending])
-        self._pending[pending] = False
         valid = np.arange(n)
+        stale = np.flatnonzero(self._unkerneled[:n])
+        if len(stale):
+            Qn = self.gp.normalised_query_many(self._x[stale])  # (6, 7, s, d)
+            self._Wn[:, :, stale] = Qn
+            self._Wsq[:, :, stale] = np.einsum("ijsd,ijsd->ijs", Qn, Qn)
+            k = self._kernel(Qn, valid)  # (6, 7, s, n)
+            kw = np.einsum("ijsw,js,jw->isw", k, self._Yw[:, stale], self._Yw[:, :n])
+            self._K[:, stale[:, None], valid[None, :]] = kw
+            self._K[:, valid[:, None], stale[None, :]] = kw.transpose(0, 2, 1)
+            self._unkerneled[stale] = False
+        pending = np.flatnonzero(self._pending[:n])
+        if len(pending):
+            self._V[:, :, pending] = self.source.features(self._c[:, :, pending])
+            self._pending[pending] = False
+        redo = np.union1d(stale, pending)
+        if not len(redo):
+            return
         V = self._V[:, :, :n]
-        rows = self._K[:, pending, :n] - np.einsum("inp,inw->ipw", V[:, :, pending], V)
-        self._P[:, pending[:, None], valid[None, :]] = rows
-        self._P[:, valid[:, None], pending[None, :]] = rows.transpose(0, 2, 1)
+        rows = self._K[:, redo, :n] - np.einsum("inp,inw->ipw", V[:, :, redo], V)
+        self._P[:, redo[:, None], valid[None, :]] = rows
+        self._P[:, valid[:, None], redo[None, :]] = rows.transpose(0, 2, 1)
         self._factor = None
 
     def _sync(self) -> None:
-        """Re-project the samples if the row source's feature space changed: ``V_w`` and the
-        window's training-data posterior covariance ``P`` in the new features."""
+        """If the row source's feature space changed, mark every sample for re-projection
+        (``V_w`` and its rows of ``P`` in the new features, at the next :meth:`_integrate`)."""
         version = self.source.version
         if version == self._basis:
             return
         self._basis = version
-        n = self._count
         self._V = np.zeros((N_JOINTS, self.source.n_features, self.size))
-        if n:
-            V = self._V[:, :, :n] = self.source.features(self._c[:, :, :n])
-            self._P[:, :n, :n] = self._K[:, :n, :n] - V.transpose(0, 2, 1) @ V
+        self._pending[: self._count] = True
         self._factor = None
         self.version += 1
 
@@ -234,13 +245,6 @@ class ConditioningWindow:
         sq -= 2.0 * (Qn @ W.swapaxes(-1, -2))
         np.clip(sq, 0.0, -2.0 * LOG_TINY, out=sq)  # no subnormal results: 100x slower
         return np.asarray(self.gp.outputscale[:, :, None, None] * np.exp(-0.5 * sq))
-
-    def _compound(
-        self, Qn: NDArray[np.float64], y: NDArray[np.float64], slots: NDArray[np.intp]
-    ) -> NDArray[np.float64]:
-        """``K_i(w, w')`` (6, len(slots)) between a new sample and the window's."""
-        k = self._kernel(Qn, slots)[:, :, 0, :]  # (6, 7, n)
-        return np.einsum("ijw,j,jw->iw", k, y, self._Yw[:, slots])
 
 
 def _triangular_inverse(L: NDArray[np.floating[Any]]) -> NDArray[np.float64]:

@@ -72,6 +72,28 @@ class RowBounds:
         return np.asarray(self.drift_lower + self.m @ u - self.rho @ np.abs(offset))
 
 
+@dataclass(frozen=True)
+class ScreenTerms:
+    """A screening source's bounds on the error terms ``A_i Delta(x, u)`` of ``k`` rows at one
+    state and one torque ``u`` (the filter's screen, ``FilterConfig.screen``), each at most the
+    source's posterior's.
+
+    Attributes:
+        lower: (k,) the bound in the filter's row form (:class:`RowBounds` centred at ``u``,
+            where it equals the cone, or at zero), the one the screen decides with.
+        cone: (k,) the chance constraint's own (second-order cone) bound at ``u``, ``>= lower``
+            (the report's ``error_lower``).
+        sig_a: (6,) standard deviations of ``Da``, rad/s^2.
+        sig_dm: (6, 6) standard deviations of ``Dm`` (output ``i``, torque ``j``), rad/s^2
+            per Nm.
+    """
+
+    lower: NDArray[np.float64]
+    cone: NDArray[np.float64]
+    sig_a: NDArray[np.float64]
+    sig_dm: NDArray[np.float64]
+
+
 class UncertaintySource(Protocol):
     """Anything that bounds the error terms of HOCBF rows ``A`` (k, 6) at a state ``x`` (12,).
 

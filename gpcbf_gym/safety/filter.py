@@ -26,8 +26,10 @@ answer is checked against the rows before it is called feasible.
    (:meth:`AffineGP.screening_posterior <gpcbf_gym.learning.affine_gp.AffineGP.
    screening_posterior>`): the GP prior's covariance, then the covariance given a subset of
    100 training points; both need only the ``O(N)`` kernel rows (and an ``m^2`` product for
-   the second). Every such row is below the training-data posterior's, so if ``u_nom`` meets
-   one level's it is returned as is
+   the second), and the rows are evaluated at ``u_nom`` alone, without building them
+   (``screen_terms``: the model part plus the screen's bound on ``A Delta(x, u_nom)``). Every
+   such row is below the training-data posterior's, so if ``u_nom`` meets one level's it is
+   returned as is
    (``"inactive"``, ``screened=True``; the report's ``margin``, ``sig_*`` and ``error_lower``
    are then the screen's, each on the safe side). Otherwise the steps below run on the
    source's posterior. Without an online window the exact posterior's torque is the same either
@@ -82,7 +84,7 @@ from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.points import ControlPoint
-from gpcbf_gym.safety.bounds import RowBounds, UncertaintySource
+from gpcbf_gym.safety.bounds import ScreenTerms, UncertaintySource
 from gpcbf_gym.safety.certificate import FeasibilityCertificate, certify
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.safety.diagnosis import diagnose
@@ -339,17 +341,59 @@ class GPHOCBFFilter:
         return self.config.screen and bool(getattr(self.uncertainty, "screens", False))
 
     def _screen(
-        self, x: NDArray[np.float64], u_nom: NDArray[np.float64], centre: NDArray[np.float64] | None
-    ) -> HOCBFRows | None:
-        """Step 0 of the module docstring: the rows of the first screening level that ``u_nom``
-        (in the box) meets, else None."""
+        self, x: NDArray[np.float64], u_nom: NDArray[np.float64], centred: bool
+    ) -> tuple[ModelRows, NDArray[np.float64], ScreenTerms, float] | None:
+        """Step 0 of the module docstring: if ``u_nom`` (in the box) meets the rows of one of
+        the source's screening levels (loosest first), the model part of the rows, their
+        values at ``u_nom`` with the screen's cone bound, that level's bounds and the time they
+        took, s; else None. The rows at ``u_nom`` need no row object: ``c_model + A g0_low
+        u_nom`` plus the screen's bound on ``A Delta(x, u_nom)``."""
         levels = int(getattr(self.uncertainty, "screening_levels", 1))
+        part = self._part(x)
+        model_part = part.c_model + part.A @ (part.g0_low @ u_nom)
+        start = time.perf_counter()
         for level in range(levels):
-            screen = _Screen(self.uncertainty, level)
-            rows = bounded_rows(x, self._part(x), screen, self.config.k_delta, centre)
-            if (rows.margin(u_nom) >= 0.0).all():
-                return rows
+            terms: ScreenTerms = self.uncertainty.screen_terms(  # type: ignore[attr-defined]
+                x, part.A, u_nom, self.config.k_delta, centred, level
+            )
+            if (model_part + terms.lower >= 0.0).all():
+                return part, model_part + terms.cone, terms, time.perf_counter() - start
         return None
+
+    def _screened_report(
+        self,
+        start: float,
+        u_nom: NDArray[np.float64],
+        screened: tuple[ModelRows, NDArray[np.float64], ScreenTerms, float],
+    ) -> tuple[NDArray[np.float64], SafetyReport]:
+        """``u_nom`` as the answer, with the report of a step the screen let through."""
+        part, margin, terms, uncertainty_s = screened
+        u = u_nom.copy()
+        report = SafetyReport(
+            mode=self.mode,
+            u_nominal=u_nom,
+            u_safe=u,
+            intervened=False,
+            b=np.array([t.b for t in part.barriers]),
+            psi1=np.array([t.psi1(self.config.k1) for t in part.barriers]),
+            margin=margin,
+            slack=np.zeros(len(margin)),
+            feasible=bool((margin >= -self._tol).all()),
+            solver_status="inactive",
+            solve_time_s=time.perf_counter() - start,
+            timings={
+                "model_s": part.model_s,
+                "uncertainty_s": uncertainty_s,
+                "assembly_s": part.assembly_s,
+                "qp_s": 0.0,
+            },
+            sig_a=terms.sig_a,
+            sig_dm=terms.sig_dm,
+            error_lower=terms.cone,
+            online_samples=getattr(self.uncertainty, "online_samples", None),
+            screened=True,
+        )
+        return u, report
 
     def filter(self, x: ArrayLike, u_nom: ArrayLike) -> tuple[NDArray[np.float64], SafetyReport]:
         """Safe torque (6,) Nm for state ``x`` (12,) and nominal torque ``u_nom`` (6,) Nm.
@@ -363,14 +407,15 @@ class GPHOCBFFilter:
         centred = self.config.bound_centre == "nominal" and bool(
             getattr(self.uncertainty, "centres", False)
         )
-        centre = u_nom.clip(-self.limits, self.limits)
         in_box = bool((np.abs(u_nom) <= self.limits).all())
-        screened = (
-            self._screen(x, u_nom, centre if centred else None) if in_box and self.screens else None
-        )
-        rows = screened if screened is not None else self.rows(x, centre if centred else None)
+        if in_box and self.screens:
+            screened = self._screen(x, u_nom, centred)
+            if screened is not None:
+                return self._screened_report(start, u_nom, screened)
+        centre = u_nom.clip(-self.limits, self.limits)
+        rows = self.rows(x, centre if centred else None)
         solve_start = time.perf_counter()
-        if screened is not None or (in_box and (rows.margin(u_nom) >= 0.0).all()):
+        if in_box and (rows.margin(u_nom) >= 0.0).all():
             outcome = _Outcome(u_nom.copy(), "inactive", np.zeros(len(rows.c)))  # exact at u_nom
         elif centred:
             rows, outcome = self._solve_centred(x, u_nom, centre, rows)
@@ -401,7 +446,7 @@ class GPHOCBFFilter:
             infeasibility=outcome.infeasibility,
             error_lower=error_lower,
             online_samples=getattr(self.uncertainty, "online_samples", None),
-            screened=screened is not None,
+            screened=False,
         )
         return u, report
 
@@ -540,31 +585,6 @@ class GPHOCBFFilter:
             rows.centre,
         )
         return certify(scale(problem)).point
-
-
-class _Screen:
-    """A screening source seen as an uncertainty source: its ``row_bounds`` are the screen's
-    (``screen_bounds``, every bound at most the exact posterior's)."""
-
-    centres = True
-
-    def __init__(self, source: Any, level: int = 0) -> None:
-        self.source = source
-        self.mode = source.mode
-        self.level = level
-
-    def row_bounds(
-        self,
-        x: NDArray[np.float64],
-        A: NDArray[np.float64],
-        k_delta: float | None = None,
-        centre: NDArray[np.float64] | None = None,
-        gradient: bool = False,
-    ) -> RowBounds:
-        bounds: RowBounds = self.source.screen_bounds(
-            x, A, k_delta, centre=centre, gradient=gradient, level=self.level
-        )
-        return bounds
 
 
 @dataclass(frozen=True)
