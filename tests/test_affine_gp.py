@@ -272,3 +272,9 @@ def test_kernel_values_are_the_kernels_near_and_far_without_subnormal_numbers(
     np.testing.assert_allclose(
         C, gp.query_kernels(near) * gp.training_coordinates[None], rtol=1e-15
     )
+    y = gp.kernel_coordinates(held_out.total_u[2])
+    fresh = held_out.total_x[2] + 0.01  # only its kernel values are cached: no C formed
+    want = np.einsum("ijn,j->in", gp.query_covariances(fresh), y)
+    np.testing.assert_allclose(gp.compound_row(fresh, y), want, rtol=1e-12)
+    gp.kernel_rows(fresh)  # now C is cached too
+    np.testing.assert_allclose(gp.compound_row(fresh, y), want, rtol=1e-12)

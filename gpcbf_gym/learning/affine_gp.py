@@ -472,6 +472,20 @@ class AffineGP:
             entry.rows = (entry.query(self), C, entry.V)
         return entry.rows
 
+    def compound_row(self, x: ArrayLike, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``K_i(X, (x, y)) = sum_j y_j c_ij`` (6, N): the compound kernel between the training
+        points and the point of state ``x`` (12,) with kernel coordinates ``y`` (7,)
+        (:meth:`kernel_coordinates`), from the state's cached kernel values (``C`` is not formed
+        for it).
+
+        Raises:
+            ValueError: if ``x`` is not 12 finite numbers.
+        """
+        entry = self._entry(x)
+        if entry.C is not None:
+            return np.einsum("ijn,j->in", entry.C, y)
+        return np.einsum("ijn,jn->in", entry.kernels(self), self._Y * y[:, None])
+
     def cached_features(self, x: ArrayLike) -> NDArray[np.float64] | None:
         """``V`` (6, N, 7) of :meth:`training_rows` if it is cached for ``x``, else None."""
         rows = self._rows.get(np.asarray(x, dtype=np.float64).tobytes())

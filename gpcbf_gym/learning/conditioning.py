@@ -128,14 +128,14 @@ class ConditioningWindow:
         u = checked_array("u", u, (N_JOINTS,))
         r = checked_array("r", r, (N_JOINTS,))
         V: NDArray[np.float64] | None
+        y = gp.kernel_coordinates(u)
         if self.source is gp:  # the features if the filter computed them (not if it screened)
-            _, C = gp.kernel_rows(x)
+            c = gp.compound_row(x, y)  # K_i(X, w) = sum_j y_j c_ij
             V = gp.cached_features(x)
         else:
             _, C, V = self.source.training_rows(x)
+            c = np.einsum("ijn,j->in", C, y)
         self._sync()  # the rows may have come in a new feature space
-        y = gp.kernel_coordinates(u)
-        c = np.einsum("ijn,j->in", C, y)  # K_i(X, w) = sum_j y_j c_ij
         mean = np.einsum("in,in->i", c, gp.alpha) + gp.prior_mean
         target = (r - gp.target_mean) / gp.target_std
         slot = self._next
