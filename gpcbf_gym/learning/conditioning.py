@@ -185,28 +185,31 @@ class ConditioningWindow:
         product reading ``L^-1`` once either way) and their rows of ``P``. An added sample
         thus costs a query that screens nothing but its own ``O(N)`` row."""
         n = self._count
-        valid = np.arange(n)
-        stale = np.flatnonzero(self._unkerneled[:n])
+        stale_mask, pending_mask = self._unkerneled[:n], self._pending[:n]
+        redo = np.flatnonzero(stale_mask | pending_mask)
+        if not len(redo):
+            return
+        stale = np.flatnonzero(stale_mask)
         if len(stale):
             Qn = self.gp.normalised_query_many(self._x[stale])  # (6, 7, s, d)
             self._Wn[:, :, stale] = Qn
             self._Wsq[:, :, stale] = np.einsum("ijsd,ijsd->ijs", Qn, Qn)
-            k = self._kernel(Qn, valid)  # (6, 7, s, n)
+            k = self._kernel(Qn, np.arange(n))  # (6, 7, s, n)
             kw = np.einsum("ijsw,js,jw->isw", k, self._Yw[:, stale], self._Yw[:, :n])
-            self._K[:, stale[:, None], valid[None, :]] = kw
-            self._K[:, valid[:, None], stale[None, :]] = kw.transpose(0, 2, 1)
-            self._unkerneled[stale] = False
-        pending = np.flatnonzero(self._pending[:n])
+            self._K[:, stale, :n] = kw
+            self._K[:, :n, stale] = kw.transpose(0, 2, 1)
+            stale_mask[:] = False
+        pending = np.flatnonzero(pending_mask)
         if len(pending):
             self._V[:, :, pending] = self.source.features(self._c[:, :, pending])
-            self._pending[pending] = False
-        redo = np.union1d(stale, pending)
-        if not len(redo):
-            return
+            pending_mask[:] = False
         V = self._V[:, :, :n]
-        rows = self._K[:, redo, :n] - np.einsum("inp,inw->ipw", V[:, :, redo], V)
-        self._P[:, redo[:, None], valid[None, :]] = rows
-        self._P[:, valid[:, None], redo[None, :]] = rows.transpose(0, 2, 1)
+        if len(redo) == n:  # every sample (a new feature space): one product
+            self._P[:, :n, :n] = self._K[:, :n, :n] - V.transpose(0, 2, 1) @ V
+        else:
+            rows = self._K[:, redo, :n] - V[:, :, redo].transpose(0, 2, 1) @ V
+            self._P[:, redo, :n] = rows
+            self._P[:, :n, redo] = rows.transpose(0, 2, 1)
         self._factor = None
 
     def _sync(self) -> None:
