@@ -19,7 +19,8 @@ from gpcbf_gym.learning import (
     with_posterior,
 )
 from gpcbf_gym.learning.affine_gp import AffineGP, affine_inputs
-from gpcbf_gym.learning.conditioning import ConditioningWindow, _triangular_inverse
+from gpcbf_gym.learning.conditioning import ConditioningWindow
+from gpcbf_gym.learning.gp import triangular_inverse
 from gpcbf_gym.robot import model_uncertainty
 from gpcbf_gym.rollout import rollout
 from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
@@ -124,10 +125,10 @@ def test_window_that_rounding_made_indefinite_is_cleared(
     assert window.failures == 1 and len(window) == 0
     # the window's factor inverse is the triangular one, and refuses a singular factor
     L = np.linalg.cholesky(np.eye(4) + 0.1 * np.ones((4, 4)))[None].repeat(2, axis=0)
-    np.testing.assert_allclose(_triangular_inverse(L), np.linalg.inv(L), atol=1e-14)
+    np.testing.assert_allclose(triangular_inverse(L), np.linalg.inv(L), atol=1e-14)
     L[1, 2, 2] = 0.0
     with pytest.raises(np.linalg.LinAlgError, match="singular"):
-        _triangular_inverse(L)
+        triangular_inverse(L)
 
 
 def test_filter_learns_from_observed_steps_on_its_own_copy(

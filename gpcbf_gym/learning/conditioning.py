@@ -33,13 +33,12 @@ gp's mean correction (0.287 -> 0.144 Nm; the oracle's 0.134) with the tool still
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg.lapack import dtrtri
 
-from gpcbf_gym.learning.gp import LOG_TINY, checked_array
+from gpcbf_gym.learning.gp import LOG_TINY, checked_array, cholesky_factors
 from gpcbf_gym.robot.limits import N_JOINTS
 
 if TYPE_CHECKING:
@@ -231,10 +230,9 @@ class ConditioningWindow:
         if self._factor is None:
             n = self._count
             P = self._P[:, :n, :n]
-            S = 0.5 * (P + P.transpose(0, 2, 1)) + self.gp.noise[:, None, None] * np.eye(n)
             try:
-                L_inv = _triangular_inverse(np.linalg.cholesky(S))
-            except np.linalg.LinAlgError:
+                _, L_inv = cholesky_factors(0.5 * (P + P.transpose(0, 2, 1)), self.gp.noise)
+            except ValueError:
                 self.failures += 1
                 self.clear()
                 return None
@@ -248,19 +246,3 @@ class ConditioningWindow:
         sq -= 2.0 * (Qn @ W.swapaxes(-1, -2))
         np.clip(sq, 0.0, -2.0 * LOG_TINY, out=sq)  # no subnormal results: 100x slower
         return np.asarray(self.gp.outputscale[:, :, None, None] * np.exp(-0.5 * sq))
-
-
-def _triangular_inverse(L: NDArray[np.floating[Any]]) -> NDArray[np.float64]:
-    """``L^-1`` (k, n, n) of lower-triangular ``L`` (k, n, n) by LAPACK's ``dtrtri`` (it knows the
-    matrix is triangular, which ``np.linalg.inv`` does not)
-
-    Raises:
-        numpy.linalg.LinAlgError: if a diagonal entry is zero.
-    """
-    out = np.empty(L.shape)
-    for i, factor in enumerate(L):
-        inverse, info = dtrtri(factor, lower=1)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"singular triangular factor (dtrtri info {info})")
-        out[i] = inverse
-    return out

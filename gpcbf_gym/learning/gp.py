@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dtrtri
 
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
@@ -306,16 +307,15 @@ def cholesky_factors(
     (6,)); ``L^-1`` explicit so that a posterior variance is one batched matrix product.
 
     Raises:
-        ValueError: if a matrix is not positive definite.
+        ValueError: if a matrix is not positive definite (or its factor singular).
     """
     A = K + noise[:, None, None] * np.eye(K.shape[-1])
     try:
         L = np.linalg.cholesky(A)
+        L_inv = triangular_inverse(L)
     except np.linalg.LinAlgError as error:
         raise ValueError(f"the GP kernel matrix is not positive definite: {error}") from error
-    identity = np.eye(K.shape[-1])
-    L_inv = np.stack([solve_triangular(Lo, identity, lower=True) for Lo in L])
-    return np.asarray(L, dtype=np.float64), np.ascontiguousarray(L_inv, dtype=np.float64)
+    return np.asarray(L, dtype=np.float64), np.ascontiguousarray(L_inv)
 
 
 def model_arrays(model: gpytorch.models.ExactGP) -> dict[str, NDArray[np.float64]]:
@@ -413,3 +413,19 @@ def fit_gp(
     model.likelihood.noise = 1e-2
     maximise_marginal_likelihood(model, train_y, config.iterations, config.learning_rate)
     return IndependentGP(model, scales, mean, std)
+
+
+def triangular_inverse(L: NDArray[np.floating[Any]]) -> NDArray[np.float64]:
+    """``L^-1`` (k, n, n) of lower-triangular ``L`` (k, n, n) by LAPACK's ``dtrtri`` (it knows the
+    matrix is triangular, which ``np.linalg.inv`` does not)
+
+    Raises:
+        numpy.linalg.LinAlgError: if a diagonal entry is zero.
+    """
+    out = np.empty(L.shape)
+    for i, factor in enumerate(L):
+        inverse, info = dtrtri(factor, lower=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"singular triangular factor (dtrtri info {info})")
+        out[i] = inverse
+    return out
