@@ -269,9 +269,21 @@ def test_kernel_values_are_the_kernels_near_and_far_without_subnormal_numbers(
     assert np.exp(exponent).min() < np.exp(LOG_TINY)  # the far state needed the clip
     near = held_out.total_x[1]
     C = gp.query_covariances(near)
-    np.testing.assert_allclose(
-        C, gp.query_kernels(near) * gp.training_coordinates[None], rtol=1e-15
-    )
+    K = gp.query_kernels(near)
+    np.testing.assert_allclose(C, K * gp.training_coordinates[None], rtol=1e-12, atol=0)
+    # the step's kernel values: the drifts' at every point, the gains' where there is a torque
+    gains = gp.gain_points
+    Y = gp.training_coordinates
+    assert 0 < len(gains) < gp.n_train  # the data have both kinds of samples
+    np.testing.assert_array_equal(np.flatnonzero(np.any(Y[1:] != 0.0, axis=0)), gains)
+    assert np.all(C[:, 1:, np.setdiff1d(np.arange(gp.n_train), gains)] == 0.0)
+    for x in (near, far):
+        step = gp.kernels_at(x)
+        full = gp.query_kernels(x)
+        np.testing.assert_allclose(step.drift, full[:, 0], rtol=1e-12, atol=0)
+        np.testing.assert_allclose(
+            step.gain.reshape(6, 6, -1), full[:, 1:, gains], rtol=1e-12, atol=0
+        )
     y = gp.kernel_coordinates(held_out.total_u[2])
     fresh = held_out.total_x[2] + 0.01  # only its kernel values are cached: no C formed
     want = np.einsum("ijn,j->in", gp.query_covariances(fresh), y)

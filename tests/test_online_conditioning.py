@@ -273,7 +273,8 @@ def test_screen_terms_are_the_screening_posteriors_row_bounds(
 ) -> None:
     """The screen's short path (no (6, 7, 7) covariance, no row object) gives what the
     screening posterior's rows give at the torque: centred there, the cone itself; centred at
-    zero, the triangle inequality; the report's sigmas are the posterior's."""
+    zero, the triangle inequality; the report's sigmas are the posterior's at zero, the
+    prior's (never below them) when centred."""
     gp = affine.gp
     rng = np.random.default_rng(11)
     states = [*data.total_x[::11], *(data.total_x[:4] + rng.normal(0, 0.5, (4, 12)))]
@@ -295,14 +296,52 @@ def test_screen_terms_are_the_screening_posteriors_row_bounds(
             np.testing.assert_allclose(loose.lower, at_zero.lower(u), atol=scale)
             np.testing.assert_allclose(loose.cone, cone, atol=scale)
             assert np.all(loose.lower <= terms.lower + scale)  # the cone is the tightest
+            # the sigmas: the level's at zero (the bound needs them), the prior's when centred
             std = np.sqrt(np.einsum("ijj->ij", post.cov))
-            np.testing.assert_allclose(terms.sig_a, std[:, 0], rtol=1e-9)
-            np.testing.assert_allclose(terms.sig_dm, std[:, 1:], rtol=1e-9)
+            np.testing.assert_allclose(loose.sig_a, std[:, 0], rtol=1e-9)
+            np.testing.assert_allclose(loose.sig_dm, std[:, 1:], rtol=1e-9)
+            prior = np.sqrt(np.einsum("ijj->ij", gp.screening_posterior(x, 0).cov))
+            np.testing.assert_allclose(terms.sig_a, prior[:, 0], rtol=1e-12)
+            np.testing.assert_allclose(terms.sig_dm, prior[:, 1:], rtol=1e-12)
+            assert np.all(terms.sig_dm >= loose.sig_dm * (1 - 1e-12))
         if n == 0:
             with pytest.raises(ValueError, match="level must be in range"):
                 affine.screen_terms(x, A, u, level=gp.screening_levels)
             with pytest.raises(ValueError, match="u"):
                 affine.screen_terms(x, A, np.full(6, np.nan))
+
+
+def test_screen_levels_are_computed_only_when_asked_for(
+    affine: AffineGPUncertainty, data: UncertaintyDataset, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The filter's screen walks the levels loosest first and stops at the first that holds:
+    each level's terms are :meth:`screen_terms`', and level 1's subset work is done only
+    when the walk reaches it."""
+    gp = affine.gp
+    x, A = data.total_x[5], np.array([[0.5, -1.0, 0.2, 0.1, 0.0, 0.3]])
+    u = np.array([2.0, -5.0, 1.0, 0.5, -0.3, 0.2])
+    for centred in (True, False):
+        walked = list(affine.screen_levels(x, A, u, centred=centred))
+        assert len(walked) == gp.screening_levels == 2
+        for level, terms in enumerate(walked):
+            one = affine.screen_terms(x, A, u, centred=centred, level=level)
+            for name in ("lower", "cone", "sig_a", "sig_dm"):
+                np.testing.assert_array_equal(getattr(terms, name), getattr(one, name))
+    calls: list[int] = []
+    subset = type(gp)._subset_covariances
+
+    def counted(self: object, entry: object) -> object:
+        calls.append(1)
+        return subset(self, entry)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(type(gp), "_subset_covariances", counted)
+    levels = affine.screen_levels(x + 0.01, A, u)
+    next(levels)
+    assert not calls  # level 0 alone: no subset work
+    next(levels)
+    assert len(calls) == 1
+    with pytest.raises(ValueError, match="u"):
+        next(affine.screen_levels(x, A, np.full(6, np.nan)))
 
 
 def test_screening_subset_level_is_the_posterior_given_those_points(
@@ -358,6 +397,10 @@ def test_screened_filter_returns_the_exact_filters_torques(
                 assert r_exact.solver_status == "inactive" and not r_screen.intervened
                 assert np.all(r_screen.margin <= r_exact.margin + 1e-9)
                 assert np.all(r_screen.margin >= 0.0)
+                np.testing.assert_allclose(r_screen.b, r_exact.b, rtol=1e-12)
+                np.testing.assert_allclose(r_screen.psi1, r_exact.psi1, rtol=1e-12)
+                assert r_exact.sig_dm is not None and r_screen.sig_dm is not None
+                assert np.all(r_screen.sig_dm >= r_exact.sig_dm)  # the prior's: never below
             else:
                 assert r_screen.solver_status == r_exact.solver_status
     assert counts[True] > 5 and counts[False] > 5, counts  # both paths ran

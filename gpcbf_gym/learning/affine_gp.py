@@ -31,8 +31,9 @@ one-step acceleration error; ``benchmarks/gp_coverage.py`` reports coverage on h
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import gpytorch
 import numpy as np
@@ -41,7 +42,6 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import dtrmm
 
 from gpcbf_gym.learning.gp import (
-    LOG_TINY,
     STATE_SCALES,
     checked_array,
     cholesky_factors,
@@ -50,6 +50,7 @@ from gpcbf_gym.learning.gp import (
     maximise_marginal_likelihood,
     model_arrays,
 )
+from gpcbf_gym.learning.kernel_values import KernelValues
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
 if TYPE_CHECKING:
@@ -275,6 +276,7 @@ class AffineGP:
         self._cov_scale = (self.target_std**2)[:, None, None] * np.outer(scale, scale)[None]
         self._variance_scale = (self.target_std**2)[:, None] * (scale**2)[None, :]  # (6, 7)
         self._cache_posterior()
+        self._prior_std = np.sqrt(self._outputscale * self._variance_scale)
 
     @property
     def n_train(self) -> int:
@@ -310,17 +312,27 @@ class AffineGP:
         self._Xn = visible / self._lengthscale[:, :, None, :]  # (6, 7, N, d)
         self._Xn_sq = (self._Xn**2).sum(-1)  # (6, 7, N)
         self._Y = Z[:, d:].T  # (7, N)
-        # one query's kernel exponents as one (42, 13) x (13, N) product (see query_kernels)
-        self._states_1 = np.ascontiguousarray(np.vstack([self._states.T, np.ones((1, len(Z)))]))
         self._inv_lengthscale_sq = (self._mask[None] / self._lengthscale**2).reshape(-1, d)
-        log_scale = np.log(self._outputscale).reshape(-1, 1)
-        self._log_offset = log_scale - 0.5 * self._Xn_sq.reshape(len(log_scale), -1)  # (42, N)
-        # no exponent is below LOG_TINY for a query within `reach` of the data's centre in
-        # every kernel's metric: |x - x_a|_k <= |x - c|_k + |x_a - c|_k (no clip needed there)
-        self._centre = self._states.mean(axis=0)
-        spread = self._inv_lengthscale_sq @ ((self._states - self._centre) ** 2).T  # (42, N)
-        reach = np.sqrt(2.0 * (log_scale[:, 0] - LOG_TINY)) - np.sqrt(spread.max(axis=1))
-        self._unclipped_reach_sq = np.where(reach > 0.0, reach**2, -1.0)  # (42,)
+        log_scale = np.log(self._outputscale).reshape(-1)  # (42,)
+        centre = self._states.mean(axis=0)
+        everywhere = [(slice(None), self._states)]
+        self._kernels = KernelValues(self._inv_lengthscale_sq, log_scale, everywhere, centre)
+        # A gain coefficient's kernel enters only times the training point's y_j = u_j / s_j:
+        # at drift samples (u = 0) it is never needed. A query computes the six drift kernels
+        # at all N points and the 36 gain kernels at the T points with a torque (half, on the
+        # collected data): the step's kernel values (kernels_at) in 6 N + 36 T exponentials.
+        self._gain_points = np.flatnonzero(np.any(self._Y[1:] != 0.0, axis=0))  # (T,)
+        drift = np.arange(N_JOINTS) * N_COEFFICIENTS  # rows of the 42 (output-major)
+        order = np.concatenate([drift, np.setdiff1d(np.arange(len(log_scale)), drift)])
+        self._step_kernels = KernelValues(
+            self._inv_lengthscale_sq[order],
+            log_scale[order],
+            [
+                (slice(0, N_JOINTS), self._states),
+                (slice(N_JOINTS, None), self._states[self._gain_points]),
+            ],
+            centre,
+        )
         self._prior_cov = np.einsum("ij,jl->ijl", self._outputscale, np.eye(N_COEFFICIENTS))
         compound = np.empty((N_JOINTS, len(Z), len(Z)))  # sum_j y_j y'_j k_ij
         for i in range(N_JOINTS):  # one output at a time: (6, 7, N, N) is 5 GB at N = 4000
@@ -343,13 +355,21 @@ class AffineGP:
         centred = R - self._mean[:, None]
         whitened = np.einsum("iab,ib->ia", self._L_inv, centred)  # L^-1 (r - m)
         self._alpha = np.einsum("iba,ib->ia", self._L_inv, whitened)  # A^-1 (r - m)
-        n = len(Z)
-        # the mean given the training data as 42 dot products of kernel values with y_aj alpha_ia
-        self._alpha_Y = (self._alpha[:, None, :] * self._Y[None]).reshape(-1, n, 1)  # (42, N, 1)
-        # the subset's kernel values in one take from a query's (6, 7, N), and their y_aj
-        self._subset_flat = (
-            np.arange(N_JOINTS)[:, None, None] * N_COEFFICIENTS + np.arange(N_COEFFICIENTS)[:, None]
-        ) * n + self._subset[:, None, :]  # (6, 7, m)
+        # the mean given the training data as 6 N + 36 T products of kernel values with y_aj
+        # alpha_ia (the drift's, then the gains' at the points with a torque)
+        gains = self._gain_points
+        self._alpha_drift = (self._alpha * self._Y[0])[:, :, None]  # (6, N, 1)
+        alpha_gain = self._alpha[:, None, gains] * self._Y[None, 1:, gains]  # (6, 6, T)
+        self._alpha_gain = alpha_gain.reshape(-1, len(gains), 1)  # (36, T, 1)
+        # the subset's kernel values as two takes from a query's blocks, and their y_aj
+        # (a gain kernel at a subset point without a torque reads any value: its y_aj is 0)
+        position = np.zeros(len(Z), dtype=np.intp)  # training point -> its index among gains
+        position[gains] = np.arange(len(gains))
+        outputs = np.arange(N_JOINTS)[:, None]
+        self._subset_drift = outputs * len(Z) + self._subset  # (6, m) into (6, N)
+        self._subset_gain = (
+            outputs[:, :, None] * (N_COEFFICIENTS - 1) + np.arange(N_COEFFICIENTS - 1)[:, None]
+        ) * len(gains) + position[self._subset][:, None, :]  # (6, 6, m) into (36, T)
         self._subset_Y = self._Y[:, self._subset].transpose(1, 0, 2)  # (6, 7, m)
         self._rows: dict[bytes, _QueryRows] = {}  # state bytes -> its rows
         self._capacity = 1  # the last state, and the last prefetch's
@@ -484,7 +504,12 @@ class AffineGP:
         entry = self._entry(x)
         if entry.C is not None:
             return np.einsum("ijn,j->in", entry.C, y)
-        return np.einsum("ijn,jn->in", entry.kernels(self), self._Y * y[:, None])
+        K = entry.kernels(self)
+        row = K.drift * (y[0] * self._Y[0])
+        gains = self._gain_points
+        Ky = K.gain.reshape(N_JOINTS, N_COEFFICIENTS - 1, -1)
+        row[:, gains] += np.einsum("ijt,jt->it", Ky, self._Y[1:, gains] * y[1:, None])
+        return row
 
     def cached_features(self, x: ArrayLike) -> NDArray[np.float64] | None:
         """``V`` (6, N, 7) of :meth:`training_rows` if it is cached for ``x``, else None."""
@@ -498,35 +523,42 @@ class AffineGP:
         key = x.tobytes()
         rows = self._rows.get(key)
         if rows is None:
-            rows = _QueryRows(x, self.query_kernels(x))
+            rows = _QueryRows(x, self.kernels_at(x))
             self._remember(key, rows, self._capacity)
         return rows
 
     def query_kernels(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """``K`` (6, 7, N), ``k_ij(x, X)`` for one state ``x`` (12,) (finite; not checked or
-        cached: :meth:`kernel_rows` is): the 42 kernels' exponents ``log s_ij - |x -
-        x_a|^2_ij / 2`` as one product ``[x / l_ij^2, -|x|^2_ij / 2] . [X, 1]`` plus cached
-        per-point terms, the exponentials in place. Exponents are clipped at ``-600``
-        (``3e-261``: subnormal results cost a hundred times more) unless the query is near
-        enough to the data for none to be that low. Equal to the kernel's own to rounding."""
-        scaled = x / STATE_SCALES
-        weights = np.empty((len(self._inv_lengthscale_sq), 2 * N_JOINTS + 1))  # (42, 13)
-        np.multiply(self._inv_lengthscale_sq, scaled, out=weights[:, :-1])  # x_d m_jd / l_ijd^2
-        weights[:, -1] = -0.5 * (weights[:, :-1] @ scaled)
-        e = weights @ self._states_1  # (42, N)
-        e += self._log_offset
-        offset = scaled - self._centre
-        if np.any(self._inv_lengthscale_sq @ (offset * offset) > self._unclipped_reach_sq):
-            np.maximum(e, LOG_TINY, out=e)
-        np.exp(e, out=e)
-        return e.reshape(N_JOINTS, N_COEFFICIENTS, -1)
+        cached: :meth:`kernel_rows` is): the 42 kernels' exponents as one product, clipped
+        at ``-600`` where they could be that low (:class:`~gpcbf_gym.learning.kernel_values.
+        KernelValues`). Equal to the kernel's own to rounding."""
+        return self._kernels.values(x / STATE_SCALES)[0].reshape(N_JOINTS, N_COEFFICIENTS, -1)
+
+    def kernels_at(self, x: NDArray[np.float64]) -> _Kernels:
+        """The kernel values that the rows at state ``x`` (12,) need (finite; not checked or
+        cached): the six drift kernels at the N training points and the 36 gain kernels at the
+        T points with a torque (:attr:`gain_points`); a gain kernel's value at a drift sample
+        only ever enters times its ``y_aj = 0``."""
+        return _Kernels(*self._step_kernels.values(x / STATE_SCALES))
+
+    @property
+    def gain_points(self) -> NDArray[np.intp]:
+        """(T,) the training points with a torque (``u != 0``: the total samples), where the
+        input-gain coefficients' covariances with the data are not zero."""
+        return self._gain_points
 
     def query_covariances(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """``C`` (6, 7, N), ``c_ij = y_j k_ij(x, X)`` for one state ``x`` (12,) (finite; not
-        checked or cached: :meth:`kernel_rows` is): :meth:`query_kernels` times the training
+        checked or cached: :meth:`kernel_rows` is): the kernel values times the training
         points' coordinates."""
-        C = self.query_kernels(x)
-        C *= self._Y[None]
+        return self._covariances(self.kernels_at(x))
+
+    def _covariances(self, K: _Kernels) -> NDArray[np.float64]:
+        """``C`` (6, 7, N) from a query's kernel values (zero where ``y_aj = 0``)."""
+        C = np.zeros((N_JOINTS, N_COEFFICIENTS, self.n_train))
+        np.multiply(K.drift, self._Y[0], out=C[:, 0])
+        gains = self._gain_points
+        C[:, 1:, gains] = K.gain.reshape(N_JOINTS, N_COEFFICIENTS - 1, -1) * self._Y[1:, gains]
         return C
 
     def prefetch_rows(self, states: ArrayLike) -> None:
@@ -632,35 +664,70 @@ class AffineGP:
         return self._physical(mean, self._prior_cov - V_S.transpose(0, 2, 1) @ V_S)
 
     def screening_moments(
-        self, x: ArrayLike, u: ArrayLike, level: int = 0
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        self, x: ArrayLike, u: ArrayLike, level: int = 0, coefficients: bool = True
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
         """What the screen needs of :meth:`screening_posterior` at state ``x`` (12,) and torque
         ``u`` (6,) Nm, without its (6, 7, 7) covariances: the mean (6, 7) of ``beta_i``, the
-        variance (6,) of ``Delta_i(x, u) = beta_i^T [1, u]`` and the variances (6, 7) of the
-        coefficients, physical units (equal to the posterior's to rounding). Level 0 reads the
-        kernel values and the cached ``A^-1 (r - m)`` alone (the coordinates ``y_a`` folded
-        into it), level 1 also an ``m^2`` product for one vector and the coefficients.
+        variance (6,) of ``Delta_i(x, u) = beta_i^T [1, u]`` and, with ``coefficients``, the
+        variances (6, 7) of the coefficients (else None), physical units (equal to the
+        posterior's to rounding). Level 0 reads the kernel values and the cached ``A^-1 (r -
+        m)`` alone (the coordinates ``y_a`` folded into it); level 1 also one ``m^2`` product
+        for the variance at ``u`` (one vector per output) and, for the coefficients, one for
+        seven vectors. :meth:`screening_levels_at` gives every level in turn.
 
         Raises:
             ValueError: if ``x`` is not 12 finite numbers, ``u`` not 6, or ``level`` is not a
                 level.
         """
         self._check_level(level)
+        for k, moments in enumerate(self.screening_levels_at(x, u, coefficients)):
+            if k == level:
+                return moments
+        raise AssertionError("unreachable: the level was checked")
+
+    def screening_levels_at(
+        self, x: ArrayLike, u: ArrayLike, coefficients: bool = True
+    ) -> Iterator[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]]:
+        """:meth:`screening_moments` at every level, loosest first, each computed when the
+        caller asks for it (the screen stops at the first level whose rows hold); the inputs
+        are checked and the mean computed once (it is the same at every level).
+
+        Raises:
+            ValueError: if ``x`` is not 12 finite numbers or ``u`` not 6 (when the first level
+                is asked for).
+        """
         u = checked_array("u", u, (N_JOINTS,))
         entry = self._entry(x)
         ys = np.empty(N_COEFFICIENTS)  # standardised [1, u]
         ys[0] = 1.0
         np.divide(u, TORQUE_SCALES, out=ys[1:])
-        variance = self._outputscale @ (ys * ys)  # (6,): y^T P y, P diagonal
-        coefficients = self._outputscale
-        if level == 1:
-            V_S = self._subset_features(entry)  # (6, m, 7)
-            Vy = V_S @ ys  # (6, m)
-            variance = variance - np.einsum("im,im->i", Vy, Vy)
-            coefficients = coefficients - np.einsum("imj,imj->ij", V_S, V_S)
+        prior = self._outputscale @ (ys * ys)  # (6,): y^T P y, P diagonal
         mean = entry.mean(self) * self._mean_scale
         mean[:, 0] += self.target_mean
-        return mean, self.target_std**2 * variance, coefficients * self._variance_scale
+        var_scale = self.target_std**2
+        yield (
+            mean,
+            var_scale * prior,
+            self._outputscale * self._variance_scale if coefficients else None,
+        )
+        if self.screening_levels < 2:
+            return
+        C_S = self._subset_covariances(entry)  # (6, 7, m)
+        per_coefficient: NDArray[np.float64] | None = None
+        if coefficients:
+            V_S = self._subset_L_inv @ C_S.transpose(0, 2, 1)  # (6, m, 7)
+            Vy = V_S @ ys  # (6, m)
+            per_coefficient = self._outputscale - np.einsum("imj,imj->ij", V_S, V_S)
+            per_coefficient = per_coefficient * self._variance_scale
+        else:  # L_S^-1 (C_S^T y): one vector per output
+            Vy = (self._subset_L_inv @ (ys @ C_S)[:, :, None])[:, :, 0]
+        yield mean, var_scale * (prior - np.einsum("im,im->i", Vy, Vy)), per_coefficient
+
+    @property
+    def prior_std(self) -> NDArray[np.float64]:
+        """(6, 7) the GP prior's standard deviations of the coefficients of ``[1, u]``,
+        physical units: an upper bound on every posterior's."""
+        return self._prior_std
 
     def _check_level(self, level: int) -> None:
         if level not in range(self.screening_levels):
@@ -668,11 +735,18 @@ class AffineGP:
 
     def _subset_features(self, entry: _QueryRows) -> NDArray[np.float64]:
         """``V_S = L_S^-1 C_S^T`` (6, m, 7) of a query's rows on the :attr:`screening_subset`."""
+        return np.asarray(self._subset_L_inv @ self._subset_covariances(entry).transpose(0, 2, 1))
+
+    def _subset_covariances(self, entry: _QueryRows) -> NDArray[np.float64]:
+        """``C_S`` (6, 7, m): a query's ``c_ij`` at the :attr:`screening_subset`."""
         if entry.C is not None:
-            C_S = np.take(entry.C, self._subset_flat)  # (6, 7, m)
-        else:
-            C_S = np.take(entry.kernels(self), self._subset_flat) * self._subset_Y
-        return np.asarray(self._subset_L_inv @ C_S.transpose(0, 2, 1))
+            return np.take_along_axis(entry.C, self._subset[:, None, :], axis=2)
+        K = entry.kernels(self)
+        C_S = np.empty((N_JOINTS, N_COEFFICIENTS, self._subset.shape[1]))
+        C_S[:, 0] = np.take(K.drift, self._subset_drift)
+        C_S[:, 1:] = np.take(K.gain, self._subset_gain) if len(self._gain_points) else 0.0
+        C_S *= self._subset_Y
+        return C_S
 
     def _physical(self, mean: NDArray[np.float64], cov: NDArray[np.float64]) -> AffinePosterior:
         """The posterior of standardised coefficients ``mean`` (6, 7), ``cov`` (6, 7, 7) in
@@ -730,10 +804,19 @@ class AffineGP:
         return cls(model, arrays["target_mean"], arrays["target_std"], cap)
 
 
+class _Kernels(NamedTuple):
+    """A query's kernel values (:meth:`AffineGP.kernels_at`): ``drift`` (6, N), the drift
+    coefficients' at every training point; ``gain`` (36, T), the gains' (output-major) at the
+    points with a torque (:attr:`AffineGP.gain_points`)."""
+
+    drift: NDArray[np.float64]
+    gain: NDArray[np.float64]
+
+
 class _QueryRows:
     """One state's rows in :class:`AffineGP`'s cache, each computed when first asked for: the
-    kernel values ``K`` (6, 7, N), the normalised query ``Q`` (6, 7, 1, 12), ``C = K y_a``
-    (6, 7, N), ``V = L^-1 C^T`` (6, N, 7) and the mean (6, 7) given the training data
+    kernel values ``K`` (:class:`_Kernels`), the normalised query ``Q`` (6, 7, 1, 12), ``C = K
+    y_a`` (6, 7, N), ``V = L^-1 C^T`` (6, N, 7) and the mean (6, 7) given the training data
     (standardised, the prior mean included). A screened step needs ``K`` and the mean alone."""
 
     __slots__ = ("C", "K", "M", "Q", "V", "rows", "x")
@@ -741,7 +824,7 @@ class _QueryRows:
     def __init__(
         self,
         x: NDArray[np.float64],
-        K: NDArray[np.float64] | None,
+        K: _Kernels | None,
         C: NDArray[np.float64] | None = None,
         V: NDArray[np.float64] | None = None,
     ) -> None:
@@ -753,9 +836,9 @@ class _QueryRows:
             None
         )
 
-    def kernels(self, gp: AffineGP) -> NDArray[np.float64]:
+    def kernels(self, gp: AffineGP) -> _Kernels:
         if self.K is None:  # a prefetched entry carries C
-            self.K = gp.query_kernels(self.x)
+            self.K = gp.kernels_at(self.x)
         return self.K
 
     def query(self, gp: AffineGP) -> NDArray[np.float64]:
@@ -765,7 +848,7 @@ class _QueryRows:
 
     def covariances(self, gp: AffineGP) -> NDArray[np.float64]:
         if self.C is None:
-            self.C = self.kernels(gp) * gp.training_coordinates[None]
+            self.C = gp._covariances(self.kernels(gp))
         return self.C
 
     def mean(self, gp: AffineGP) -> NDArray[np.float64]:
@@ -774,8 +857,11 @@ class _QueryRows:
                 self.M = np.einsum("ijn,in->ij", self.C, gp.alpha)
             else:  # 42 dot products: a quarter of the einsum's time
                 K = self.kernels(gp)
-                M = K.reshape(len(gp._alpha_Y), 1, -1) @ gp._alpha_Y  # (42, 1, 1)
-                self.M = M.reshape(N_JOINTS, N_COEFFICIENTS)
+                M = np.empty((N_JOINTS, N_COEFFICIENTS))
+                M[:, 0] = (K.drift[:, None, :] @ gp._alpha_drift)[:, 0, 0]
+                gain = K.gain[:, None, :] @ gp._alpha_gain  # (36, 1, 1)
+                M[:, 1:] = gain.reshape(N_JOINTS, N_COEFFICIENTS - 1)
+                self.M = M
             self.M[:, 0] += gp.prior_mean
         return self.M
 

@@ -33,6 +33,7 @@ was 2.4x (median; 2.2-2.7x p10-p90) the exact cone's standard deviation at the a
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, TypeVar, cast
@@ -49,8 +50,10 @@ from gpcbf_gym.learning.affine_gp import (
 from gpcbf_gym.learning.anchored import POSTERIORS, AnchoredConfig, AnchoredProjection
 from gpcbf_gym.learning.conditioning import ConditioningWindow
 from gpcbf_gym.learning.dataset import UncertaintyDataset
+from gpcbf_gym.learning.gp import checked_array
 from gpcbf_gym.learning.model_file import prefixed, read_model_file, write_model_file
 from gpcbf_gym.learning.uncertainty import RowBounds
+from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.safety.bounds import ScreenTerms, cone_bounds
 
 _Model = TypeVar("_Model")
@@ -215,25 +218,54 @@ class AffineGPUncertainty:
         ``u`` is exact there) or the triangle inequality at zero, ``beta_a^T y - k sum_j
         s_a,j |y_j|``. Every bound is at most that posterior's, so a torque whose rows hold
         with them meets the chance constraint of the posterior given the training data
-        (``FilterConfig.screen``).
+        (``FilterConfig.screen``). The standard deviations reported are the level's (at zero,
+        which needs them) or the GP prior's (``centred``: an upper bound on every posterior's
+        that costs nothing; the level's coefficient variances would cost level 1 a product
+        seven times the one it decides with).
 
         Raises:
             ValueError: for a ``level`` outside ``range(screening_levels)``, or a misshapen or
                 non-finite ``x`` or ``u``.
         """
+        if level not in range(self.screening_levels):
+            raise ValueError(f"level must be in range({self.screening_levels}), got {level!r}")
+        for k, terms in enumerate(self.screen_levels(x, A, u, k_delta, centred)):
+            if k == level:
+                return terms
+        raise AssertionError("unreachable: the level was checked")
+
+    def screen_levels(
+        self,
+        x: NDArray[np.float64],
+        A: NDArray[np.float64],
+        u: NDArray[np.float64],
+        k_delta: float | None = None,
+        centred: bool = True,
+    ) -> Iterator[ScreenTerms]:
+        """:meth:`screen_terms` at every level, loosest first, each computed when asked for
+        (the filter stops at the first whose rows hold; the mean's part is shared).
+
+        Raises:
+            ValueError: for a misshapen or non-finite ``x`` or ``u``.
+        """
         k = self.k_delta if k_delta is None else k_delta
-        mean, variance, coefficients = self.gp.screening_moments(x, u, level)
-        y = np.concatenate([[1.0], u])
-        mean_a = A @ (mean @ y)  # (k,)
+        u = checked_array("u", u, (N_JOINTS,))
+        y = np.empty(N_JOINTS + 1)
+        y[0] = 1.0
+        y[1:] = u
         squares = A * A  # S_a = sum_i a_i^2 S_i: the outputs are independent
-        cone = mean_a - k * np.sqrt(np.maximum(squares @ variance, 0.0))
-        if centred:
-            lower = cone
-        else:
+        mean_a: NDArray[np.float64] | None = None
+        for mean, variance, coefficients in self.gp.screening_levels_at(x, u, not centred):
+            if mean_a is None:
+                mean_a = A @ (mean @ y)  # (k,)
+            cone = mean_a - k * np.sqrt(np.maximum(squares @ variance, 0.0))
+            if coefficients is None:  # centred: the row form is the cone; the sigmas the prior's
+                std = self.gp.prior_std
+                yield ScreenTerms(cone, cone, std[:, 0], std[:, 1:])
+                continue
             spread = np.sqrt(np.maximum(squares @ coefficients, 0.0)) @ np.abs(y)
-            lower = mean_a - k * spread
-        std = np.sqrt(np.maximum(coefficients, 0.0))
-        return ScreenTerms(lower, cone, std[:, 0], std[:, 1:])
+            std = np.sqrt(np.maximum(coefficients, 0.0))
+            yield ScreenTerms(mean_a - k * spread, cone, std[:, 0], std[:, 1:])
 
     def _bounds(
         self,

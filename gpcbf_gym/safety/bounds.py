@@ -83,9 +83,10 @@ class ScreenTerms:
             where it equals the cone, or at zero), the one the screen decides with.
         cone: (k,) the chance constraint's own (second-order cone) bound at ``u``, ``>= lower``
             (the report's ``error_lower``).
-        sig_a: (6,) standard deviations of ``Da``, rad/s^2.
+        sig_a: (6,) standard deviations of ``Da``, rad/s^2, never below the posterior's (the
+            source says which covariance they come from).
         sig_dm: (6, 6) standard deviations of ``Dm`` (output ``i``, torque ``j``), rad/s^2
-            per Nm.
+            per Nm, the same.
     """
 
     lower: NDArray[np.float64]

@@ -27,11 +27,12 @@ answer is checked against the rows before it is called feasible.
    screening_posterior>`): the GP prior's covariance, then the covariance given a subset of
    100 training points; both need only the ``O(N)`` kernel rows (and an ``m^2`` product for
    the second), and the rows are evaluated at ``u_nom`` alone, without building them
-   (``screen_terms``: the model part plus the screen's bound on ``A Delta(x, u_nom)``). Every
+   (``screen_levels``: the model part plus the screen's bound on ``A Delta(x, u_nom)``). Every
    such row is below the training-data posterior's, so if ``u_nom`` meets one level's it is
    returned as is
    (``"inactive"``, ``screened=True``; the report's ``margin``, ``sig_*`` and ``error_lower``
-   are then the screen's, each on the safe side). Otherwise the steps below run on the
+   are then the screen's, each on the safe side: with the default ``bound_centre`` the
+   ``sig_*`` are the GP prior's). Otherwise the steps below run on the
    source's posterior. Without an online window the exact posterior's torque is the same either
    way (step 1 would have returned ``u_nom``); with one the screen does not read the window, so
    it certifies against the posterior given the training data alone (a proper posterior given
@@ -348,14 +349,13 @@ class GPHOCBFFilter:
         values at ``u_nom`` with the screen's cone bound, that level's bounds and the time they
         took, s; else None. The rows at ``u_nom`` need no row object: ``c_model + A g0_low
         u_nom`` plus the screen's bound on ``A Delta(x, u_nom)``."""
-        levels = int(getattr(self.uncertainty, "screening_levels", 1))
         part = self._part(x)
         model_part = part.c_model + part.A @ (part.g0_low @ u_nom)
         start = time.perf_counter()
-        for level in range(levels):
-            terms: ScreenTerms = self.uncertainty.screen_terms(  # type: ignore[attr-defined]
-                x, part.A, u_nom, self.config.k_delta, centred, level
-            )
+        levels = self.uncertainty.screen_levels(  # type: ignore[attr-defined]
+            x, part.A, u_nom, self.config.k_delta, centred
+        )
+        for terms in levels:
             if (model_part + terms.lower >= 0.0).all():
                 return part, model_part + terms.cone, terms, time.perf_counter() - start
         return None
@@ -374,8 +374,8 @@ class GPHOCBFFilter:
             u_nominal=u_nom,
             u_safe=u,
             intervened=False,
-            b=np.array([t.b for t in part.barriers]),
-            psi1=np.array([t.psi1(self.config.k1) for t in part.barriers]),
+            b=part.b.copy(),
+            psi1=part.psi1.copy(),
             margin=margin,
             slack=np.zeros(len(margin)),
             feasible=bool((margin >= -self._tol).all()),

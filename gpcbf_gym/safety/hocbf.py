@@ -141,6 +141,10 @@ class ModelRows:
     model_s: float
     assembly_s: float
     f0_low: NDArray[np.float64]
+    b: NDArray[np.float64]
+    """(k,) the barrier values, m^2."""
+    psi1: NDArray[np.float64]
+    """(k,) ``bd + k1 b``, m^2/s."""
 
 
 def model_rows(
@@ -200,8 +204,17 @@ def model_rows(
         c_speed = speed_decay * headroom + A_speed @ f0_low
         A = np.vstack([A, A_speed])
         c_model = np.concatenate([c_model, c_speed])
+    psi1 = bd + k1 * b
     return ModelRows(
-        A, c_model, barriers, g0_low, modelled - start, time.perf_counter() - modelled, f0_low
+        A,
+        c_model,
+        barriers,
+        g0_low,
+        modelled - start,
+        time.perf_counter() - modelled,
+        f0_low,
+        b,
+        psi1,
     )
 
 
