@@ -62,6 +62,24 @@ def test_dynamics_terms_equal_the_separate_calls(robot: RobotModel) -> None:
         robot.dynamics_terms(q, np.full(6, np.nan))
 
 
+def test_control_terms_equal_the_kinematics_and_acceleration_terms(robot: RobotModel) -> None:
+    """The filter's one call per state gives what the two separate calls give, and checks."""
+    nominal = NominalModel(robot, ModelScales(0.8, 0.9, 0.0))
+    for q, qd in random_states(np.random.default_rng(8), 10):
+        x = np.r_[q, qd]
+        kinematics, f0_low, g0_low = nominal.control_terms(x)
+        separate = nominal.tool_kinematics(q, qd)
+        for name in ("p", "J", "jdot_qd"):
+            np.testing.assert_array_equal(getattr(kinematics, name), getattr(separate, name))
+        f0_ref, g0_ref = nominal.acceleration_terms(x)
+        np.testing.assert_array_equal(f0_low, f0_ref)
+        np.testing.assert_array_equal(g0_low, g0_ref)
+    with pytest.raises(ValueError, match="x must be finite"):
+        nominal.control_terms(np.r_[q, np.full(6, np.inf)])
+    with pytest.raises(ValueError, match="shape"):
+        nominal.control_terms(q)
+
+
 def test_sim_state_is_read_once_per_physics_step_and_after_every_set_state(
     bullet: UR3Sim, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -110,8 +110,15 @@ class RobotModel:
         Nm with the inputs checked once: what a controller's model needs at every control step
         (the numbers of :meth:`inverse_mass_matrix`, :meth:`bias_forces` and
         :meth:`gravity`)."""
-        q = as_vector("q", q, N_JOINTS)
-        qd = as_vector("qd", qd, N_JOINTS)
+        return self.checked_dynamics_terms(
+            as_vector("q", q, N_JOINTS), as_vector("qd", qd, N_JOINTS)
+        )
+
+    def checked_dynamics_terms(
+        self, q: NDArray[np.float64], qd: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`dynamics_terms` of ``q``, ``qd`` already checked (6 finite float64 each: the
+        caller's promise; a controller that has checked its state once per step)."""
         model, data = self.model, self.data
         bias = np.array(pin.rnea(model, data, q, qd, self._zero))
         gravity = np.array(pin.computeGeneralizedGravity(model, data, q))
@@ -160,8 +167,14 @@ class RobotModel:
 
     def tool_kinematics(self, q: ArrayLike, qd: ArrayLike) -> ToolKinematics:
         """Tool position, Jacobian and ``Jdot qd`` at ``(q, qd)`` in one pass."""
-        q = as_vector("q", q, N_JOINTS)
-        qd = as_vector("qd", qd, N_JOINTS)
+        return self.checked_tool_kinematics(
+            as_vector("q", q, N_JOINTS), as_vector("qd", qd, N_JOINTS)
+        )
+
+    def checked_tool_kinematics(
+        self, q: NDArray[np.float64], qd: NDArray[np.float64]
+    ) -> ToolKinematics:
+        """:meth:`tool_kinematics` of ``q``, ``qd`` already checked (6 finite float64 each)."""
         model, data = self.model, self.data
         pin.forwardKinematics(model, data, q, qd, self._zero)
         pin.updateFramePlacement(model, data, self._tool_id)
@@ -242,13 +255,12 @@ class RobotModel:
         )
 
 
-_LOWER = np.tril_indices(N_JOINTS, -1)
+_UPPER = np.triu(np.ones((N_JOINTS, N_JOINTS), dtype=bool))
 
 
 def _symmetric_from_upper(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
     """A copy of the (6, 6) ``matrix`` with its strict lower triangle mirrored from the upper
     one (Pinocchio's ``crba`` and ``computeMinverse`` fill the upper triangle); index
     assignment, a tenth of ``np.triu``'s cost at this size."""
-    out = np.array(matrix, dtype=np.float64)
-    out[_LOWER] = out.T[_LOWER]
-    return out
+    matrix = np.asarray(matrix, dtype=np.float64)
+    return np.where(_UPPER, matrix, matrix.T)

@@ -89,6 +89,21 @@ class NominalModel:
         """``s_c C qd + s_g G`` (6,) Nm from the true ``C qd + G`` and ``G``."""
         return self.scales.coriolis * (bias - gravity) + self.scales.gravity * gravity
 
+    def control_terms(
+        self, x: ArrayLike
+    ) -> tuple[ToolKinematics, NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`tool_kinematics` and :meth:`acceleration_terms` at state ``x`` (12,), the
+        state checked once: what the safety filter reads of the model at every step.
+
+        Raises:
+            ValueError: if ``x`` is not 12 finite numbers.
+        """
+        q, qd = split_state(x)
+        kinematics = self.robot.checked_tool_kinematics(q, qd)
+        M_inv, bias, gravity = self.robot.checked_dynamics_terms(q, qd)
+        g0_low = M_inv / self.scales.mass  # Mh^-1 = M^-1 / s_m
+        return kinematics, -g0_low @ self._scaled_bias(bias, gravity), g0_low
+
     def acceleration_terms(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Lower (acceleration) rows of ``f0`` and ``g0``.
 

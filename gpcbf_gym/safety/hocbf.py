@@ -166,7 +166,10 @@ def model_rows(
     """
     start = time.perf_counter()
     q, qd = x[:6], x[6:]
-    if points is None:
+    combined = getattr(model, "control_terms", None)  # one call, the state checked once
+    if points is None and combined is not None:
+        kinematics, f0_low, g0_low = combined(x)
+    elif points is None:
         kinematics = model.tool_kinematics(q, qd)
     else:
         points_kinematics = getattr(model, "points_kinematics", None)
@@ -176,7 +179,8 @@ def model_rows(
                 "has none"
             )
         many = points_kinematics(q, qd, points)
-    f0_low, g0_low = model.acceleration_terms(x)
+    if points is not None or combined is None:
+        f0_low, g0_low = model.acceleration_terms(x)
     modelled = time.perf_counter()
     if points is None:
         barriers = tuple(barrier_terms(sphere, kinematics, qd) for sphere in obstacles)
