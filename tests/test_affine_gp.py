@@ -21,6 +21,7 @@ from gpcbf_gym.learning import (
     fit_uncertainty,
     load_uncertainty,
 )
+from gpcbf_gym.learning.affine_gp import fit_affine_gp
 from gpcbf_gym.learning.gp import LOG_TINY, STATE_SCALES
 from gpcbf_gym.robot import model_uncertainty
 
@@ -290,3 +291,27 @@ def test_kernel_values_are_the_kernels_near_and_far_without_subnormal_numbers(
     np.testing.assert_allclose(gp.compound_row(fresh, y), want, rtol=1e-12)
     gp.kernel_rows(fresh)  # now C is cached too
     np.testing.assert_allclose(gp.compound_row(fresh, y), want, rtol=1e-12)
+
+
+def test_a_gp_of_drift_samples_alone_has_no_gain_points_and_still_answers() -> None:
+    """With no torque in the data (``u = 0`` everywhere) the gain kernels meet no training
+    point: the step's kernel values, the mean, the screen's levels and the exact rows still
+    agree with the full kernel values (the gains' covariances with the data are zero)."""
+    rng = np.random.default_rng(3)
+    x = rng.normal(0.0, 0.5, (40, 12))
+    r = np.sin(x[:, :6]) + 0.01 * rng.normal(size=(40, 6))
+    gp = fit_affine_gp(x, np.zeros((40, 6)), r, AffineGPFitConfig(iterations=2))
+    assert len(gp.gain_points) == 0
+    query = x[3] + 0.05
+    step = gp.kernels_at(query)
+    assert step.gain.shape == (36, 0)
+    np.testing.assert_allclose(step.drift, gp.query_kernels(query)[:, 0], rtol=1e-12)
+    _, C, _ = gp.training_rows(query)
+    assert np.all(C[:, 1:] == 0.0)
+    u = np.full(6, 3.0)
+    for level in range(gp.screening_levels):
+        mean, variance, _ = gp.screening_moments(query + 0.01, u, level)
+        np.testing.assert_allclose(mean, gp.screening_posterior(query + 0.01, level).mean)
+        assert np.all(variance > 0.0)
+    exact = gp.posterior(query)
+    np.testing.assert_allclose(exact.mean[:, 1:], 0.0, atol=1e-12)  # no data on the gains

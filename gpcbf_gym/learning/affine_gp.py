@@ -360,7 +360,7 @@ class AffineGP:
         gains = self._gain_points
         self._alpha_drift = (self._alpha * self._Y[0])[:, :, None]  # (6, N, 1)
         alpha_gain = self._alpha[:, None, gains] * self._Y[None, 1:, gains]  # (6, 6, T)
-        self._alpha_gain = alpha_gain.reshape(-1, len(gains), 1)  # (36, T, 1)
+        self._alpha_gain = alpha_gain.reshape(N_JOINTS * (N_COEFFICIENTS - 1), len(gains), 1)
         # the subset's kernel values as two takes from a query's blocks, and their y_aj
         # (a gain kernel at a subset point without a torque reads any value: its y_aj is 0)
         position = np.zeros(len(Z), dtype=np.intp)  # training point -> its index among gains
@@ -507,7 +507,7 @@ class AffineGP:
         K = entry.kernels(self)
         row = K.drift * (y[0] * self._Y[0])
         gains = self._gain_points
-        Ky = K.gain.reshape(N_JOINTS, N_COEFFICIENTS - 1, -1)
+        Ky = K.gain.reshape(N_JOINTS, N_COEFFICIENTS - 1, len(gains))
         row[:, gains] += np.einsum("ijt,jt->it", Ky, self._Y[1:, gains] * y[1:, None])
         return row
 
@@ -558,7 +558,8 @@ class AffineGP:
         C = np.zeros((N_JOINTS, N_COEFFICIENTS, self.n_train))
         np.multiply(K.drift, self._Y[0], out=C[:, 0])
         gains = self._gain_points
-        C[:, 1:, gains] = K.gain.reshape(N_JOINTS, N_COEFFICIENTS - 1, -1) * self._Y[1:, gains]
+        shape = (N_JOINTS, N_COEFFICIENTS - 1, len(gains))
+        C[:, 1:, gains] = K.gain.reshape(shape) * self._Y[1:, gains]
         return C
 
     def prefetch_rows(self, states: ArrayLike) -> None:
