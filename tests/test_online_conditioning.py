@@ -406,6 +406,39 @@ def test_screened_filter_returns_the_exact_filters_torques(
     assert counts[True] > 5 and counts[False] > 5, counts  # both paths ran
 
 
+class _TermsOnly:
+    """An uncertainty source that screens with ``screen_terms`` alone (no ``screen_levels``)."""
+
+    def __init__(self, source: AffineGPUncertainty) -> None:
+        self._source = source
+
+    def __getattr__(self, name: str) -> object:
+        if name == "screen_levels":
+            raise AttributeError(name)
+        return getattr(self._source, name)
+
+
+def test_a_source_with_screen_terms_alone_is_screened_level_by_level(
+    env: UR3ObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
+) -> None:
+    config = FilterConfig(online_window=0, screen=True)
+    make = lambda source: GPHOCBFFilter(  # noqa: E731
+        env.nominal_model, [env.obstacle], source, config, control_dt=env.control_dt
+    )
+    walked, stepped = make(affine), make(_TermsOnly(affine))
+    assert stepped.screens and not hasattr(stepped.uncertainty, "screen_levels")
+    rng = np.random.default_rng(9)
+    screened = 0
+    for x in data.total_x[::5]:
+        u_nom = np.clip(rng.normal(0.0, 10.0, 6), -50, 50)
+        (u_a, r_a), (u_b, r_b) = walked.filter(x, u_nom), stepped.filter(x, u_nom)
+        np.testing.assert_array_equal(u_a, u_b)
+        assert r_a.screened == r_b.screened
+        np.testing.assert_allclose(r_a.margin, r_b.margin, rtol=1e-12, atol=1e-12)
+        screened += r_a.screened
+    assert screened > 3
+
+
 def test_screened_anchored_filter_lets_through_what_the_exact_filter_does(
     env: UR3ObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
 ) -> None:

@@ -74,7 +74,7 @@ never from a simulator.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -352,8 +352,16 @@ class GPHOCBFFilter:
         part = self._part(x)
         model_part = part.c_model + part.A @ (part.g0_low @ u_nom)
         start = time.perf_counter()
-        levels = self.uncertainty.screen_levels(  # type: ignore[attr-defined]
-            x, part.A, u_nom, self.config.k_delta, centred
+        source: Any = self.uncertainty
+        k_delta = self.config.k_delta
+        walk = getattr(source, "screen_levels", None)  # a source with screen_terms alone: each
+        levels: Iterable[ScreenTerms] = (
+            walk(x, part.A, u_nom, k_delta, centred)
+            if walk is not None
+            else (
+                source.screen_terms(x, part.A, u_nom, k_delta, centred, level)
+                for level in range(int(getattr(source, "screening_levels", 1)))
+            )
         )
         for terms in levels:
             if (model_part + terms.lower >= 0.0).all():
