@@ -33,6 +33,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from itertools import islice
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import gpytorch
@@ -681,10 +682,7 @@ class AffineGP:
                 level.
         """
         self._check_level(level)
-        for k, moments in enumerate(self.screening_levels_at(x, u, coefficients)):
-            if k == level:
-                return moments
-        raise AssertionError("unreachable: the level was checked")
+        return next(islice(self.screening_levels_at(x, u, coefficients), level, None))
 
     def screening_levels_at(
         self, x: ArrayLike, u: ArrayLike, coefficients: bool = True
@@ -713,14 +711,14 @@ class AffineGP:
         )
         if self.screening_levels < 2:
             return
-        C_S = self._subset_covariances(entry)  # (6, 7, m)
         per_coefficient: NDArray[np.float64] | None = None
         if coefficients:
-            V_S = self._subset_L_inv @ C_S.transpose(0, 2, 1)  # (6, m, 7)
+            V_S = self._subset_features(entry)  # (6, m, 7)
             Vy = V_S @ ys  # (6, m)
             per_coefficient = self._outputscale - np.einsum("imj,imj->ij", V_S, V_S)
             per_coefficient = per_coefficient * self._variance_scale
         else:  # L_S^-1 (C_S^T y): one vector per output
+            C_S = self._subset_covariances(entry)  # (6, 7, m)
             Vy = (self._subset_L_inv @ (ys @ C_S)[:, :, None])[:, :, 0]
         yield mean, var_scale * (prior - np.einsum("im,im->i", Vy, Vy)), per_coefficient
 

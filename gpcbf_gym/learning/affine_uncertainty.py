@@ -35,6 +35,7 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from itertools import islice
 from pathlib import Path
 from typing import Any, Protocol, TypeVar, cast
 
@@ -50,7 +51,6 @@ from gpcbf_gym.learning.affine_gp import (
 from gpcbf_gym.learning.anchored import POSTERIORS, AnchoredConfig, AnchoredProjection
 from gpcbf_gym.learning.conditioning import ConditioningWindow
 from gpcbf_gym.learning.dataset import UncertaintyDataset
-from gpcbf_gym.learning.gp import checked_array
 from gpcbf_gym.learning.model_file import prefixed, read_model_file, write_model_file
 from gpcbf_gym.learning.uncertainty import RowBounds
 from gpcbf_gym.robot.limits import N_JOINTS
@@ -229,10 +229,7 @@ class AffineGPUncertainty:
         """
         if level not in range(self.screening_levels):
             raise ValueError(f"level must be in range({self.screening_levels}), got {level!r}")
-        for k, terms in enumerate(self.screen_levels(x, A, u, k_delta, centred)):
-            if k == level:
-                return terms
-        raise AssertionError("unreachable: the level was checked")
+        return next(islice(self.screen_levels(x, A, u, k_delta, centred), level, None))
 
     def screen_levels(
         self,
@@ -249,14 +246,12 @@ class AffineGPUncertainty:
             ValueError: for a misshapen or non-finite ``x`` or ``u``.
         """
         k = self.k_delta if k_delta is None else k_delta
-        u = checked_array("u", u, (N_JOINTS,))
-        y = np.empty(N_JOINTS + 1)
-        y[0] = 1.0
-        y[1:] = u
         squares = A * A  # S_a = sum_i a_i^2 S_i: the outputs are independent
         mean_a: NDArray[np.float64] | None = None
+        y = np.empty(N_JOINTS + 1)
         for mean, variance, coefficients in self.gp.screening_levels_at(x, u, not centred):
-            if mean_a is None:
+            if mean_a is None:  # the GP's walk has checked u by now
+                y[0], y[1:] = 1.0, u
                 mean_a = A @ (mean @ y)  # (k,)
             cone = mean_a - k * np.sqrt(np.maximum(squares @ variance, 0.0))
             if coefficients is None:  # centred: the row form is the cone; the sigmas the prior's

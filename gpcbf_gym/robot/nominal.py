@@ -99,10 +99,7 @@ class NominalModel:
             ValueError: if ``x`` is not 12 finite numbers.
         """
         q, qd = split_state(x)
-        kinematics = self.robot.checked_tool_kinematics(q, qd)
-        M_inv, bias, gravity = self.robot.checked_dynamics_terms(q, qd)
-        g0_low = M_inv / self.scales.mass  # Mh^-1 = M^-1 / s_m
-        return kinematics, -g0_low @ self._scaled_bias(bias, gravity), g0_low
+        return self.robot.checked_tool_kinematics(q, qd), *self._acceleration_terms(q, qd)
 
     def acceleration_terms(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Lower (acceleration) rows of ``f0`` and ``g0``.
@@ -111,8 +108,13 @@ class NominalModel:
             f0_low: (6,) ``-Mh^-1 (Ch qd + Gh)``, rad/s^2.
             g0_low: (6, 6) ``Mh^-1``, rad/s^2 per Nm.
         """
-        q, qd = split_state(x)
-        M_inv, bias, gravity = self.robot.dynamics_terms(q, qd)
+        return self._acceleration_terms(*split_state(x))
+
+    def _acceleration_terms(
+        self, q: NDArray[np.float64], qd: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`acceleration_terms` of a checked state."""
+        M_inv, bias, gravity = self.robot.checked_dynamics_terms(q, qd)
         g0_low = M_inv / self.scales.mass  # Mh^-1 = M^-1 / s_m
         return -g0_low @ self._scaled_bias(bias, gravity), g0_low
 

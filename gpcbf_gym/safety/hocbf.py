@@ -169,17 +169,17 @@ def model_rows(
     combined = getattr(model, "control_terms", None)  # one call, the state checked once
     if points is None and combined is not None:
         kinematics, f0_low, g0_low = combined(x)
-    elif points is None:
-        kinematics = model.tool_kinematics(q, qd)
     else:
-        points_kinematics = getattr(model, "points_kinematics", None)
-        if points_kinematics is None:
-            raise TypeError(
-                f"control points need a model with points_kinematics; {type(model).__name__} "
-                "has none"
-            )
-        many = points_kinematics(q, qd, points)
-    if points is not None or combined is None:
+        if points is None:
+            kinematics = model.tool_kinematics(q, qd)
+        else:
+            points_kinematics = getattr(model, "points_kinematics", None)
+            if points_kinematics is None:
+                raise TypeError(
+                    f"control points need a model with points_kinematics; "
+                    f"{type(model).__name__} has none"
+                )
+            many = points_kinematics(q, qd, points)
         f0_low, g0_low = model.acceleration_terms(x)
     modelled = time.perf_counter()
     if points is None:
