@@ -25,7 +25,9 @@ not on shuffled ones. Its **soundness** (``--soundness-states``, at every affine
 over states near the data (held-out episodes in order) and far from it (smooth walks 1 rad and
 3 rad/s away) of ``sigma_anchored / sigma_exact`` for ``Delta(x, u)`` and ``Da`` (>= 1 up to
 rounding by construction), and the 2-sigma coverage of the true ``Da`` and ``Delta`` on the near
-states for both posteriors.
+states for both posteriors. Every affine GP is first calibrated (``--calibration-episodes``,
+:mod:`gpcbf_gym.learning.calibration`: split conformal on a held-out Track episode, its variance
+factors printed) and timed as calibrated; the coverage before calibration is reported beside.
 
     python benchmarks/bench_filter.py                 # make bench
     python benchmarks/bench_filter.py --smoke         # seconds, for a quick check
@@ -49,11 +51,13 @@ from tqdm.auto import tqdm
 from gpcbf_gym.agents import CBFVelocityPlanner, PlannerPIDPolicy
 from gpcbf_gym.envs import UR3ObstacleEnv
 from gpcbf_gym.learning import (
+    CALIBRATION_EXCITATION,
     POSTERIORS,
     AffineGPFitConfig,
     AffineGPUncertainty,
     AnchoredConfig,
     GPFitConfig,
+    calibrate_affine,
     collect,
     fit_affine_uncertainty,
     fit_uncertainty,
@@ -96,6 +100,7 @@ def _time_filter(
     totals: list[float] = []
     parts: dict[str, list[float]] = {p: [] for p in (*PARTS, "observe_s")}
     active = screened = 0
+    levels: dict[int, int] = {}
     for k, (x, u) in enumerate(zip(states[warmup:], torques[warmup:], strict=True)):
         u_safe, report = flt.filter(x, u)
         start = time.perf_counter()
@@ -107,17 +112,28 @@ def _time_filter(
             parts[p].append(report.timings[p])
         active += report.solver_status != "inactive"
         screened += report.screened
+        if report.screen_level is not None:
+            levels[report.screen_level] = levels.get(report.screen_level, 0) + 1
     ms = lambda v: 1e3 * np.asarray(v)  # noqa: E731
     return {
         "steps": len(totals),
         "active_fraction": active / len(totals),
         "screened_fraction": screened / len(totals),
+        "screen_level_fractions": [
+            levels.get(level, 0) / len(totals) for level in range(max(levels, default=-1) + 1)
+        ],
         "total_ms_median": float(np.median(ms(totals))),
         "total_ms_p90": float(np.percentile(ms(totals), 90)),
         "total_ms_mean": float(np.mean(ms(totals))),
         **{f"{p[:-2]}_ms_median": float(np.median(ms(parts[p]))) for p in parts},
         **{f"{p[:-2]}_ms_p90": float(np.percentile(ms(parts[p]), 90)) for p in parts},
     }
+
+
+def _levels(row: dict[str, Any]) -> str:
+    """`` (a / b)``: the shares of the steps each screening level let through, if any."""
+    shares = row.get("screen_level_fractions") or []
+    return f" ({' / '.join(f'{v:.2f}' for v in shares)})" if shares else ""
 
 
 def _sequence(env: UR3ObstacleEnv, n: int, seed: int) -> tuple[np.ndarray, ...]:
@@ -141,11 +157,17 @@ def _sequence(env: UR3ObstacleEnv, n: int, seed: int) -> tuple[np.ndarray, ...]:
 
 
 def _soundness(
-    env: UR3ObstacleEnv, exact: AffineGPUncertainty, config: AnchoredConfig, n: int, seed: int
+    env: UR3ObstacleEnv,
+    exact: AffineGPUncertainty,
+    config: AnchoredConfig,
+    n: int,
+    seed: int,
+    fitted: AffineGPUncertainty | None = None,
 ) -> dict[str, float]:
     """Soundness and coverage of the anchored posterior against the exact one (module
     docstring): ``n / 2`` states near the data, ``n / 2`` far, in sequences of 500 with the
-    anchors forgotten between them (as a filter does at a reset)."""
+    anchors forgotten between them (as a filter does at a reset). With ``fitted`` (the model
+    before calibration) also its exact posterior's coverage (``coverage_*_fitted``)."""
     fast = AffineGPUncertainty(exact.gp, exact.k_delta, approximation=config)
     near_x, near_u, _ = _sequence(env, n - n // 2, seed)
     rng = np.random.default_rng(seed)
@@ -166,11 +188,15 @@ def _soundness(
     covered: dict[str, dict[str, list[np.ndarray]]] = {
         p: {"da": [], "delta": []} for p in POSTERIORS
     }
+    if fitted is not None:
+        covered["fitted"] = {"da": [], "delta": []}
     for X, U, near in tqdm(sequences, desc="soundness", leave=False):
         fast.forget()
         out = {"exact": exact.predict_error(X, U), "anchored": fast.predict_error(X, U)}
         ratio_da.append(out["anchored"][1] / out["exact"][1])
         ratio_delta.append(out["anchored"][3] / out["exact"][3])
+        if near and fitted is not None:
+            out["fitted"] = fitted.predict_error(X, U)
         if near:
             truth_da, truth_delta = model_uncertainty_along(env.true_model, env.nominal_model, X, U)
             for name, (mu_a, sd_a, mu, sd) in out.items():
@@ -185,7 +211,7 @@ def _soundness(
         "ratio_da_min": float(ra.min()),
         **{
             f"coverage_{kind}_{name}": float(np.mean(np.concatenate(covered[name][kind])))
-            for name in POSTERIORS
+            for name in covered
             for kind in ("da", "delta")
         },
     }
@@ -263,6 +289,14 @@ def main() -> None:
         "checked against the screening posterior's rows, gpcbf-train's default)",
     )
     parser.add_argument(
+        "--calibration-episodes",
+        type=int,
+        default=1,
+        help="affine rows: held-out Track episodes (CALIBRATION_EXCITATION, every 3rd step) "
+        "the fitted variances are calibrated on (split conformal, 95 %% for k = 2) before "
+        "anything is timed; 0: the fitted model as it is",
+    )
+    parser.add_argument(
         "--smoke", action="store_true", help="N=200, 60 steps, 200 soundness states"
     )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/bench_filter.json"))
@@ -324,11 +358,29 @@ def main() -> None:
     screen_names = {"off": False, "on": True}
     screens = [screen_names[v] for v in args.screens.split(",") if v]
     sequence = _sequence(env, steps + 20 + 2 * max(windows or [0]), seed=500)
+    held_out = (
+        collect(
+            env,
+            policy,
+            episodes=args.calibration_episodes,
+            excitation=CALIBRATION_EXCITATION,
+            stride=25 if args.smoke else 3,
+            seed=900,
+        )
+        if args.calibration_episodes > 0
+        else None
+    )
+    calibrations: dict[int, dict[str, Any]] = {}
     for n in tqdm(affine_sizes, desc="N (affine)"):
         start = time.perf_counter()
         fit = AffineGPFitConfig(n_max=n, iterations=args.fit_iterations)
-        affine = fit_affine_uncertainty(data, fit)
+        fitted = fit_affine_uncertainty(data, fit)
         fit_s = time.perf_counter() - start
+        affine = fitted
+        if held_out is not None:
+            start = time.perf_counter()
+            affine, calibration = calibrate_affine(fitted, held_out)
+            calibrations[n] = {**calibration.as_dict(), "time_s": time.perf_counter() - start}
         for name in chosen:
             source = AffineGPUncertainty(affine.gp, approximation=posteriors[name])
             timed_steps = steps if name != "exact" or n <= 1000 else args.exact_steps_large
@@ -357,6 +409,7 @@ def main() -> None:
                         "screen": screen,
                         "fit_s": fit_s,
                         "fit_iterations": args.fit_iterations,
+                        "calibrated": held_out is not None,
                         "refreshes": getattr(
                             getattr(flt.uncertainty, "model", None), "refreshes", None
                         ),
@@ -368,7 +421,12 @@ def main() -> None:
             anchored = posteriors["anchored"]
             assert anchored is not None
             soundness[n] = _soundness(
-                env, affine, anchored, 200 if args.smoke else states, seed=700
+                env,
+                affine,
+                anchored,
+                200 if args.smoke else states,
+                seed=700,
+                fitted=fitted if held_out is not None else None,
             )
 
     model_500 = models.get(500, models[sizes[0]])
@@ -416,7 +474,7 @@ def main() -> None:
         "\nAffine GP (the default model), the same closed-loop sequence of states for every "
         "row:\n\n| N | posterior | centre, window, screen | timed steps | step median (ms) | "
         "p90 (ms) | mean (ms) | model (ms) | GP posterior (ms) | assembly (ms) | QP (ms) | "
-        "QP active | screened | vs reference (median) | fit (s) |"
+        "QP active | screened (by level) | vs reference (median) | fit (s) |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in affine_rows:
@@ -429,23 +487,44 @@ def main() -> None:
             f"{r['uncertainty_ms_median'] + r['observe_ms_median']:.3f} | "
             f"{r['assembly_ms_median']:.3f} | "
             f"{r['qp_ms_median']:.3f} | {r['active_fraction']:.2f} | "
-            f"{r['screened_fraction']:.2f} | {ratio or ''} | "
+            f"{r['screened_fraction']:.2f}{_levels(r)} | {ratio or ''} | "
             f"{r['fit_s']:.1f} ({r['fit_iterations']} it) |"
         )
+    if calibrations:
+        print(
+            "\nCalibration (split conformal on one held-out Track episode, the visited states "
+            "under excited torques; variance factors per output, the larger of Da's and "
+            "Delta's):\n\n| N | samples (Da, Delta) | scale (joints 1-6) | held-out Delta in "
+            "±2σ before (min over joints) | time (s) |"
+        )
+        print("|---|---|---|---|---|")
+        for n, c in calibrations.items():
+            print(
+                f"| {n} | {c['samples'][0]}, {c['samples'][1]} | "
+                f"{' / '.join(f'{v:.2f}' for v in c['scale'])} | "
+                f"{min(c['covered_before_delta']):.3f} | {c['time_s']:.1f} |"
+            )
     if soundness:
         print(
             "\nSoundness of the anchored posterior (sigma_anchored / sigma_exact, >= 1 up to "
             "rounding) and 2-sigma coverage of the true Da and Delta on held-out states near "
             "the data:\n\n| N | states | min (Delta) | min (Da) | median (Delta) | p90 (Delta) "
-            "| coverage Da exact | Da anchored | Delta exact | Delta anchored |"
+            "| coverage Da exact | Da anchored | Delta exact | Delta anchored | Da, Delta "
+            "before calibration (exact) |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
         for n, v in soundness.items():
+            before = (
+                f"{v['coverage_da_fitted']:.3f}, {v['coverage_delta_fitted']:.3f}"
+                if "coverage_da_fitted" in v
+                else "-"
+            )
             print(
                 f"| {n} | {v['states']} | {v['ratio_delta_min']:.6f} | {v['ratio_da_min']:.6f} "
                 f"| {v['ratio_delta_median']:.4f} | {v['ratio_delta_p90']:.3f} | "
                 f"{v['coverage_da_exact']:.3f} | {v['coverage_da_anchored']:.3f} | "
-                f"{v['coverage_delta_exact']:.3f} | {v['coverage_delta_anchored']:.3f} |"
+                f"{v['coverage_delta_exact']:.3f} | {v['coverage_delta_anchored']:.3f} | "
+                f"{before} |"
             )
     print(
         f"\nenv steps/s: {env_rates['env_steps_per_s']:.0f} without the filter, "
@@ -460,6 +539,7 @@ def main() -> None:
                 "rows": rows,
                 "affine_rows": affine_rows,
                 "soundness": {str(n): v for n, v in soundness.items()},
+                "calibration": {str(n): v for n, v in calibrations.items()},
                 **env_rates,
                 "planner_s_median": float(np.median(plan_times)),
                 "steps": steps,

@@ -125,6 +125,10 @@ class EvalConfig:
             ``AnchoredConfig()``; :data:`~gpcbf_gym.learning.POSTERIORS`); None: the model's
             own (exact for a fit, a file's tag for a loaded model).
         iterations: rounds of Algorithm 1 iterated, >= 0.
+        calibration_episodes: affine GP: held-out baseline episodes (``CALIBRATION_EXCITATION``)
+            the variances are calibrated on after the fit (split conformal,
+            :mod:`gpcbf_gym.learning.calibration`), >= 0; 0: none.
+        calibration_coverage: the coverage they certify for ``k_delta`` sigma, in (0, 1).
 
     Raises:
         ValueError: naming the field, for a value out of its range (at construction, before
@@ -164,6 +168,8 @@ class EvalConfig:
     gain_kernel: str = AffineGPFitConfig().gain_kernel
     posterior: str | None = None
     iterations: int = 0
+    calibration_episodes: int = 0
+    calibration_coverage: float = 0.95
 
     def __post_init__(self) -> None:
         if self.env not in gpcbf_gym.ENV_IDS:
@@ -207,6 +213,18 @@ class EvalConfig:
         for name, low in (("episodes", 1), ("n_train", 2), ("iterations", 0), ("episode_seed", 0)):
             if int(getattr(self, name)) < low:
                 raise ValueError(f"{name} must be >= {low}, got {getattr(self, name)}")
+        if int(self.calibration_episodes) < 0:
+            raise ValueError(f"calibration_episodes must be >= 0, got {self.calibration_episodes}")
+        if not 0.0 < self.calibration_coverage < 1.0:
+            raise ValueError(
+                f"calibration_coverage must be in (0, 1), got {self.calibration_coverage}"
+            )
+        if self.calibration_episodes > 0 and (
+            self.gp_model != "affine" or self.uncertainty is not None
+        ):
+            raise ValueError(
+                "calibration_episodes calibrates a fitted affine GP (gp_model='affine')"
+            )
         if self.collect_episodes is not None and self.collect_episodes < 1:
             raise ValueError(f"collect_episodes must be >= 1, got {self.collect_episodes}")
         if self.data not in EXCITATION_PRESETS:

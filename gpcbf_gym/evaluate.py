@@ -51,7 +51,8 @@ from gpcbf_gym.learning.affine_uncertainty import (
     with_posterior,
 )
 from gpcbf_gym.learning.anchored import POSTERIORS
-from gpcbf_gym.learning.collection import EXCITATION_PRESETS, collect
+from gpcbf_gym.learning.calibration import calibrate_affine
+from gpcbf_gym.learning.collection import CALIBRATION_EXCITATION, EXCITATION_PRESETS, collect
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.gp import GPFitConfig
 from gpcbf_gym.learning.model_file import load_uncertainty
@@ -240,6 +241,20 @@ def build_parser() -> argparse.ArgumentParser:
         "data cover the goals the evaluation draws)",
     )
     p.add_argument(
+        "--calibration-episodes",
+        type=int,
+        default=0,
+        help="affine GP: held-out baseline episodes (visited states, excited torques) on "
+        "which the fitted variances are calibrated by split conformal prediction, so that "
+        "k_delta sigma covers --calibration-coverage of such queries (0: no calibration)",
+    )
+    p.add_argument(
+        "--calibration-coverage",
+        type=float,
+        default=0.95,
+        help="the coverage --calibration-episodes certifies",
+    )
+    p.add_argument(
         "--no-sampled-data",
         action="store_true",
         help="use the paper's continuous-time obstacle row instead of the sampled-data row "
@@ -360,8 +375,36 @@ def _uncertainty(config: EvalConfig, log: dict[str, Any]) -> LearnedUncertainty:
         )
         log["uncertainty"]["rounds"] = history
         log["uncertainty"]["rounds_s"] = time.perf_counter() - start
+    if config.calibration_episodes > 0:
+        model = _calibrated(model, env, config, log)
     env.close()
     return model
+
+
+def _calibrated(
+    model: LearnedUncertainty, env: gym.Env[Any, Any], config: EvalConfig, log: dict[str, Any]
+) -> LearnedUncertainty:
+    """``model`` calibrated on ``config.calibration_episodes`` held-out baseline episodes
+    (:mod:`gpcbf_gym.learning.calibration`), recorded in ``log["uncertainty"]["calibration"]``."""
+    if not isinstance(model, AffineGPUncertainty):
+        raise ValueError("calibration needs the affine GP")
+    start = time.perf_counter()
+    held_out = collect(
+        env,
+        PlannerPIDPolicy.from_env(env),
+        episodes=config.calibration_episodes,
+        excitation=CALIBRATION_EXCITATION,
+        stride=10 if config.smoke else 5,
+        seed=30_000 + config.seed,
+        progress=True,
+    )
+    calibrated, report = calibrate_affine(model, held_out, config.calibration_coverage)
+    log["uncertainty"]["calibration"] = {
+        **report.as_dict(),
+        "episodes": config.calibration_episodes,
+        "calibration_s": time.perf_counter() - start,
+    }
+    return calibrated
 
 
 def _with_posterior(

@@ -385,6 +385,7 @@ def test_screened_filter_returns_the_exact_filters_torques(
     assert screened.screens and not exact.screens
     rng = np.random.default_rng(6)
     counts = {True: 0, False: 0}
+    levels: dict[int | None, int] = {}
     for x in data.total_x[::3]:
         for scale in (1.0, 10.0, 40.0):  # from nominal-like torques to ones the rows stop
             u_nom = np.clip(rng.normal(0.0, scale, 6), -50, 50)
@@ -392,6 +393,9 @@ def test_screened_filter_returns_the_exact_filters_torques(
             u_screen, r_screen = screened.filter(x, u_nom)
             np.testing.assert_allclose(u_screen, u_exact, atol=1e-9)
             counts[r_screen.screened] += 1
+            levels[r_screen.screen_level] = levels.get(r_screen.screen_level, 0) + 1
+            assert (r_screen.screen_level is None) == (not r_screen.screened)
+            assert r_exact.screen_level is None
             if r_screen.screened:  # let through where the exact filter lets it through, and
                 # the reported bound is on the safe side of the exact one
                 assert r_exact.solver_status == "inactive" and not r_screen.intervened
@@ -404,6 +408,7 @@ def test_screened_filter_returns_the_exact_filters_torques(
             else:
                 assert r_screen.solver_status == r_exact.solver_status
     assert counts[True] > 5 and counts[False] > 5, counts  # both paths ran
+    assert set(levels) <= {None, 0, 1} and levels.get(0, 0) > 0, levels
 
 
 class _TermsOnly:

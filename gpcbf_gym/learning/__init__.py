@@ -8,7 +8,14 @@ from gpcbf_gym.learning.affine_uncertainty import (
     with_posterior,
 )
 from gpcbf_gym.learning.anchored import POSTERIORS, AnchoredConfig, AnchoredProjection
-from gpcbf_gym.learning.collection import EXCITATION_PRESETS, Excitation, collect, residual
+from gpcbf_gym.learning.calibration import Calibration, calibrate_affine
+from gpcbf_gym.learning.collection import (
+    CALIBRATION_EXCITATION,
+    EXCITATION_PRESETS,
+    Excitation,
+    collect,
+    residual,
+)
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.gp import GPFitConfig, IndependentGP, fit_gp
 from gpcbf_gym.learning.model_file import load_uncertainty
@@ -22,6 +29,7 @@ from gpcbf_gym.learning.uncertainty import (
 )
 
 __all__ = [
+    "CALIBRATION_EXCITATION",
     "EXCITATION_PRESETS",
     "POSTERIORS",
     "AffineGP",
@@ -30,6 +38,7 @@ __all__ = [
     "AffinePosteriorModel",
     "AnchoredConfig",
     "AnchoredProjection",
+    "Calibration",
     "Excitation",
     "GPFitConfig",
     "GPUncertainty",
@@ -39,6 +48,7 @@ __all__ = [
     "RowBounds",
     "UncertaintyDataset",
     "UncertaintySource",
+    "calibrate_affine",
     "collect",
     "fit_affine_gp",
     "fit_affine_uncertainty",

@@ -250,6 +250,9 @@ class AffineGP:
         model: the GPyTorch model (inputs from :func:`affine_inputs`, standardised targets).
         target_mean, target_std: (6,) standardisation of the residuals (std > 0).
         max_lengthscale: the cap the model was built with.
+        calibration: (6,) the factors output ``i``'s variances were scaled by after the fit
+            (:meth:`scaled`, :mod:`gpcbf_gym.learning.calibration`); ones for none (a record:
+            the model's hyperparameters already include them).
 
     Raises:
         ValueError: naming the field, for a misshapen, non-finite or non-positive array, or a
@@ -262,12 +265,20 @@ class AffineGP:
         target_mean: ArrayLike,
         target_std: ArrayLike,
         max_lengthscale: float,
+        calibration: ArrayLike | None = None,
     ) -> None:
         self.model = model.eval()
         self.likelihood = model.likelihood.eval()
         self.target_mean = checked_array("target_mean", target_mean, (N_JOINTS,))
         self.target_std = checked_array("target_std", target_std, (N_JOINTS,), positive=True)
         self.max_lengthscale = float(max_lengthscale)
+        self.calibration = checked_array(
+            "calibration",
+            np.ones(N_JOINTS) if calibration is None else calibration,
+            (N_JOINTS,),
+            positive=True,
+        )
+        """(6,) variance factors applied after the fit (ones: none)."""
         self.pose_gain = bool(model.covar_module.pose_gain)
         """Whether the input-gain kernels see ``q`` only (``AffineGPFitConfig.gain_kernel``)."""
         self._mask = state_mask(self.pose_gain)  # (7, 12)
@@ -767,6 +778,38 @@ class AffineGP:
             std = out.variance.clamp_min(0.0).sqrt().numpy().T
         return self.target_mean + self.target_std * mean, self.target_std * std
 
+    def scaled(self, scale: ArrayLike) -> AffineGP:
+        """This GP with output ``i``'s prior variances (every coefficient's kernel) and noise
+        variance multiplied by ``scale[i]`` (6,) > 0, the same data and lengthscales.
+
+        The posterior mean is unchanged and the posterior covariance of output ``i`` is exactly
+        ``scale[i]`` times this one's (``(c K + c s^2 I)^-1`` against ``c k``), at every state
+        and for every posterior built on it (online window, anchored projection, screen).
+
+        Raises:
+            ValueError: a misshapen, non-finite or non-positive ``scale``.
+        """
+        factors = checked_array("scale", scale, (N_JOINTS,), positive=True)
+        old = self.model
+        model = _build(
+            old.train_inputs[0][0], old.train_targets, self.max_lengthscale, 1e-12, self.pose_gain
+        )
+        noise_floor = "likelihood.noise_covar.raw_noise_constraint"
+        kept = {k: v for k, v in old.state_dict().items() if not k.startswith(noise_floor)}
+        model.load_state_dict(kept, strict=False)  # the noise floor scales too (1e-12 here)
+        c = torch.as_tensor(factors)
+        components = model.covar_module.components
+        components.outputscale = components.outputscale.detach() * c[:, None]
+        noise = old.likelihood.noise.detach()
+        model.likelihood.noise = noise * c.reshape(noise.shape)
+        return AffineGP(
+            model,
+            self.target_mean,
+            self.target_std,
+            self.max_lengthscale,
+            calibration=self.calibration * factors,
+        )
+
     # -- persistence ------------------------------------------------------------------------
     def state(self) -> dict[str, NDArray[np.float64]]:
         """Everything needed to rebuild the GP."""
@@ -775,6 +818,7 @@ class AffineGP:
         arrays["target_std"] = self.target_std
         arrays["max_lengthscale"] = np.array(self.max_lengthscale)
         arrays["pose_gain"] = np.array(self.pose_gain)
+        arrays["calibration"] = self.calibration
         return arrays
 
     @classmethod
@@ -800,7 +844,10 @@ class AffineGP:
             raise ValueError(f"pose_gain must be one boolean, got {pose!r}")
         model = _build(torch.as_tensor(train_x), torch.as_tensor(train_y), cap, 1e-12, bool(pose))
         load_parameters(model, arrays)
-        return cls(model, arrays["target_mean"], arrays["target_std"], cap)
+        # files before calibration: none applied
+        return cls(
+            model, arrays["target_mean"], arrays["target_std"], cap, arrays.get("calibration")
+        )
 
 
 class _Kernels(NamedTuple):
@@ -899,6 +946,27 @@ def _build(
     return model.double()
 
 
+def checked_samples(
+    caller: str, x: ArrayLike, u: ArrayLike, r: ArrayLike, minimum: int = 0
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """States ``x`` (n, 12), torques ``u`` (n, 6) Nm and residuals ``r`` (n, 6) rad/s^2 as
+    float64 arrays.
+
+    Raises:
+        ValueError: naming ``caller``, for misshapen or non-finite samples, or fewer than
+            ``minimum``.
+    """
+    x, u, r = (np.asarray(v, dtype=np.float64) for v in (x, u, r))
+    n = len(x)
+    if x.shape != (n, 2 * N_JOINTS) or u.shape != (n, N_JOINTS) or r.shape != (n, N_JOINTS):
+        raise ValueError(
+            f"{caller} needs x (n, 12), u (n, 6), r (n, 6); got {x.shape}, {u.shape}, {r.shape}"
+        )
+    if n < minimum or not all(np.all(np.isfinite(v)) for v in (x, u, r)):
+        raise ValueError(f"{caller} needs at least {minimum} finite samples, got {n}")
+    return x, u, r
+
+
 def fit_affine_gp(
     x: ArrayLike, u: ArrayLike, r: ArrayLike, config: AffineGPFitConfig | None = None
 ) -> AffineGP:
@@ -909,15 +977,8 @@ def fit_affine_gp(
         ValueError: for misshapen or non-finite data, or fewer than 2 samples.
     """
     config = config if config is not None else AffineGPFitConfig()
-    x, u, r = (np.asarray(v, dtype=np.float64) for v in (x, u, r))
+    x, u, r = checked_samples("fit_affine_gp", x, u, r, minimum=2)
     n = len(x)
-    if x.shape != (n, 2 * N_JOINTS) or u.shape != (n, N_JOINTS) or r.shape != (n, N_JOINTS):
-        raise ValueError(
-            f"fit_affine_gp needs x (n, 12), u (n, 6), r (n, 6); got {x.shape}, {u.shape}, "
-            f"{r.shape}"
-        )
-    if n < 2 or not all(np.all(np.isfinite(v)) for v in (x, u, r)):
-        raise ValueError(f"fit_affine_gp needs at least 2 finite samples, got {n}")
     subset = np.random.default_rng(config.seed).permutation(n)[: config.n_max]
     x, u, r = x[subset], u[subset], r[subset]
     mean, std = r.mean(axis=0), np.maximum(r.std(axis=0), 1e-9)

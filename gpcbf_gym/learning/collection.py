@@ -58,6 +58,10 @@ EXCITATION_PRESETS: dict[str, Excitation] = {
 }
 """``paper``: the literal recipe (visited states, policy torque); ``excited``: the default."""
 
+CALIBRATION_EXCITATION = Excitation(0.0, 0.0, Excitation().torque_noise)
+"""Held-out samples like the filter's queries (:mod:`gpcbf_gym.learning.calibration`): the
+states the policy visits, unperturbed, under the default excitation's torques."""
+
 
 def residual(
     env: UR3ObstacleEnv, x: NDArray[np.float64], u: NDArray[np.float64]

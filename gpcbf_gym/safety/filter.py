@@ -129,6 +129,8 @@ class SafetyReport:
             (:meth:`GPHOCBFFilter.observe`), None if it does not learn online.
         screened: whether the screen let ``u_nom`` through (step 0 of the module docstring):
             the rows reported are then the screen's, not the exact posterior's.
+        screen_level: the screening level that let it through (0: the GP prior's covariance,
+            1: given a subset of the data, ...), None for a step the screen did not pass.
     """
 
     mode: str
@@ -151,6 +153,7 @@ class SafetyReport:
     error_lower: NDArray[np.float64] | None = None
     online_samples: int | None = None
     screened: bool = False
+    screen_level: int | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (for ``info["safety"]``); ``None`` entries are left out."""
@@ -343,12 +346,12 @@ class GPHOCBFFilter:
 
     def _screen(
         self, x: NDArray[np.float64], u_nom: NDArray[np.float64], centred: bool
-    ) -> tuple[ModelRows, NDArray[np.float64], ScreenTerms, float] | None:
+    ) -> tuple[ModelRows, NDArray[np.float64], ScreenTerms, float, int] | None:
         """Step 0 of the module docstring: if ``u_nom`` (in the box) meets the rows of one of
         the source's screening levels (loosest first), the model part of the rows, their
-        values at ``u_nom`` with the screen's cone bound, that level's bounds and the time they
-        took, s; else None. The rows at ``u_nom`` need no row object: ``c_model + A g0_low
-        u_nom`` plus the screen's bound on ``A Delta(x, u_nom)``."""
+        values at ``u_nom`` with the screen's cone bound, that level's bounds, the time they
+        took, s, and the level; else None. The rows at ``u_nom`` need no row object:
+        ``c_model + A g0_low u_nom`` plus the screen's bound on ``A Delta(x, u_nom)``."""
         part = self._part(x)
         model_part = part.c_model + part.A @ (part.g0_low @ u_nom)
         start = time.perf_counter()
@@ -363,19 +366,19 @@ class GPHOCBFFilter:
                 for level in range(int(getattr(source, "screening_levels", 1)))
             )
         )
-        for terms in levels:
+        for level, terms in enumerate(levels):
             if (model_part + terms.lower >= 0.0).all():
-                return part, model_part + terms.cone, terms, time.perf_counter() - start
+                return part, model_part + terms.cone, terms, time.perf_counter() - start, level
         return None
 
     def _screened_report(
         self,
         start: float,
         u_nom: NDArray[np.float64],
-        screened: tuple[ModelRows, NDArray[np.float64], ScreenTerms, float],
+        screened: tuple[ModelRows, NDArray[np.float64], ScreenTerms, float, int],
     ) -> tuple[NDArray[np.float64], SafetyReport]:
         """``u_nom`` as the answer, with the report of a step the screen let through."""
-        part, margin, terms, uncertainty_s = screened
+        part, margin, terms, uncertainty_s, level = screened
         u = u_nom.copy()
         report = SafetyReport(
             mode=self.mode,
@@ -400,6 +403,7 @@ class GPHOCBFFilter:
             error_lower=terms.cone,
             online_samples=getattr(self.uncertainty, "online_samples", None),
             screened=True,
+            screen_level=level,
         )
         return u, report
 
