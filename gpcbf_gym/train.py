@@ -73,6 +73,7 @@ def _fitted_or_loaded(args: TrainConfig) -> LearnedUncertainty | None:
         gym.make(args.env, **args.env_kwargs),  # the scenario the filter will guard
         save_path=args.out / "uncertainty.npz",
         episodes=1 if args.smoke else 3,
+        calibration_episodes=args.calibration_episodes,
         **fit,
     )
     model: LearnedUncertainty = filtered.filter.uncertainty  # type: ignore[assignment]
@@ -401,6 +402,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="affine GP: the exact posterior or the anchored one (never below it; "
         "gpcbf_gym.learning.anchored); default: the model's own (exact for a fit)",
+    )
+    p.add_argument(
+        "--calibration-episodes",
+        type=int,
+        default=0,
+        help="gp filter fitted here: held-out baseline episodes on which its affine GP's "
+        "variances are calibrated (split conformal, 95 %% for k_delta; 0: none)",
     )
     p.add_argument(
         "--env-kwargs",

@@ -67,6 +67,9 @@ class TrainConfig:
         posterior: the affine GP's posterior in the filter (:data:`~gpcbf_gym.learning.
             anchored.POSTERIORS`: ``exact``, or ``anchored``, never below it and cheaper at
             large ``N``); None: the model's own (exact for a fit, a file's tag).
+        calibration_episodes: gp filter fitted here: held-out baseline episodes its affine
+            GP's variances are calibrated on (:mod:`gpcbf_gym.learning.calibration`), >= 0;
+            0: none.
         env_kwargs: ``gym.make`` keywords (a JSON object's values).
         record_infeasible: write every infeasible filter step to ``infeasible_<env>.jsonl``.
         torch_threads: ``torch.set_num_threads``, >= 1.
@@ -96,6 +99,7 @@ class TrainConfig:
     out: Path = Path("runs/latest")
     uncertainty: Path | None = None
     posterior: str | None = None
+    calibration_episodes: int = 0
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)
     record_infeasible: bool = False
     torch_threads: int = 1
@@ -119,6 +123,12 @@ class TrainConfig:
                 raise ValueError(f"posterior must be one of {POSTERIORS}, got {self.posterior!r}")
             if self.filter != "gp":
                 raise ValueError(f"posterior needs filter 'gp', got {self.filter!r}")
+        if not isinstance(self.calibration_episodes, int) or self.calibration_episodes < 0:
+            raise ValueError(
+                f"calibration_episodes must be an integer >= 0, got {self.calibration_episodes!r}"
+            )
+        if self.calibration_episodes > 0 and (self.filter != "gp" or self.uncertainty is not None):
+            raise ValueError("calibration_episodes calibrates the gp filter's fitted model")
         for name in ("timesteps", "n_envs", "torch_threads", "blas_threads"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:

@@ -94,6 +94,8 @@ def test_eval_config_names_the_bad_field(changes: dict[str, object], field: str)
         ({"max_speed": 10.0}, "max_speed"),
         ({"action_repeat": 0}, "action_repeat"),
         ({"online_window": -1}, "online_window"),
+        ({"calibration_episodes": -1}, "calibration_episodes"),
+        ({"calibration_episodes": 1}, "calibration_episodes"),  # without the gp filter
     ],
 )
 def test_train_config_names_the_bad_field(changes: dict[str, object], field: str) -> None:

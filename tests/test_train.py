@@ -12,6 +12,7 @@ import pytest
 
 from gpcbf_gym.agents.sb3 import algorithm_class, load_agent, load_controller
 from gpcbf_gym.agents.velocity_command import VelocityCommandPolicy
+from gpcbf_gym.learning import load_uncertainty
 from gpcbf_gym.train import main
 from gpcbf_gym.wrappers import make_gp_filter
 
@@ -27,6 +28,19 @@ def reach_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
         iterations=10,
     )
     return path
+
+
+def test_make_gp_filter_calibrates_when_asked(tmp_path: Path) -> None:
+    env = gym.make("gpcbf_gym/UR3ObstacleReach-v0", episode_s=0.6)
+    path = tmp_path / "calibrated.npz"
+    wrapped = make_gp_filter(
+        env, save_path=path, episodes=1, calibration_episodes=1, n_max=80, iterations=10
+    )
+    calibration = wrapped.filter.uncertainty.gp.calibration  # type: ignore[attr-defined]
+    assert calibration.shape == (6,) and np.all(calibration >= 1.0)
+    np.testing.assert_array_equal(load_uncertainty(path).gp.calibration, calibration)
+    with pytest.raises(ValueError, match="affine"):
+        make_gp_filter(env, episodes=1, gp_model="interval", calibration_episodes=1)
 
 
 @pytest.mark.slow

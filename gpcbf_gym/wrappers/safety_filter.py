@@ -234,6 +234,7 @@ def make_gp_filter(
     episodes: int = 2,
     config: FilterConfig | None = None,
     gp_model: str = "affine",
+    calibration_episodes: int = 0,
     **fit: Any,
 ) -> SafetyFilter:
     """Build a ``gp``-mode filter end to end: collect data with the baseline, fit, wrap.
@@ -242,23 +243,38 @@ def make_gp_filter(
     episodes with the default excitation, fits ``gp_model`` (``"affine"``: one affine-kernel GP,
     the exact input-gain posterior, ``fit`` going to
     :class:`~gpcbf_gym.learning.AffineGPFitConfig`; ``"interval"``: the paper's drift and total
-    GPs, ``fit`` going to :class:`~gpcbf_gym.learning.GPFitConfig`), saves the model to
-    ``save_path`` if given, and returns ``SafetyFilter(env, mode="gp", ...)``.
+    GPs, ``fit`` going to :class:`~gpcbf_gym.learning.GPFitConfig`), with
+    ``calibration_episodes > 0`` calibrates the affine GP's variances on that many more
+    baseline episodes (``CALIBRATION_EXCITATION``, seed 30000; 95 % for ``k_delta``,
+    :mod:`gpcbf_gym.learning.calibration`), saves the model to ``save_path`` if given, and
+    returns ``SafetyFilter(env, mode="gp", ...)``.
+
+    Raises:
+        ValueError: an unknown ``gp_model``, or calibration asked of the interval model.
     """
     from gpcbf_gym.agents.baseline import PlannerPIDPolicy
     from gpcbf_gym.learning.affine_gp import AffineGPFitConfig
     from gpcbf_gym.learning.affine_uncertainty import fit_affine_uncertainty
-    from gpcbf_gym.learning.collection import collect
+    from gpcbf_gym.learning.calibration import calibrate_affine
+    from gpcbf_gym.learning.collection import CALIBRATION_EXCITATION, collect
     from gpcbf_gym.learning.gp import GPFitConfig
     from gpcbf_gym.learning.uncertainty import LearnedUncertainty, fit_uncertainty
 
     if gp_model not in ("affine", "interval"):
         raise ValueError(f"gp_model must be 'affine' or 'interval', got {gp_model!r}")
+    if calibration_episodes > 0 and gp_model != "affine":
+        raise ValueError("calibration_episodes calibrates the affine GP (gp_model='affine')")
     data = collect(env, PlannerPIDPolicy.from_env(env), episodes=episodes)
     k_delta = config.k_delta if config is not None else FilterConfig().k_delta
     model: LearnedUncertainty
     if gp_model == "affine":
         model = fit_affine_uncertainty(data, AffineGPFitConfig(**fit), k_delta=k_delta)
+        if calibration_episodes > 0:
+            policy = PlannerPIDPolicy.from_env(env)
+            held_out = collect(
+                env, policy, calibration_episodes, CALIBRATION_EXCITATION, seed=30_000
+            )
+            model, _ = calibrate_affine(model, held_out)
     else:
         model = fit_uncertainty(data, GPFitConfig(**fit), k_delta=k_delta)
     if save_path is not None:
