@@ -48,12 +48,15 @@ GP_VARIANTS = {
     "affine-anchored-all": [
         *("--gp-model", "affine", "--posterior", "anchored", "--n-train", "100000"),
     ],
+    "affine-calibrated": ["--gp-model", "affine", "--calibration-episodes", "1"],
 }
 """``--gp-models`` entries and their gpcbf-eval options: the paper's interval model; the affine
 model with its input-gain kernels on the whole state ``[q, qd]``, without and with online
 conditioning (the defaults of the two earlier releases); the affine model as it is now (gain
 kernels on the pose ``q``, conditioned online); and that model on all its collected data (not
-a random 400) with the anchored posterior (exact mean, covariance never below the exact one)."""
+a random 400) with the anchored posterior (exact mean, covariance never below the exact one);
+the default model with its variances calibrated on one held-out baseline episode
+(:mod:`gpcbf_gym.learning.calibration`)."""
 
 
 def draw(index: int, task: str, seed: int) -> dict[str, Any]:
@@ -102,6 +105,7 @@ def _essentials(output: dict[str, Any]) -> dict[str, Any]:
         controllers["gp"] = {
             **controllers["gp"],
             "row_coverage": coverage.get("row_lower_bound_holds", np.nan),
+            "delta_coverage": coverage.get("Delta_in_2std", np.nan),
         }
     return controllers
 
@@ -115,6 +119,7 @@ def scenario_row(scenario: dict[str, Any], runs: dict[str, dict[str, Any]]) -> d
             **{k: r[k] for k in ("violation_steps", "min_distance_m", "infeasible_steps")},
             **{k: r[k] for k in ("tracking_rmse_m", "mean_intervention_nm", "success")},
             "row_coverage": r.get("row_coverage", np.nan),
+            "delta_coverage": r.get("delta_coverage", np.nan),
             "rmse_ratio": r["tracking_rmse_m"] / nominal["tracking_rmse_m"],
             "intervention_ratio": r["mean_intervention_nm"]
             / max(oracle["mean_intervention_nm"], 1e-9),
@@ -145,6 +150,8 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             "intervention_ratio_median": float(np.median(get("intervention_ratio"))),
             "intervention_ratio_worst": float(np.max(get("intervention_ratio"))),
             "row_coverage_worst": float(np.min(get("row_coverage"))),
+            "delta_coverage_median": float(np.median(get("delta_coverage"))),
+            "delta_coverage_worst": float(np.min(get("delta_coverage"))),
         }
     return out
 
@@ -192,19 +199,22 @@ def markdown(summaries: dict[str, dict[str, dict[str, Any]]]) -> str:
             "",
             "| controller | scenarios with a step inside | steps inside | worst min distance (mm)"
             " | infeasible steps (scenarios) | success | RMSE / nominal (median, worst)"
-            " | correction / oracle (median, worst) | row bound holds (worst) |",
-            "|---|---|---|---|---|---|---|---|---|",
+            " | correction / oracle (median, worst) | row bound holds (worst)"
+            " | Delta in ±2σ (median, worst) |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for name, s in rows.items():
             success = "—" if s["success"] is None else f"{s['success']:.2f}"
             worst = s["row_coverage_worst"]
             coverage = "—" if not np.isfinite(worst) else f"{worst:.3f}"
+            delta = (s.get("delta_coverage_median", np.nan), s.get("delta_coverage_worst", np.nan))
+            delta_text = "—" if not np.isfinite(delta[1]) else f"{delta[0]:.3f}, {delta[1]:.3f}"
             lines.append(
                 f"| {name} | {s['scenarios_inside']} / {s['scenarios']} | {s['steps_inside']} | "
                 f"{1e3 * s['worst_min_distance_m']:.1f} | {s['infeasible_steps']} "
                 f"({s['scenarios_infeasible']}) | {success} | {s['rmse_ratio_median']:.2f}, "
                 f"{s['rmse_ratio_worst']:.2f} | {s['intervention_ratio_median']:.2f}, "
-                f"{s['intervention_ratio_worst']:.2f} | {coverage} |"
+                f"{s['intervention_ratio_worst']:.2f} | {coverage} | {delta_text} |"
             )
         lines.append("")
     return "\n".join(lines)
