@@ -29,7 +29,9 @@ each has the guarantee.
 The guarantee is for queries distributed like the held-out samples; ``collect(...,
 excitation=CALIBRATION_EXCITATION)`` samples the states a policy visits (unperturbed) under the
 default excitation's torques. Measured residuals with sensor noise make the scores larger:
-conservative.
+conservative. Samples along one episode are correlated in time, so exchangeability holds only
+approximately (the episode, not the sample, is the independent unit): the coverages measured
+on other episodes and scenarios (README) are the evidence, not the theorem alone.
 """
 
 from __future__ import annotations
