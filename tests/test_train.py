@@ -10,9 +10,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from gpcbf_gym.agents import PlannerPIDPolicy
 from gpcbf_gym.agents.sb3 import algorithm_class, load_agent, load_controller
 from gpcbf_gym.agents.velocity_command import VelocityCommandPolicy
-from gpcbf_gym.learning import load_uncertainty
+from gpcbf_gym.learning import CALIBRATION_EXCITATION, calibrate_affine, collect, load_uncertainty
 from gpcbf_gym.train import main
 from gpcbf_gym.wrappers import make_gp_filter
 
@@ -33,12 +34,17 @@ def reach_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_make_gp_filter_calibrates_when_asked(tmp_path: Path) -> None:
     env = gym.make("gpcbf_gym/UR3ObstacleReach-v0", episode_s=0.6)
     path = tmp_path / "calibrated.npz"
-    wrapped = make_gp_filter(
-        env, save_path=path, episodes=1, calibration_episodes=1, n_max=80, iterations=10
-    )
+    fit = {"n_max": 80, "iterations": 40}  # a fit this small is overconfident on Reach
+    wrapped = make_gp_filter(env, save_path=path, episodes=1, calibration_episodes=1, **fit)
     calibration = wrapped.filter.uncertainty.gp.calibration  # type: ignore[attr-defined]
     assert calibration.shape == (6,) and np.all(calibration >= 1.0)
     np.testing.assert_array_equal(load_uncertainty(path).gp.calibration, calibration)
+    # the factors are those of the uncalibrated fit on the documented held-out episode
+    plain = make_gp_filter(env, episodes=1, **fit).filter.uncertainty
+    held_out = collect(env, PlannerPIDPolicy.from_env(env), 1, CALIBRATION_EXCITATION, seed=30_000)
+    _, expected = calibrate_affine(plain, held_out)  # type: ignore[arg-type]
+    assert np.any(expected.scale > 1.0)  # this fit is overconfident: calibration changes it
+    np.testing.assert_allclose(calibration, expected.scale, rtol=1e-9)
     with pytest.raises(ValueError, match="affine"):
         make_gp_filter(env, episodes=1, gp_model="interval", calibration_episodes=1)
 

@@ -2,10 +2,10 @@
 
 Maximising the marginal likelihood on noise-free simulator data gives lengthscales at the cap
 along every direction the data leave unexplored, and a posterior that is overconfident there:
-with the default fit (100 Adam steps, N = 1000-2000) the 2-sigma coverage of ``Delta`` on the
-visited Track states under perturbed torques was 0.88, of ``Da`` 0.87-0.91 (README, "Calibrated
-variances"). No hyperparameter search fixes that from the training data alone, because the
-training data are where the model is right.
+along the default Track run the 2-sigma coverage is 0.94 for ``Da`` and 0.92 for ``Delta``
+(``make demo``, ``uncertainty.coverage_on_gp``), and on ``make bench``'s held-out states it is
+below 95 % at some N (README, "Calibrated variances"). No hyperparameter search fixes that from
+the training data alone, because the training data are where the model is right.
 
 Held-out samples ``(x_n, u_n, r_n)``, ``n = 1..m``, drawn as the filter's queries are, fix it
 with a finite-sample guarantee. For output ``i`` the normalised errors

@@ -260,7 +260,7 @@ _UPPER = np.triu(np.ones((N_JOINTS, N_JOINTS), dtype=bool))
 
 def _symmetric_from_upper(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
     """A copy of the (6, 6) ``matrix`` with its strict lower triangle mirrored from the upper
-    one (Pinocchio's ``crba`` and ``computeMinverse`` fill the upper triangle); index
-    assignment, a tenth of ``np.triu``'s cost at this size."""
+    one (Pinocchio's ``crba`` and ``computeMinverse`` fill the upper triangle), by one
+    ``np.where`` on a fixed upper-triangle mask."""
     matrix = np.asarray(matrix, dtype=np.float64)
     return np.where(_UPPER, matrix, matrix.T)
