@@ -99,7 +99,7 @@ def _time_filter(
             flt.observe(x, u_safe, accelerations[k])  # type: ignore[index]
     totals: list[float] = []
     parts: dict[str, list[float]] = {p: [] for p in (*PARTS, "observe_s")}
-    active = screened = 0
+    active = screened = bounded = 0
     levels: dict[int, int] = {}
     for k, (x, u) in enumerate(zip(states[warmup:], torques[warmup:], strict=True)):
         u_safe, report = flt.filter(x, u)
@@ -112,6 +112,7 @@ def _time_filter(
             parts[p].append(report.timings[p])
         active += report.solver_status != "inactive"
         screened += report.screened
+        bounded += bool(report.screen_bounded_mean)
         if report.screen_level is not None:
             levels[report.screen_level] = levels.get(report.screen_level, 0) + 1
     ms = lambda v: 1e3 * np.asarray(v)  # noqa: E731
@@ -119,6 +120,7 @@ def _time_filter(
         "steps": len(totals),
         "active_fraction": active / len(totals),
         "screened_fraction": screened / len(totals),
+        "bounded_mean_fraction": bounded / len(totals),
         "screen_level_fractions": [
             levels.get(level, 0) / len(totals) for level in range(max(levels, default=-1) + 1)
         ],
@@ -131,9 +133,14 @@ def _time_filter(
 
 
 def _levels(row: dict[str, Any]) -> str:
-    """`` (a / b)``: the shares of the steps each screening level let through, if any."""
+    """`` (a / b / c; d bounded)``: the shares of the steps each screening level let through
+    (0 the prior's covariance, 1 the subset's, 2 a nearby state's subset covariance widened),
+    and of those with the mean bounded from a nearby state's, if any."""
     shares = row.get("screen_level_fractions") or []
-    return f" ({' / '.join(f'{v:.2f}' for v in shares)})" if shares else ""
+    if not shares:
+        return ""
+    bounded = row.get("bounded_mean_fraction", 0.0)
+    return f" ({' / '.join(f'{v:.2f}' for v in shares)}; {bounded:.2f} bounded)"
 
 
 def _sequence(env: UR3ObstacleEnv, n: int, seed: int) -> tuple[np.ndarray, ...]:

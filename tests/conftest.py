@@ -9,12 +9,41 @@ import numpy as np
 import pytest
 
 import gpcbf_gym  # noqa: F401  (registers the environments)
+from gpcbf_gym.agents import PlannerPIDPolicy
+from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.learning import (
+    AffineGPFitConfig,
+    AffineGPUncertainty,
+    UncertaintyDataset,
+    collect,
+    fit_affine_uncertainty,
+)
 from gpcbf_gym.robot import RobotModel
 
 
 @pytest.fixture(scope="session")
 def robot() -> RobotModel:
     return RobotModel()
+
+
+@pytest.fixture(scope="session")
+def payload_env() -> UR3ObstacleEnv:
+    """A 1 s Track env whose arm carries an unknown 0.3 kg payload, nominal inertia 0.7x."""
+    return UR3ObstacleEnv(task="track", payload_kg=0.3, mass_scale=0.7, episode_s=1.0)
+
+
+@pytest.fixture(scope="session")
+def payload_data(payload_env: UR3ObstacleEnv) -> UncertaintyDataset:
+    """One baseline episode of :func:`payload_env`, every fourth step."""
+    return collect(
+        payload_env, PlannerPIDPolicy.from_env(payload_env), episodes=1, stride=4, seed=0
+    )
+
+
+@pytest.fixture(scope="session")
+def payload_affine(payload_data: UncertaintyDataset) -> AffineGPUncertainty:
+    """A small affine GP (N = 120, 20 Adam steps) on :func:`payload_data`."""
+    return fit_affine_uncertainty(payload_data, AffineGPFitConfig(n_max=120, iterations=20))
 
 
 @pytest.fixture

@@ -14,7 +14,6 @@ from gpcbf_gym.learning import (
     AffineGPFitConfig,
     AffineGPUncertainty,
     UncertaintyDataset,
-    collect,
     fit_affine_uncertainty,
     with_posterior,
 )
@@ -29,18 +28,18 @@ from gpcbf_gym.wrappers import SafetyFilter
 
 
 @pytest.fixture(scope="module")
-def env() -> UR3ObstacleEnv:
-    return UR3ObstacleEnv(task="track", payload_kg=0.3, mass_scale=0.7, episode_s=1.0)
+def env(payload_env: UR3ObstacleEnv) -> UR3ObstacleEnv:
+    return payload_env
 
 
 @pytest.fixture(scope="module")
-def data(env: UR3ObstacleEnv) -> UncertaintyDataset:
-    return collect(env, PlannerPIDPolicy.from_env(env), episodes=1, stride=4, seed=0)
+def data(payload_data: UncertaintyDataset) -> UncertaintyDataset:
+    return payload_data
 
 
 @pytest.fixture(scope="module")
-def affine(data: UncertaintyDataset) -> AffineGPUncertainty:
-    return fit_affine_uncertainty(data, AffineGPFitConfig(n_max=120, iterations=20))
+def affine(payload_affine: AffineGPUncertainty) -> AffineGPUncertainty:
+    return payload_affine
 
 
 def _samples(data: UncertaintyDataset, n: int, seed: int) -> list[tuple[np.ndarray, ...]]:
@@ -314,19 +313,22 @@ def test_screen_terms_are_the_screening_posteriors_row_bounds(
 def test_screen_levels_are_computed_only_when_asked_for(
     affine: AffineGPUncertainty, data: UncertaintyDataset, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """The filter's screen walks the levels loosest first and stops at the first that holds:
-    each level's terms are :meth:`screen_terms`', and level 1's subset work is done only
-    when the walk reaches it."""
+    """The filter's screen walks the levels and stops at the first that holds: with the exact
+    mean (``bounded=False``, or no state kept yet) each level's terms are
+    :meth:`screen_terms`', and level 1's subset work is done only when the walk reaches it."""
     gp = affine.gp
     x, A = data.total_x[5], np.array([[0.5, -1.0, 0.2, 0.1, 0.0, 0.3]])
     u = np.array([2.0, -5.0, 1.0, 0.5, -0.3, 0.2])
     for centred in (True, False):
-        walked = list(affine.screen_levels(x, A, u, centred=centred))
+        walked = list(affine.screen_levels(x, A, u, centred=centred, bounded=False))
         assert len(walked) == gp.screening_levels == 2
         for level, terms in enumerate(walked):
+            assert terms.level == level and not terms.bounded_mean
             one = affine.screen_terms(x, A, u, centred=centred, level=level)
             for name in ("lower", "cone", "sig_a", "sig_dm"):
-                np.testing.assert_array_equal(getattr(terms, name), getattr(one, name))
+                np.testing.assert_allclose(
+                    getattr(terms, name), getattr(one, name), rtol=1e-12, atol=1e-12
+                )
     calls: list[int] = []
     subset = type(gp)._subset_covariances
 
@@ -335,7 +337,7 @@ def test_screen_levels_are_computed_only_when_asked_for(
         return subset(self, entry)  # type: ignore[arg-type]
 
     monkeypatch.setattr(type(gp), "_subset_covariances", counted)
-    levels = affine.screen_levels(x + 0.01, A, u)
+    levels = affine.screen_levels(x + 0.01, A, u, bounded=False)
     next(levels)
     assert not calls  # level 0 alone: no subset work
     next(levels)
@@ -408,7 +410,7 @@ def test_screened_filter_returns_the_exact_filters_torques(
             else:
                 assert r_screen.solver_status == r_exact.solver_status
     assert counts[True] > 5 and counts[False] > 5, counts  # both paths ran
-    assert set(levels) <= {None, 0, 1} and levels.get(0, 0) > 0, levels
+    assert set(levels) <= {None, 0, 1, 2} and levels.get(0, 0) > 0, levels
 
 
 class _TermsOnly:
@@ -439,7 +441,10 @@ def test_a_source_with_screen_terms_alone_is_screened_level_by_level(
         (u_a, r_a), (u_b, r_b) = walked.filter(x, u_nom), stepped.filter(x, u_nom)
         np.testing.assert_array_equal(u_a, u_b)
         assert r_a.screened == r_b.screened
-        np.testing.assert_allclose(r_a.margin, r_b.margin, rtol=1e-12, atol=1e-12)
+        if r_a.screened and r_a.screen_bounded_mean:  # the walk's bounded mean: never above
+            assert np.all(r_a.margin <= r_b.margin + 1e-9)
+        else:
+            np.testing.assert_allclose(r_a.margin, r_b.margin, rtol=1e-9, atol=1e-9)
         screened += r_a.screened
     assert screened > 3
 

@@ -51,7 +51,7 @@ from gpcbf_gym.learning.gp import (
     maximise_marginal_likelihood,
     model_arrays,
 )
-from gpcbf_gym.learning.kernel_values import KernelValues
+from gpcbf_gym.learning.kernel_values import KernelValues, PairedKernelValues
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
 if TYPE_CHECKING:
@@ -68,6 +68,10 @@ SCREEN_SUBSET = 100
 :meth:`AffineGP.screening_posterior` is the posterior: enough to be near the exact covariance
 on trajectory data, few enough for a product of ~0.1 ms at N = 400 (the level's extra cost,
 measured)."""
+
+MEAN_ANCHORS = 8
+"""Recent states whose exact posterior mean :meth:`AffineGP.screening_walk` keeps, to bound the
+mean at a nearby state without its ``O(N)`` kernel values (several: filters sharing one GP)."""
 
 GAIN_KERNELS = ("state", "pose")
 """``AffineGPFitConfig.gain_kernel``: the input-gain kernels on ``[q, qd]`` or on ``q``."""
@@ -367,6 +371,19 @@ class AffineGP:
         centred = R - self._mean[:, None]
         whitened = np.einsum("iab,ib->ia", self._L_inv, centred)  # L^-1 (r - m)
         self._alpha = np.einsum("iba,ib->ia", self._L_inv, whitened)  # A^-1 (r - m)
+        # the RKHS norm of output i's posterior mean minus its prior mean, sum_a alpha_ia
+        # k_i(., z_a) in the compound kernel's space: sqrt(alpha^T K alpha) (mean_bound)
+        norm_sq = np.einsum("ia,ia->i", self._alpha, (compound @ self._alpha[:, :, None])[..., 0])
+        self._mean_norm = np.sqrt(np.maximum(norm_sq, 0.0))  # (6,)
+        self._two_outputscale = 2.0 * self._outputscale  # (6, 7)
+        self._anchor_x = np.zeros((MEAN_ANCHORS, 2 * N_JOINTS))  # scaled states
+        self._anchor_mean = np.zeros((MEAN_ANCHORS, N_JOINTS, N_COEFFICIENTS))  # standardised
+        self._anchors = 0  # how many are set
+        self._next_anchor = 0
+        self._cov_x = np.zeros((MEAN_ANCHORS, 2 * N_JOINTS))  # level-1 covariances kept
+        self._cov_S = np.zeros((MEAN_ANCHORS, N_JOINTS, N_COEFFICIENTS, N_COEFFICIENTS))
+        self._covariances_kept = 0
+        self._next_cov = 0
         # the mean given the training data as 6 N + 36 T products of kernel values with y_aj
         # alpha_ia (the drift's, then the gains' at the points with a torque)
         gains = self._gain_points
@@ -383,6 +400,12 @@ class AffineGP:
             outputs[:, :, None] * (N_COEFFICIENTS - 1) + np.arange(N_COEFFICIENTS - 1)[:, None]
         ) * len(gains) + position[self._subset][:, None, :]  # (6, 6, m) into (36, T)
         self._subset_Y = self._Y[:, self._subset].transpose(1, 0, 2)  # (6, 7, m)
+        # output i's seven kernels at its own subset points, without a query's N values
+        self._subset_kernels = PairedKernelValues(
+            self._inv_lengthscale_sq.reshape(N_JOINTS, N_COEFFICIENTS, d),
+            log_scale.reshape(N_JOINTS, N_COEFFICIENTS),
+            self._states[self._subset],  # (6, m, 12)
+        )
         self._rows: dict[bytes, _QueryRows] = {}  # state bytes -> its rows
         self._capacity = 1  # the last state, and the last prefetch's
 
@@ -708,10 +731,9 @@ class AffineGP:
         """
         u = checked_array("u", u, (N_JOINTS,))
         entry = self._entry(x)
-        ys = np.empty(N_COEFFICIENTS)  # standardised [1, u]
-        ys[0] = 1.0
-        np.divide(u, TORQUE_SCALES, out=ys[1:])
+        ys = self._standardised(u)
         prior = self._outputscale @ (ys * ys)  # (6,): y^T P y, P diagonal
+        self._remember_mean(entry.x / STATE_SCALES, entry.mean(self))
         mean = entry.mean(self) * self._mean_scale
         mean[:, 0] += self.target_mean
         var_scale = self.target_std**2
@@ -722,16 +744,185 @@ class AffineGP:
         )
         if self.screening_levels < 2:
             return
-        per_coefficient: NDArray[np.float64] | None = None
+        variance, per_coefficient = self._subset_moments(
+            self._subset_covariances(entry), ys, prior, coefficients
+        )
+        yield mean, var_scale * variance, per_coefficient
+
+    def screening_walk(
+        self, x: ArrayLike, u: ArrayLike, coefficients: bool = True, bounded: bool = True
+    ) -> Iterator[ScreeningStep]:
+        """The screen's steps at state ``x`` (12,) and torque ``u`` (6,) Nm, cheapest first,
+        each computed when the caller asks for it. With ``bounded`` and recent states kept
+        (:meth:`mean_bound`), first three with the **mean bounded** from a nearby state's exact
+        mean (no kernel value at the N training points): the prior's covariance (level 0); a
+        nearby state's level-1 covariance widened by the kernel distance (level 2,
+        :meth:`std_bound`; no kernel value at all); the subset's covariance at ``x`` (level 1,
+        ``42 m`` kernel values and an ``m^2`` product). Then levels 0 and 1 with the exact
+        mean (:meth:`screening_levels_at`). Every step's ``mean +- mean_error`` holds the exact
+        posterior mean of ``Delta_i(x, u)`` and its variance is never below the exact
+        posterior's, so each is a sound screen. The exact means and the level-1 covariances
+        computed are kept for later states. Physical units.
+
+        Raises:
+            ValueError: if ``x`` is not 12 finite numbers or ``u`` not 6 (when the first step
+                is asked for).
+        """
+        u = checked_array("u", u, (N_JOINTS,))
+        x = checked_array("x", x, (2 * N_JOINTS,))
+        ys = self._standardised(u)
+        prior = self._outputscale @ (ys * ys)
+        var_scale = self.target_std**2
+        prior_coefficients = self._outputscale * self._variance_scale if coefficients else None
+        two_levels = self.screening_levels > 1
+        cov_S: NDArray[np.float64] | None = None
+        scaled = x / STATE_SCALES
+        bound = self.mean_bound(scaled, ys) if bounded else None
+        if bound is not None:
+            centre, error = bound
+            mean_u = self.target_std * centre + self.target_mean
+            error = self.target_std * error
+            yield ScreeningStep(0, True, mean_u, error, var_scale * prior, prior_coefficients)
+            nearby = self.std_bound(scaled, ys, coefficients) if two_levels else None
+            if nearby is not None:
+                std, per = nearby
+                per = None if per is None else per * per * self._variance_scale
+                yield ScreeningStep(2, True, mean_u, error, var_scale * std * std, per)
+            if two_levels:
+                cov_S = self._subset_covariance(self._subset_covariances_at(scaled))
+                self._remember_covariance(scaled, cov_S)
+                variance, per = self._level_one(cov_S, ys, coefficients)
+                yield ScreeningStep(1, True, mean_u, error, var_scale * variance, per)
+        entry = self._entry(x)
+        M = entry.mean(self)
+        self._remember_mean(scaled, M)
+        exact = self.target_std * (M @ ys) + self.target_mean
+        zero = np.zeros(N_JOINTS)
+        yield ScreeningStep(0, False, exact, zero, var_scale * prior, prior_coefficients)
+        if two_levels:
+            if cov_S is None:
+                cov_S = self._subset_covariance(self._subset_covariances(entry))
+                self._remember_covariance(scaled, cov_S)
+            variance, per = self._level_one(cov_S, ys, coefficients)
+            yield ScreeningStep(1, False, exact, zero, var_scale * variance, per)
+
+    def _distances(
+        self, scaled: NDArray[np.float64], states: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """(n, 6, 7) ``2 s_ij (1 - k_ij(x, x') / s_ij)``, the squared feature distances of
+        each coefficient's kernel between the scaled state ``scaled`` (12,) and ``states``
+        (n, 12)."""
+        d = scaled - states
+        exponent = (d * d) @ self._inv_lengthscale_sq.T  # (n, 42)
+        exponent *= -0.5
+        gap = -np.expm1(exponent)  # 1 - k / s, no cancellation near 0
+        return gap.reshape(len(states), N_JOINTS, N_COEFFICIENTS) * self._two_outputscale
+
+    def mean_bound(
+        self, scaled: NDArray[np.float64], ys: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """An interval for the exact posterior mean of ``y^T f_i`` at the scaled state
+        ``scaled`` (12,) and standardised ``ys = [1, u / s]`` (7,), from a kept state's exact
+        mean (the one of the last :data:`MEAN_ANCHORS` whose bound is tightest), without the
+        query's kernel values: ``(centre, error)`` (6,) each, standardised, or None if no state
+        is kept. The mean minus the prior mean is ``g_i = sum_a alpha_ia k_i(., z_a)`` in the
+        RKHS of the compound kernel ``k_i``, so by Cauchy-Schwarz ``|g_i(x, y) - g_i(x', y)| <=
+        ||g_i|| ||k_i(., (x, y)) - k_i(., (x', y))||``, with ``||g_i||^2 = alpha_i^T K_i
+        alpha_i`` (cached) and the second norm squared ``sum_j y_j^2 2 s_ij (1 - k_ij(x, x') /
+        s_ij)``: exact, whatever the distance (it only grows with it)."""
+        n = self._anchors
+        if n == 0:
+            return None
+        spread = self._distances(scaled, self._anchor_x[:n]) @ (ys * ys)  # (n, 6)
+        error = self._mean_norm * np.sqrt(np.maximum(spread, 0.0))
+        best = int(np.argmin(error @ self.target_std)) if n > 1 else 0
+        return self._anchor_mean[best] @ ys, error[best]
+
+    def std_bound(
+        self, scaled: NDArray[np.float64], ys: NDArray[np.float64], coefficients: bool = False
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None] | None:
+        """An upper bound on the exact posterior standard deviation of ``y^T f_i`` (6,) at the
+        scaled state ``scaled`` (12,) and ``ys`` (7,), standardised, from a kept state's
+        level-1 covariance (the tightest of the last :data:`MEAN_ANCHORS`), and with
+        ``coefficients`` the same for each coefficient (6, 7) (``ys`` a unit vector); None if
+        none is kept. A posterior standard deviation is the norm of the feature ``phi(x, y)``
+        projected off the data's span (in the space that adds the noise), so it is 1-Lipschitz
+        in the feature distance: ``sigma(x, y) <= sigma(x', y) + ||phi(x, y) - phi(x', y)||``,
+        and the level-1 one at ``x'`` is never below the exact one there."""
+        n = self._covariances_kept
+        if n == 0:
+            return None
+        distances = self._distances(scaled, self._cov_x[:n])  # (n, 6, 7)
+        at = np.einsum("nijk,j,k->ni", self._cov_S[:n], ys, ys)  # (n, 6) y^T S y
+        std = np.sqrt(np.maximum(at, 0.0)) + np.sqrt(np.maximum(distances @ (ys * ys), 0.0))
+        best = int(np.argmin(std @ self.target_std)) if n > 1 else 0
+        if not coefficients:
+            return std[best], None
+        diagonal = np.einsum("ijj->ij", self._cov_S[best])
+        per = np.sqrt(np.maximum(diagonal, 0.0)) + np.sqrt(np.maximum(distances[best], 0.0))
+        return std[best], per
+
+    def _remember_mean(self, scaled: NDArray[np.float64], M: NDArray[np.float64]) -> None:
+        """Keep the exact mean ``M`` (6, 7) (standardised, the prior mean included) at the scaled
+        state ``scaled`` for :meth:`mean_bound` (the oldest of :data:`MEAN_ANCHORS` out)."""
+        last = (self._next_anchor - 1) % MEAN_ANCHORS
+        if self._anchors and np.array_equal(self._anchor_x[last], scaled):
+            return
+        k = self._next_anchor
+        self._anchor_x[k] = scaled
+        self._anchor_mean[k] = M
+        self._next_anchor = (k + 1) % MEAN_ANCHORS
+        self._anchors = min(self._anchors + 1, MEAN_ANCHORS)
+
+    def _remember_covariance(self, scaled: NDArray[np.float64], cov: NDArray[np.float64]) -> None:
+        """Keep the level-1 covariance ``cov`` (6, 7, 7) (standardised) at the scaled state
+        ``scaled`` for :meth:`std_bound` (the oldest of :data:`MEAN_ANCHORS` out)."""
+        k = self._next_cov
+        self._cov_x[k] = scaled
+        self._cov_S[k] = cov
+        self._next_cov = (k + 1) % MEAN_ANCHORS
+        self._covariances_kept = min(self._covariances_kept + 1, MEAN_ANCHORS)
+
+    def _subset_covariance(self, C_S: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Level 1's covariance (6, 7, 7), standardised, from the subset's ``C_S`` (6, 7, m)."""
+        V_S = np.asarray(self._subset_L_inv @ C_S.transpose(0, 2, 1))  # (6, m, 7)
+        return self._prior_cov - V_S.transpose(0, 2, 1) @ V_S
+
+    def _level_one(
+        self, cov: NDArray[np.float64], ys: NDArray[np.float64], coefficients: bool
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """From level 1's covariance (6, 7, 7): the standardised variance (6,) of ``y^T f_i``
+        and, with ``coefficients``, the coefficients' physical variances (6, 7)."""
+        variance = np.einsum("ijk,j,k->i", cov, ys, ys)
+        if not coefficients:
+            return variance, None
+        return variance, np.einsum("ijj->ij", cov) * self._variance_scale
+
+    @staticmethod
+    def _standardised(u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``y = [1, u / s]`` (7,) of a torque (6,) Nm."""
+        ys = np.empty(N_COEFFICIENTS)
+        ys[0] = 1.0
+        np.divide(u, TORQUE_SCALES, out=ys[1:])
+        return ys
+
+    def _subset_moments(
+        self,
+        C_S: NDArray[np.float64],
+        ys: NDArray[np.float64],
+        prior: NDArray[np.float64],
+        coefficients: bool,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """Level 1 from the subset's ``C_S`` (6, 7, m): the standardised variance (6,) of ``y^T
+        f_i`` (``prior`` (6,) minus the subset's part) and, with ``coefficients``, the
+        coefficients' physical variances (6, 7) (else None)."""
         if coefficients:
-            V_S = self._subset_features(entry)  # (6, m, 7)
+            V_S = np.asarray(self._subset_L_inv @ C_S.transpose(0, 2, 1))  # (6, m, 7)
             Vy = V_S @ ys  # (6, m)
-            per_coefficient = self._outputscale - np.einsum("imj,imj->ij", V_S, V_S)
-            per_coefficient = per_coefficient * self._variance_scale
-        else:  # L_S^-1 (C_S^T y): one vector per output
-            C_S = self._subset_covariances(entry)  # (6, 7, m)
-            Vy = (self._subset_L_inv @ (ys @ C_S)[:, :, None])[:, :, 0]
-        yield mean, var_scale * (prior - np.einsum("im,im->i", Vy, Vy)), per_coefficient
+            per = self._outputscale - np.einsum("imj,imj->ij", V_S, V_S)
+            return prior - np.einsum("im,im->i", Vy, Vy), per * self._variance_scale
+        Vy = (self._subset_L_inv @ (ys @ C_S)[:, :, None])[:, :, 0]  # one vector per output
+        return prior - np.einsum("im,im->i", Vy, Vy), None
 
     @property
     def prior_std(self) -> NDArray[np.float64]:
@@ -746,6 +937,13 @@ class AffineGP:
     def _subset_features(self, entry: _QueryRows) -> NDArray[np.float64]:
         """``V_S = L_S^-1 C_S^T`` (6, m, 7) of a query's rows on the :attr:`screening_subset`."""
         return np.asarray(self._subset_L_inv @ self._subset_covariances(entry).transpose(0, 2, 1))
+
+    def _subset_covariances_at(self, scaled: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``C_S`` (6, 7, m) at the scaled state ``scaled`` (12,) from the subset's own kernel
+        values (``42 m`` exponentials: no value at the other training points)."""
+        C_S = self._subset_kernels.values(scaled)
+        C_S *= self._subset_Y
+        return C_S
 
     def _subset_covariances(self, entry: _QueryRows) -> NDArray[np.float64]:
         """``C_S`` (6, 7, m): a query's ``c_ij`` at the :attr:`screening_subset`."""
@@ -848,6 +1046,26 @@ class AffineGP:
         return cls(
             model, arrays["target_mean"], arrays["target_std"], cap, arrays.get("calibration")
         )
+
+
+class ScreeningStep(NamedTuple):
+    """One step of :meth:`AffineGP.screening_walk` at a state and a torque ``u``, physical
+    units (``Delta_i(x, u) = beta_i^T [1, u]``)."""
+
+    level: int
+    """The covariance: 0 the GP prior's, 1 given the :attr:`AffineGP.screening_subset`, 2
+    level 1's at a nearby state widened by the kernel distance (:meth:`AffineGP.std_bound`)."""
+    bounded: bool
+    """Whether the mean is bounded from a recent state's (:meth:`AffineGP.mean_bound`) rather
+    than computed (``mean_error`` zero)."""
+    mean: NDArray[np.float64]
+    """(6,) the centre of the interval holding the exact posterior mean of ``Delta_i(x, u)``."""
+    mean_error: NDArray[np.float64]
+    """(6,) its half-width (>= 0)."""
+    variance: NDArray[np.float64]
+    """(6,) a variance of ``Delta_i(x, u)`` never below the exact posterior's."""
+    coefficients: NDArray[np.float64] | None
+    """(6, 7) the level's variances of the coefficients of ``[1, u]``, if asked for."""
 
 
 class _Kernels(NamedTuple):

@@ -229,7 +229,8 @@ class AffineGPUncertainty:
         """
         if level not in range(self.screening_levels):
             raise ValueError(f"level must be in range({self.screening_levels}), got {level!r}")
-        return next(islice(self.screen_levels(x, A, u, k_delta, centred), level, None))
+        walk = self.screen_levels(x, A, u, k_delta, centred, bounded=False)
+        return next(islice(walk, level, None))
 
     def screen_levels(
         self,
@@ -238,29 +239,40 @@ class AffineGPUncertainty:
         u: NDArray[np.float64],
         k_delta: float | None = None,
         centred: bool = True,
+        bounded: bool = True,
     ) -> Iterator[ScreenTerms]:
-        """:meth:`screen_terms` at every level, loosest first, each computed when asked for
-        (the filter stops at the first whose rows hold; the mean's part is shared).
+        """The screen's bounds at every step of :meth:`AffineGP.screening_walk`, cheapest
+        first, each computed when asked for (the filter stops at the first whose rows hold):
+        with ``bounded`` and a recent state's mean kept, first the two levels with the mean
+        bounded from it (``bounded_mean``: the rows' mean ``a^T mu`` minus ``|a|^T`` the
+        interval's half-width; no kernel value at the N training points), then
+        :meth:`screen_terms` at each level (the exact mean). Every one is at most the exact
+        posterior's bound.
 
         Raises:
             ValueError: for a misshapen or non-finite ``x`` or ``u``.
         """
         k = self.k_delta if k_delta is None else k_delta
         squares = A * A  # S_a = sum_i a_i^2 S_i: the outputs are independent
-        mean_a: NDArray[np.float64] | None = None
+        magnitudes: NDArray[np.float64] | None = None
         y = np.empty(N_JOINTS + 1)
-        for mean, variance, coefficients in self.gp.screening_levels_at(x, u, not centred):
-            if mean_a is None:  # the GP's walk has checked u by now
-                y[0], y[1:] = 1.0, u
-                mean_a = A @ (mean @ y)  # (k,)
-            cone = mean_a - k * np.sqrt(np.maximum(squares @ variance, 0.0))
-            if coefficients is None:  # centred: the row form is the cone; the sigmas the prior's
+        y[0] = 1.0
+        for step in self.gp.screening_walk(x, u, not centred, bounded):
+            mean_a = A @ step.mean  # (k,)
+            if step.bounded:
+                magnitudes = np.abs(A) if magnitudes is None else magnitudes
+                mean_a -= magnitudes @ step.mean_error
+            cone = mean_a - k * np.sqrt(np.maximum(squares @ step.variance, 0.0))
+            if step.coefficients is None:  # centred: the row form is the cone; prior sigmas
                 std = self.gp.prior_std
-                yield ScreenTerms(cone, cone, std[:, 0], std[:, 1:])
+                yield ScreenTerms(cone, cone, std[:, 0], std[:, 1:], step.level, step.bounded)
                 continue
-            spread = np.sqrt(np.maximum(squares @ coefficients, 0.0)) @ np.abs(y)
-            std = np.sqrt(np.maximum(coefficients, 0.0))
-            yield ScreenTerms(mean_a - k * spread, cone, std[:, 0], std[:, 1:])
+            y[1:] = u  # the walk has checked u by now
+            spread = np.sqrt(np.maximum(squares @ step.coefficients, 0.0)) @ np.abs(y)
+            std = np.sqrt(np.maximum(step.coefficients, 0.0))
+            yield ScreenTerms(
+                mean_a - k * spread, cone, std[:, 0], std[:, 1:], step.level, step.bounded
+            )
 
     def _bounds(
         self,

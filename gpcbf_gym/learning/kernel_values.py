@@ -88,3 +88,44 @@ class KernelValues:
             np.exp(e, out=e)
             out.append(e)
         return tuple(out)
+
+
+class PairedKernelValues:
+    """The values of ``g`` groups of ``r`` kernels, each group against its own ``n`` points, as
+    one batched product (the affine GP's seven kernels of each output at that output's own
+    screening subset): :class:`KernelValues` with equal groups, without a call per group.
+
+    Args:
+        inverse_lengthscales_sq: (g, r, d) ``w = mask / l^2`` (scaled units).
+        log_outputscales: (g, r) ``log s``.
+        points: (g, n, d) each group's points, scaled units.
+
+    Exponents are always clipped at :data:`~gpcbf_gym.learning.gp.LOG_TINY` (one pass over
+    ``g r n`` values, small here).
+    """
+
+    def __init__(
+        self,
+        inverse_lengthscales_sq: NDArray[np.float64],
+        log_outputscales: NDArray[np.float64],
+        points: NDArray[np.float64],
+    ) -> None:
+        self._weights = np.ascontiguousarray(inverse_lengthscales_sq)  # (g, r, d)
+        g, n, _ = points.shape
+        self._points_1 = np.ascontiguousarray(
+            np.concatenate([points.transpose(0, 2, 1), np.ones((g, 1, n))], axis=1)
+        )  # (g, d + 1, n)
+        squares = np.einsum("grd,gnd->grn", self._weights, points * points)
+        self._log_offset = np.ascontiguousarray(log_outputscales[:, :, None] - 0.5 * squares)
+
+    def values(self, scaled: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(g, r, n) ``k(x, x_a)`` at the query ``scaled`` (d,) (scaled units; finite, not
+        checked), equal to the kernels written out to rounding, never subnormal."""
+        g, r, d = self._weights.shape
+        product = np.empty((g, r, d + 1))
+        np.multiply(self._weights, scaled, out=product[:, :, :-1])
+        product[:, :, -1] = -0.5 * (product[:, :, :-1] @ scaled)
+        e = product @ self._points_1  # (g, r, n)
+        e += self._log_offset
+        np.maximum(e, LOG_TINY, out=e)
+        return np.exp(e, out=e)

@@ -87,12 +87,17 @@ class ScreenTerms:
             source says which covariance they come from).
         sig_dm: (6, 6) standard deviations of ``Dm`` (output ``i``, torque ``j``), rad/s^2
             per Nm, the same.
+        level: the source's screening level (its covariance), None if it does not say.
+        bounded_mean: whether the bounds rest on an interval for the posterior mean (from a
+            nearby state's) rather than the mean itself.
     """
 
     lower: NDArray[np.float64]
     cone: NDArray[np.float64]
     sig_a: NDArray[np.float64]
     sig_dm: NDArray[np.float64]
+    level: int | None = None
+    bounded_mean: bool = False
 
 
 class UncertaintySource(Protocol):

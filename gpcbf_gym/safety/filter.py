@@ -27,7 +27,11 @@ answer is checked against the rows before it is called feasible.
    screening_posterior>`): the GP prior's covariance, then the covariance given a subset of
    100 training points; both need only the ``O(N)`` kernel rows (and an ``m^2`` product for
    the second), and the rows are evaluated at ``u_nom`` alone, without building them
-   (``screen_levels``: the model part plus the screen's bound on ``A Delta(x, u_nom)``). Every
+   (``screen_levels``: the model part plus the screen's bound on ``A Delta(x, u_nom)``).
+   Before them, the same two levels with the mean **bounded** from a recent state's exact
+   mean (:meth:`AffineGP.mean_bound <gpcbf_gym.learning.affine_gp.AffineGP.mean_bound>`: the
+   RKHS norm of the mean times the kernel distance of the two states, no kernel value at the
+   training points; ``screen_bounded_mean=True``). Every
    such row is below the training-data posterior's, so if ``u_nom`` meets one level's it is
    returned as is
    (``"inactive"``, ``screened=True``; the report's ``margin``, ``sig_*`` and ``error_lower``
@@ -130,7 +134,11 @@ class SafetyReport:
         screened: whether the screen let ``u_nom`` through (step 0 of the module docstring):
             the rows reported are then the screen's, not the exact posterior's.
         screen_level: the screening level that let it through (0: the GP prior's covariance,
-            1: given a subset of the data, ...), None for a step the screen did not pass.
+            1: given a subset of the data, 2: level 1's at a nearby state widened by the
+            kernel distance), None for a step the screen did not pass.
+        screen_bounded_mean: whether that level bounded the posterior mean from a recent
+            state's instead of computing it (no kernel values at the training points), None
+            for a step the screen did not pass.
     """
 
     mode: str
@@ -154,6 +162,7 @@ class SafetyReport:
     online_samples: int | None = None
     screened: bool = False
     screen_level: int | None = None
+    screen_bounded_mean: bool | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (for ``info["safety"]``); ``None`` entries are left out."""
@@ -366,8 +375,9 @@ class GPHOCBFFilter:
                 for level in range(int(getattr(source, "screening_levels", 1)))
             )
         )
-        for level, terms in enumerate(levels):
+        for step, terms in enumerate(levels):
             if (model_part + terms.lower >= 0.0).all():
+                level = step if terms.level is None else terms.level
                 return part, model_part + terms.cone, terms, time.perf_counter() - start, level
         return None
 
@@ -404,6 +414,7 @@ class GPHOCBFFilter:
             online_samples=getattr(self.uncertainty, "online_samples", None),
             screened=True,
             screen_level=level,
+            screen_bounded_mean=terms.bounded_mean,
         )
         return u, report
 

@@ -1,0 +1,182 @@
+"""The screen's bounds from nearby states (``AffineGP.mean_bound``, ``AffineGP.std_bound``):
+the exact posterior mean always inside the interval and the exact standard deviation never
+above the bound, near the kept state and far from it; tight near it; and the walk that uses
+them computes no kernel value at the training points, while the filter's torques stay the
+exact filter's."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from gpcbf_gym.agents import PlannerPIDPolicy
+from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.learning import (
+    AffineGPUncertainty,
+    UncertaintyDataset,
+)
+from gpcbf_gym.learning.affine_gp import MEAN_ANCHORS, TORQUE_SCALES, AffineGP
+from gpcbf_gym.learning.gp import STATE_SCALES
+from gpcbf_gym.robot import TORQUE_LIMITS
+from gpcbf_gym.rollout import rollout
+from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
+
+OFFSETS = (1e-4, 1e-3, 1e-2, 0.1, 1.0)
+"""Scales of the query's offset from the kept state, rad and rad/s."""
+
+
+def _fresh(gp: AffineGP) -> AffineGP:
+    """The same GP with nothing kept (the kept states are a cache of the instance)."""
+    return AffineGP.from_state(gp.state())
+
+
+def _ys(u: np.ndarray) -> np.ndarray:
+    return np.concatenate([[1.0], u / TORQUE_SCALES])
+
+
+def _pairs(data: UncertaintyDataset, seed: int) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """(kept state, query, offset scale): queries at every scale of :data:`OFFSETS` from
+    training states and from states off the data."""
+    rng = np.random.default_rng(seed)
+    kept = [*data.total_x[::15], *(data.total_x[::40] + rng.normal(0.0, 0.5, (1, 12)))]
+    return [(x, x + rng.normal(0.0, scale, 12), scale) for x in kept for scale in OFFSETS]
+
+
+def test_mean_bound_holds_the_exact_mean_near_and_far(
+    payload_affine: AffineGPUncertainty, payload_data: UncertaintyDataset
+) -> None:
+    rng = np.random.default_rng(1)
+    errors: dict[float, list[float]] = {scale: [] for scale in OFFSETS}
+    prior_std = float(np.median(payload_affine.gp.prior_std[:, 0]))
+    for kept, query, scale in _pairs(payload_data, seed=2):
+        gp = _fresh(payload_affine.gp)
+        assert gp.mean_bound(query / STATE_SCALES, _ys(np.zeros(6))) is None  # nothing kept
+        u = rng.normal(0.0, 0.3, 6) * TORQUE_LIMITS
+        next(gp.screening_walk(kept, u))  # its exact mean is kept
+        bound = gp.mean_bound(query / STATE_SCALES, _ys(u))
+        assert bound is not None
+        centre, error = bound
+        centre = gp.target_std * centre + gp.target_mean  # physical
+        error = gp.target_std * error
+        assert np.all(error >= 0.0)
+        exact = gp.posterior(query).mean @ np.concatenate([[1.0], u])  # (6,)
+        tol = 1e-9 * (1.0 + np.abs(exact))
+        assert np.all(np.abs(exact - centre) <= error + tol), (scale, exact - centre, error)
+        # at the kept state itself the interval is the exact mean
+        at_kept = gp.mean_bound(kept / STATE_SCALES, _ys(u))
+        assert at_kept is not None
+        np.testing.assert_allclose(at_kept[1], 0.0, atol=1e-12)
+        errors[scale].append(float(np.max(error)))
+    medians = [np.median(errors[scale]) for scale in OFFSETS]
+    assert all(a <= b for a, b in itertools.pairwise(medians)), medians
+    # a control period's motion (about 1e-3 per entry) widens the interval by a small part of
+    # the drift's prior spread; a radian away it is far wider (loose there, never wrong)
+    assert medians[1] < 0.25 * prior_std and medians[-1] > 10.0 * prior_std, (medians, prior_std)
+
+
+def test_std_bound_is_never_below_the_exact_posteriors(
+    payload_affine: AffineGPUncertainty, payload_data: UncertaintyDataset
+) -> None:
+    rng = np.random.default_rng(3)
+    ratios: dict[float, list[float]] = {scale: [] for scale in OFFSETS}
+    for kept, query, scale in _pairs(payload_data, seed=4):
+        gp = _fresh(payload_affine.gp)
+        u = rng.normal(0.0, 0.3, 6) * TORQUE_LIMITS
+        list(gp.screening_walk(kept, u))  # the exact levels: level 1's covariance is kept
+        bound = gp.std_bound(query / STATE_SCALES, _ys(u), coefficients=True)
+        assert bound is not None
+        std, per = bound
+        assert per is not None
+        exact = gp.posterior(query)
+        y = np.concatenate([[1.0], u])
+        exact_std = np.sqrt(np.einsum("ijk,j,k->i", exact.cov, y, y))
+        ours = gp.target_std * std
+        assert np.all(ours >= exact_std * (1.0 - 1e-9)), (scale, ours, exact_std)
+        physical_per = per * np.sqrt(gp._variance_scale)  # per-coefficient, physical
+        assert np.all(physical_per >= np.sqrt(np.einsum("ijj->ij", exact.cov)) * (1 - 1e-9))
+        # at the kept state: level 1's own standard deviation there
+        level_one = gp.screening_posterior(kept, 1)
+        at_kept = gp.std_bound(kept / STATE_SCALES, _ys(u))
+        assert at_kept is not None
+        np.testing.assert_allclose(
+            gp.target_std * at_kept[0],
+            np.sqrt(np.einsum("ijk,j,k->i", level_one.cov, y, y)),
+            rtol=1e-9,
+        )
+        ratios[scale].append(float(np.median(ours / exact_std)))
+    # near the kept state the bound is level 1's (within a few per cent of it at 1e-3)
+    assert np.median(ratios[1e-3]) < 1.1 * np.median(ratios[1e-4]), ratios
+
+
+def test_bounded_walk_computes_no_kernel_values_at_the_training_points(
+    payload_affine: AffineGPUncertainty,
+    payload_data: UncertaintyDataset,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    gp = _fresh(payload_affine.gp)
+    uncertainty = AffineGPUncertainty(gp)
+    x, A = payload_data.total_x[5], np.array([[0.5, -1.0, 0.2, 0.1, 0.0, 0.3]])
+    u = np.array([2.0, -5.0, 1.0, 0.5, -0.3, 0.2])
+    first = [(s.level, s.bounded) for s in gp.screening_walk(x, u)]
+    assert first == [(0, False), (1, False)]  # nothing kept yet: the exact levels alone
+    calls: list[int] = []
+    kernels_at = type(gp).kernels_at
+
+    def counted(self: AffineGP, state: np.ndarray) -> object:
+        calls.append(1)
+        return kernels_at(self, state)
+
+    monkeypatch.setattr(type(gp), "kernels_at", counted)
+    near = x + 1e-3
+    walk = uncertainty.screen_levels(near, A, u)
+    bounded = [next(walk) for _ in range(3)]
+    assert [(t.level, t.bounded_mean) for t in bounded] == [(0, True), (2, True), (1, True)]
+    assert not calls  # none of the N kernel values
+    exact = list(walk)
+    assert [(t.level, t.bounded_mean) for t in exact] == [(0, False), (1, False)]
+    assert len(calls) == 1
+    by_level = {t.level: t for t in exact}
+    for t in bounded:  # each bounded step is below the exact-mean step of its covariance
+        reference = by_level[1 if t.level == 2 else t.level]
+        assert np.all(t.cone <= reference.cone + 1e-9)
+        assert np.all(t.lower <= reference.lower + 1e-9)
+    # the kept states are a ring: the oldest goes
+    for k in range(MEAN_ANCHORS + 3):
+        list(gp.screening_walk(x + 0.01 * k, u))
+    assert gp.mean_bound(near / STATE_SCALES, _ys(u)) is not None
+
+
+def test_screened_filter_on_a_closed_loop_returns_the_exact_filters_torques(
+    payload_env: UR3ObstacleEnv, payload_affine: AffineGPUncertainty
+) -> None:
+    """Along a closed loop in order (what the kept states are for), the screen passes most
+    steps with the mean bounded, and every torque is the unscreened exact filter's."""
+    payload_env.reset(seed=3)
+    trajectory = rollout(payload_env, PlannerPIDPolicy.from_env(payload_env))
+    rng = np.random.default_rng(5)
+    torques = trajectory.u_nominal + rng.normal(0.0, 0.05, trajectory.u_nominal.shape) * (
+        TORQUE_LIMITS
+    )
+    make = lambda screen: GPHOCBFFilter(  # noqa: E731
+        payload_env.nominal_model,
+        [payload_env.obstacle],
+        AffineGPUncertainty(_fresh(payload_affine.gp)),
+        FilterConfig(online_window=0, screen=screen),
+        payload_env.control_dt,
+    )
+    exact, screened = make(False), make(True)
+    counts: dict[tuple[int | None, bool | None], int] = {}
+    clipped = np.clip(torques, -TORQUE_LIMITS, TORQUE_LIMITS)
+    for x, u_nom in zip(trajectory.x, clipped, strict=True):
+        u_exact, r_exact = exact.filter(x, u_nom)
+        u_screen, r_screen = screened.filter(x, u_nom)
+        np.testing.assert_allclose(u_screen, u_exact, atol=1e-9)
+        key = (r_screen.screen_level, r_screen.screen_bounded_mean)
+        counts[key] = counts.get(key, 0) + 1
+        if r_screen.screened:
+            assert r_exact.solver_status == "inactive"
+            assert np.all(r_screen.margin <= r_exact.margin + 1e-9)
+    bounded = sum(n for (_, b), n in counts.items() if b)
+    assert bounded > 0.5 * len(trajectory.x), counts
