@@ -28,6 +28,8 @@ rounding by construction), and the 2-sigma coverage of the true ``Da`` and ``Del
 states for both posteriors. Every affine GP is first calibrated (``--calibration-episodes``,
 :mod:`gpcbf_gym.learning.calibration`: split conformal on a held-out Track episode, its variance
 factors printed) and timed as calibrated; the coverage before calibration is reported beside.
+With the screen the rows say which step of its walk let the steps through (levels 0 / 1 / 2,
+and the share with the mean bounded from a nearby state's: ``AffineGP.screening_walk``).
 
     python benchmarks/bench_filter.py                 # make bench
     python benchmarks/bench_filter.py --smoke         # seconds, for a quick check

@@ -131,8 +131,8 @@ def test_bounded_walk_computes_no_kernel_values_at_the_training_points(
     monkeypatch.setattr(type(gp), "kernels_at", counted)
     near = x + 1e-3
     walk = uncertainty.screen_levels(near, A, u)
-    bounded = [next(walk) for _ in range(3)]
-    assert [(t.level, t.bounded_mean) for t in bounded] == [(0, True), (2, True), (1, True)]
+    bounded = [next(walk) for _ in range(2)]
+    assert [(t.level, t.bounded_mean) for t in bounded] == [(0, True), (2, True)]
     assert not calls  # none of the N kernel values
     exact = list(walk)
     assert [(t.level, t.bounded_mean) for t in exact] == [(0, False), (1, False)]

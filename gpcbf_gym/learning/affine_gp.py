@@ -51,7 +51,7 @@ from gpcbf_gym.learning.gp import (
     maximise_marginal_likelihood,
     model_arrays,
 )
-from gpcbf_gym.learning.kernel_values import KernelValues, PairedKernelValues
+from gpcbf_gym.learning.kernel_values import KernelValues
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
 if TYPE_CHECKING:
@@ -400,12 +400,6 @@ class AffineGP:
             outputs[:, :, None] * (N_COEFFICIENTS - 1) + np.arange(N_COEFFICIENTS - 1)[:, None]
         ) * len(gains) + position[self._subset][:, None, :]  # (6, 6, m) into (36, T)
         self._subset_Y = self._Y[:, self._subset].transpose(1, 0, 2)  # (6, 7, m)
-        # output i's seven kernels at its own subset points, without a query's N values
-        self._subset_kernels = PairedKernelValues(
-            self._inv_lengthscale_sq.reshape(N_JOINTS, N_COEFFICIENTS, d),
-            log_scale.reshape(N_JOINTS, N_COEFFICIENTS),
-            self._states[self._subset],  # (6, m, 12)
-        )
         self._rows: dict[bytes, _QueryRows] = {}  # state bytes -> its rows
         self._capacity = 1  # the last state, and the last prefetch's
 
@@ -754,15 +748,17 @@ class AffineGP:
     ) -> Iterator[ScreeningStep]:
         """The screen's steps at state ``x`` (12,) and torque ``u`` (6,) Nm, cheapest first,
         each computed when the caller asks for it. With ``bounded`` and recent states kept
-        (:meth:`mean_bound`), first three with the **mean bounded** from a nearby state's exact
-        mean (no kernel value at the N training points): the prior's covariance (level 0); a
-        nearby state's level-1 covariance widened by the kernel distance (level 2,
-        :meth:`std_bound`; no kernel value at all); the subset's covariance at ``x`` (level 1,
-        ``42 m`` kernel values and an ``m^2`` product). Then levels 0 and 1 with the exact
-        mean (:meth:`screening_levels_at`). Every step's ``mean +- mean_error`` holds the exact
-        posterior mean of ``Delta_i(x, u)`` and its variance is never below the exact
-        posterior's, so each is a sound screen. The exact means and the level-1 covariances
-        computed are kept for later states. Physical units.
+        (:meth:`mean_bound`), first two with the **mean bounded** from a nearby state's exact
+        mean, without a kernel value at the training points: the prior's covariance (level 0)
+        and a nearby state's level-1 covariance widened by the kernel distance (level 2,
+        :meth:`std_bound`). Then levels 0 and 1 with the exact mean
+        (:meth:`screening_levels_at`: the kernel values at the N points; level 1 also the
+        subset's ``m^2`` product). Every step's ``mean +- mean_error`` holds the exact posterior
+        mean of ``Delta_i(x, u)`` and its variance is never below the exact posterior's, so
+        each is a sound screen. The exact means and the level-1 covariances computed are kept
+        for later states. Physical units. (The subset's covariance at ``x`` with the mean
+        bounded, 42 m kernel values, was a step too: it passed 1-4 % of the steps on a Track
+        sequence and behind a learner, and cost more than it saved where it failed.)
 
         Raises:
             ValueError: if ``x`` is not 12 finite numbers or ``u`` not 6 (when the first step
@@ -775,7 +771,6 @@ class AffineGP:
         var_scale = self.target_std**2
         prior_coefficients = self._outputscale * self._variance_scale if coefficients else None
         two_levels = self.screening_levels > 1
-        cov_S: NDArray[np.float64] | None = None
         scaled = x / STATE_SCALES
         bound = self.mean_bound(scaled, ys) if bounded else None
         if bound is not None:
@@ -788,11 +783,6 @@ class AffineGP:
                 std, per = nearby
                 per = None if per is None else per * per * self._variance_scale
                 yield ScreeningStep(2, True, mean_u, error, var_scale * std * std, per)
-            if two_levels:
-                cov_S = self._subset_covariance(self._subset_covariances_at(scaled))
-                self._remember_covariance(scaled, cov_S)
-                variance, per = self._level_one(cov_S, ys, coefficients)
-                yield ScreeningStep(1, True, mean_u, error, var_scale * variance, per)
         entry = self._entry(x)
         M = entry.mean(self)
         self._remember_mean(scaled, M)
@@ -800,9 +790,8 @@ class AffineGP:
         zero = np.zeros(N_JOINTS)
         yield ScreeningStep(0, False, exact, zero, var_scale * prior, prior_coefficients)
         if two_levels:
-            if cov_S is None:
-                cov_S = self._subset_covariance(self._subset_covariances(entry))
-                self._remember_covariance(scaled, cov_S)
+            cov_S = self._subset_covariance(self._subset_covariances(entry))
+            self._remember_covariance(scaled, cov_S)
             variance, per = self._level_one(cov_S, ys, coefficients)
             yield ScreeningStep(1, False, exact, zero, var_scale * variance, per)
 
@@ -937,13 +926,6 @@ class AffineGP:
     def _subset_features(self, entry: _QueryRows) -> NDArray[np.float64]:
         """``V_S = L_S^-1 C_S^T`` (6, m, 7) of a query's rows on the :attr:`screening_subset`."""
         return np.asarray(self._subset_L_inv @ self._subset_covariances(entry).transpose(0, 2, 1))
-
-    def _subset_covariances_at(self, scaled: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``C_S`` (6, 7, m) at the scaled state ``scaled`` (12,) from the subset's own kernel
-        values (``42 m`` exponentials: no value at the other training points)."""
-        C_S = self._subset_kernels.values(scaled)
-        C_S *= self._subset_Y
-        return C_S
 
     def _subset_covariances(self, entry: _QueryRows) -> NDArray[np.float64]:
         """``C_S`` (6, 7, m): a query's ``c_ij`` at the :attr:`screening_subset`."""
