@@ -738,9 +738,8 @@ class AffineGP:
         )
         if self.screening_levels < 2:
             return
-        variance, per_coefficient = self._subset_moments(
-            self._subset_covariances(entry), ys, prior, coefficients
-        )
+        cov_S = self._subset_covariance(self._subset_covariances(entry))
+        variance, per_coefficient = self._level_one(cov_S, ys, coefficients)
         yield mean, var_scale * variance, per_coefficient
 
     def screening_walk(
@@ -894,24 +893,6 @@ class AffineGP:
         ys[0] = 1.0
         np.divide(u, TORQUE_SCALES, out=ys[1:])
         return ys
-
-    def _subset_moments(
-        self,
-        C_S: NDArray[np.float64],
-        ys: NDArray[np.float64],
-        prior: NDArray[np.float64],
-        coefficients: bool,
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-        """Level 1 from the subset's ``C_S`` (6, 7, m): the standardised variance (6,) of ``y^T
-        f_i`` (``prior`` (6,) minus the subset's part) and, with ``coefficients``, the
-        coefficients' physical variances (6, 7) (else None)."""
-        if coefficients:
-            V_S = np.asarray(self._subset_L_inv @ C_S.transpose(0, 2, 1))  # (6, m, 7)
-            Vy = V_S @ ys  # (6, m)
-            per = self._outputscale - np.einsum("imj,imj->ij", V_S, V_S)
-            return prior - np.einsum("im,im->i", Vy, Vy), per * self._variance_scale
-        Vy = (self._subset_L_inv @ (ys @ C_S)[:, :, None])[:, :, 0]  # one vector per output
-        return prior - np.einsum("im,im->i", Vy, Vy), None
 
     @property
     def prior_std(self) -> NDArray[np.float64]:
