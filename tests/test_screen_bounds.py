@@ -148,11 +148,14 @@ def test_bounded_walk_computes_no_kernel_values_at_the_training_points(
     assert gp.mean_bound(near / STATE_SCALES, _ys(u)) is not None
 
 
+@pytest.mark.parametrize("centre", ["nominal", "origin"])
 def test_screened_filter_on_a_closed_loop_returns_the_exact_filters_torques(
-    payload_env: UR3ObstacleEnv, payload_affine: AffineGPUncertainty
+    payload_env: UR3ObstacleEnv, payload_affine: AffineGPUncertainty, centre: str
 ) -> None:
     """Along a closed loop in order (what the kept states are for), the screen passes most
-    steps with the mean bounded, and every torque is the unscreened exact filter's."""
+    steps with the mean bounded, and every torque is the unscreened exact filter's, with the
+    bound centred at the nominal torque (the default) or at zero (the per-coefficient
+    bounds)."""
     payload_env.reset(seed=3)
     trajectory = rollout(payload_env, PlannerPIDPolicy.from_env(payload_env))
     rng = np.random.default_rng(5)
@@ -163,7 +166,7 @@ def test_screened_filter_on_a_closed_loop_returns_the_exact_filters_torques(
         payload_env.nominal_model,
         [payload_env.obstacle],
         AffineGPUncertainty(_fresh(payload_affine.gp)),
-        FilterConfig(online_window=0, screen=screen),
+        FilterConfig(online_window=0, screen=screen, bound_centre=centre),
         payload_env.control_dt,
     )
     exact, screened = make(False), make(True)
@@ -179,4 +182,5 @@ def test_screened_filter_on_a_closed_loop_returns_the_exact_filters_torques(
             assert r_exact.solver_status == "inactive"
             assert np.all(r_screen.margin <= r_exact.margin + 1e-9)
     bounded = sum(n for (_, b), n in counts.items() if b)
-    assert bounded > 0.5 * len(trajectory.x), counts
+    assert bounded > (0.5 if centre == "nominal" else 0.2) * len(trajectory.x), counts
+    assert counts.get((2, True), 0) > 0, counts  # the nearby covariance passes some
