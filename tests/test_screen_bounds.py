@@ -17,7 +17,7 @@ from gpcbf_gym.learning import (
     AffineGPUncertainty,
     UncertaintyDataset,
 )
-from gpcbf_gym.learning.affine_gp import MEAN_ANCHORS, TORQUE_SCALES, AffineGP
+from gpcbf_gym.learning.affine_gp import KEPT_STATES, TORQUE_SCALES, AffineGP
 from gpcbf_gym.learning.gp import STATE_SCALES
 from gpcbf_gym.robot import TORQUE_LIMITS
 from gpcbf_gym.rollout import rollout
@@ -142,10 +142,14 @@ def test_bounded_walk_computes_no_kernel_values_at_the_training_points(
         reference = by_level[1 if t.level == 2 else t.level]
         assert np.all(t.cone <= reference.cone + 1e-9)
         assert np.all(t.lower <= reference.lower + 1e-9)
-    # the kept states are a ring: the oldest goes
-    for k in range(MEAN_ANCHORS + 3):
-        list(gp.screening_walk(x + 0.01 * k, u))
-    assert gp.mean_bound(near / STATE_SCALES, _ys(u)) is not None
+    # the kept states are a ring: the oldest goes (its own mean is then only bounded)
+    states = [x + 0.01 * k for k in range(KEPT_STATES + 3)]
+    for state in states:
+        list(gp.screening_walk(state, u))
+    newest, oldest = (gp.mean_bound(s / STATE_SCALES, _ys(u)) for s in (states[-1], states[0]))
+    assert newest is not None and oldest is not None
+    np.testing.assert_allclose(newest[1], 0.0, atol=1e-12)  # kept: its exact mean
+    assert np.all(oldest[1] > 0.0)  # pushed out: bounded from the nearest kept one
 
 
 @pytest.mark.parametrize("centre", ["nominal", "origin"])

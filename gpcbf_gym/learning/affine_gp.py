@@ -69,9 +69,10 @@ SCREEN_SUBSET = 100
 on trajectory data, few enough for a product of ~0.1 ms at N = 400 (the level's extra cost,
 measured)."""
 
-MEAN_ANCHORS = 8
-"""Recent states whose exact posterior mean :meth:`AffineGP.screening_walk` keeps, to bound the
-mean at a nearby state without its ``O(N)`` kernel values (several: filters sharing one GP)."""
+KEPT_STATES = 8
+"""Recent states whose exact posterior mean, and whose level-1 covariance, the screen keeps to
+bound a nearby state's from (:meth:`AffineGP.mean_bound`, :meth:`AffineGP.std_bound`; several:
+filters sharing one GP)."""
 
 GAIN_KERNELS = ("state", "pose")
 """``AffineGPFitConfig.gain_kernel``: the input-gain kernels on ``[q, qd]`` or on ``q``."""
@@ -376,14 +377,8 @@ class AffineGP:
         norm_sq = np.einsum("ia,ia->i", self._alpha, (compound @ self._alpha[:, :, None])[..., 0])
         self._mean_norm = np.sqrt(np.maximum(norm_sq, 0.0))  # (6,)
         self._two_outputscale = 2.0 * self._outputscale  # (6, 7)
-        self._anchor_x = np.zeros((MEAN_ANCHORS, 2 * N_JOINTS))  # scaled states
-        self._anchor_mean = np.zeros((MEAN_ANCHORS, N_JOINTS, N_COEFFICIENTS))  # standardised
-        self._anchors = 0  # how many are set
-        self._next_anchor = 0
-        self._cov_x = np.zeros((MEAN_ANCHORS, 2 * N_JOINTS))  # level-1 covariances kept
-        self._cov_S = np.zeros((MEAN_ANCHORS, N_JOINTS, N_COEFFICIENTS, N_COEFFICIENTS))
-        self._covariances_kept = 0
-        self._next_cov = 0
+        self._kept_means = _KeptStates((N_JOINTS, N_COEFFICIENTS))  # standardised, prior mean in
+        self._kept_covariances = _KeptStates((N_JOINTS, N_COEFFICIENTS, N_COEFFICIENTS))
         # the mean given the training data as 6 N + 36 T products of kernel values with y_aj
         # alpha_ia (the drift's, then the gains' at the points with a torque)
         gains = self._gain_points
@@ -727,7 +722,8 @@ class AffineGP:
         entry = self._entry(x)
         ys = self._standardised(u)
         prior = self._outputscale @ (ys * ys)  # (6,): y^T P y, P diagonal
-        self._remember_mean(entry.x / STATE_SCALES, entry.mean(self))
+        scaled = entry.x / STATE_SCALES
+        self._kept_means.add(scaled, entry.mean(self))
         mean = entry.mean(self) * self._mean_scale
         mean[:, 0] += self.target_mean
         var_scale = self.target_std**2
@@ -739,6 +735,7 @@ class AffineGP:
         if self.screening_levels < 2:
             return
         cov_S = self._subset_covariance(self._subset_covariances(entry))
+        self._kept_covariances.add(scaled, cov_S)
         variance, per_coefficient = self._level_one(cov_S, ys, coefficients)
         yield mean, var_scale * variance, per_coefficient
 
@@ -766,33 +763,26 @@ class AffineGP:
         u = checked_array("u", u, (N_JOINTS,))
         x = checked_array("x", x, (2 * N_JOINTS,))
         ys = self._standardised(u)
-        prior = self._outputscale @ (ys * ys)
-        var_scale = self.target_std**2
-        prior_coefficients = self._outputscale * self._variance_scale if coefficients else None
-        two_levels = self.screening_levels > 1
         scaled = x / STATE_SCALES
         bound = self.mean_bound(scaled, ys) if bounded else None
         if bound is not None:
             centre, error = bound
             mean_u = self.target_std * centre + self.target_mean
             error = self.target_std * error
-            yield ScreeningStep(0, True, mean_u, error, var_scale * prior, prior_coefficients)
+            var_scale = self.target_std**2
+            prior = var_scale * (self._outputscale @ (ys * ys))
+            prior_coefficients = self._outputscale * self._variance_scale if coefficients else None
+            yield ScreeningStep(0, True, mean_u, error, prior, prior_coefficients)
+            two_levels = self.screening_levels > 1
             nearby = self.std_bound(scaled, ys, coefficients) if two_levels else None
             if nearby is not None:
                 std, per = nearby
                 per = None if per is None else per * per * self._variance_scale
                 yield ScreeningStep(2, True, mean_u, error, var_scale * std * std, per)
-        entry = self._entry(x)
-        M = entry.mean(self)
-        self._remember_mean(scaled, M)
-        exact = self.target_std * (M @ ys) + self.target_mean
+        y = np.concatenate([[1.0], u])
         zero = np.zeros(N_JOINTS)
-        yield ScreeningStep(0, False, exact, zero, var_scale * prior, prior_coefficients)
-        if two_levels:
-            cov_S = self._subset_covariance(self._subset_covariances(entry))
-            self._remember_covariance(scaled, cov_S)
-            variance, per = self._level_one(cov_S, ys, coefficients)
-            yield ScreeningStep(1, False, exact, zero, var_scale * variance, per)
+        for level, (mean, variance, per) in enumerate(self.screening_levels_at(x, u, coefficients)):
+            yield ScreeningStep(level, False, mean @ y, zero, variance, per)
 
     def _distances(
         self, scaled: NDArray[np.float64], states: NDArray[np.float64]
@@ -811,65 +801,44 @@ class AffineGP:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         """An interval for the exact posterior mean of ``y^T f_i`` at the scaled state
         ``scaled`` (12,) and standardised ``ys = [1, u / s]`` (7,), from a kept state's exact
-        mean (the one of the last :data:`MEAN_ANCHORS` whose bound is tightest), without the
+        mean (the one of the last :data:`KEPT_STATES` whose bound is tightest), without the
         query's kernel values: ``(centre, error)`` (6,) each, standardised, or None if no state
         is kept. The mean minus the prior mean is ``g_i = sum_a alpha_ia k_i(., z_a)`` in the
         RKHS of the compound kernel ``k_i``, so by Cauchy-Schwarz ``|g_i(x, y) - g_i(x', y)| <=
         ||g_i|| ||k_i(., (x, y)) - k_i(., (x', y))||``, with ``||g_i||^2 = alpha_i^T K_i
         alpha_i`` (cached) and the second norm squared ``sum_j y_j^2 2 s_ij (1 - k_ij(x, x') /
         s_ij)``: exact, whatever the distance (it only grows with it)."""
-        n = self._anchors
-        if n == 0:
+        states, means = self._kept_means.kept()
+        if len(states) == 0:
             return None
-        spread = self._distances(scaled, self._anchor_x[:n]) @ (ys * ys)  # (n, 6)
+        spread = self._distances(scaled, states) @ (ys * ys)  # (n, 6)
         error = self._mean_norm * np.sqrt(np.maximum(spread, 0.0))
-        best = int(np.argmin(error @ self.target_std)) if n > 1 else 0
-        return self._anchor_mean[best] @ ys, error[best]
+        best = int(np.argmin(error @ self.target_std))
+        return means[best] @ ys, error[best]
 
     def std_bound(
         self, scaled: NDArray[np.float64], ys: NDArray[np.float64], coefficients: bool = False
     ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None] | None:
         """An upper bound on the exact posterior standard deviation of ``y^T f_i`` (6,) at the
         scaled state ``scaled`` (12,) and ``ys`` (7,), standardised, from a kept state's
-        level-1 covariance (the tightest of the last :data:`MEAN_ANCHORS`), and with
+        level-1 covariance (the tightest of the last :data:`KEPT_STATES`), and with
         ``coefficients`` the same for each coefficient (6, 7) (``ys`` a unit vector); None if
         none is kept. A posterior standard deviation is the norm of the feature ``phi(x, y)``
         projected off the data's span (in the space that adds the noise), so it is 1-Lipschitz
         in the feature distance: ``sigma(x, y) <= sigma(x', y) + ||phi(x, y) - phi(x', y)||``,
         and the level-1 one at ``x'`` is never below the exact one there."""
-        n = self._covariances_kept
-        if n == 0:
+        states, covariances = self._kept_covariances.kept()
+        if len(states) == 0:
             return None
-        distances = self._distances(scaled, self._cov_x[:n])  # (n, 6, 7)
-        at = np.einsum("nijk,j,k->ni", self._cov_S[:n], ys, ys)  # (n, 6) y^T S y
+        distances = self._distances(scaled, states)  # (n, 6, 7)
+        at = np.einsum("nijk,j,k->ni", covariances, ys, ys)  # (n, 6) y^T S y
         std = np.sqrt(np.maximum(at, 0.0)) + np.sqrt(np.maximum(distances @ (ys * ys), 0.0))
-        best = int(np.argmin(std @ self.target_std)) if n > 1 else 0
+        best = int(np.argmin(std @ self.target_std))
         if not coefficients:
             return std[best], None
-        diagonal = np.einsum("ijj->ij", self._cov_S[best])
+        diagonal = np.einsum("ijj->ij", covariances[best])
         per = np.sqrt(np.maximum(diagonal, 0.0)) + np.sqrt(np.maximum(distances[best], 0.0))
         return std[best], per
-
-    def _remember_mean(self, scaled: NDArray[np.float64], M: NDArray[np.float64]) -> None:
-        """Keep the exact mean ``M`` (6, 7) (standardised, the prior mean included) at the scaled
-        state ``scaled`` for :meth:`mean_bound` (the oldest of :data:`MEAN_ANCHORS` out)."""
-        last = (self._next_anchor - 1) % MEAN_ANCHORS
-        if self._anchors and np.array_equal(self._anchor_x[last], scaled):
-            return
-        k = self._next_anchor
-        self._anchor_x[k] = scaled
-        self._anchor_mean[k] = M
-        self._next_anchor = (k + 1) % MEAN_ANCHORS
-        self._anchors = min(self._anchors + 1, MEAN_ANCHORS)
-
-    def _remember_covariance(self, scaled: NDArray[np.float64], cov: NDArray[np.float64]) -> None:
-        """Keep the level-1 covariance ``cov`` (6, 7, 7) (standardised) at the scaled state
-        ``scaled`` for :meth:`std_bound` (the oldest of :data:`MEAN_ANCHORS` out)."""
-        k = self._next_cov
-        self._cov_x[k] = scaled
-        self._cov_S[k] = cov
-        self._next_cov = (k + 1) % MEAN_ANCHORS
-        self._covariances_kept = min(self._covariances_kept + 1, MEAN_ANCHORS)
 
     def _subset_covariance(self, C_S: NDArray[np.float64]) -> NDArray[np.float64]:
         """Level 1's covariance (6, 7, 7), standardised, from the subset's ``C_S`` (6, 7, m)."""
@@ -1009,6 +978,30 @@ class AffineGP:
         return cls(
             model, arrays["target_mean"], arrays["target_std"], cap, arrays.get("calibration")
         )
+
+
+class _KeptStates:
+    """The last :data:`KEPT_STATES` (scaled state, value) pairs, the oldest out first; a state
+    equal to the last one added is not added again."""
+
+    def __init__(self, shape: tuple[int, ...]) -> None:
+        self._states = np.zeros((KEPT_STATES, 2 * N_JOINTS))
+        self._values = np.zeros((KEPT_STATES, *shape))
+        self._count = 0
+        self._next = 0
+
+    def add(self, scaled: NDArray[np.float64], value: NDArray[np.float64]) -> None:
+        last = (self._next - 1) % KEPT_STATES
+        if self._count and np.array_equal(self._states[last], scaled):
+            return
+        self._states[self._next] = scaled
+        self._values[self._next] = value
+        self._next = (self._next + 1) % KEPT_STATES
+        self._count = min(self._count + 1, KEPT_STATES)
+
+    def kept(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(states (n, 12), values (n, ...))`` kept, ``n <= KEPT_STATES`` (views)."""
+        return self._states[: self._count], self._values[: self._count]
 
 
 class ScreeningStep(NamedTuple):

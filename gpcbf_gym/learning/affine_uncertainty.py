@@ -243,7 +243,7 @@ class AffineGPUncertainty:
     ) -> Iterator[ScreenTerms]:
         """The screen's bounds at every step of :meth:`AffineGP.screening_walk`, cheapest
         first, each computed when asked for (the filter stops at the first whose rows hold):
-        with ``bounded`` and a recent state's mean kept, first the two levels with the mean
+        with ``bounded`` and a recent state's mean kept, first levels 0 and 2 with the mean
         bounded from it (``bounded_mean``: the rows' mean ``a^T mu`` minus ``|a|^T`` the
         interval's half-width; no kernel value at the N training points), then
         :meth:`screen_terms` at each level (the exact mean). Every one is at most the exact

@@ -28,10 +28,11 @@ answer is checked against the rows before it is called feasible.
    100 training points; both need only the ``O(N)`` kernel rows (and an ``m^2`` product for
    the second), and the rows are evaluated at ``u_nom`` alone, without building them
    (``screen_levels``: the model part plus the screen's bound on ``A Delta(x, u_nom)``).
-   Before them, the same two levels with the mean **bounded** from a recent state's exact
-   mean (:meth:`AffineGP.mean_bound <gpcbf_gym.learning.affine_gp.AffineGP.mean_bound>`: the
-   RKHS norm of the mean times the kernel distance of the two states, no kernel value at the
-   training points; ``screen_bounded_mean=True``). Every
+   Before them, two steps with the mean **bounded** from a recent state's exact mean
+   (:meth:`AffineGP.mean_bound <gpcbf_gym.learning.affine_gp.AffineGP.mean_bound>`: the RKHS
+   norm of the mean times the kernel distance of the two states; ``screen_bounded_mean=True``)
+   and no kernel value at the training points: the prior's covariance, then a recent state's
+   level-1 covariance widened by that distance (level 2). Every
    such row is below the training-data posterior's, so if ``u_nom`` meets one level's it is
    returned as is
    (``"inactive"``, ``screened=True``; the report's ``margin``, ``sig_*`` and ``error_lower``
