@@ -114,6 +114,23 @@ def barrier_terms(sphere: Sphere, kinematics: ToolKinematics, qd: ArrayLike) -> 
     )
 
 
+def sphere_terms(
+    centres: NDArray[np.float64],
+    radii: NDArray[np.float64],
+    kinematics: ToolKinematics,
+    qd: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`barrier_terms` of ``k`` spheres at once, as arrays: for centres (k, 3) m, radii
+    (k,) m, one point's kinematics and ``qd`` (6,) rad/s (finite float64), ``(a (k, 6), b (k,),
+    bd (k,), h (k,))`` (the same to rounding; one product per term for all spheres)."""
+    offsets = kinematics.p - centres  # (k, 3)
+    a = 2.0 * offsets @ kinematics.J
+    tool_velocity = kinematics.J @ qd
+    h = 2.0 * (tool_velocity @ tool_velocity) + 2.0 * (offsets @ kinematics.jdot_qd)
+    b = (offsets * offsets).sum(axis=1) - radii * radii
+    return a, b, a @ qd, h
+
+
 def pair_terms(
     obstacles: Sequence[Sphere],
     points: Sequence[ControlPoint],

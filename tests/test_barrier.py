@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gpcbf_gym.barrier import Sphere, barrier_terms
+from gpcbf_gym.barrier import Sphere, barrier_terms, sphere_terms
 from gpcbf_gym.robot import RobotModel
 from tests.conftest import random_states
 
@@ -46,3 +46,24 @@ def test_barrier_derivatives_along_a_trajectory(robot: RobotModel) -> None:
         bdd_numeric = (b_at(dt) - 2 * b_at(0.0) + b_at(-dt)) / dt**2
         assert terms.h + terms.a @ qdd == pytest.approx(bdd_numeric, abs=1e-4)
         assert terms.psi1(10.0) == pytest.approx(terms.bd + 10.0 * terms.b)
+
+
+def test_sphere_terms_equal_barrier_terms_of_each_sphere(robot: RobotModel) -> None:
+    """The filter's batched terms (all spheres in one product each) are each sphere's own,
+    for no sphere, one and several."""
+    rng = np.random.default_rng(3)
+    spheres = [Sphere(tuple(rng.uniform(-0.4, 0.4, 3)), rng.uniform(0.02, 0.2)) for _ in range(4)]
+    for q0, qd0 in random_states(rng, 5):
+        kinematics = robot.tool_kinematics(q0, qd0)
+        for count in (0, 1, 4):
+            chosen = spheres[:count]
+            centres = np.array([s.center for s in chosen]).reshape(-1, 3)
+            radii = np.array([s.radius for s in chosen])
+            a, b, bd, h = sphere_terms(centres, radii, kinematics, qd0)
+            assert a.shape == (count, 6) and b.shape == bd.shape == h.shape == (count,)
+            for i, sphere in enumerate(chosen):
+                terms = barrier_terms(sphere, kinematics, qd0)
+                np.testing.assert_allclose(a[i], terms.a, rtol=1e-12, atol=1e-15)
+                np.testing.assert_allclose(
+                    [b[i], bd[i], h[i]], [terms.b, terms.bd, terms.h], rtol=1e-12, atol=1e-15
+                )

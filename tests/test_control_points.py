@@ -95,8 +95,14 @@ def test_tool_only_rows_equal_the_rows_without_points() -> None:
     spheres = [Sphere((0.3, 0.1, 0.2), 0.05)]
     plain = model_rows(x, model, spheres, 10.0, 30.0, sampled_data=True)
     tool = model_rows(x, model, spheres, 10.0, 30.0, sampled_data=True, points=[TOOL_POINT])
-    np.testing.assert_array_equal(plain.A, tool.A)
-    np.testing.assert_array_equal(plain.c_model, tool.c_model)
+    # the same rows to rounding (all spheres in one product each, against one pair at a time)
+    np.testing.assert_allclose(plain.A, tool.A, rtol=1e-13, atol=1e-16)
+    np.testing.assert_allclose(plain.c_model, tool.c_model, rtol=1e-13, atol=1e-16)
+    for ours, theirs in zip(plain.barriers, tool.barriers, strict=True):  # made when asked for
+        np.testing.assert_allclose(ours.a, theirs.a, rtol=1e-13, atol=1e-16)
+        np.testing.assert_allclose(
+            [ours.b, ours.bd, ours.h], [theirs.b, theirs.bd, theirs.h], rtol=1e-13, atol=1e-16
+        )
     four = model_rows(x, model, spheres * 3, 10.0, 30.0, points=POINTS[:4])
     assert four.A.shape == (12, 6)
 

@@ -188,3 +188,35 @@ def test_screened_filter_on_a_closed_loop_returns_the_exact_filters_torques(
     bounded = sum(n for (_, b), n in counts.items() if b)
     assert bounded > (0.5 if centre == "nominal" else 0.2) * len(trajectory.x), counts
     assert counts.get((2, True), 0) > 0, counts  # the nearby covariance passes some
+
+
+def test_kept_rings_share_their_states_through_a_copy_and_a_pickle(
+    payload_affine: AffineGPUncertainty, payload_data: UncertaintyDataset
+) -> None:
+    """The walk computes the kernel distances to both rings' states in one product: after a
+    deep copy or a pickle (a SubprocVecEnv worker's filter) the rings must still be rows of
+    the one array it reads, or the bounds would use another state's distances."""
+    import copy
+    import pickle
+
+    gp = _fresh(payload_affine.gp)
+    u = np.array([2.0, -5.0, 1.0, 0.5, -0.3, 0.2])
+    for k in range(3):
+        list(gp.screening_walk(payload_data.total_x[10 * k], u))  # means and covariances kept
+    for twin in (copy.deepcopy(gp), pickle.loads(pickle.dumps(gp))):
+        for k in range(3, 6):  # new states kept by the twin alone
+            list(twin.screening_walk(payload_data.total_x[10 * k], u))
+        query = payload_data.total_x[31] + 1e-3
+        scaled, ys = query / STATE_SCALES, _ys(u)
+        alone = twin.mean_bound(scaled, ys)  # its own ring's states, its own distances
+        std = twin.std_bound(scaled, ys)
+        walk = twin.screening_walk(query, u, coefficients=False)
+        walked, nearby = next(walk), next(walk)  # the bounded steps: nothing new kept yet
+        assert alone is not None and std is not None
+        assert (walked.level, walked.bounded, nearby.level, nearby.bounded) == (0, True, 2, True)
+        np.testing.assert_allclose(walked.mean, twin.target_std * alone[0] + twin.target_mean)
+        np.testing.assert_allclose(walked.mean_error, twin.target_std * alone[1])
+        # the nearest kept state is the twin's newest (1e-3 away): a tight interval
+        exact = twin.posterior(query).mean @ np.concatenate([[1.0], u])
+        assert np.all(np.abs(exact - walked.mean) <= walked.mean_error + 1e-9)
+        np.testing.assert_allclose(nearby.variance, (twin.target_std * std[0]) ** 2)

@@ -377,8 +377,14 @@ class AffineGP:
         norm_sq = np.einsum("ia,ia->i", self._alpha, (compound @ self._alpha[:, :, None])[..., 0])
         self._mean_norm = np.sqrt(np.maximum(norm_sq, 0.0))  # (6,)
         self._two_outputscale = 2.0 * self._outputscale  # (6, 7)
-        self._kept_means = _KeptStates((N_JOINTS, N_COEFFICIENTS))  # standardised, prior mean in
-        self._kept_covariances = _KeptStates((N_JOINTS, N_COEFFICIENTS, N_COEFFICIENTS))
+        # both rings' states in one array, so one kernel-distance product serves both bounds
+        self._kept_states = np.zeros((2 * KEPT_STATES, 2 * N_JOINTS))
+        self._kept_means = _KeptStates(  # standardised, prior mean in
+            (N_JOINTS, N_COEFFICIENTS), self._kept_states, 0
+        )
+        self._kept_covariances = _KeptStates(
+            (N_JOINTS, N_COEFFICIENTS, N_COEFFICIENTS), self._kept_states, KEPT_STATES
+        )
         # the mean given the training data as 6 N + 36 T products of kernel values with y_aj
         # alpha_ia (the drift's, then the gains' at the points with a torque)
         gains = self._gain_points
@@ -764,7 +770,10 @@ class AffineGP:
         x = checked_array("x", x, (2 * N_JOINTS,))
         ys = self._standardised(u)
         scaled = x / STATE_SCALES
-        bound = self.mean_bound(scaled, ys) if bounded else None
+        bound = None
+        if bounded and self._kept_means.count:
+            distances = self._distances(scaled, self._kept_states)  # both rings at once
+            bound = self.mean_bound(scaled, ys, distances[:KEPT_STATES])
         if bound is not None:
             centre, error = bound
             mean_u = self.target_std * centre + self.target_mean
@@ -774,7 +783,11 @@ class AffineGP:
             prior_coefficients = self._outputscale * self._variance_scale if coefficients else None
             yield ScreeningStep(0, True, mean_u, error, prior, prior_coefficients)
             two_levels = self.screening_levels > 1
-            nearby = self.std_bound(scaled, ys, coefficients) if two_levels else None
+            nearby = (
+                self.std_bound(scaled, ys, coefficients, distances[KEPT_STATES:])
+                if two_levels
+                else None
+            )
             if nearby is not None:
                 std, per = nearby
                 per = None if per is None else per * per * self._variance_scale
@@ -797,7 +810,10 @@ class AffineGP:
         return gap.reshape(len(states), N_JOINTS, N_COEFFICIENTS) * self._two_outputscale
 
     def mean_bound(
-        self, scaled: NDArray[np.float64], ys: NDArray[np.float64]
+        self,
+        scaled: NDArray[np.float64],
+        ys: NDArray[np.float64],
+        distances: NDArray[np.float64] | None = None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         """An interval for the exact posterior mean of ``y^T f_i`` at the scaled state
         ``scaled`` (12,) and standardised ``ys = [1, u / s]`` (7,), from a kept state's exact
@@ -807,17 +823,25 @@ class AffineGP:
         RKHS of the compound kernel ``k_i``, so by Cauchy-Schwarz ``|g_i(x, y) - g_i(x', y)| <=
         ||g_i|| ||k_i(., (x, y)) - k_i(., (x', y))||``, with ``||g_i||^2 = alpha_i^T K_i
         alpha_i`` (cached) and the second norm squared ``sum_j y_j^2 2 s_ij (1 - k_ij(x, x') /
-        s_ij)``: exact, whatever the distance (it only grows with it)."""
+        s_ij)``: exact, whatever the distance (it only grows with it). ``distances``: the kept
+        states' :meth:`_distances` if the caller has them (rows past the kept count ignored)."""
         states, means = self._kept_means.kept()
-        if len(states) == 0:
+        n = len(states)
+        if n == 0:
             return None
-        spread = self._distances(scaled, states) @ (ys * ys)  # (n, 6)
+        if distances is None:
+            distances = self._distances(scaled, states)
+        spread = distances[:n] @ (ys * ys)  # (n, 6)
         error = self._mean_norm * np.sqrt(np.maximum(spread, 0.0))
         best = int(np.argmin(error @ self.target_std))
         return means[best] @ ys, error[best]
 
     def std_bound(
-        self, scaled: NDArray[np.float64], ys: NDArray[np.float64], coefficients: bool = False
+        self,
+        scaled: NDArray[np.float64],
+        ys: NDArray[np.float64],
+        coefficients: bool = False,
+        distances: NDArray[np.float64] | None = None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None] | None:
         """An upper bound on the exact posterior standard deviation of ``y^T f_i`` (6,) at the
         scaled state ``scaled`` (12,) and ``ys`` (7,), standardised, from a kept state's
@@ -826,12 +850,14 @@ class AffineGP:
         none is kept. A posterior standard deviation is the norm of the feature ``phi(x, y)``
         projected off the data's span (in the space that adds the noise), so it is 1-Lipschitz
         in the feature distance: ``sigma(x, y) <= sigma(x', y) + ||phi(x, y) - phi(x', y)||``,
-        and the level-1 one at ``x'`` is never below the exact one there."""
+        and the level-1 one at ``x'`` is never below the exact one there. ``distances`` as in
+        :meth:`mean_bound`."""
         states, covariances = self._kept_covariances.kept()
-        if len(states) == 0:
+        n = len(states)
+        if n == 0:
             return None
-        distances = self._distances(scaled, states)  # (n, 6, 7)
-        at = np.einsum("nijk,j,k->ni", covariances, ys, ys)  # (n, 6) y^T S y
+        distances = self._distances(scaled, states) if distances is None else distances[:n]
+        at = (covariances @ ys) @ ys  # (n, 6) y^T S y
         std = np.sqrt(np.maximum(at, 0.0)) + np.sqrt(np.maximum(distances @ (ys * ys), 0.0))
         best = int(np.argmin(std @ self.target_std))
         if not coefficients:
@@ -982,26 +1008,35 @@ class AffineGP:
 
 class _KeptStates:
     """The last :data:`KEPT_STATES` (scaled state, value) pairs, the oldest out first; a state
-    equal to the last one added is not added again."""
+    equal to the last one added is not added again. The states are rows ``first ..
+    first + KEPT_STATES`` of ``buffer`` (2 * KEPT_STATES, 12), which another ring shares."""
 
-    def __init__(self, shape: tuple[int, ...]) -> None:
-        self._states = np.zeros((KEPT_STATES, 2 * N_JOINTS))
+    def __init__(self, shape: tuple[int, ...], buffer: NDArray[np.float64], first: int) -> None:
+        self._buffer = buffer  # the shared array itself, not a view of it: a copy or a pickle
+        self._first = first  # of the GP then keeps the two rings sharing it
         self._values = np.zeros((KEPT_STATES, *shape))
         self._count = 0
         self._next = 0
 
     def add(self, scaled: NDArray[np.float64], value: NDArray[np.float64]) -> None:
+        states = self._buffer[self._first : self._first + KEPT_STATES]
         last = (self._next - 1) % KEPT_STATES
-        if self._count and np.array_equal(self._states[last], scaled):
+        if self._count and np.array_equal(states[last], scaled):
             return
-        self._states[self._next] = scaled
+        states[self._next] = scaled
         self._values[self._next] = value
         self._next = (self._next + 1) % KEPT_STATES
         self._count = min(self._count + 1, KEPT_STATES)
 
+    @property
+    def count(self) -> int:
+        """How many states are kept (<= :data:`KEPT_STATES`)."""
+        return self._count
+
     def kept(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(states (n, 12), values (n, ...))`` kept, ``n <= KEPT_STATES`` (views)."""
-        return self._states[: self._count], self._values[: self._count]
+        first = self._first
+        return self._buffer[first : first + self._count], self._values[: self._count]
 
 
 class ScreeningStep(NamedTuple):

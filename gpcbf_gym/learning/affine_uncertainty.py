@@ -254,14 +254,17 @@ class AffineGPUncertainty:
         """
         k = self.k_delta if k_delta is None else k_delta
         squares = A * A  # S_a = sum_i a_i^2 S_i: the outputs are independent
-        magnitudes: NDArray[np.float64] | None = None
+        interval: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         y = np.empty(N_JOINTS + 1)
         y[0] = 1.0
         for step in self.gp.screening_walk(x, u, not centred, bounded):
-            mean_a = A @ step.mean  # (k,)
-            if step.bounded:
-                magnitudes = np.abs(A) if magnitudes is None else magnitudes
-                mean_a -= magnitudes @ step.mean_error
+            if not step.bounded:
+                mean_a = A @ step.mean  # (k,)
+            elif interval is not None and interval[0] is step.mean:  # the walk's bounded steps
+                mean_a = interval[1]  # share one interval: its rows' lower end once
+            else:
+                mean_a = A @ step.mean - np.abs(A) @ step.mean_error
+                interval = (step.mean, mean_a)
             cone = mean_a - k * np.sqrt(np.maximum(squares @ step.variance, 0.0))
             if step.coefficients is None:  # centred: the row form is the cone; prior sigmas
                 std = self.gp.prior_std

@@ -56,11 +56,12 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym.barrier import BarrierTerms, Sphere, barrier_terms, pair_terms
+from gpcbf_gym.barrier import BarrierTerms, Sphere, pair_terms, sphere_terms
 from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.safety.bounds import RowBounds, UncertaintySource
 from gpcbf_gym.types import ControlModel
@@ -136,7 +137,8 @@ class ModelRows:
 
     A: NDArray[np.float64]
     c_model: NDArray[np.float64]
-    barriers: tuple[BarrierTerms, ...]
+    terms: tuple[NDArray[np.float64], ...]
+    """The obstacle rows' barrier terms as arrays ``(a (n, 6), b, bd, h (n,))``."""
     g0_low: NDArray[np.float64]
     model_s: float
     assembly_s: float
@@ -145,6 +147,16 @@ class ModelRows:
     """(k,) the barrier values, m^2."""
     psi1: NDArray[np.float64]
     """(k,) ``bd + k1 b``, m^2/s."""
+
+    @cached_property
+    def barriers(self) -> tuple[BarrierTerms, ...]:
+        """The barrier terms of each obstacle row (made when first asked for: a screened step
+        needs only the arrays)."""
+        a, b, bd, h = self.terms
+        return tuple(
+            BarrierTerms(b=float(b[i]), a=a[i].copy(), bd=float(bd[i]), h=float(h[i]))
+            for i in range(len(b))
+        )
 
 
 def model_rows(
@@ -183,13 +195,16 @@ def model_rows(
         f0_low, g0_low = model.acceleration_terms(x)
     modelled = time.perf_counter()
     if points is None:
-        barriers = tuple(barrier_terms(sphere, kinematics, qd) for sphere in obstacles)
+        centres = np.array([sphere.center for sphere in obstacles]).reshape(-1, 3)
+        radii = np.array([sphere.radius for sphere in obstacles])
+        A, b, bd, h = sphere_terms(centres, radii, kinematics, qd)
     else:
-        barriers = pair_terms(obstacles, points, many, qd)
-    A = np.array([t.a for t in barriers]).reshape(len(barriers), 6)
-    b = np.array([t.b for t in barriers])
-    bd = np.array([t.bd for t in barriers])
-    h = np.array([t.h for t in barriers])
+        pairs = pair_terms(obstacles, points, many, qd)
+        A = np.array([t.a for t in pairs]).reshape(len(pairs), 6)
+        b = np.array([t.b for t in pairs])
+        bd = np.array([t.bd for t in pairs])
+        h = np.array([t.h for t in pairs])
+    terms = (A, b, bd, h)
     if sampled_data:  # b and bd at the end of the hold (module docstring)
         dt = control_dt
         A = (1.0 + (k1 + k2) * dt + k1 * k2 * dt**2) * A
@@ -212,7 +227,7 @@ def model_rows(
     return ModelRows(
         A,
         c_model,
-        barriers,
+        terms,
         g0_low,
         modelled - start,
         time.perf_counter() - modelled,
