@@ -19,6 +19,7 @@ same barrier with the sphere inflated by ``rho`` and its own ``p``, ``J``, ``Jdo
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -114,6 +115,16 @@ def barrier_terms(sphere: Sphere, kinematics: ToolKinematics, qd: ArrayLike) -> 
     )
 
 
+@functools.lru_cache(maxsize=64)
+def sphere_arrays(spheres: tuple[Sphere, ...]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The centres (k, 3) m and radii (k,) m of ``spheres`` as read-only arrays, made once per
+    tuple of spheres (the filter asks at every step)."""
+    centres = np.array([sphere.center for sphere in spheres], dtype=np.float64).reshape(-1, 3)
+    radii = np.array([sphere.radius for sphere in spheres], dtype=np.float64)
+    centres.flags.writeable = radii.flags.writeable = False
+    return centres, radii
+
+
 def sphere_terms(
     centres: NDArray[np.float64],
     radii: NDArray[np.float64],
@@ -127,7 +138,7 @@ def sphere_terms(
     a = 2.0 * offsets @ kinematics.J
     tool_velocity = kinematics.J @ qd
     h = 2.0 * (tool_velocity @ tool_velocity) + 2.0 * (offsets @ kinematics.jdot_qd)
-    b = (offsets * offsets).sum(axis=1) - radii * radii
+    b = np.add.reduce(offsets * offsets, axis=1) - radii * radii
     return a, b, a @ qd, h
 
 

@@ -52,12 +52,20 @@ def test_dynamics_terms_equal_the_separate_calls(robot: RobotModel) -> None:
         np.testing.assert_array_equal(bias, robot.bias_forces(q, qd))
         np.testing.assert_array_equal(gravity, robot.gravity(q))
     # the nominal model's acceleration terms from them, with and without gravity known
-    for scales in (ModelScales(0.8, 0.9, 0.0), ModelScales(0.7, 0.5, 0.5)):
-        nominal = NominalModel(robot, scales)
-        x = np.r_[q, qd]
-        f0_low, _ = nominal.acceleration_terms(x)
-        expected = -np.linalg.solve(nominal.mass_matrix(q), nominal.bias_forces(q, qd))
-        np.testing.assert_allclose(f0_low, expected, rtol=1e-9, atol=1e-12)
+    # (one RNEA of a model copy with its gravity scaled: s_g / s_c, or s_g at rest if s_c = 0)
+    shared = NominalModel(robot)
+    for scales in (
+        ModelScales(0.8, 0.9, 0.0),
+        ModelScales(0.7, 0.5, 0.5),
+        ModelScales(0.8, 0.0, 0.6),
+        ModelScales(0.9, 0.0, 0.0),
+    ):
+        shared.scales = scales  # the scales replaced: the bias model follows them
+        for nominal in (NominalModel(robot, scales), shared):
+            x = np.r_[q, qd]
+            f0_low, _ = nominal.acceleration_terms(x)
+            expected = -np.linalg.solve(nominal.mass_matrix(q), nominal.bias_forces(q, qd))
+            np.testing.assert_allclose(f0_low, expected, rtol=1e-9, atol=1e-12)
     with pytest.raises(ValueError, match="qd must be finite"):
         robot.dynamics_terms(q, np.full(6, np.nan))
 

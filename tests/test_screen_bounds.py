@@ -57,9 +57,7 @@ def test_mean_bound_holds_the_exact_mean_near_and_far(
         next(gp.screening_walk(kept, u))  # its exact mean is kept
         bound = gp.mean_bound(query / STATE_SCALES, _ys(u))
         assert bound is not None
-        centre, error = bound
-        centre = gp.target_std * centre + gp.target_mean  # physical
-        error = gp.target_std * error
+        centre, error = bound  # physical units
         assert np.all(error >= 0.0)
         exact = gp.posterior(query).mean @ np.concatenate([[1.0], u])  # (6,)
         tol = 1e-9 * (1.0 + np.abs(exact))
@@ -92,18 +90,15 @@ def test_std_bound_is_never_below_the_exact_posteriors(
         exact = gp.posterior(query)
         y = np.concatenate([[1.0], u])
         exact_std = np.sqrt(np.einsum("ijk,j,k->i", exact.cov, y, y))
-        ours = gp.target_std * std
+        ours = std  # physical units
         assert np.all(ours >= exact_std * (1.0 - 1e-9)), (scale, ours, exact_std)
-        physical_per = per * np.sqrt(gp._variance_scale)  # per-coefficient, physical
-        assert np.all(physical_per >= np.sqrt(np.einsum("ijj->ij", exact.cov)) * (1 - 1e-9))
+        assert np.all(per >= np.sqrt(np.einsum("ijj->ij", exact.cov)) * (1 - 1e-9))
         # at the kept state: level 1's own standard deviation there
         level_one = gp.screening_posterior(kept, 1)
         at_kept = gp.std_bound(kept / STATE_SCALES, _ys(u))
         assert at_kept is not None
         np.testing.assert_allclose(
-            gp.target_std * at_kept[0],
-            np.sqrt(np.einsum("ijk,j,k->i", level_one.cov, y, y)),
-            rtol=1e-9,
+            at_kept[0], np.sqrt(np.einsum("ijk,j,k->i", level_one.cov, y, y)), rtol=1e-9
         )
         ratios[scale].append(float(np.median(ours / exact_std)))
     # near the kept state the bound is level 1's (within a few per cent of it at 1e-3)
@@ -214,9 +209,9 @@ def test_kept_rings_share_their_states_through_a_copy_and_a_pickle(
         walked, nearby = next(walk), next(walk)  # the bounded steps: nothing new kept yet
         assert alone is not None and std is not None
         assert (walked.level, walked.bounded, nearby.level, nearby.bounded) == (0, True, 2, True)
-        np.testing.assert_allclose(walked.mean, twin.target_std * alone[0] + twin.target_mean)
-        np.testing.assert_allclose(walked.mean_error, twin.target_std * alone[1])
+        np.testing.assert_allclose(walked.mean, alone[0])
+        np.testing.assert_allclose(walked.mean_error, alone[1])
         # the nearest kept state is the twin's newest (1e-3 away): a tight interval
         exact = twin.posterior(query).mean @ np.concatenate([[1.0], u])
         assert np.all(np.abs(exact - walked.mean) <= walked.mean_error + 1e-9)
-        np.testing.assert_allclose(nearby.variance, (twin.target_std * std[0]) ** 2)
+        np.testing.assert_allclose(nearby.variance, std[0] ** 2)

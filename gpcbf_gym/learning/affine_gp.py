@@ -290,6 +290,7 @@ class AffineGP:
         scale = np.concatenate([[1.0], 1.0 / TORQUE_SCALES])  # y = T [1, u]
         self._coordinate_scale = scale  # (7,)
         self._mean_scale = self.target_std[:, None] * scale[None, :]  # (6, 7): to physical
+        self._target_var = self.target_std**2
         self._cov_scale = (self.target_std**2)[:, None, None] * np.outer(scale, scale)[None]
         self._variance_scale = (self.target_std**2)[:, None] * (scale**2)[None, :]  # (6, 7)
         self._cache_posterior()
@@ -375,13 +376,15 @@ class AffineGP:
         # the RKHS norm of output i's posterior mean minus its prior mean, sum_a alpha_ia
         # k_i(., z_a) in the compound kernel's space: sqrt(alpha^T K alpha) (mean_bound)
         norm_sq = np.einsum("ia,ia->i", self._alpha, (compound @ self._alpha[:, :, None])[..., 0])
-        self._mean_norm = np.sqrt(np.maximum(norm_sq, 0.0))  # (6,)
-        self._two_outputscale = 2.0 * self._outputscale  # (6, 7)
+        # the bounds from kept states, physical units (Delta's): ||g_i|| times target_std_i;
+        # -2 s_ij and -1/2 l^-2 so that expm1 of one product gives minus the distances' gaps
+        self._mean_norm = self.target_std * np.sqrt(np.maximum(norm_sq, 0.0))  # (6,)
+        self._minus_two_outputscale = -2.0 * self._outputscale  # (6, 7)
+        self._minus_half_inv_lengthscale_sq_t = -0.5 * self._inv_lengthscale_sq.T  # (12, 42)
         # both rings' states in one array, so one kernel-distance product serves both bounds
         self._kept_states = np.zeros((2 * KEPT_STATES, 2 * N_JOINTS))
-        self._kept_means = _KeptStates(  # standardised, prior mean in
-            (N_JOINTS, N_COEFFICIENTS), self._kept_states, 0
-        )
+        # physical outputs, standardised inputs: Delta_i = mean_i^T [1, u / s], y^T S_i y
+        self._kept_means = _KeptStates((N_JOINTS, N_COEFFICIENTS), self._kept_states, 0)
         self._kept_covariances = _KeptStates(
             (N_JOINTS, N_COEFFICIENTS, N_COEFFICIENTS), self._kept_states, KEPT_STATES
         )
@@ -729,7 +732,9 @@ class AffineGP:
         ys = self._standardised(u)
         prior = self._outputscale @ (ys * ys)  # (6,): y^T P y, P diagonal
         scaled = entry.x / STATE_SCALES
-        self._kept_means.add(scaled, entry.mean(self))
+        kept = entry.mean(self) * self.target_std[:, None]  # Delta_i = kept_i^T [1, u / s]
+        kept[:, 0] += self.target_mean
+        self._kept_means.add(scaled, kept)
         mean = entry.mean(self) * self._mean_scale
         mean[:, 0] += self.target_mean
         var_scale = self.target_std**2
@@ -741,7 +746,7 @@ class AffineGP:
         if self.screening_levels < 2:
             return
         cov_S = self._subset_covariance(self._subset_covariances(entry))
-        self._kept_covariances.add(scaled, cov_S)
+        self._kept_covariances.add(scaled, cov_S * self._target_var[:, None, None])
         variance, per_coefficient = self._level_one(cov_S, ys, coefficients)
         yield mean, var_scale * variance, per_coefficient
 
@@ -768,30 +773,18 @@ class AffineGP:
         """
         u = checked_array("u", u, (N_JOINTS,))
         x = checked_array("x", x, (2 * N_JOINTS,))
-        ys = self._standardised(u)
-        scaled = x / STATE_SCALES
-        bound = None
         if bounded and self._kept_means.count:
-            distances = self._distances(scaled, self._kept_states)  # both rings at once
-            bound = self.mean_bound(scaled, ys, distances[:KEPT_STATES])
-        if bound is not None:
-            centre, error = bound
-            mean_u = self.target_std * centre + self.target_mean
-            error = self.target_std * error
-            var_scale = self.target_std**2
-            prior = var_scale * (self._outputscale @ (ys * ys))
+            ys = self._standardised(u)
+            scaled = x / STATE_SCALES
+            roots = self._roots(scaled, ys, self._kept_states)  # both rings in one product
+            mean, error = self._mean_interval(ys, roots[:KEPT_STATES])
+            prior = self._target_var * (self._outputscale @ (ys * ys))
             prior_coefficients = self._outputscale * self._variance_scale if coefficients else None
-            yield ScreeningStep(0, True, mean_u, error, prior, prior_coefficients)
-            two_levels = self.screening_levels > 1
-            nearby = (
-                self.std_bound(scaled, ys, coefficients, distances[KEPT_STATES:])
-                if two_levels
-                else None
-            )
-            if nearby is not None:
-                std, per = nearby
-                per = None if per is None else per * per * self._variance_scale
-                yield ScreeningStep(2, True, mean_u, error, var_scale * std * std, per)
+            yield ScreeningStep(0, True, mean, error, prior, prior_coefficients)
+            if self.screening_levels > 1 and self._kept_covariances.count:
+                std, per = self._nearby_std(scaled, ys, roots[KEPT_STATES:], coefficients)
+                per = None if per is None else per * per
+                yield ScreeningStep(2, True, mean, error, std * std, per)
         y = np.concatenate([[1.0], u])
         zero = np.zeros(N_JOINTS)
         for level, (mean, variance, per) in enumerate(self.screening_levels_at(x, u, coefficients)):
@@ -802,69 +795,89 @@ class AffineGP:
     ) -> NDArray[np.float64]:
         """(n, 6, 7) ``2 s_ij (1 - k_ij(x, x') / s_ij)``, the squared feature distances of
         each coefficient's kernel between the scaled state ``scaled`` (12,) and ``states``
-        (n, 12)."""
+        (n, 12) (``>= 0``)."""
         d = scaled - states
-        exponent = (d * d) @ self._inv_lengthscale_sq.T  # (n, 42)
-        exponent *= -0.5
-        gap = -np.expm1(exponent)  # 1 - k / s, no cancellation near 0
-        return gap.reshape(len(states), N_JOINTS, N_COEFFICIENTS) * self._two_outputscale
+        gap = np.expm1((d * d) @ self._minus_half_inv_lengthscale_sq_t)  # k / s - 1, exact near 0
+        return gap.reshape(len(states), N_JOINTS, N_COEFFICIENTS) * self._minus_two_outputscale
 
-    def mean_bound(
-        self,
-        scaled: NDArray[np.float64],
-        ys: NDArray[np.float64],
-        distances: NDArray[np.float64] | None = None,
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-        """An interval for the exact posterior mean of ``y^T f_i`` at the scaled state
-        ``scaled`` (12,) and standardised ``ys = [1, u / s]`` (7,), from a kept state's exact
-        mean (the one of the last :data:`KEPT_STATES` whose bound is tightest), without the
-        query's kernel values: ``(centre, error)`` (6,) each, standardised, or None if no state
-        is kept. The mean minus the prior mean is ``g_i = sum_a alpha_ia k_i(., z_a)`` in the
-        RKHS of the compound kernel ``k_i``, so by Cauchy-Schwarz ``|g_i(x, y) - g_i(x', y)| <=
-        ||g_i|| ||k_i(., (x, y)) - k_i(., (x', y))||``, with ``||g_i||^2 = alpha_i^T K_i
-        alpha_i`` (cached) and the second norm squared ``sum_j y_j^2 2 s_ij (1 - k_ij(x, x') /
-        s_ij)``: exact, whatever the distance (it only grows with it). ``distances``: the kept
-        states' :meth:`_distances` if the caller has them (rows past the kept count ignored)."""
+    def _roots(
+        self, scaled: NDArray[np.float64], ys: NDArray[np.float64], states: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """(n, 6) ``||phi_i(x, y) - phi_i(x', y)||`` for each of ``states`` (n, 12) (scaled) and
+        output ``i``, standardised: the feature distance the bounds from kept states grow
+        with, ``sqrt(sum_j y_j^2 2 s_ij (1 - k_ij(x, x') / s_ij))``, from one product and one
+        ``expm1`` for all of them."""
+        d = scaled - states
+        gap = np.expm1((d * d) @ self._minus_half_inv_lengthscale_sq_t)  # (n, 42), <= 0
+        weights = self._minus_two_outputscale * (ys * ys)  # (6, 7), <= 0: the product >= 0
+        products = gap.reshape(len(states), N_JOINTS, N_COEFFICIENTS) * weights
+        return np.sqrt(np.add.reduce(products, axis=2))
+
+    def _mean_interval(
+        self, ys: NDArray[np.float64], roots: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`mean_bound` from the kept means' :meth:`_roots` (rows past the count
+        ignored)."""
         states, means = self._kept_means.kept()
-        n = len(states)
-        if n == 0:
-            return None
-        if distances is None:
-            distances = self._distances(scaled, states)
-        spread = distances[:n] @ (ys * ys)  # (n, 6)
-        error = self._mean_norm * np.sqrt(np.maximum(spread, 0.0))
-        best = int(np.argmin(error @ self.target_std))
+        error = roots[: len(states)] * self._mean_norm  # (n, 6)
+        best = int(np.add.reduce(error, axis=1).argmin())  # (no numpy wrappers: ~2 us less)
         return means[best] @ ys, error[best]
 
-    def std_bound(
+    def _nearby_std(
         self,
         scaled: NDArray[np.float64],
         ys: NDArray[np.float64],
-        coefficients: bool = False,
-        distances: NDArray[np.float64] | None = None,
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None] | None:
-        """An upper bound on the exact posterior standard deviation of ``y^T f_i`` (6,) at the
-        scaled state ``scaled`` (12,) and ``ys`` (7,), standardised, from a kept state's
-        level-1 covariance (the tightest of the last :data:`KEPT_STATES`), and with
-        ``coefficients`` the same for each coefficient (6, 7) (``ys`` a unit vector); None if
-        none is kept. A posterior standard deviation is the norm of the feature ``phi(x, y)``
-        projected off the data's span (in the space that adds the noise), so it is 1-Lipschitz
-        in the feature distance: ``sigma(x, y) <= sigma(x', y) + ||phi(x, y) - phi(x', y)||``,
-        and the level-1 one at ``x'`` is never below the exact one there. ``distances`` as in
-        :meth:`mean_bound`."""
+        roots: NDArray[np.float64],
+        coefficients: bool,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """:meth:`std_bound` from the kept covariances' :meth:`_roots` (rows past the count
+        ignored)."""
         states, covariances = self._kept_covariances.kept()
         n = len(states)
-        if n == 0:
-            return None
-        distances = self._distances(scaled, states) if distances is None else distances[:n]
-        at = (covariances @ ys) @ ys  # (n, 6) y^T S y
-        std = np.sqrt(np.maximum(at, 0.0)) + np.sqrt(np.maximum(distances @ (ys * ys), 0.0))
-        best = int(np.argmin(std @ self.target_std))
+        at = (covariances @ ys) @ ys  # (n, 6) y^T S y, physical
+        std = np.sqrt(np.maximum(at, 0.0)) + roots[:n] * self.target_std
+        best = int(np.add.reduce(std, axis=1).argmin())
         if not coefficients:
             return std[best], None
-        diagonal = np.einsum("ijj->ij", covariances[best])
-        per = np.sqrt(np.maximum(diagonal, 0.0)) + np.sqrt(np.maximum(distances[best], 0.0))
-        return std[best], per
+        diagonal = np.sqrt(np.maximum(np.einsum("ijj->ij", covariances[best]), 0.0))
+        distances = self._distances(scaled, states[best : best + 1])[0]  # (6, 7)
+        diagonal *= self._coordinate_scale  # the coefficients of [1, u], not of [1, u / s]
+        return std[best], diagonal + np.sqrt(distances) * self._mean_scale
+
+    def mean_bound(
+        self, scaled: NDArray[np.float64], ys: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """An interval for the exact posterior mean of ``Delta_i(x, u) = y^T f_i`` at the
+        scaled state ``scaled`` (12,) and standardised ``ys = [1, u / s]`` (7,), from a kept
+        state's exact mean (the one of the last :data:`KEPT_STATES` whose bound is tightest),
+        without the query's kernel values: ``(centre, error)`` (6,) each, physical units
+        (rad/s^2), or None if no state is kept. The mean minus the prior mean is ``g_i =
+        sum_a alpha_ia k_i(., z_a)`` in the RKHS of the compound kernel ``k_i``, so by
+        Cauchy-Schwarz ``|g_i(x, y) - g_i(x', y)| <= ||g_i|| ||k_i(., (x, y)) - k_i(., (x',
+        y))||``, with ``||g_i||^2 = alpha_i^T K_i alpha_i`` (cached) and the second norm
+        squared ``sum_j y_j^2 2 s_ij (1 - k_ij(x, x') / s_ij)``: exact, whatever the distance
+        (it only grows with it)."""
+        states, _ = self._kept_means.kept()
+        if len(states) == 0:
+            return None
+        return self._mean_interval(ys, self._roots(scaled, ys, states))
+
+    def std_bound(
+        self, scaled: NDArray[np.float64], ys: NDArray[np.float64], coefficients: bool = False
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None] | None:
+        """An upper bound on the exact posterior standard deviation of ``Delta_i(x, u) = y^T
+        f_i`` (6,) at the scaled state ``scaled`` (12,) and ``ys`` (7,), physical units, from
+        a kept state's level-1 covariance (the tightest of the last :data:`KEPT_STATES`), and
+        with ``coefficients`` the same for each coefficient of ``[1, u]`` (6, 7) (rad/s^2 and
+        rad/s^2 per Nm); None if none is kept. A posterior standard deviation is the norm of
+        the feature ``phi(x, y)`` projected off the data's span (in the space that adds the
+        noise), so it is 1-Lipschitz in the feature distance: ``sigma(x, y) <= sigma(x', y) +
+        ||phi(x, y) - phi(x', y)||``, and the level-1 one at ``x'`` is never below the exact
+        one there."""
+        states, _ = self._kept_covariances.kept()
+        if len(states) == 0:
+            return None
+        return self._nearby_std(scaled, ys, self._roots(scaled, ys, states), coefficients)
 
     def _subset_covariance(self, C_S: NDArray[np.float64]) -> NDArray[np.float64]:
         """Level 1's covariance (6, 7, 7), standardised, from the subset's ``C_S`` (6, 7, m)."""

@@ -33,6 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_triangular
 from scipy.linalg.lapack import dtrtri
 
+from gpcbf_gym.robot._validate import all_finite
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
 STATE_SCALES = np.ones(2 * N_JOINTS)
@@ -293,7 +294,7 @@ def checked_array(
     array = array.astype(np.float64)
     if shape is not None and array.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
-    if not np.isfinite(array).all():
+    if not all_finite(array):
         raise ValueError(f"{name} must be finite, got {array}")
     if positive and np.any(array <= 0.0):
         raise ValueError(f"{name} must be > 0, got {array}")

@@ -175,15 +175,14 @@ class RobotModel:
         self, q: NDArray[np.float64], qd: NDArray[np.float64]
     ) -> ToolKinematics:
         """:meth:`tool_kinematics` of ``q``, ``qd`` already checked (6 finite float64 each)."""
-        model, data = self.model, self.data
+        model, data, tool = self.model, self.data, self._tool_id
         pin.forwardKinematics(model, data, q, qd, self._zero)
-        pin.updateFramePlacement(model, data, self._tool_id)
-        p = data.oMf[self._tool_id].translation.copy()
+        p = pin.updateFramePlacement(model, data, tool).translation.copy()
         jdot_qd = pin.getFrameClassicalAcceleration(
-            model, data, self._tool_id, pin.LOCAL_WORLD_ALIGNED
+            model, data, tool, pin.LOCAL_WORLD_ALIGNED
         ).linear.copy()
-        pin.computeJointJacobians(model, data, q)
-        J = pin.getFrameJacobian(model, data, self._tool_id, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
+        pin.computeJointJacobians(model, data)  # at the placements forwardKinematics left
+        J = pin.getFrameJacobian(model, data, tool, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
         return ToolKinematics(p=p, J=J, jdot_qd=jdot_qd)
 
     # -- control points ---------------------------------------------------------------------

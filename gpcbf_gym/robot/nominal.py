@@ -19,13 +19,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS
-from gpcbf_gym.robot.model import RobotModel, ToolKinematics
+from gpcbf_gym.robot.model import RobotModel, ToolKinematics, _symmetric_from_upper
 from gpcbf_gym.robot.points import ControlPoint
 
 
@@ -74,6 +76,13 @@ class NominalModel:
     def __init__(self, robot: RobotModel, scales: ModelScales | None = None) -> None:
         self.robot = robot
         self.scales = scales if scales is not None else ModelScales()
+        self._bias: _BiasModel | None = None
+        self._zero = np.zeros(N_JOINTS)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_bias"] = None  # a cache of Pinocchio objects, made again when first needed
+        return state
 
     def mass_matrix(self, q: ArrayLike) -> NDArray[np.float64]:
         """(6, 6) nominal inertia ``Mh(q)``, kg m^2."""
@@ -113,10 +122,20 @@ class NominalModel:
     def _acceleration_terms(
         self, q: NDArray[np.float64], qd: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """:meth:`acceleration_terms` of a checked state."""
-        M_inv, bias, gravity = self.robot.checked_dynamics_terms(q, qd)
-        g0_low = M_inv / self.scales.mass  # Mh^-1 = M^-1 / s_m
-        return -g0_low @ self._scaled_bias(bias, gravity), g0_low
+        """:meth:`acceleration_terms` of a checked state: ``M^-1`` and one inverse-dynamics
+        pass of :class:`_BiasModel` (the nominal bias over ``s_c``)."""
+        bias = self._bias_model()
+        model, data = bias.model, bias.data
+        g0_low = _symmetric_from_upper(pin.computeMinverse(model, data, q)) / self.scales.mass
+        tau = pin.rnea(model, data, q, qd if bias.moving else self._zero, self._zero)
+        return (g0_low @ tau) * bias.factor, g0_low  # -Mh^-1 (Ch qd + Gh)
+
+    def _bias_model(self) -> _BiasModel:
+        """The :class:`_BiasModel` of the current ``scales`` (made again if they changed)."""
+        bias = self._bias
+        if bias is None or bias.scales is not self.scales:
+            bias = self._bias = _BiasModel.of(self.robot, self.scales)
+        return bias
 
     def f0(self, x: ArrayLike) -> NDArray[np.float64]:
         """(12,) nominal drift ``[qd; -Mh^-1 (Ch qd + Gh)]``."""
@@ -138,6 +157,30 @@ class NominalModel:
     ) -> tuple[ToolKinematics, ...]:
         """Exact kinematics of every control point (:meth:`RobotModel.points_kinematics`)."""
         return self.robot.points_kinematics(q, qd, points)
+
+
+@dataclass(frozen=True)
+class _BiasModel:
+    """A copy of the robot's Pinocchio model whose gravity is scaled so that one RNEA at
+    ``(q, qd)`` (``qd`` zero if not ``moving``) gives the nominal bias over ``s_c``: ``Ch qd + Gh
+    = s_c (C qd + (s_g / s_c) G)`` (with ``s_c = 0``: ``s_g G`` at rest), and ``factor`` the
+    scale that makes ``Mh^-1`` times it ``-Mh^-1 (Ch qd + Gh)``. The inertias are the robot's,
+    so its ``computeMinverse`` is the robot's ``M^-1``."""
+
+    scales: ModelScales
+    model: Any
+    data: Any
+    factor: float
+    moving: bool
+
+    @classmethod
+    def of(cls, robot: RobotModel, scales: ModelScales) -> _BiasModel:
+        moving = scales.coriolis > 0.0
+        model = pin.Model(robot.model)
+        ratio = scales.gravity / scales.coriolis if moving else scales.gravity
+        model.gravity.linear = robot.model.gravity.linear * ratio
+        factor = -(scales.coriolis if moving else 1.0)
+        return cls(scales, model, model.createData(), factor, moving)
 
 
 def model_uncertainty(

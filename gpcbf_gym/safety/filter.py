@@ -377,7 +377,7 @@ class GPHOCBFFilter:
             )
         )
         for step, terms in enumerate(levels):
-            if (model_part + terms.lower >= 0.0).all():
+            if all((model_part + terms.lower >= 0.0).tolist()):  # NaN: False
                 level = step if terms.level is None else terms.level
                 return part, model_part + terms.cone, terms, time.perf_counter() - start, level
         return None
@@ -400,7 +400,7 @@ class GPHOCBFFilter:
             psi1=part.psi1.copy(),
             margin=margin,
             slack=np.zeros(len(margin)),
-            feasible=bool((margin >= -self._tol).all()),
+            feasible=all((margin >= -self._tol).tolist()),
             solver_status="inactive",
             solve_time_s=time.perf_counter() - start,
             timings={
@@ -431,7 +431,7 @@ class GPHOCBFFilter:
         centred = self.config.bound_centre == "nominal" and bool(
             getattr(self.uncertainty, "centres", False)
         )
-        in_box = bool((np.abs(u_nom) <= self.limits).all())
+        in_box = all((np.abs(u_nom) <= self.limits).tolist())  # a list: faster on 6 numbers
         if in_box and self.screens:
             screened = self._screen(x, u_nom, centred)
             if screened is not None:

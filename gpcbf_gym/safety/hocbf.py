@@ -61,7 +61,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym.barrier import BarrierTerms, Sphere, pair_terms, sphere_terms
+from gpcbf_gym.barrier import BarrierTerms, Sphere, pair_terms, sphere_arrays, sphere_terms
 from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.safety.bounds import RowBounds, UncertaintySource
 from gpcbf_gym.types import ControlModel
@@ -195,9 +195,7 @@ def model_rows(
         f0_low, g0_low = model.acceleration_terms(x)
     modelled = time.perf_counter()
     if points is None:
-        centres = np.array([sphere.center for sphere in obstacles]).reshape(-1, 3)
-        radii = np.array([sphere.radius for sphere in obstacles])
-        A, b, bd, h = sphere_terms(centres, radii, kinematics, qd)
+        A, b, bd, h = sphere_terms(*sphere_arrays(tuple(obstacles)), kinematics, qd)
     else:
         pairs = pair_terms(obstacles, points, many, qd)
         A = np.array([t.a for t in pairs]).reshape(len(pairs), 6)
