@@ -8,6 +8,7 @@ import pytest
 from gpcbf_gym.envs.sim import PyBulletSim
 from gpcbf_gym.envs.ur3_sim import UR3Sim
 from gpcbf_gym.robot import ModelScales, NominalModel, RobotModel, model_uncertainty
+from gpcbf_gym.robot._validate import all_finite
 from tests.conftest import random_states
 
 
@@ -225,3 +226,20 @@ def test_unreadable_urdf_raises(tmp_path) -> None:  # type: ignore[no-untyped-de
     broken.write_text("<robot name='x'><link name='a'/>")
     with pytest.raises(ValueError):
         RobotModel.from_urdf(broken)
+
+
+@pytest.mark.parametrize("shape", [(1,), (12,), (6, 7), (65,), (2000,)])
+def test_all_finite_finds_every_nan_and_infinity(shape: tuple[int, ...]) -> None:
+    """The input checks' finiteness test (a Python loop up to 64 entries, numpy above): every
+    NaN, +inf and -inf at any position is found, and finite extremes pass."""
+    rng = np.random.default_rng(7)
+    array = rng.normal(0.0, 1.0, shape)
+    assert all_finite(array)
+    extremes = array.copy().ravel()
+    extremes[0], extremes[-1] = np.finfo(np.float64).max, -np.finfo(np.float64).max
+    assert all_finite(extremes.reshape(shape))  # finite, though their sum is not
+    for bad in (np.nan, np.inf, -np.inf):
+        for index in {0, array.size // 2, array.size - 1}:
+            broken = array.copy().ravel()
+            broken[index] = bad
+            assert not all_finite(broken.reshape(shape)), (bad, index)
