@@ -103,6 +103,7 @@ def _time_filter(
     parts: dict[str, list[float]] = {p: [] for p in (*PARTS, "observe_s")}
     active = screened = bounded = 0
     levels: dict[int, int] = {}
+    by_step: dict[str, list[float]] = {}  # the step times by what the screen did
     for k, (x, u) in enumerate(zip(states[warmup:], torques[warmup:], strict=True)):
         u_safe, report = flt.filter(x, u)
         start = time.perf_counter()
@@ -117,6 +118,12 @@ def _time_filter(
         bounded += bool(report.screen_bounded_mean)
         if report.screen_level is not None:
             levels[report.screen_level] = levels.get(report.screen_level, 0) + 1
+        walk = (
+            f"level {report.screen_level}{', bounded' if report.screen_bounded_mean else ''}"
+            if report.screened
+            else "not screened"
+        )
+        by_step.setdefault(walk, []).append(totals[-1])
     ms = lambda v: 1e3 * np.asarray(v)  # noqa: E731
     return {
         "steps": len(totals),
@@ -129,6 +136,9 @@ def _time_filter(
         "total_ms_median": float(np.median(ms(totals))),
         "total_ms_p90": float(np.percentile(ms(totals), 90)),
         "total_ms_mean": float(np.mean(ms(totals))),
+        "step_ms_median_by_screen": {
+            walk: float(np.median(ms(times))) for walk, times in sorted(by_step.items())
+        },
         **{f"{p[:-2]}_ms_median": float(np.median(ms(parts[p]))) for p in parts},
         **{f"{p[:-2]}_ms_p90": float(np.percentile(ms(parts[p]), 90)) for p in parts},
     }
@@ -499,6 +509,13 @@ def main() -> None:
             f"{r['screened_fraction']:.2f}{_levels(r)} | {ratio or ''} | "
             f"{r['fit_s']:.1f} ({r['fit_iterations']} it) |"
         )
+    screened_rows = [r for r in affine_rows if r["screen"]]
+    if screened_rows:
+        print("\nStep median (ms) by what the screen did, screened rows:\n")
+        for r in screened_rows:
+            counts = r["step_ms_median_by_screen"]
+            parts = ", ".join(f"{walk} {ms:.3f}" for walk, ms in counts.items())
+            print(f"- N = {r['N']}, {r['posterior']}, window {r['online_window']}: {parts}")
     if calibrations:
         print(
             "\nCalibration (split conformal on one held-out Track episode, the visited states "
