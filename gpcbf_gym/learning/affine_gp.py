@@ -291,8 +291,8 @@ class AffineGP:
         self._coordinate_scale = scale  # (7,)
         self._mean_scale = self.target_std[:, None] * scale[None, :]  # (6, 7): to physical
         self._target_var = self.target_std**2
-        self._cov_scale = (self.target_std**2)[:, None, None] * np.outer(scale, scale)[None]
-        self._variance_scale = (self.target_std**2)[:, None] * (scale**2)[None, :]  # (6, 7)
+        self._cov_scale = self._target_var[:, None, None] * np.outer(scale, scale)[None]
+        self._variance_scale = self._target_var[:, None] * (scale**2)[None, :]  # (6, 7)
         self._cache_posterior()
         self._prior_std = np.sqrt(self._outputscale * self._variance_scale)
 
@@ -732,15 +732,13 @@ class AffineGP:
         ys = self._standardised(u)
         prior = self._outputscale @ (ys * ys)  # (6,): y^T P y, P diagonal
         scaled = entry.x / STATE_SCALES
-        kept = entry.mean(self) * self.target_std[:, None]  # Delta_i = kept_i^T [1, u / s]
-        kept[:, 0] += self.target_mean
-        self._kept_means.add(scaled, kept)
         mean = entry.mean(self) * self._mean_scale
         mean[:, 0] += self.target_mean
-        var_scale = self.target_std**2
+        # kept for the states after: Delta_i = kept_i^T [1, u / s] (the coordinates of ys)
+        self._kept_means.add(scaled, mean / self._coordinate_scale)
         yield (
             mean,
-            var_scale * prior,
+            self._target_var * prior,
             self._outputscale * self._variance_scale if coefficients else None,
         )
         if self.screening_levels < 2:
@@ -748,7 +746,7 @@ class AffineGP:
         cov_S = self._subset_covariance(self._subset_covariances(entry))
         self._kept_covariances.add(scaled, cov_S * self._target_var[:, None, None])
         variance, per_coefficient = self._level_one(cov_S, ys, coefficients)
-        yield mean, var_scale * variance, per_coefficient
+        yield mean, self._target_var * variance, per_coefficient
 
     def screening_walk(
         self, x: ArrayLike, u: ArrayLike, coefficients: bool = True, bounded: bool = True
@@ -807,11 +805,7 @@ class AffineGP:
         output ``i``, standardised: the feature distance the bounds from kept states grow
         with, ``sqrt(sum_j y_j^2 2 s_ij (1 - k_ij(x, x') / s_ij))``, from one product and one
         ``expm1`` for all of them."""
-        d = scaled - states
-        gap = np.expm1((d * d) @ self._minus_half_inv_lengthscale_sq_t)  # (n, 42), <= 0
-        weights = self._minus_two_outputscale * (ys * ys)  # (6, 7), <= 0: the product >= 0
-        products = gap.reshape(len(states), N_JOINTS, N_COEFFICIENTS) * weights
-        return np.sqrt(np.add.reduce(products, axis=2))
+        return np.sqrt(self._distances(scaled, states) @ (ys * ys))  # both factors >= 0
 
     def _mean_interval(
         self, ys: NDArray[np.float64], roots: NDArray[np.float64]

@@ -143,10 +143,13 @@ class ModelRows:
     model_s: float
     assembly_s: float
     f0_low: NDArray[np.float64]
-    b: NDArray[np.float64]
-    """(k,) the barrier values, m^2."""
     psi1: NDArray[np.float64]
     """(k,) ``bd + k1 b``, m^2/s."""
+
+    @property
+    def b(self) -> NDArray[np.float64]:
+        """(k,) the barrier values, m^2."""
+        return self.terms[1]
 
     @cached_property
     def barriers(self) -> tuple[BarrierTerms, ...]:
@@ -230,7 +233,6 @@ def model_rows(
         modelled - start,
         time.perf_counter() - modelled,
         f0_low,
-        b,
         psi1,
     )
 
