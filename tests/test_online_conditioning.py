@@ -144,6 +144,7 @@ def test_filter_learns_from_observed_steps_on_its_own_copy(
         core.observe(x, u, qdd)
         assert core.uncertainty.online_samples == min(step // 2 + 1, 4)  # type: ignore[attr-defined]
     window = core.uncertainty.window  # type: ignore[attr-defined]
+    window._integrate()  # completes the samples the window defers to its next query
     residual = window._e[:, 0] * affine.gp.target_std  # what it conditioned on
     mean_before = affine.gp.posterior(x).mean @ np.concatenate([[1.0], u])
     np.testing.assert_allclose(
@@ -230,6 +231,41 @@ def test_window_samples_added_without_features_integrate_to_the_same_posterior(
         a, b = gp.posterior(x, lazy), gp.posterior(x, eager)
         np.testing.assert_allclose(a.mean, b.mean, atol=1e-9 * np.abs(b.mean).max())
         np.testing.assert_allclose(a.cov, b.cov, atol=1e-10 * np.abs(b.cov).max())
+
+
+def test_window_defers_a_screened_samples_kernel_row_and_skips_replaced_ones(
+    affine: AffineGPUncertainty, data: UncertaintyDataset, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A sample whose state's kernel values are not cached (the filter screened it) is stored
+    without its ``O(N)`` row; the next query computes the rows of the samples still in the
+    ring, never those replaced before it, and gets the posterior of eagerly added ones."""
+    gp = affine.gp
+    samples = _samples(data, 5, seed=7)
+    eager = ConditioningWindow(gp, size=2)
+    for sample in samples[-2:]:
+        gp.kernel_rows(sample[0])  # the filter's exact mean caches the state's kernel values
+        eager.add(*sample)
+    calls: list[int] = []
+    kernels_at = gp.kernels_at
+
+    def counted(x: np.ndarray) -> object:
+        calls.append(1)
+        return kernels_at(x)
+
+    monkeypatch.setattr(gp, "kernels_at", counted)
+    lazy = ConditioningWindow(gp, size=2)
+    for sample in samples:
+        gp.kernel_rows(sample[0] + 1.0)  # another state is cached, not the sample's
+        lazy.add(*sample)
+    assert lazy._unrowed[:2].all()
+    calls.clear()
+    x = samples[0][0] + 0.03
+    a = gp.posterior(x, lazy)
+    assert len(calls) == 3  # the query's own kernel values and the two samples kept, not five
+    assert not lazy._unrowed.any()
+    b = gp.posterior(x, eager)
+    np.testing.assert_allclose(a.mean, b.mean, atol=1e-10 * np.abs(b.mean).max())
+    np.testing.assert_allclose(a.cov, b.cov, atol=1e-10 * np.abs(b.cov).max())
 
 
 def test_screening_posteriors_have_the_exact_mean_and_never_a_smaller_covariance(

@@ -537,7 +537,26 @@ class AffineGP:
         entry = self._entry(x)
         if entry.C is not None:
             return np.einsum("ijn,j->in", entry.C, y)
-        K = entry.kernels(self)
+        return self._compound(entry.kernels(self), y)
+
+    def cached_compound_row(
+        self, x: ArrayLike, y: NDArray[np.float64]
+    ) -> NDArray[np.float64] | None:
+        """:meth:`compound_row` if the kernel values at ``x`` are cached (a query at ``x``
+        computed them), else None: no kernel value is computed."""
+        entry = self._rows.get(np.asarray(x, dtype=np.float64).tobytes())
+        if entry is None or (entry.C is None and entry.K is None):
+            return None
+        return self.compound_row(x, y)
+
+    def compound_rows(self, X: NDArray[np.float64], Y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(6, N, n) :meth:`compound_row` of states ``X`` (n, 12) with kernel coordinates ``Y``
+        (n, 7) (finite; not checked), computed without the cache (neither read nor filled)."""
+        rows = [self._compound(self.kernels_at(x), y) for x, y in zip(X, Y, strict=True)]
+        return np.stack(rows, axis=-1) if rows else np.zeros((N_JOINTS, self.n_train, 0))
+
+    def _compound(self, K: _Kernels, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``sum_j y_j c_ij`` (6, N) from a state's kernel values (``C`` not formed)."""
         row = K.drift * (y[0] * self._Y[0])
         gains = self._gain_points
         Ky = K.gain.reshape(N_JOINTS, N_COEFFICIENTS - 1, len(gains))

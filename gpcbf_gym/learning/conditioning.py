@@ -19,11 +19,12 @@ window's observations ``t_w`` (noise ``s_i^2``, the fitted one):
 which is the Schur complement of the joint Gaussian: a posterior given more data, never a
 shortcut, so its variance is the exact GP's on ``N + m`` points. Cost: ``6 N`` kernel values and
 one ``(6, N, N)`` product per added sample, ``6 m^3 / 3`` to refactor ``S``, and ``6 x 7 x N x m``
-per query (0.8 Mflop at ``N = 400``, ``m = 50``). Adding a sample only stores it with its
-``O(N)`` row ``K_i(X, w)`` (from the query's cached kernel values); its kernel values with the
-window, its features and its rows of ``P`` wait for the next query that reads the window, which
-computes them for every sample added since at once (a filter that screened those steps never
-asked). The window is a ring: the oldest sample leaves
+per query (0.8 Mflop at ``N = 400``, ``m = 50``). Adding a sample only stores it, with its
+``O(N)`` row ``K_i(X, w)`` if the filter's query at that state left its kernel values cached; the
+rest (that row if not, its kernel values with the window, its features and its rows of ``P``)
+waits for the next query that reads the window, which computes them for every sample added
+since at once (a filter that screened those steps never asked), so a sample that leaves the
+ring before any query reads it costs nothing. The window is a ring: the oldest sample leaves
 when a new one arrives (a GP's posterior does not depend on the data's order).
 
 Measured (``benchmarks/random_scenarios.py``): on the Reach scenario with the largest
@@ -97,7 +98,9 @@ class ConditioningWindow:
         self._K = np.zeros((N_JOINTS, self.size, self.size))  # its prior cov K(w, w'): kept,
         # since it does not depend on the feature space (a re-projection needs only V_w)
         self._x = np.zeros((self.size, d))  # the samples' states
+        self._t = np.zeros((N_JOINTS, self.size))  # the observations t_w (standardised)
         self._pending = np.zeros(self.size, dtype=bool)  # V_w and P not computed yet
+        self._unrowed = np.zeros(self.size, dtype=bool)  # nor K(X, w) and e_w
         self._unkerneled = np.zeros(self.size, dtype=bool)  # nor K(w, .), nor the normalised w
         self._count, self._next = 0, 0
         self._factor: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
@@ -128,21 +131,21 @@ class ConditioningWindow:
         r = checked_array("r", r, (N_JOINTS,))
         V: NDArray[np.float64] | None
         y = gp.kernel_coordinates(u)
-        if self.source is gp:  # the features if the filter computed them (not if it screened)
-            c = gp.compound_row(x, y)  # K_i(X, w) = sum_j y_j c_ij
-            V = gp.cached_features(x)
+        if self.source is gp:  # the rows if the filter computed them (not if it screened)
+            c = gp.cached_compound_row(x, y)  # K_i(X, w) = sum_j y_j c_ij, or None
+            V = None if c is None else gp.cached_features(x)
         else:
             _, C, V = self.source.training_rows(x)
             c = np.einsum("ijn,j->in", C, y)
         self._sync()  # the rows may have come in a new feature space
-        mean = np.einsum("in,in->i", c, gp.alpha) + gp.prior_mean
-        target = (r - gp.target_mean) / gp.target_std
         slot = self._next
         self._x[slot] = x
         self._Yw[:, slot] = y
-        self._c[:, :, slot] = c
-        self._e[:, slot] = target - mean
+        self._t[:, slot] = (r - gp.target_mean) / gp.target_std
         self._unkerneled[slot] = True  # K(w, .) and P's row: at the next query (_integrate)
+        self._unrowed[slot] = c is None  # K(X, w) too: a sample replaced first never costs it
+        if c is not None:
+            self._set_rows(np.array([slot]), c[:, :, None])
         if V is None:  # L^-1 K(X, w) later too, for every such sample at once
             self._pending[slot] = True
         else:
@@ -176,14 +179,20 @@ class ConditioningWindow:
         cov -= Z.transpose(0, 2, 1) @ Z
 
     def _integrate(self) -> None:
-        """Complete the samples added since the last query: their kernel values with the window
-        (``K(w, w')``, one kernel evaluation for all of them), ``V_w = L^-1 K(X, w)`` of those
+        """Complete the samples added since the last query: the rows ``K(X, w)`` and
+        innovations of those added without their state's kernel values cached, their kernel
+        values with the window (``K(w, w')``, one kernel evaluation for all of them), ``V_w =
+        L^-1 K(X, w)`` of those
         added without the query's features (their state was screened, :meth:`GPHOCBFFilter.
         filter <gpcbf_gym.safety.GPHOCBFFilter.filter>`, or the feature space changed: one
         triangular product for all of them, which costs about what one sample's does, the
-        product reading ``L^-1`` once either way) and their rows of ``P``. An added sample
-        thus costs a query that screens nothing but its own ``O(N)`` row."""
+        product reading ``L^-1`` once either way) and their rows of ``P``. A sample the
+        ring replaces before a query reads it costs no kernel value at all."""
         n = self._count
+        unrowed = np.flatnonzero(self._unrowed[:n])
+        if len(unrowed):  # their state was screened: no kernel values at X were cached
+            self._set_rows(unrowed, self.gp.compound_rows(self._x[unrowed], self._Yw[:, unrowed].T))
+            self._unrowed[unrowed] = False
         stale_mask, pending_mask = self._unkerneled[:n], self._pending[:n]
         redo = np.flatnonzero(stale_mask | pending_mask)
         if not len(redo):
@@ -210,6 +219,14 @@ class ConditioningWindow:
             self._P[:, redo, :n] = rows
             self._P[:, :n, redo] = rows.transpose(0, 2, 1)
         self._factor = None
+
+    def _set_rows(self, slots: NDArray[np.intp], c: NDArray[np.float64]) -> None:
+        """Store the samples ``slots``' rows ``K_i(X, w)`` (6, N, s) and their innovations
+        ``e_w = t_w - mu_i(w)`` under the training data."""
+        gp = self.gp
+        self._c[:, :, slots] = c
+        mean = np.einsum("ins,in->is", c, gp.alpha) + gp.prior_mean[:, None]
+        self._e[:, slots] = self._t[:, slots] - mean
 
     def _sync(self) -> None:
         """If the row source's feature space changed, mark every sample for re-projection
