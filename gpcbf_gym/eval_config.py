@@ -129,6 +129,8 @@ class EvalConfig:
             the variances are calibrated on after the fit (split conformal,
             :mod:`gpcbf_gym.learning.calibration`), >= 0; 0: none.
         calibration_coverage: the coverage they certify for ``k_delta`` sigma, in (0, 1).
+        screen: the filter's screen (``FilterConfig.screen``: the nominal torque checked first
+            against sound looser rows, the exact posterior only where it does not pass).
 
     Raises:
         ValueError: naming the field, for a value out of its range (at construction, before
@@ -170,11 +172,14 @@ class EvalConfig:
     iterations: int = 0
     calibration_episodes: int = 0
     calibration_coverage: float = 0.95
+    screen: bool = FilterConfig().screen
 
     def __post_init__(self) -> None:
         if self.env not in gpcbf_gym.ENV_IDS:
             raise ValueError(f"env must be one of {sorted(gpcbf_gym.ENV_IDS)}, got {self.env!r}")
         parse_controllers(self.controllers)
+        if not isinstance(self.screen, bool):
+            raise ValueError(f"screen must be a bool, got {self.screen!r}")
         for name, low, strict in (
             ("mass_scale", 0.0, True),
             ("coriolis_scale", 0.0, False),
@@ -260,6 +265,7 @@ class EvalConfig:
             bound_centre=self.bound_centre,
             online_window=self.online_window,
             online_stride=self.online_stride,
+            screen=self.screen,
         )
 
     def env_kwargs(self) -> dict[str, Any]:

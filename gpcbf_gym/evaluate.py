@@ -282,6 +282,12 @@ def build_parser() -> argparse.ArgumentParser:
         "(measured accelerations, exact GP conditioning); 0: the fitted posterior alone",
     )
     p.add_argument(
+        "--screen",
+        action="store_true",
+        help="the filter's screen: check the nominal torque first against sound looser rows "
+        "(the exact posterior only where it does not pass; reports then the screen's)",
+    )
+    p.add_argument(
         "--online-stride",
         type=int,
         default=FilterConfig().online_stride,
@@ -634,6 +640,7 @@ def evaluate(config: EvalConfig) -> EvalResult:
             "bound_centre": filter_config.bound_centre,
             "online_window": filter_config.online_window,
             "online_stride": filter_config.online_stride,
+            "screen": filter_config.screen,
         },
         **log,
         "figures": [],  # the names write_results gives them

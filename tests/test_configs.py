@@ -45,6 +45,7 @@ def test_every_train_option_is_a_config_field_with_the_same_default() -> None:
         },
         {"env": "gpcbf_gym/UR3ObstacleReach-v0", "obstacle_count": 3},
         {"episode_seed": 7, "episodes": 2},
+        {"screen": True, "online_window": 0},
     ],
 )
 def test_to_argv_rebuilds_the_config(changes: dict[str, object]) -> None:
@@ -101,6 +102,13 @@ def test_eval_config_names_the_bad_field(changes: dict[str, object], field: str)
 def test_train_config_names_the_bad_field(changes: dict[str, object], field: str) -> None:
     with pytest.raises(ValueError, match=field):
         TrainConfig(**changes)  # type: ignore[arg-type]
+
+
+def test_eval_config_screens_only_when_told_to() -> None:
+    assert EvalConfig().filter_config().screen is False
+    assert EvalConfig.from_argv(["--screen"]).filter_config().screen is True
+    with pytest.raises(ValueError, match="screen must be a bool"):
+        EvalConfig(screen="on")  # type: ignore[arg-type]
 
 
 def test_train_config_screens_unless_told_not_to() -> None:
