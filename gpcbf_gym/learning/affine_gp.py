@@ -534,10 +534,7 @@ class AffineGP:
         Raises:
             ValueError: if ``x`` is not 12 finite numbers.
         """
-        entry = self._entry(x)
-        if entry.C is not None:
-            return np.einsum("ijn,j->in", entry.C, y)
-        return self._compound(entry.kernels(self), y)
+        return self._entry_row(self._entry(x), y)
 
     def cached_compound_row(
         self, x: ArrayLike, y: NDArray[np.float64]
@@ -547,7 +544,14 @@ class AffineGP:
         entry = self._rows.get(np.asarray(x, dtype=np.float64).tobytes())
         if entry is None or (entry.C is None and entry.K is None):
             return None
-        return self.compound_row(x, y)
+        return self._entry_row(entry, y)
+
+    def _entry_row(self, entry: _QueryRows, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """:meth:`compound_row` from a state's cache entry: from its ``C`` if formed, else
+        from its kernel values."""
+        if entry.C is not None:
+            return np.einsum("ijn,j->in", entry.C, y)
+        return self._compound(entry.kernels(self), y)
 
     def compound_rows(self, X: NDArray[np.float64], Y: NDArray[np.float64]) -> NDArray[np.float64]:
         """(6, N, n) :meth:`compound_row` of states ``X`` (n, 12) with kernel coordinates ``Y``

@@ -182,12 +182,11 @@ class ConditioningWindow:
         """Complete the samples added since the last query: the rows ``K(X, w)`` and
         innovations of those added without their state's kernel values cached, their kernel
         values with the window (``K(w, w')``, one kernel evaluation for all of them), ``V_w =
-        L^-1 K(X, w)`` of those
-        added without the query's features (their state was screened, :meth:`GPHOCBFFilter.
-        filter <gpcbf_gym.safety.GPHOCBFFilter.filter>`, or the feature space changed: one
-        triangular product for all of them, which costs about what one sample's does, the
-        product reading ``L^-1`` once either way) and their rows of ``P``. A sample the
-        ring replaces before a query reads it costs no kernel value at all."""
+        L^-1 K(X, w)`` of those added without the query's features (their state was screened,
+        :meth:`GPHOCBFFilter.filter <gpcbf_gym.safety.GPHOCBFFilter.filter>`, or the feature
+        space changed: one triangular product for all of them, which costs about what one
+        sample's does, the product reading ``L^-1`` once either way) and their rows of ``P``.
+        A sample the ring replaces before a query reads it costs no kernel value at all."""
         n = self._count
         unrowed = np.flatnonzero(self._unrowed[:n])
         if len(unrowed):  # their state was screened: no kernel values at X were cached
