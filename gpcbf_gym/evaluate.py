@@ -372,12 +372,7 @@ def _uncertainty(config: EvalConfig, log: dict[str, Any]) -> LearnedUncertainty:
             config.iterations,
             episodes=episodes,
             seed=20_000 + config.seed,
-            config=FilterConfig(
-                k_delta=config.k_delta,
-                cost=config.cost,
-                online_window=config.online_window,
-                online_stride=config.online_stride,
-            ),
+            config=config.filter_config(),
         )
         log["uncertainty"]["rounds"] = history
         log["uncertainty"]["rounds_s"] = time.perf_counter() - start

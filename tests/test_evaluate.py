@@ -143,3 +143,24 @@ def test_calibration_is_an_option_recorded_and_saved(tmp_path: Path) -> None:
     saved = AffineGPUncertainty.load(tmp_path / "uncertainty.npz")
     np.testing.assert_allclose(saved.gp.calibration, record["scale"])
     assert main(["--smoke", "--gp-model", "interval", "--calibration-episodes", "1"]) == 2
+
+
+def test_algorithm_1_rounds_run_with_the_evaluation_filter(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The collection rounds of ``--iterations`` filter as the evaluated controllers do: every
+    filter option (here the screen and the infeasible fallback) reaches them."""
+    from gpcbf_gym import evaluate
+    from gpcbf_gym.eval_config import EvalConfig
+
+    seen = []
+
+    def rounds(make_env, data, model, fit, iterations, episodes, seed, config):  # type: ignore[no-untyped-def]
+        seen.append(config)
+        return model, data, []
+
+    monkeypatch.setattr(evaluate, "iterate_uncertainty", rounds)
+    config = EvalConfig.from_argv(
+        ["--smoke", "--iterations", "1", "--screen", "--infeasible-action", "max_margin"]
+    )
+    evaluate._uncertainty(config, {})
+    assert seen == [config.filter_config()]
+    assert seen[0].screen and seen[0].infeasible_action == "max_margin"
