@@ -199,6 +199,11 @@ def _min_median(values: list[float]) -> str:
 def _trained_with(row: dict[str, Any]) -> str:
     """The table's "trained with" cell: the filter and the shielded-RL options it ran with."""
     options = [
+        *(
+            [f"tool velocity {row['tool_command']['max_tool_speed']:g} m/s"]
+            if row.get("tool_command")
+            else []
+        ),
         *(["screened"] if row.get("screen") else []),
         *(["executed action stored"] if row.get("buffer_action") == "executed" else []),
         *([f"shield penalty {row['shield_penalty']:g}"] if row.get("shield_penalty") else []),
@@ -260,6 +265,9 @@ def main() -> None:
     parser.add_argument("--timesteps", type=int, default=100_000, help="agent steps")
     parser.add_argument("--action", default="velocity", help="gpcbf-train --action")
     parser.add_argument("--action-repeat", default="10", help="gpcbf-train --action-repeat")
+    parser.add_argument(
+        "--tool-speed", default="0.5", help="gpcbf-train --tool-speed (--action tool)"
+    )
     parser.add_argument("--seeds", default="0")
     parser.add_argument("--filters", default="none,gp")
     parser.add_argument("--eval-episodes", type=int, default=10)
@@ -328,7 +336,7 @@ def main() -> None:
                             str(args.out / f"reach{args.tag}.gpu.npz"),
                         ),
                         *("--env-kwargs", args.env_kwargs, "--action", args.action),
-                        *("--action-repeat", args.action_repeat),
+                        *("--action-repeat", args.action_repeat, "--tool-speed", args.tool_speed),
                         *(["--smoke"] if args.smoke else []),
                         *([] if args.screen else ["--no-screen"]),
                         *(
@@ -356,6 +364,7 @@ def main() -> None:
                     "timesteps": args.timesteps,
                     "action": args.action,
                     "action_repeat": int(args.action_repeat),
+                    "tool_command": result.run.get("tool_command"),
                     "posterior": result.run.get("posterior"),
                     "screen": result.run.get("screen"),
                     "buffer_action": result.run.get("buffer_action"),

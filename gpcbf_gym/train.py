@@ -8,8 +8,10 @@
 ``--uncertainty PATH``). By default (``--action velocity``) the agent commands joint velocities
 every ``--action-repeat`` control steps and the PID turns them into the torques the filter
 guards: every training env is ``Monitor(JointVelocityAction(RecordSafetyStats(SafetyFilter(env))))``
-(``--action torque`` drops the ``JointVelocityAction``), so ``monitor.csv`` has each episode's
-cost, interventions and infeasible control steps and its success. ``--timesteps`` counts agent
+(``--action torque`` drops the ``JointVelocityAction``; ``--action tool`` adds a
+``ToolVelocityAction`` outside it, the agent commanding the tool's velocity), so
+``monitor.csv`` has each episode's cost, interventions and infeasible control steps and its
+success. ``--timesteps`` counts agent
 steps. The run writes ``model.zip``, ``run.json`` (what was run: algo, filter, action interface,
 seed, timesteps, hyperparameters, versions, training cost) and, if TensorBoard is installed,
 TensorBoard logs.
@@ -34,6 +36,7 @@ import torch
 import gpcbf_gym
 from gpcbf_gym.agents.hyperparams import HYPERPARAMS, SMOKE_OVERRIDES
 from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS, BUFFER_ACTIONS, algorithm_class
+from gpcbf_gym.agents.tool_velocity import ToolVelocityConfig
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
 from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
 from gpcbf_gym.learning.affine_uncertainty import with_posterior
@@ -46,6 +49,7 @@ from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
 from gpcbf_gym.wrappers.infeasible_log import RecordInfeasible, summarise_infeasible
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
 from gpcbf_gym.wrappers.safety_filter import SafetyFilter, make_gp_filter
+from gpcbf_gym.wrappers.tool_velocity import ToolVelocityAction
 
 
 @dataclass(frozen=True)
@@ -91,9 +95,12 @@ def make_env_fn(
     velocity_shield: bool | None = None,
     infeasible_path: Path | None = None,
     shield_penalty: float = 0.0,
+    tool: ToolVelocityConfig | None = None,
 ) -> Callable[[], gym.Env[Any, Any]]:
     """A picklable-enough factory for SB3's vec envs: env -> filter -> stats -> [velocity
-    commands, if ``command`` is given] -> Monitor."""
+    commands, if ``command`` is given] -> [tool commands, if ``tool`` is given] -> Monitor."""
+    if tool is not None and command is None:
+        raise ValueError("tool commands need the velocity command interface (command)")
     from stable_baselines3.common.monitor import Monitor
 
     def make() -> gym.Env[Any, Any]:
@@ -106,6 +113,8 @@ def make_env_fn(
         env = RecordSafetyStats(env)
         if command is not None:
             env = JointVelocityAction(env, command, velocity_shield, shield_penalty)
+        if tool is not None:
+            env = ToolVelocityAction(env, tool)
         filename = str(monitor_path) if monitor_path is not None else None
         return Monitor(env, filename=filename, info_keywords=(*SAFETY_KEYWORDS, "is_success"))
 
@@ -137,6 +146,7 @@ def training_env_fn(
         args.shielded,
         infeasible_path,
         args.shield_penalty,
+        args.tool_config(),
     )
 
 
@@ -242,6 +252,7 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         if args.filter == "gp"
         else None,  # whether the filter's screen ran (the exact posterior's only)
         "command": command.as_dict() if command is not None else None,
+        "tool_command": None if (tool := args.tool_config()) is None else tool.as_dict(),
         "velocity_shield": args.shielded if command is not None else False,
         "buffer_action": args.buffer_action,
         "shield_penalty": args.shield_penalty,
@@ -336,13 +347,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--action",
         choices=ACTIONS,
         default="velocity",
-        help="what the agent commands: joint velocities tracked by the PID, or raw torques",
+        help="what the agent commands: joint velocities tracked by the PID, tool velocities "
+        "(resolved rate to joint velocities, then as velocity), or raw torques",
     )
     p.add_argument(
         "--action-repeat",
         type=int,
         default=10,
-        help="control steps per agent command (velocity interface)",
+        help="control steps per agent command (velocity and tool interfaces)",
     )
     p.add_argument(
         "--joint-speed-limits",
@@ -358,6 +370,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--max-speed", type=float, default=1.0, help="joint speed of a velocity command 1, rad/s"
+    )
+    p.add_argument(
+        "--tool-speed",
+        type=float,
+        default=ToolVelocityConfig().max_tool_speed,
+        help="--action tool: tool speed of a tool command 1, m/s",
     )
     p.add_argument(
         "--velocity-shield",

@@ -19,6 +19,7 @@ import numpy as np
 
 import gpcbf_gym
 from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS, BUFFER_ACTIONS, OFF_POLICY
+from gpcbf_gym.agents.tool_velocity import ToolVelocityConfig
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
 from gpcbf_gym.learning.anchored import POSTERIORS
 from gpcbf_gym.robot.limits import VELOCITY_LIMITS
@@ -42,14 +43,16 @@ class TrainConfig:
         algo: stable-baselines3 algorithm (``ppo``, ``sac``, ``td3``).
         filter: ``none`` or the safety filter's mode around the learner (:data:`FILTERS`).
         env: environment id.
-        action: ``velocity`` (joint velocities tracked by the PID) or ``torque``.
-        action_repeat: control steps per agent command (velocity interface), >= 1.
+        action: ``velocity`` (joint velocities tracked by the PID), ``tool`` (tool velocities,
+            mapped to joint velocities by resolved rate, then as ``velocity``) or ``torque``.
+        action_repeat: control steps per agent command (velocity and tool interfaces), >= 1.
         joint_speed_limits: add the filter's joint-speed rows at the UR3's limits.
         online_window: the filter's online conditioning window, samples, >= 0.
         screen: the filter's screen (``FilterConfig.screen``: the nominal torque checked first
             against rows from the prior's covariance, the same torques without the exact
             posterior's ``N^2`` product on most of a learner's steps); on by default.
         max_speed: joint speed of a velocity command of 1, rad/s.
+        tool_speed: tool speed of a tool command of 1, m/s (``action = "tool"``).
         velocity_shield: the upper-level velocity CBF before the PID (:data:`VELOCITY_SHIELDS`).
         buffer_action: what SAC or TD3 stores as a transition's action (:data:`~gpcbf_gym.
             agents.sb3.BUFFER_ACTIONS`): the agent's own (``agent``) or the command the
@@ -89,6 +92,7 @@ class TrainConfig:
     online_window: int = FilterConfig().online_window
     screen: bool = True
     max_speed: float = 1.0
+    tool_speed: float = ToolVelocityConfig().max_tool_speed
     velocity_shield: str = "auto"
     buffer_action: str = "agent"
     shield_penalty: float = 0.0
@@ -143,8 +147,10 @@ class TrainConfig:
         penalty = float(self.shield_penalty)
         if not (np.isfinite(penalty) and penalty >= 0.0):
             raise ValueError(f"shield_penalty must be finite and >= 0, got {self.shield_penalty!r}")
-        if penalty > 0.0 and not (self.action == "velocity" and self.shielded):
-            raise ValueError("shield_penalty > 0 needs the velocity action and the velocity shield")
+        if penalty > 0.0 and not (self.action != "torque" and self.shielded):
+            raise ValueError(
+                "shield_penalty > 0 needs a velocity or tool action and the velocity shield"
+            )
         if not isinstance(self.env_kwargs, Mapping):
             raise ValueError(f"env_kwargs must be a mapping, got {type(self.env_kwargs).__name__}")
         try:
@@ -153,6 +159,7 @@ class TrainConfig:
             raise ValueError(f"env_kwargs must hold plain values: {error}") from error
         self.filter_config()
         self.command_config()
+        ToolVelocityConfig(max_tool_speed=self.tool_speed)  # checked for every action
 
     @property
     def shielded(self) -> bool:
@@ -174,6 +181,12 @@ class TrainConfig:
         if self.action == "torque":
             return None
         return VelocityCommandConfig(max_speed=self.max_speed, action_repeat=self.action_repeat)
+
+    def tool_config(self) -> ToolVelocityConfig | None:
+        """How tool commands become joint commands (None unless ``action = "tool"``)."""
+        if self.action != "tool":
+            return None
+        return ToolVelocityConfig(max_tool_speed=self.tool_speed)
 
     @classmethod
     def from_namespace(cls, args: argparse.Namespace) -> TrainConfig:

@@ -130,7 +130,27 @@ def test_train_rejects_bad_arguments(tmp_path: Path) -> None:
     assert main(["--max-speed", "10", "--out", str(tmp_path)]) == 2
     assert main(["--action-repeat", "0", "--out", str(tmp_path)]) == 2
     assert main(["--blas-threads", "0", "--out", str(tmp_path)]) == 2
+    assert main(["--action", "tool", "--tool-speed", "-1", "--out", str(tmp_path)]) == 2
     assert not (tmp_path / "run.json").exists()
+
+
+def test_train_a_tool_velocity_agent_behind_the_filter(tmp_path: Path) -> None:
+    """``--action tool``: the agent's action space is the tool's (3,), run.json records the
+    tool interface and the double level, and the saved agent loads as a torque-level policy."""
+    out = tmp_path / "tool"
+    argv = ["--smoke", "--action", "tool", "--tool-speed", "0.3", "--filter", "nominal"]
+    assert main([*argv, "--timesteps", "40", "--out", str(out)]) == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["action"] == "tool" and run["velocity_shield"] is True
+    assert run["tool_command"]["max_tool_speed"] == 0.3
+    assert load_agent(out / "model.zip").action_space.shape == (3,)
+    policy = load_controller(out / "model.zip", 0.002)
+    assert isinstance(policy, VelocityCommandPolicy)
+    env = gym.make("gpcbf_gym/UR3ObstacleReach-v0")
+    action, _ = policy.predict(env.reset(seed=0)[0])
+    assert action.shape == (6,) and np.all(np.abs(action) <= 1.0)
+    # the shield's executed command is a joint command: not an action of this space
+    assert main([*argv, "--buffer-action", "executed", "--out", str(tmp_path / "x")]) == 2
 
 
 def test_train_with_the_anchored_posterior(reach_model: Path, tmp_path: Path) -> None:

@@ -1,11 +1,12 @@
 """Controllers: the CBF velocity planner, the PID tracker, the baseline policy and the
-joint-velocity command interface for learned agents."""
+joint- and tool-velocity command interfaces for learned agents."""
 
 from gpcbf_gym.agents.baseline import PlannerPIDPolicy
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.agents.planner import CBFVelocityPlanner, Plan, PlannerConfig, Reference
 from gpcbf_gym.agents.references import minimum_jerk
 from gpcbf_gym.agents.resolved_rate import ResolvedRateCommander
+from gpcbf_gym.agents.tool_velocity import ToolVelocityCommander, ToolVelocityConfig
 from gpcbf_gym.agents.velocity_command import (
     VelocityCommandConfig,
     VelocityCommandPolicy,
@@ -21,6 +22,8 @@ __all__ = [
     "PlannerPIDPolicy",
     "Reference",
     "ResolvedRateCommander",
+    "ToolVelocityCommander",
+    "ToolVelocityConfig",
     "VelocityCommandConfig",
     "VelocityCommandPolicy",
     "VelocityCommandTracker",

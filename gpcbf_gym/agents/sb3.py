@@ -6,7 +6,8 @@ actions in the space it was trained in. :func:`load_controller` returns a torque
 the unwrapped env whatever the agent commands: an agent trained on joint-velocity commands
 (``gpcbf-train --action velocity``, the default) is wrapped in a
 :class:`~gpcbf_gym.agents.velocity_command.VelocityCommandPolicy` with the command settings its
-``run.json`` recorded.
+``run.json`` recorded; one trained on tool velocities (``--action tool``) first in a
+:class:`~gpcbf_gym.agents.tool_velocity.ToolVelocityCommander`.
 """
 
 from __future__ import annotations
@@ -19,13 +20,15 @@ from typing import Any
 
 import numpy as np
 
+from gpcbf_gym.agents.tool_velocity import ToolVelocityCommander, ToolVelocityConfig
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandPolicy
 from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.types import PolicyPredictor
 
 ALGORITHMS = ("ppo", "sac", "td3")
-ACTIONS = ("velocity", "torque")
-"""What a trained agent commands: joint velocities (tracked by the PID) or normalised torques."""
+ACTIONS = ("velocity", "tool", "torque")
+"""What a trained agent commands: joint velocities (tracked by the PID), tool velocities (mapped
+to joint velocities, :mod:`gpcbf_gym.agents.tool_velocity`) or normalised torques."""
 
 
 BUFFER_ACTIONS = ("agent", "executed")
@@ -154,4 +157,8 @@ def load_controller(
     shield = record.get("velocity_shield", False)
     if not isinstance(shield, bool):
         raise ValueError(f"run.json velocity_shield must be true or false, got {shield!r}")
-    return VelocityCommandPolicy(agent, command, control_dt, shield=shield, points=points)
+    commander: PolicyPredictor = agent
+    if action == "tool":
+        tool = ToolVelocityConfig(**(record.get("tool_command") or {}))
+        commander = ToolVelocityCommander(agent, tool, command.max_speed)
+    return VelocityCommandPolicy(commander, command, control_dt, shield=shield, points=points)

@@ -1,4 +1,5 @@
-"""Gymnasium wrappers: the GP-HOCBF safety filter, episode safety stats, velocity commands."""
+"""Gymnasium wrappers: the GP-HOCBF safety filter, episode safety stats, velocity commands (joint
+or tool)."""
 
 from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
 from gpcbf_gym.wrappers.infeasible_log import RecordInfeasible, summarise_infeasible
@@ -10,6 +11,7 @@ from gpcbf_gym.wrappers.safety_filter import (
     make_gp_filter,
     uncertainty_for,
 )
+from gpcbf_gym.wrappers.tool_velocity import ToolVelocityAction
 
 __all__ = [
     "MODES",
@@ -18,6 +20,7 @@ __all__ = [
     "RecordInfeasible",
     "RecordSafetyStats",
     "SafetyFilter",
+    "ToolVelocityAction",
     "find_safety_filter",
     "make_gp_filter",
     "summarise_infeasible",
