@@ -25,6 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from gpcbf_gym.agents.sb3 import load_controller
+from gpcbf_gym.agents.tool_velocity import ToolVelocityConfig
 from gpcbf_gym.learning import POSTERIORS, load_uncertainty, with_posterior
 from gpcbf_gym.learning.uncertainty import LearnedUncertainty
 from gpcbf_gym.rollout import rollout
@@ -266,7 +267,9 @@ def main() -> None:
     parser.add_argument("--action", default="velocity", help="gpcbf-train --action")
     parser.add_argument("--action-repeat", default="10", help="gpcbf-train --action-repeat")
     parser.add_argument(
-        "--tool-speed", default="0.5", help="gpcbf-train --tool-speed (--action tool)"
+        "--tool-speed",
+        default=str(ToolVelocityConfig().max_tool_speed),
+        help="gpcbf-train --tool-speed (--action tool)",
     )
     parser.add_argument("--seeds", default="0")
     parser.add_argument("--filters", default="none,gp")
