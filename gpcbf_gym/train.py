@@ -11,10 +11,9 @@ guards: every training env is ``Monitor(JointVelocityAction(RecordSafetyStats(Sa
 (``--action torque`` drops the ``JointVelocityAction``; ``--action tool`` adds a
 ``ToolVelocityAction`` outside it, the agent commanding the tool's velocity), so
 ``monitor.csv`` has each episode's cost, interventions and infeasible control steps and its
-success. ``--timesteps`` counts agent
-steps. The run writes ``model.zip``, ``run.json`` (what was run: algo, filter, action interface,
-seed, timesteps, hyperparameters, versions, training cost) and, if TensorBoard is installed,
-TensorBoard logs.
+success. ``--timesteps`` counts agent steps. The run writes ``model.zip``, ``run.json`` (what
+was run: algo, filter, action interface, seed, timesteps, hyperparameters, versions, training
+cost) and, if TensorBoard is installed, TensorBoard logs.
 """
 
 from __future__ import annotations

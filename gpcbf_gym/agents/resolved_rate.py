@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym.envs.observation import ObservationLayout
+from gpcbf_gym.envs.observation import observation_batch
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.model import RobotModel
 
@@ -45,14 +45,10 @@ class ResolvedRateCommander:
     ) -> tuple[NDArray[np.float32], Any]:
         """Command (6,) for one observation (size,), or (n, 6) for a batch (n, size): any
         obstacle slot count (:class:`~gpcbf_gym.envs.observation.ObservationLayout`)."""
-        obs = np.asarray(observation, dtype=np.float64)
-        batch = obs if obs.ndim == 2 else obs[None]
-        if batch.ndim != 2 or not np.all(np.isfinite(batch)):
-            raise ValueError(f"observation must be finite, (size,) or (n, size), got {obs.shape}")
-        layout = ObservationLayout.for_size(batch.shape[1])
+        batch, layout, batched = observation_batch(observation)
         commands = np.empty((len(batch), N_JOINTS), dtype=np.float32)
         for i, row in enumerate(batch):
             jacobian = self.robot.tool_jacobian(row[layout.q])
             command = self.gain * np.linalg.pinv(jacobian) @ (row[layout.target] - row[layout.tool])
             commands[i] = np.clip(command, -1.0, 1.0)
-        return (commands if obs.ndim == 2 else commands[0]), state
+        return (commands if batched else commands[0]), state

@@ -1,8 +1,9 @@
 """Tool-velocity commands: the agent asks for a Cartesian tool velocity, not joint speeds.
 
-panda-gym's default (``control_type="ee"``) for the same reason: a reaching policy in the
-tool's space is close to ``a = k (goal - tool)``, which a learner finds in a few thousand
-steps, where joint-velocity commands make it learn the arm's inverse kinematics first. The
+panda-gym's default (``control_type="ee"``): a reaching policy in the tool's space is close to
+``a = k (goal - tool)``, where joint-velocity commands make a learner find the arm's inverse
+kinematics too. (Measured here, SAC did not learn Reach better this way: README, "Tool-velocity
+commands: not the remedy".) The
 resolved-rate map is the :class:`~gpcbf_gym.agents.ResolvedRateCommander`'s, from the
 observation's ``q`` alone (kinematics are exact, so the nominal model's):
 
@@ -25,7 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym.envs.observation import ObservationLayout
+from gpcbf_gym.envs.observation import observation_batch
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.model import RobotModel
@@ -123,11 +124,7 @@ class ToolVelocityCommander:
         deterministic: bool = True,
     ) -> tuple[NDArray[np.float32], Any]:
         """Joint command (6,) for one observation (size,), or (n, 6) for a batch (n, size)."""
-        obs = np.asarray(observation, dtype=np.float64)
-        batch = obs if obs.ndim == 2 else obs[None]
-        if batch.ndim != 2:
-            raise ValueError(f"observation must be (size,) or (n, size), got {obs.shape}")
-        layout = ObservationLayout.for_size(batch.shape[1])
+        batch, layout, batched = observation_batch(observation)
         actions, state = self.policy.predict(
             batch.astype(np.float32), state, episode_start, deterministic
         )
@@ -137,4 +134,4 @@ class ToolVelocityCommander:
             commands[i] = joint_command(
                 self.robot, row[layout.q], action, self.config, self.max_speed
             )
-        return (commands if obs.ndim == 2 else commands[0]), state
+        return (commands if batched else commands[0]), state

@@ -158,6 +158,22 @@ class ObservationLayout:
         return spheres
 
 
+def observation_batch(
+    observation: ArrayLike,
+) -> tuple[NDArray[np.float64], ObservationLayout, bool]:
+    """``(batch (n, size) float64, its layout, batched)`` for one observation (size,) or a
+    batch (n, size): how a stateless ``predict`` policy reads its input.
+
+    Raises:
+        ValueError: another shape, a length no layout has, or a non-finite entry.
+    """
+    obs = np.asarray(observation, dtype=np.float64)
+    batch = obs if obs.ndim == 2 else obs[None]
+    if batch.ndim != 2 or not np.all(np.isfinite(batch)):
+        raise ValueError(f"observation must be finite, (size,) or (n, size), got {obs.shape}")
+    return batch, ObservationLayout.for_size(batch.shape[1]), obs.ndim == 2
+
+
 def layout_of(observation: Any) -> ObservationLayout:
     """The layout of one observation (size,) or of a batch's rows (n, size).
 

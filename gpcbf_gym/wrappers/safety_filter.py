@@ -31,7 +31,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, SupportsFloat
+from typing import Any, SupportsFloat, TypeVar
 
 import gymnasium as gym
 import numpy as np
@@ -218,14 +218,23 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         return u_safe / self._scaling.limits
 
 
-def find_safety_filter(env: gym.Env[Any, Any]) -> SafetyFilter | None:
-    """The outermost :class:`SafetyFilter` among ``env``'s wrappers (``env`` itself too), or
+W = TypeVar("W", bound=gym.Wrapper[Any, Any, Any, Any])
+
+
+def find_wrapper(env: gym.Env[Any, Any], kind: type[W]) -> W | None:
+    """The outermost wrapper of type ``kind`` among ``env``'s wrappers (``env`` itself too), or
     None."""
     while isinstance(env, gym.Wrapper):
-        if isinstance(env, SafetyFilter):
+        if isinstance(env, kind):
             return env
         env = env.env
     return None
+
+
+def find_safety_filter(env: gym.Env[Any, Any]) -> SafetyFilter | None:
+    """The outermost :class:`SafetyFilter` among ``env``'s wrappers (``env`` itself too), or
+    None."""
+    return find_wrapper(env, SafetyFilter)
 
 
 def make_gp_filter(

@@ -25,15 +25,7 @@ from numpy.typing import NDArray
 from gpcbf_gym.agents.tool_velocity import TOOL_DIM, ToolVelocityConfig, joint_command
 from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
-
-
-def find_joint_velocity_action(env: gym.Env[Any, Any]) -> JointVelocityAction | None:
-    """The outermost :class:`JointVelocityAction` among ``env``'s wrappers, or None."""
-    while isinstance(env, gym.Wrapper):
-        if isinstance(env, JointVelocityAction):
-            return env
-        env = env.env
-    return None
+from gpcbf_gym.wrappers.safety_filter import find_wrapper
 
 
 class ToolVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
@@ -49,7 +41,7 @@ class ToolVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
 
     def __init__(self, env: gym.Env[Any, Any], config: ToolVelocityConfig | None = None) -> None:
         super().__init__(env)
-        inner = find_joint_velocity_action(env)
+        inner = find_wrapper(env, JointVelocityAction)
         if inner is None:
             raise TypeError("ToolVelocityAction goes outside a JointVelocityAction")
         self.config = config if config is not None else ToolVelocityConfig()
