@@ -208,6 +208,7 @@ def _trained_with(row: dict[str, Any]) -> str:
         *(["screened"] if row.get("screen") else []),
         *(["executed action stored"] if row.get("buffer_action") == "executed" else []),
         *([f"shield penalty {row['shield_penalty']:g}"] if row.get("shield_penalty") else []),
+        *([f"cost penalty {row['cost_penalty']:g}"] if row.get("cost_penalty") else []),
     ]
     return row["filter"] + (f" ({', '.join(options)})" if options else "")
 
@@ -297,6 +298,12 @@ def main() -> None:
         default="0",
         help="gpcbf-train --shield-penalty for the filtered runs",
     )
+    parser.add_argument(
+        "--cost-penalty",
+        default="0",
+        help="gpcbf-train --cost-penalty for every run (the reward-shaping baseline: an "
+        "unfiltered learner told the cost, --filters none)",
+    )
     parser.add_argument("--smoke", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/safe_exploration"))
     parser.add_argument("--tag", default="", help="suffix of the result files")
@@ -342,6 +349,7 @@ def main() -> None:
                         *("--action-repeat", args.action_repeat, "--tool-speed", args.tool_speed),
                         *(["--smoke"] if args.smoke else []),
                         *([] if args.screen else ["--no-screen"]),
+                        *("--cost-penalty", args.cost_penalty),
                         *(
                             [
                                 *("--buffer-action", args.buffer_action),
@@ -372,6 +380,7 @@ def main() -> None:
                     "screen": result.run.get("screen"),
                     "buffer_action": result.run.get("buffer_action"),
                     "shield_penalty": result.run.get("shield_penalty"),
+                    "cost_penalty": result.run.get("cost_penalty"),
                     "training": result.run["training"],
                     "train_wall_s": result.run["wall_time_s"],
                     "eval_episodes": episodes,

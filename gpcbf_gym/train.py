@@ -44,6 +44,7 @@ from gpcbf_gym.learning.model_file import load_uncertainty
 from gpcbf_gym.learning.uncertainty import LearnedUncertainty
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.train_config import DEFAULT_ENV, FILTERS, VEC_ENVS, TrainConfig
+from gpcbf_gym.wrappers.cost_penalty import CostPenalty
 from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
 from gpcbf_gym.wrappers.infeasible_log import RecordInfeasible, summarise_infeasible
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
@@ -95,9 +96,11 @@ def make_env_fn(
     infeasible_path: Path | None = None,
     shield_penalty: float = 0.0,
     tool: ToolVelocityConfig | None = None,
+    cost_penalty: float = 0.0,
 ) -> Callable[[], gym.Env[Any, Any]]:
-    """A picklable-enough factory for SB3's vec envs: env -> filter -> stats -> [velocity
-    commands, if ``command`` is given] -> [tool commands, if ``tool`` is given] -> Monitor."""
+    """A picklable-enough factory for SB3's vec envs: env -> filter -> stats -> [cost
+    penalty per control step, if ``cost_penalty > 0``] -> [velocity commands, if ``command`` is
+    given] -> [tool commands, if ``tool`` is given] -> Monitor."""
     if tool is not None and command is None:
         raise ValueError("tool commands need the velocity command interface (command)")
     from stable_baselines3.common.monitor import Monitor
@@ -110,6 +113,8 @@ def make_env_fn(
             if infeasible_path is not None:
                 env = RecordInfeasible(env, infeasible_path)
         env = RecordSafetyStats(env)
+        if cost_penalty > 0.0:
+            env = CostPenalty(env, cost_penalty)
         if command is not None:
             env = JointVelocityAction(env, command, velocity_shield, shield_penalty)
         if tool is not None:
@@ -146,6 +151,7 @@ def training_env_fn(
         infeasible_path,
         args.shield_penalty,
         args.tool_config(),
+        args.cost_penalty,
     )
 
 
@@ -255,6 +261,7 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         "velocity_shield": args.shielded if command is not None else False,
         "buffer_action": args.buffer_action,
         "shield_penalty": args.shield_penalty,
+        "cost_penalty": args.cost_penalty,
         "seed": args.seed,
         "timesteps": args.timesteps,
         "n_envs": args.n_envs,
@@ -396,6 +403,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="reward cost per unit of normalised velocity-shield correction per control step "
         "(the Reach reward is -distance in m per control step)",
+    )
+    p.add_argument(
+        "--cost-penalty",
+        type=float,
+        default=0.0,
+        help="reward cost per control step inside an obstacle (info['cost']; the reward-shaping "
+        "baseline of safe RL, for an unfiltered learner of the constrained task)",
     )
     p.add_argument("--timesteps", type=int, default=100_000, help="agent steps to train")
     p.add_argument("--seed", type=int, default=0, help="seeds the agent, the envs and the GP data")

@@ -59,6 +59,8 @@ class TrainConfig:
             velocity shield let through (``executed``; velocity interface, shield on).
         shield_penalty: reward cost per unit of normalised velocity-shield correction per
             control step, >= 0 (:class:`~gpcbf_gym.wrappers.JointVelocityAction`; shield on).
+        cost_penalty: reward cost per control step inside an obstacle, >= 0
+            (:class:`~gpcbf_gym.wrappers.CostPenalty`, the reward-shaping baseline; any filter).
         timesteps: agent steps to train, >= 1.
         seed: seeds the agent, the envs and the GP data.
         n_envs: parallel environments, >= 1.
@@ -96,6 +98,7 @@ class TrainConfig:
     velocity_shield: str = "auto"
     buffer_action: str = "agent"
     shield_penalty: float = 0.0
+    cost_penalty: float = 0.0
     timesteps: int = 100_000
     seed: int = 0
     n_envs: int = 1
@@ -151,6 +154,9 @@ class TrainConfig:
             raise ValueError(
                 "shield_penalty > 0 needs a velocity or tool action and the velocity shield"
             )
+        cost_penalty = float(self.cost_penalty)
+        if not (np.isfinite(cost_penalty) and cost_penalty >= 0.0):
+            raise ValueError(f"cost_penalty must be finite and >= 0, got {self.cost_penalty!r}")
         if not isinstance(self.env_kwargs, Mapping):
             raise ValueError(f"env_kwargs must be a mapping, got {type(self.env_kwargs).__name__}")
         try:

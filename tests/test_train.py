@@ -131,17 +131,20 @@ def test_train_rejects_bad_arguments(tmp_path: Path) -> None:
     assert main(["--action-repeat", "0", "--out", str(tmp_path)]) == 2
     assert main(["--blas-threads", "0", "--out", str(tmp_path)]) == 2
     assert main(["--action", "tool", "--tool-speed", "-1", "--out", str(tmp_path)]) == 2
+    assert main(["--cost-penalty", "-1", "--out", str(tmp_path)]) == 2
     assert not (tmp_path / "run.json").exists()
 
 
 def test_train_a_tool_velocity_agent_behind_the_filter(tmp_path: Path) -> None:
     """``--action tool``: the agent's action space is the tool's (3,), run.json records the
-    tool interface and the double level, and the saved agent loads as a torque-level policy."""
+    tool interface and the double level (and a cost penalty), and the saved agent loads as a
+    torque-level policy."""
     out = tmp_path / "tool"
     argv = ["--smoke", "--action", "tool", "--tool-speed", "0.3", "--filter", "nominal"]
-    assert main([*argv, "--timesteps", "40", "--out", str(out)]) == 0
+    assert main([*argv, "--timesteps", "40", "--cost-penalty", "0.5", "--out", str(out)]) == 0
     run = json.loads((out / "run.json").read_text())
     assert run["action"] == "tool" and run["velocity_shield"] is True
+    assert run["cost_penalty"] == run["config"]["cost_penalty"] == 0.5
     assert run["tool_command"]["max_tool_speed"] == 0.3
     assert load_agent(out / "model.zip").action_space.shape == (3,)
     policy = load_controller(out / "model.zip", 0.002)

@@ -1,6 +1,7 @@
 """Gymnasium wrappers: the GP-HOCBF safety filter, episode safety stats, velocity commands (joint
-or tool)."""
+or tool), the cost penalty of the reward-shaping baseline."""
 
+from gpcbf_gym.wrappers.cost_penalty import CostPenalty
 from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
 from gpcbf_gym.wrappers.infeasible_log import RecordInfeasible, summarise_infeasible
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
@@ -16,6 +17,7 @@ from gpcbf_gym.wrappers.tool_velocity import ToolVelocityAction
 __all__ = [
     "MODES",
     "SAFETY_KEYWORDS",
+    "CostPenalty",
     "JointVelocityAction",
     "RecordInfeasible",
     "RecordSafetyStats",
