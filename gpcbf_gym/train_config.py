@@ -147,16 +147,14 @@ class TrainConfig:
                 f"buffer_action 'executed' needs an off-policy algo {OFF_POLICY}, the velocity "
                 "action and the velocity shield"
             )
-        penalty = float(self.shield_penalty)
-        if not (np.isfinite(penalty) and penalty >= 0.0):
-            raise ValueError(f"shield_penalty must be finite and >= 0, got {self.shield_penalty!r}")
-        if penalty > 0.0 and not (self.action != "torque" and self.shielded):
+        for name in ("shield_penalty", "cost_penalty"):
+            value = float(getattr(self, name))
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)!r}")
+        if self.shield_penalty > 0.0 and not (self.action != "torque" and self.shielded):
             raise ValueError(
                 "shield_penalty > 0 needs a velocity or tool action and the velocity shield"
             )
-        cost_penalty = float(self.cost_penalty)
-        if not (np.isfinite(cost_penalty) and cost_penalty >= 0.0):
-            raise ValueError(f"cost_penalty must be finite and >= 0, got {self.cost_penalty!r}")
         if not isinstance(self.env_kwargs, Mapping):
             raise ValueError(f"env_kwargs must be a mapping, got {type(self.env_kwargs).__name__}")
         try:

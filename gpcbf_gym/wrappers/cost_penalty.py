@@ -2,8 +2,9 @@
 
 The unfiltered learner of the Reach task is free to go through the obstacle, so comparing a
 learner behind the safety filter with it compares a constrained task with an unconstrained one.
-The standard reference for the constrained task (Safety-Gymnasium's and OmniSafe's
-"penalty" baselines) is the same learner told the cost in its reward::
+The simplest reference for the constrained task, the fixed-penalty reward shaping that safe-RL
+benchmarks set their Lagrangian and constrained methods against, is the same learner told the
+cost in its reward::
 
     env = CostPenalty(gym.make("gpcbf_gym/UR3ObstacleReach-v0"), penalty=1.0)
 
