@@ -304,6 +304,12 @@ def main() -> None:
         help="gpcbf-train --cost-penalty for every run (the reward-shaping baseline: an "
         "unfiltered learner told the cost, --filters none)",
     )
+    parser.add_argument(
+        "--save-every",
+        default="0",
+        metavar="N",
+        help="gpcbf-train --save-every: also keep every run's agent every N agent steps",
+    )
     parser.add_argument("--smoke", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/safe_exploration"))
     parser.add_argument("--tag", default="", help="suffix of the result files")
@@ -350,6 +356,7 @@ def main() -> None:
                         *(["--smoke"] if args.smoke else []),
                         *([] if args.screen else ["--no-screen"]),
                         *("--cost-penalty", args.cost_penalty),
+                        *("--save-every", args.save_every),
                         *(
                             [
                                 *("--buffer-action", args.buffer_action),

@@ -13,7 +13,9 @@ guards: every training env is ``Monitor(JointVelocityAction(RecordSafetyStats(Sa
 ``monitor.csv`` has each episode's cost, interventions and infeasible control steps and its
 success. ``--timesteps`` counts agent steps. The run writes ``model.zip``, ``run.json`` (what
 was run: algo, filter, action interface, seed, timesteps, hyperparameters, versions, training
-cost) and, if TensorBoard is installed, TensorBoard logs.
+cost), with ``--save-every N`` the agent every ``N`` agent steps as ``model_<steps>_steps.zip``
+beside them (each loads as ``model.zip`` does, reading the same ``run.json``) and, if
+TensorBoard is installed, TensorBoard logs.
 """
 
 from __future__ import annotations
@@ -213,6 +215,9 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     args.out.mkdir(parents=True, exist_ok=True)
+    # a run folder is written afresh: every checkpoint in it belongs to this run's run.json
+    for stale in _checkpoints(args.out):
+        (args.out / stale["path"]).unlink()
     started = time.perf_counter()
     uncertainty = _uncertainty(args)
     fns = [
@@ -238,7 +243,11 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         tensorboard_log=tensorboard,
         **_algorithm_kwargs(args.algo, args.smoke),
     )
-    model.learn(total_timesteps=args.timesteps, progress_bar=not args.smoke)
+    model.learn(
+        total_timesteps=args.timesteps,
+        progress_bar=not args.smoke,
+        callback=_checkpoint_callback(args),
+    )
     model_path = args.out / "model.zip"
     model.save(model_path)
     episodes = _monitor_rows(args.out)
@@ -264,6 +273,7 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         "cost_penalty": args.cost_penalty,
         "seed": args.seed,
         "timesteps": args.timesteps,
+        "checkpoints": _checkpoints(args.out),
         "n_envs": args.n_envs,
         "torch_threads": args.torch_threads,
         "blas_threads": args.blas_threads,
@@ -287,6 +297,42 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
     }
     (args.out / "run.json").write_text(json.dumps(run, indent=2))
     return TrainResult(model_path, run)
+
+
+CHECKPOINT_PREFIX = "model"
+"""Checkpoints are ``<prefix>_<steps>_steps.zip`` (SB3's ``CheckpointCallback`` naming)."""
+
+
+def checkpoint_path(out: Path, timesteps: int) -> Path:
+    """Where a run in ``out`` saved its agent after ``timesteps`` agent steps."""
+    return out / f"{CHECKPOINT_PREFIX}_{timesteps}_steps.zip"
+
+
+def _checkpoints(out: Path) -> list[dict[str, Any]]:
+    """The run's checkpoints by agent steps: ``[{"timesteps": n, "path": file name}]``."""
+    found = []
+    for path in out.glob(f"{CHECKPOINT_PREFIX}_*_steps.zip"):
+        steps = path.name[len(CHECKPOINT_PREFIX) + 1 : -len("_steps.zip")]
+        if steps.isdigit():
+            found.append({"timesteps": int(steps), "path": path.name})
+    return sorted(found, key=lambda c: c["timesteps"])
+
+
+def _checkpoint_callback(args: TrainConfig) -> Any:
+    """``--save-every``: SB3's ``CheckpointCallback`` into the run folder (None without it).
+
+    The callback counts vector-env steps, so with ``n_envs`` envs it saves every
+    ``save_every // n_envs`` of them (at most ``n_envs - 1`` agent steps early).
+    """
+    if args.save_every == 0:
+        return None
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    return CheckpointCallback(
+        save_freq=max(args.save_every // args.n_envs, 1),
+        save_path=str(args.out),
+        name_prefix=CHECKPOINT_PREFIX,
+    )
 
 
 def _algorithm_kwargs_for_json(args: TrainConfig) -> dict[str, Any]:
@@ -412,6 +458,14 @@ def build_parser() -> argparse.ArgumentParser:
         "baseline of safe RL, for an unfiltered learner of the constrained task)",
     )
     p.add_argument("--timesteps", type=int, default=100_000, help="agent steps to train")
+    p.add_argument(
+        "--save-every",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also save the agent every N agent steps as model_<steps>_steps.zip in --out "
+        "(loads like model.zip; 0: the final agent only)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seeds the agent, the envs and the GP data")
     p.add_argument("--n-envs", type=int, default=1, help="parallel environments")
     p.add_argument(

@@ -62,6 +62,9 @@ class TrainConfig:
         cost_penalty: reward cost per control step inside an obstacle, >= 0
             (:class:`~gpcbf_gym.wrappers.CostPenalty`, the reward-shaping baseline; any filter).
         timesteps: agent steps to train, >= 1.
+        save_every: save the agent every this many agent steps (summed over the envs) as
+            ``model_<steps>_steps.zip`` beside ``model.zip`` (SB3's ``CheckpointCallback``;
+            rl-zoo's ``--save-freq``), >= 0; 0: the final agent only.
         seed: seeds the agent, the envs and the GP data.
         n_envs: parallel environments, >= 1.
         vec_env: ``auto`` (``SubprocVecEnv`` for ``n_envs > 1``), ``dummy`` (one process; with
@@ -100,6 +103,7 @@ class TrainConfig:
     shield_penalty: float = 0.0
     cost_penalty: float = 0.0
     timesteps: int = 100_000
+    save_every: int = 0
     seed: int = 0
     n_envs: int = 1
     vec_env: str = "auto"
@@ -130,10 +134,10 @@ class TrainConfig:
                 raise ValueError(f"posterior must be one of {POSTERIORS}, got {self.posterior!r}")
             if self.filter != "gp":
                 raise ValueError(f"posterior needs filter 'gp', got {self.filter!r}")
-        if not isinstance(self.calibration_episodes, int) or self.calibration_episodes < 0:
-            raise ValueError(
-                f"calibration_episodes must be an integer >= 0, got {self.calibration_episodes!r}"
-            )
+        for name in ("calibration_episodes", "save_every"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
         if self.calibration_episodes > 0 and (self.filter != "gp" or self.uncertainty is not None):
             raise ValueError("calibration_episodes calibrates the gp filter's fitted model")
         for name in ("timesteps", "n_envs", "torch_threads", "blas_threads"):

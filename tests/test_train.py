@@ -132,6 +132,7 @@ def test_train_rejects_bad_arguments(tmp_path: Path) -> None:
     assert main(["--blas-threads", "0", "--out", str(tmp_path)]) == 2
     assert main(["--action", "tool", "--tool-speed", "-1", "--out", str(tmp_path)]) == 2
     assert main(["--cost-penalty", "-1", "--out", str(tmp_path)]) == 2
+    assert main(["--save-every", "-1", "--out", str(tmp_path)]) == 2
     assert not (tmp_path / "run.json").exists()
 
 
@@ -154,6 +155,30 @@ def test_train_a_tool_velocity_agent_behind_the_filter(tmp_path: Path) -> None:
     assert action.shape == (6,) and np.all(np.abs(action) <= 1.0)
     # the shield's executed command is a joint command: not an action of this space
     assert main([*argv, "--buffer-action", "executed", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_save_every_writes_loadable_checkpoints(tmp_path: Path) -> None:
+    """``--save-every N``: the agent after every N agent steps (summed over the envs) beside
+    ``model.zip``, listed in run.json, each loading as a controller with the same interface; a
+    checkpoint an earlier run left in the folder is removed."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "model_999_steps.zip").write_bytes(b"an earlier run's")
+    argv = ["--smoke", "--timesteps", "64", "--save-every", "20", "--out", str(out)]
+    assert main([*argv, "--n-envs", "2", "--vec-env", "dummy"]) == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["config"]["save_every"] == 20
+    assert run["checkpoints"] == [
+        {"timesteps": n, "path": f"model_{n}_steps.zip"} for n in (20, 40, 60)
+    ]
+    assert not (out / "model_999_steps.zip").exists()
+    for checkpoint in run["checkpoints"]:
+        agent = load_agent(out / checkpoint["path"])
+        assert agent.num_timesteps == checkpoint["timesteps"]  # saved then, not at the end
+        assert isinstance(load_controller(out / checkpoint["path"], 0.002), VelocityCommandPolicy)
+    assert load_agent(out / "model.zip").num_timesteps == 64
+    assert main([*argv[:-2], "--out", str(tmp_path / "plain"), "--save-every", "0"]) == 0
+    assert json.loads((tmp_path / "plain" / "run.json").read_text())["checkpoints"] == []
 
 
 def test_train_with_the_anchored_posterior(reach_model: Path, tmp_path: Path) -> None:
