@@ -29,7 +29,7 @@ from gpcbf_gym.agents.tool_velocity import ToolVelocityConfig
 from gpcbf_gym.learning import POSTERIORS, load_uncertainty, with_posterior
 from gpcbf_gym.learning.uncertainty import LearnedUncertainty
 from gpcbf_gym.rollout import rollout
-from gpcbf_gym.train import train
+from gpcbf_gym.train import checkpoint_path, train
 from gpcbf_gym.train_config import TrainConfig
 from gpcbf_gym.types import PolicyPredictor
 from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
@@ -248,17 +248,87 @@ def _reevaluate(
 ) -> None:
     """Evaluate each run's ``model.zip`` on ``args.reevaluate`` episodes, with the tag's GP
     model file, and store the results in its ``row.json`` (and ``rows``); rows that hold
-    that many episodes' results already are kept as they are."""
+    that many episodes' results already are kept as they are. With ``args.at_steps``, the
+    run's checkpoints at those agent steps likewise, into ``row["at_steps"]["<steps>"]``
+    (a run without that checkpoint is skipped)."""
     model = with_posterior(load_uncertainty(args.out / f"reach{args.tag}.gpu.npz"), args.posterior)
     control_dt = 1.0 / float(env_kwargs.get("control_hz", 500.0))
     episodes = args.reevaluate
+    keys = (("eval_unfiltered", False), ("eval_gp_filtered", True))
     for path, row in zip(paths, rows, strict=True):
-        if all(f"{key}_{episodes}" in row for key in ("eval_unfiltered", "eval_gp_filtered")):
-            continue  # evaluated on as many episodes before (the same seeds: the same result)
-        agent = load_controller(path.parent / "model.zip", control_dt, algo=row["algo"])
-        for key, filtered in (("eval_unfiltered", False), ("eval_gp_filtered", True)):
-            row[f"{key}_{episodes}"] = _evaluate(agent, model, filtered, episodes, env_kwargs)
-        path.write_text(json.dumps(row, indent=2))
+        targets = [(row, path.parent / "model.zip")]
+        for steps in args.at_steps:
+            if checkpoint_path(path.parent, steps).is_file():
+                targets.append(
+                    (
+                        row.setdefault("at_steps", {}).setdefault(str(steps), {}),
+                        checkpoint_path(path.parent, steps),
+                    )
+                )
+        for results, model_path in targets:
+            if all(f"{key}_{episodes}" in results for key, _ in keys):
+                continue  # evaluated on as many episodes before (the same seeds: the same result)
+            agent = load_controller(model_path, control_dt, algo=row["algo"])
+            for key, filtered in keys:
+                results[f"{key}_{episodes}"] = _evaluate(
+                    agent, model, filtered, episodes, env_kwargs
+                )
+            path.write_text(json.dumps(row, indent=2))
+
+
+def _training_until(path: Path, steps: int) -> tuple[int, float, float | None]:
+    """From a run's Monitor logs: the episodes that ended within its first ``steps`` agent
+    steps (summed over its envs, by end time), the control steps inside an obstacle in them,
+    and the success rate of the last 50 of them (None if none ended)."""
+    ends: list[tuple[float, int, float, float]] = []
+    for log in sorted(path.parent.glob("monitor_*.monitor.csv")):
+        with log.open() as f:
+            next(f)  # the Monitor's JSON header line
+            for entry in csv.DictReader(f):
+                success = float(entry["is_success"] in _TRUE)
+                ends.append(
+                    (float(entry["t"]), int(entry["l"]), float(entry["episode_cost"]), success)
+                )
+    ends.sort()
+    taken = np.cumsum([e[1] for e in ends]) <= steps if ends else np.zeros(0, bool)
+    kept = [e for e, keep in zip(ends, taken, strict=True) if keep]
+    late = [e[3] for e in kept[-50:]]
+    return len(kept), float(sum(e[2] for e in kept)), float(np.mean(late)) if late else None
+
+
+def _at_steps_table(paths: list[Path], rows: list[dict[str, Any]]) -> str:
+    """Each run at each agent-step budget it has a re-evaluated checkpoint for (and at its
+    end): the training up to then (episodes, steps inside, success over the last 50) and the
+    evaluation of the agent saved then."""
+    lines = [
+        "| run | agent steps | training: episodes | training: steps with cost 1 "
+        "| training: success, last 50 | evaluation episodes "
+        "| success (no filter / gp filter) | median final distance, cm "
+        f"| within {100 * NEAR_M:.0f} cm |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    found = False
+    for path, row in sorted(zip(paths, rows, strict=True), key=lambda e: e[0].parent.name):
+        budgets = [(int(s), results) for s, results in row.get("at_steps", {}).items()]
+        if not budgets:
+            continue
+        found = True
+        for steps, results in [*sorted(budgets, key=lambda b: b[0]), (row["timesteps"], row)]:
+            episodes, cost, late = _training_until(path, steps)
+            for k in sorted(_reevaluations(results, "eval_unfiltered"), reverse=True)[:1]:
+                u, f = results[f"eval_unfiltered_{k}"], results.get(f"eval_gp_filtered_{k}")
+                if f is None:
+                    continue
+                near = [np.mean(np.asarray(e["final_distance_m"]) < NEAR_M) for e in (u, f)]
+                lines.append(
+                    f"| {path.parent.name} | {steps} | {episodes} | {cost:.0f} | "
+                    f"{'-' if late is None else f'{late:.2f}'} | {k} | "
+                    f"{u['success_rate']:.2f} / {f['success_rate']:.2f} | "
+                    f"{100 * u['final_distance_median_m']:.1f} / "
+                    f"{100 * f['final_distance_median_m']:.1f} | "
+                    f"{near[0]:.2f} / {near[1]:.2f} |"
+                )
+    return "\n".join(lines) + "\n" if found else ""
 
 
 def main() -> None:
@@ -325,7 +395,17 @@ def main() -> None:
         "10 are the original ones) without and behind the gp filter, into row.json's "
         "eval_*_K entries, and add their success rates to the table",
     )
+    parser.add_argument(
+        "--at-steps",
+        type=lambda text: [int(v) for v in text.split(",") if v],
+        default=[],
+        metavar="S1,S2",
+        help="with --reevaluate: also the runs' checkpoints at these agent steps (--save-every), "
+        "into row.json's at_steps, with the training up to then, in a table of their own",
+    )
     args = parser.parse_args()
+    if args.at_steps and not args.reevaluate:
+        parser.error("--at-steps needs --reevaluate K (the episodes to evaluate them on)")
     args.out.mkdir(parents=True, exist_ok=True)
     make_kwargs = json.loads(args.env_kwargs)
     if args.smoke:  # a pipeline check: a few hundred agent steps, not the full budget
@@ -403,6 +483,9 @@ def main() -> None:
         eval_kwargs = {**json.loads(args.env_kwargs), **({"episode_s": 0.2} if args.smoke else {})}
         _reevaluate(paths, rows, args, eval_kwargs)
     table = _table(rows) + "\n" + _summary(rows)
+    at_steps = _at_steps_table(paths, rows)
+    if at_steps:
+        table += "\n" + at_steps
     curves = _curves(paths)
     if curves:
         table += "\n" + curves
