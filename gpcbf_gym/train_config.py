@@ -15,9 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 import gpcbf_gym
+from gpcbf_gym._checks import nonnegative
 from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS, BUFFER_ACTIONS, OFF_POLICY
 from gpcbf_gym.agents.tool_velocity import ToolVelocityConfig
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
@@ -152,9 +151,7 @@ class TrainConfig:
                 "action and the velocity shield"
             )
         for name in ("shield_penalty", "cost_penalty"):
-            value = float(getattr(self, name))
-            if not (np.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)!r}")
+            nonnegative(name, getattr(self, name))
         if self.shield_penalty > 0.0 and not (self.action != "torque" and self.shielded):
             raise ValueError(
                 "shield_penalty > 0 needs a velocity or tool action and the velocity shield"

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gpcbf_gym._checks import nonnegative, positive
 from gpcbf_gym.eval_config import OUTPUT_OPTIONS, EvalConfig
 from gpcbf_gym.evaluate import EvalResult, build_parser, evaluate, write_results
 from gpcbf_gym.train import build_parser as train_parser
@@ -97,11 +98,29 @@ def test_eval_config_names_the_bad_field(changes: dict[str, object], field: str)
         ({"online_window": -1}, "online_window"),
         ({"calibration_episodes": -1}, "calibration_episodes"),
         ({"calibration_episodes": 1}, "calibration_episodes"),  # without the gp filter
+        ({"save_every": -1}, "save_every"),
+        ({"save_every": True}, "save_every"),
+        ({"cost_penalty": float("nan")}, "cost_penalty"),
+        ({"shield_penalty": "a lot"}, "shield_penalty"),
     ],
 )
 def test_train_config_names_the_bad_field(changes: dict[str, object], field: str) -> None:
     with pytest.raises(ValueError, match=field):
         TrainConfig(**changes)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf"), -1e-9, "x", None])
+def test_range_checks_refuse_every_bad_value_by_name(value: object) -> None:
+    for check in (positive, nonnegative):
+        with pytest.raises(ValueError, match=r"^the_gain must be"):
+            check("the_gain", value)
+    with pytest.raises(ValueError, match=r"> 0 m/s, got 0"):
+        positive("the_gain", 0, "m/s")
+
+
+def test_range_checks_return_the_value_as_a_float() -> None:
+    assert nonnegative("k", 0) == 0.0 and isinstance(nonnegative("k", np.int64(0)), float)
+    assert positive("k", "2.5") == 2.5 and isinstance(positive("k", np.float32(1)), float)
 
 
 def test_eval_config_screens_only_when_told_to() -> None:

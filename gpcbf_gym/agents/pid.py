@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gpcbf_gym._checks import positive
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
@@ -71,10 +72,8 @@ class PIDTracker:
     """
 
     def __init__(self, gains: PIDGains | None = None, dt: float = 0.002) -> None:
-        if not (np.isfinite(dt) and dt > 0.0):
-            raise ValueError(f"dt must be finite and > 0, got {dt}")
+        self.dt = positive("dt", dt)
         self.gains = gains if gains is not None else PIDGains()
-        self.dt = float(dt)
         self._kp = np.asarray(self.gains.kp)
         self._kd = np.asarray(self.gains.kd)
         self._ki = np.asarray(self.gains.ki)

@@ -34,6 +34,7 @@ import daqp
 import numpy as np
 from numpy.typing import NDArray
 
+from gpcbf_gym._checks import positive
 from gpcbf_gym.barrier import BarrierTerms, Sphere, barrier_terms, pair_terms
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS, VELOCITY_LIMITS
@@ -69,8 +70,7 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         for name in ("gamma", "alpha", "damping_max", "singular_threshold"):
             value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0.0):
-                raise ValueError(f"PlannerConfig.{name} must be finite and > 0, got {value}")
+            positive(f"PlannerConfig.{name}", value)
         limits = np.asarray(self.velocity_limits, dtype=np.float64)
         if limits.shape != (N_JOINTS,) or not np.all(np.isfinite(limits)) or np.any(limits <= 0):
             raise ValueError(
@@ -253,8 +253,8 @@ class CBFVelocityPlanner:
                 bad arguments.
         """
         q = as_vector("q0", q0, N_JOINTS).copy()
-        if not (np.isfinite(dt) and dt > 0.0 and np.isfinite(duration_s) and duration_s > 0.0):
-            raise ValueError(f"dt and duration_s must be finite and > 0, got {dt}, {duration_s}")
+        positive("dt", dt)
+        positive("duration_s", duration_s)
         p0 = self.robot.tool_position(q)
         for sphere in self.obstacles:
             if sphere.barrier(p0) < 0.0:

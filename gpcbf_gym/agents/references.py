@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gpcbf_gym._checks import positive
 from gpcbf_gym.agents.planner import Reference
 
 
@@ -16,8 +17,7 @@ def minimum_jerk(start: ArrayLike, goal: ArrayLike, move_s: float) -> Reference:
     """
     p0 = np.asarray(start, dtype=np.float64)
     delta = np.asarray(goal, dtype=np.float64) - p0
-    if not (np.isfinite(move_s) and move_s > 0.0):
-        raise ValueError(f"move_s must be finite and > 0, got {move_s}")
+    positive("move_s", move_s)
 
     def reference(t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         x = min(max(t / move_s, 0.0), 1.0)

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from gpcbf_gym._checks import positive
 from gpcbf_gym.envs.observation import observation_batch
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.model import RobotModel
@@ -31,9 +32,7 @@ class ResolvedRateCommander:
     """
 
     def __init__(self, gain: float = 8.0, robot: RobotModel | None = None) -> None:
-        if not (np.isfinite(gain) and gain > 0.0):
-            raise ValueError(f"gain must be finite and > 0, got {gain}")
-        self.gain = float(gain)
+        self.gain = positive("gain", gain)
         self.robot = robot if robot is not None else RobotModel()
 
     def predict(

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gpcbf_gym._checks import nonnegative, positive
 from gpcbf_gym.envs.observation import observation_batch
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS
@@ -50,13 +51,8 @@ class ToolVelocityConfig:
     damping: float = 0.02
 
     def __post_init__(self) -> None:
-        speed, damping = float(self.max_tool_speed), float(self.damping)
-        if not (np.isfinite(speed) and speed > 0.0):
-            raise ValueError(
-                f"max_tool_speed must be finite and > 0 m/s, got {self.max_tool_speed}"
-            )
-        if not (np.isfinite(damping) and damping >= 0.0):
-            raise ValueError(f"damping must be finite and >= 0 m, got {self.damping}")
+        positive("max_tool_speed", self.max_tool_speed, "m/s")
+        nonnegative("damping", self.damping, "m")
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form."""

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gpcbf_gym._checks import positive
 from gpcbf_gym.agents.episodes import EpisodeSlots
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.agents.planner import CBFVelocityPlanner, PlannerConfig
@@ -77,9 +78,7 @@ class VelocityCommandConfig:
             )
         if not (isinstance(self.action_repeat, int | np.integer) and self.action_repeat >= 1):
             raise ValueError(f"action_repeat must be an integer >= 1, got {self.action_repeat}")
-        lag = float(self.max_lag)
-        if not (np.isfinite(lag) and lag > 0.0):
-            raise ValueError(f"max_lag must be finite and > 0, got {lag}")
+        positive("max_lag", self.max_lag)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form (without the PID gains, which are the defaults unless changed)."""

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gpcbf_gym._checks import positive
 from gpcbf_gym.envs._quiet import stdout_to_stderr
 from gpcbf_gym.robot.model import GRAVITY
 
@@ -28,9 +29,7 @@ class PyBulletSim:
     """
 
     def __init__(self, physics_dt: float, gui: bool = False) -> None:
-        if not (np.isfinite(physics_dt) and physics_dt > 0.0):
-            raise ValueError(f"physics_dt must be finite and > 0, got {physics_dt}")
-        self.physics_dt = float(physics_dt)
+        self.physics_dt = positive("physics_dt", physics_dt)
         self.steps = 0
         """Physics steps taken (a key for caches of the simulated state)."""
         with stdout_to_stderr():  # "argv[0]=" at every connection

@@ -52,6 +52,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
+from gpcbf_gym._checks import nonnegative, positive
 from gpcbf_gym.barrier import Sphere, pair_distances, spheres_from
 from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.envs.sim import PyBulletSim
@@ -91,13 +92,6 @@ def _real_scalar(name: str, value: Any) -> float:
     if array.shape != ():
         raise ValueError(f"{name} must be a number, got shape {array.shape}")
     return float(array)
-
-
-def _positive(name: str, value: float) -> float:
-    value = float(value)
-    if not (np.isfinite(value) and value > 0.0):
-        raise ValueError(f"{name} must be finite and > 0, got {value}")
-    return value
 
 
 class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
@@ -154,9 +148,8 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             )
         if not (isinstance(physics_substeps, int | np.integer) and physics_substeps >= 1):
             raise ValueError(f"physics_substeps must be an integer >= 1, got {physics_substeps}")
-        if not (np.isfinite(noise_std) and noise_std >= 0.0):
-            raise ValueError(f"noise_std must be finite and >= 0, got {noise_std}")
-        self.control_dt = 1.0 / _positive("control_hz", control_hz)
+        nonnegative("noise_std", noise_std)
+        self.control_dt = 1.0 / positive("control_hz", control_hz)
         self.physics_substeps = int(physics_substeps)
         self.noise_std = float(noise_std)
         self.render_mode = render_mode
@@ -190,7 +183,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise ValueError(
                 f"{count} obstacles need obstacle_slots >= {count}, got {obstacle_slots}"
             )
-        duration = self.task.duration_s if episode_s is None else _positive("episode_s", episode_s)
+        duration = self.task.duration_s if episode_s is None else positive("episode_s", episode_s)
         self.max_steps = max(1, round(duration / self.control_dt))
 
         self.sim = PyBulletSim(self.control_dt / self.physics_substeps, gui=render_mode == "human")
@@ -215,7 +208,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if center is None and radius is None:
             return None
         if radius is not None:
-            radius = _positive("obstacle_radius", _real_scalar("obstacle_radius", radius))
+            radius = positive("obstacle_radius", _real_scalar("obstacle_radius", radius))
         if center is not None:
             center = _real_array("obstacle_center", center)
             if center.shape != (3,) or not np.all(np.isfinite(center)):

@@ -42,6 +42,7 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import dtrmm
 
+from gpcbf_gym._checks import positive
 from gpcbf_gym.learning.gp import (
     STATE_SCALES,
     checked_array,
@@ -133,8 +134,7 @@ class AffineGPFitConfig:
             )
         for name in ("learning_rate", "max_lengthscale", "noise_floor"):
             value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"AffineGPFitConfig.{name} must be finite and > 0, got {value}")
+            positive(f"AffineGPFitConfig.{name}", value)
 
 
 @dataclass(frozen=True)

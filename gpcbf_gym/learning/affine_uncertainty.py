@@ -42,6 +42,7 @@ from typing import Any, Protocol, TypeVar, cast
 import numpy as np
 from numpy.typing import NDArray
 
+from gpcbf_gym._checks import nonnegative
 from gpcbf_gym.learning.affine_gp import (
     AffineGP,
     AffineGPFitConfig,
@@ -97,8 +98,7 @@ class AffineGPUncertainty:
     whose anchors belong to this object (a filter makes its own copy)."""
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.k_delta) and self.k_delta >= 0.0):
-            raise ValueError(f"k_delta must be finite and >= 0, got {self.k_delta}")
+        nonnegative("k_delta", self.k_delta)
         if self.approximation is not None and not isinstance(self.approximation, AnchoredConfig):
             raise ValueError(
                 f"approximation must be None or an AnchoredConfig, got {self.approximation!r}"

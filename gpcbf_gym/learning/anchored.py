@@ -45,6 +45,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import dtrmm
 
+from gpcbf_gym._checks import positive
 from gpcbf_gym.learning.gp import STATE_SCALES, checked_array
 from gpcbf_gym.robot.limits import N_JOINTS
 
@@ -96,11 +97,7 @@ class AnchoredConfig:
                 raise ValueError(
                     f"AnchoredConfig.{name} must be an integer >= {least}, got {value}"
                 )
-        if not (np.isfinite(self.refresh_distance) and self.refresh_distance > 0):
-            raise ValueError(
-                f"AnchoredConfig.refresh_distance must be finite and > 0, got "
-                f"{self.refresh_distance}"
-            )
+        positive("AnchoredConfig.refresh_distance", self.refresh_distance)
         if self.refresh_metric not in REFRESH_METRICS:
             raise ValueError(
                 f"AnchoredConfig.refresh_metric must be one of {REFRESH_METRICS}, got "

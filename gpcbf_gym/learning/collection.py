@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm.auto import tqdm
 
+from gpcbf_gym._checks import nonnegative
 from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
@@ -48,8 +49,7 @@ class Excitation:
     def __post_init__(self) -> None:
         for name in ("q_noise", "qd_noise", "torque_noise"):
             value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0.0):
-                raise ValueError(f"Excitation.{name} must be finite and >= 0, got {value}")
+            nonnegative(f"Excitation.{name}", value)
 
 
 EXCITATION_PRESETS: dict[str, Excitation] = {

@@ -33,6 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_triangular
 from scipy.linalg.lapack import dtrtri
 
+from gpcbf_gym._checks import positive
 from gpcbf_gym.robot._validate import all_finite
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
@@ -110,8 +111,7 @@ class GPFitConfig:
                 f"GPFitConfig needs n_max >= 2 and iterations >= 0, got {self.n_max}, "
                 f"{self.iterations}"
             )
-        if not (np.isfinite(self.learning_rate) and self.learning_rate > 0):
-            raise ValueError(f"GPFitConfig.learning_rate must be > 0, got {self.learning_rate}")
+        positive("GPFitConfig.learning_rate", self.learning_rate)
 
 
 class IndependentGP:

@@ -31,6 +31,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gpcbf_gym._checks import nonnegative
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.gp import (
     STATE_SCALES,
@@ -118,8 +119,7 @@ class GPUncertainty:
     mode: str = field(default="gp", init=False)
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.k_delta) and self.k_delta >= 0.0):
-            raise ValueError(f"k_delta must be finite and >= 0, got {self.k_delta}")
+        nonnegative("k_delta", self.k_delta)
         if self.drift_gp.n_inputs != 2 * N_JOINTS or self.total_gp.n_inputs != 3 * N_JOINTS:
             raise ValueError(
                 "drift_gp must take 12 inputs and total_gp 18, got "

@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from gpcbf_gym._checks import nonnegative
+
 
 @dataclass(frozen=True)
 class ControlPoint:
@@ -47,9 +49,7 @@ class ControlPoint:
         offset = np.asarray(self.offset, dtype=np.float64)
         if offset.shape != (3,) or not np.all(np.isfinite(offset)):
             raise ValueError(f"ControlPoint.offset must be 3 finite numbers, got {self.offset}")
-        radius = float(self.radius)
-        if not (np.isfinite(radius) and radius >= 0.0):
-            raise ValueError(f"ControlPoint.radius must be finite and >= 0, got {self.radius}")
+        radius = nonnegative("ControlPoint.radius", self.radius)
         object.__setattr__(self, "offset", tuple(float(v) for v in offset))
         object.__setattr__(self, "radius", radius)
 

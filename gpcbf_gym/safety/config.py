@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from gpcbf_gym._checks import nonnegative, positive
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
 QP_SOLVERS = ("daqp", "cvxpy")
@@ -117,10 +118,8 @@ class FilterConfig:
     def __post_init__(self) -> None:
         for name in ("k1", "k2", "slack_weight", "tolerance"):
             value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0.0):
-                raise ValueError(f"FilterConfig.{name} must be finite and > 0, got {value}")
-        if not (np.isfinite(self.k_delta) and self.k_delta >= 0.0):
-            raise ValueError(f"FilterConfig.k_delta must be finite and >= 0, got {self.k_delta}")
+            positive(f"FilterConfig.{name}", value)
+        nonnegative("FilterConfig.k_delta", self.k_delta)
         if self.qp_solver not in QP_SOLVERS:
             raise ValueError(
                 f"FilterConfig.qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}"

@@ -21,7 +21,8 @@ from __future__ import annotations
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
-import numpy as np
+
+from gpcbf_gym._checks import nonnegative
 
 
 class CostPenalty(gym.Wrapper[Any, Any, Any, Any]):
@@ -38,10 +39,7 @@ class CostPenalty(gym.Wrapper[Any, Any, Any, Any]):
 
     def __init__(self, env: gym.Env[Any, Any], penalty: float) -> None:
         super().__init__(env)
-        value = float(penalty)
-        if not (np.isfinite(value) and value >= 0.0):
-            raise ValueError(f"penalty must be finite and >= 0, got {penalty!r}")
-        self.penalty = value
+        self.penalty = nonnegative("penalty", penalty)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         """Step the env and charge its cost.

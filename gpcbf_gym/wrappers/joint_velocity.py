@@ -40,6 +40,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from gpcbf_gym._checks import nonnegative
 from gpcbf_gym.agents.velocity_command import (
     VelocityCommandConfig,
     VelocityCommandTracker,
@@ -83,8 +84,7 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
     ) -> None:
         super().__init__(env)
         penalty = float(shield_penalty)
-        if not (np.isfinite(penalty) and penalty >= 0.0):
-            raise ValueError(f"shield_penalty must be finite and >= 0, got {shield_penalty!r}")
+        nonnegative("shield_penalty", penalty)
         self.shield_penalty = penalty
         self.config = config if config is not None else VelocityCommandConfig()
         base = env.unwrapped
