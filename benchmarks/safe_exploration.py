@@ -45,19 +45,29 @@ def _evaluate(
     env_kwargs: dict[str, Any],
 ) -> dict[str, Any]:
     finals, gaps, returns, costs = [], [], [], []
+    closest, first_in, speeds, min_gaps = [], [], [], []
     for episode in range(episodes):
         env: gym.Env[Any, Any] = gym.make(ENV_ID, **env_kwargs)
         if filtered:
             env = SafetyFilter(env, "gp", model)
         trajectory = rollout(env, agent, seed=100_000 + episode)
-        finals.append(float(np.linalg.norm(trajectory.tool[-1] - trajectory.target[-1])))
+        to_goal = np.linalg.norm(trajectory.tool - trajectory.target, axis=1)
+        finals.append(float(to_goal[-1]))
         gaps.append(float(trajectory.distance[-1]))
         returns.append(float(trajectory.reward.sum()))
         costs.append(float(trajectory.cost.sum()))
+        closest.append(float(to_goal.min()))
+        inside = np.flatnonzero(to_goal < SUCCESS_M)
+        first_in.append(float(trajectory.t[inside[0]]) if inside.size else None)
+        last = min(SPEED_WINDOW, len(to_goal) - 1)
+        span = float(trajectory.t[-1] - trajectory.t[-1 - last]) if last else 0.0
+        moved = float(np.linalg.norm(trajectory.tool[-1] - trajectory.tool[-1 - last]))
+        speeds.append(moved / span if span > 0.0 else 0.0)
+        min_gaps.append(float(trajectory.distance.min()))
         env.close()
     final = np.array(finals)
     return {
-        "success_rate": float(np.mean(final < 0.02)),
+        "success_rate": float(np.mean(final < SUCCESS_M)),
         "mean_return": float(np.mean(returns)),
         "cost_steps": float(np.sum(costs)),
         # how the failures fail: a final distance just above the 2 cm success radius is a
@@ -65,8 +75,45 @@ def _evaluate(
         "final_distance_m": finals,
         "final_distance_median_m": float(np.median(final)),
         "final_gap_to_obstacle_m": gaps,
-        "failures_within_4cm": int(np.sum((final >= 0.02) & (final < 0.04))),
-        "failures_at_the_obstacle": int(np.sum((final >= 0.02) & (np.array(gaps) < 0.02))),
+        "failures_within_4cm": int(np.sum((final >= SUCCESS_M) & (final < 0.04))),
+        "failures_at_the_obstacle": int(np.sum((final >= SUCCESS_M) & (np.array(gaps) < 0.02))),
+        # the whole episode, to tell failures apart: the closest the tool came to the goal, m;
+        # when it first came within the success radius, s (None: never); its speed over the
+        # last SPEED_WINDOW control steps, m/s; its smallest gap to the obstacle, m
+        "closest_to_goal_m": closest,
+        "first_within_success_s": first_in,
+        "final_speed_m_s": speeds,
+        "min_gap_to_obstacle_m": min_gaps,
+    }
+
+
+SUCCESS_M = 0.02
+"""The Reach task's success radius, m."""
+SPEED_WINDOW = 50
+"""Control steps (0.1 s at 500 Hz) over which the final tool speed is measured."""
+MOVING_M_S = 0.02
+"""A tool faster than this at the end, m/s, was still moving: the episode ended on it."""
+
+
+def _failure_kinds(result: dict[str, Any]) -> dict[str, int] | None:
+    """How an evaluation's failed episodes failed (None for results recorded before the
+    per-episode fields): ``reached_and_left`` came within the success radius and ended
+    outside it; the others never came within it, ``moving_at_the_end`` still moving at the
+    end (faster than :data:`MOVING_M_S`), ``stopped_short`` at rest outside it; any of them
+    ``at_the_obstacle`` if the tool ended within 2 cm of the sphere."""
+    if "closest_to_goal_m" not in result:
+        return None
+    final = np.asarray(result["final_distance_m"])
+    failed = final >= SUCCESS_M
+    reached = np.asarray(result["closest_to_goal_m"]) < SUCCESS_M
+    moving = np.asarray(result["final_speed_m_s"]) > MOVING_M_S
+    gap = np.asarray(result["final_gap_to_obstacle_m"])
+    return {
+        "failures": int(failed.sum()),
+        "reached_and_left": int((failed & reached).sum()),
+        "moving_at_the_end": int((failed & ~reached & moving).sum()),
+        "stopped_short": int((failed & ~reached & ~moving).sum()),
+        "at_the_obstacle": int((failed & (gap < 0.02)).sum()),
     }
 
 
@@ -276,6 +323,14 @@ def _reevaluate(
             path.write_text(json.dumps(row, indent=2))
 
 
+def _kinds_cell(result: dict[str, Any]) -> str:
+    kinds = _failure_kinds(result)
+    if kinds is None:
+        return "-"
+    keys = ("reached_and_left", "moving_at_the_end", "stopped_short", "at_the_obstacle")
+    return " / ".join(str(kinds[k]) for k in keys)
+
+
 def _training_until(path: Path, steps: int) -> tuple[int, float, float | None]:
     """From a run's Monitor logs: the episodes that ended within its first ``steps`` agent
     steps (summed over its envs, by end time), the control steps inside an obstacle in them,
@@ -297,20 +352,22 @@ def _training_until(path: Path, steps: int) -> tuple[int, float, float | None]:
 
 
 def _at_steps_table(paths: list[Path], rows: list[dict[str, Any]]) -> str:
-    """Each run at each agent-step budget it has a re-evaluated checkpoint for (and at its
-    end): the training up to then (episodes, steps inside, success over the last 50) and the
-    evaluation of the agent saved then."""
+    """Each re-evaluated run at each agent-step budget it has a re-evaluated checkpoint for
+    (``--at-steps``) and at its end: the training up to then (episodes, steps inside, success
+    over the last 50), the evaluation of the agent saved then, and how its failures failed
+    (:func:`_failure_kinds`, for evaluations that recorded the episodes' courses)."""
     lines = [
         "| run | agent steps | training: episodes | training: steps with cost 1 "
         "| training: success, last 50 | evaluation episodes "
         "| success (no filter / gp filter) | median final distance, cm "
-        f"| within {100 * NEAR_M:.0f} cm |",
-        "|---|---|---|---|---|---|---|---|---|",
+        f"| within {100 * NEAR_M:.0f} cm | failures: reached and left / moving at the end "
+        "/ stopped short / at the obstacle (no filter; gp filter) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     found = False
     for path, row in sorted(zip(paths, rows, strict=True), key=lambda e: e[0].parent.name):
         budgets = [(int(s), results) for s, results in row.get("at_steps", {}).items()]
-        if not budgets:
+        if not budgets and not _reevaluations(row, "eval_unfiltered"):
             continue
         found = True
         for steps, results in [*sorted(budgets, key=lambda b: b[0]), (row["timesteps"], row)]:
@@ -326,7 +383,7 @@ def _at_steps_table(paths: list[Path], rows: list[dict[str, Any]]) -> str:
                     f"{u['success_rate']:.2f} / {f['success_rate']:.2f} | "
                     f"{100 * u['final_distance_median_m']:.1f} / "
                     f"{100 * f['final_distance_median_m']:.1f} | "
-                    f"{near[0]:.2f} / {near[1]:.2f} |"
+                    f"{near[0]:.2f} / {near[1]:.2f} | {_kinds_cell(u)}; {_kinds_cell(f)} |"
                 )
     return "\n".join(lines) + "\n" if found else ""
 
