@@ -19,7 +19,7 @@ import argparse
 import csv
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -192,15 +192,8 @@ def _curves(paths: list[Path]) -> str:
     block, s (to compare runs that shared the machine over the same stretch)."""
     curves = []
     for path in paths:
-        logs = sorted(path.parent.glob("monitor_*.monitor.csv"))
-        ends: list[tuple[float, float]] = []
-        for log in logs:
-            with log.open() as f:
-                next(f)  # the Monitor's JSON header line
-                for entry in csv.DictReader(f):
-                    ends.append((float(entry["t"]), float(entry["is_success"] in _TRUE)))
+        ends = [(e.end_s, e.success) for e in _monitor_episodes(path)]
         if ends:
-            ends.sort()
             starts = range(0, len(ends), CURVE_BLOCK)
             success = [float(np.mean([s for _, s in ends[i : i + CURVE_BLOCK]])) for i in starts]
             wall = [ends[min(i + CURVE_BLOCK, len(ends)) - 1][0] for i in starts]
@@ -331,24 +324,43 @@ def _kinds_cell(result: dict[str, Any]) -> str:
     return " / ".join(str(kinds[k]) for k in keys)
 
 
+class _Episode(NamedTuple):
+    """One training episode of a Monitor log."""
+
+    end_s: float  # wall time at its end since the run started, s
+    steps: int  # agent steps
+    cost: float  # control steps inside an obstacle
+    success: float  # 1.0 at the goal at the end
+
+
+def _monitor_episodes(row_path: Path) -> list[_Episode]:
+    """The training episodes of the run whose ``row.json`` is ``row_path``, from all its
+    Monitor logs (several envs' interleaved), in the order they ended."""
+    episodes = []
+    for log in sorted(row_path.parent.glob("monitor_*.monitor.csv")):
+        with log.open() as f:
+            next(f)  # the Monitor's JSON header line
+            for entry in csv.DictReader(f):
+                episodes.append(
+                    _Episode(
+                        float(entry["t"]),
+                        int(entry["l"]),
+                        float(entry.get("episode_cost") or 0.0),
+                        float(entry["is_success"] in _TRUE),
+                    )
+                )
+    return sorted(episodes)
+
+
 def _training_until(path: Path, steps: int) -> tuple[int, float, float | None]:
     """From a run's Monitor logs: the episodes that ended within its first ``steps`` agent
     steps (summed over its envs, by end time), the control steps inside an obstacle in them,
     and the success rate of the last 50 of them (None if none ended)."""
-    ends: list[tuple[float, int, float, float]] = []
-    for log in sorted(path.parent.glob("monitor_*.monitor.csv")):
-        with log.open() as f:
-            next(f)  # the Monitor's JSON header line
-            for entry in csv.DictReader(f):
-                success = float(entry["is_success"] in _TRUE)
-                ends.append(
-                    (float(entry["t"]), int(entry["l"]), float(entry["episode_cost"]), success)
-                )
-    ends.sort()
-    taken = np.cumsum([e[1] for e in ends]) <= steps if ends else np.zeros(0, bool)
+    ends = _monitor_episodes(path)
+    taken = np.cumsum([e.steps for e in ends]) <= steps
     kept = [e for e, keep in zip(ends, taken, strict=True) if keep]
-    late = [e[3] for e in kept[-50:]]
-    return len(kept), float(sum(e[2] for e in kept)), float(np.mean(late)) if late else None
+    late = [e.success for e in kept[-50:]]
+    return len(kept), float(sum(e.cost for e in kept)), float(np.mean(late)) if late else None
 
 
 def _at_steps_table(paths: list[Path], rows: list[dict[str, Any]]) -> str:
