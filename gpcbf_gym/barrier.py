@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym._checks import positive
+from gpcbf_gym.robot._validate import positive
 from gpcbf_gym.robot.model import ToolKinematics
 from gpcbf_gym.robot.points import ControlPoint
 
@@ -51,9 +51,9 @@ class Sphere:
         center = np.asarray(self.center, dtype=np.float64)
         if center.shape != (3,) or not np.all(np.isfinite(center)):
             raise ValueError(f"Sphere.center must be 3 finite numbers, got {self.center}")
-        positive("Sphere.radius", self.radius)
+        radius = positive("Sphere.radius", self.radius)
         object.__setattr__(self, "center", tuple(float(c) for c in center))
-        object.__setattr__(self, "radius", float(self.radius))
+        object.__setattr__(self, "radius", radius)
 
     @property
     def center_array(self) -> NDArray[np.float64]:

@@ -24,6 +24,7 @@ import argparse
 import importlib.util
 import json
 import os
+import re
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -310,11 +311,8 @@ def checkpoint_path(out: Path, timesteps: int) -> Path:
 
 def _checkpoints(out: Path) -> list[dict[str, Any]]:
     """The run's checkpoints by agent steps: ``[{"timesteps": n, "path": file name}]``."""
-    found = []
-    for path in out.glob(f"{CHECKPOINT_PREFIX}_*_steps.zip"):
-        steps = path.name[len(CHECKPOINT_PREFIX) + 1 : -len("_steps.zip")]
-        if steps.isdigit():
-            found.append({"timesteps": int(steps), "path": path.name})
+    names = (re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", p.name) for p in out.iterdir())
+    found = [{"timesteps": int(m[1]), "path": m[0]} for m in names if m]
     return sorted(found, key=lambda c: c["timesteps"])
 
 

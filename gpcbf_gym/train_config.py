@@ -16,11 +16,11 @@ from pathlib import Path
 from typing import Any
 
 import gpcbf_gym
-from gpcbf_gym._checks import nonnegative
 from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS, BUFFER_ACTIONS, OFF_POLICY
 from gpcbf_gym.agents.tool_velocity import ToolVelocityConfig
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
 from gpcbf_gym.learning.anchored import POSTERIORS
+from gpcbf_gym.robot._validate import nonnegative
 from gpcbf_gym.robot.limits import VELOCITY_LIMITS
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.wrappers.safety_filter import MODES

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gpcbf_gym._checks import nonnegative, positive
 from gpcbf_gym.eval_config import OUTPUT_OPTIONS, EvalConfig
 from gpcbf_gym.evaluate import EvalResult, build_parser, evaluate, write_results
+from gpcbf_gym.robot._validate import nonnegative, positive
 from gpcbf_gym.train import build_parser as train_parser
 from gpcbf_gym.train_config import TrainConfig
 

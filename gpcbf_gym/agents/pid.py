@@ -21,8 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym._checks import positive
-from gpcbf_gym.robot._validate import as_vector
+from gpcbf_gym.robot._validate import as_vector, positive
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
 _OMEGA_N = 20.0

@@ -34,9 +34,8 @@ import daqp
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym._checks import positive
 from gpcbf_gym.barrier import BarrierTerms, Sphere, barrier_terms, pair_terms
-from gpcbf_gym.robot._validate import as_vector
+from gpcbf_gym.robot._validate import as_vector, positive
 from gpcbf_gym.robot.limits import N_JOINTS, VELOCITY_LIMITS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.points import ControlPoint

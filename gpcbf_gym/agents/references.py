@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym._checks import positive
 from gpcbf_gym.agents.planner import Reference
+from gpcbf_gym.robot._validate import positive
 
 
 def minimum_jerk(start: ArrayLike, goal: ArrayLike, move_s: float) -> Reference:

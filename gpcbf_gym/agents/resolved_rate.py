@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym._checks import positive
 from gpcbf_gym.envs.observation import observation_batch
+from gpcbf_gym.robot._validate import positive
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.model import RobotModel
 

@@ -26,9 +26,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym._checks import nonnegative, positive
 from gpcbf_gym.envs.observation import observation_batch
-from gpcbf_gym.robot._validate import as_vector
+from gpcbf_gym.robot._validate import as_vector, nonnegative, positive
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.types import PolicyPredictor

@@ -39,13 +39,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym._checks import positive
 from gpcbf_gym.agents.episodes import EpisodeSlots
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.agents.planner import CBFVelocityPlanner, PlannerConfig
 from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.envs.observation import ObservationLayout
-from gpcbf_gym.robot._validate import as_vector
+from gpcbf_gym.robot._validate import as_vector, positive
 from gpcbf_gym.robot.limits import N_JOINTS, VELOCITY_LIMITS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.points import ControlPoint

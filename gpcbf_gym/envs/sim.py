@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym._checks import positive
 from gpcbf_gym.envs._quiet import stdout_to_stderr
+from gpcbf_gym.robot._validate import positive
 from gpcbf_gym.robot.model import GRAVITY
 
 with stdout_to_stderr():  # PyBullet's import banner goes to stderr, not the user's stdout

@@ -52,12 +52,12 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym._checks import nonnegative, positive
 from gpcbf_gym.barrier import Sphere, pair_distances, spheres_from
 from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.envs.sim import PyBulletSim
 from gpcbf_gym.envs.tasks import TASKS, ReachTask, Task
 from gpcbf_gym.envs.ur3_sim import UR3Sim
+from gpcbf_gym.robot._validate import nonnegative, positive
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.nominal import ModelScales, NominalModel
@@ -148,10 +148,9 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             )
         if not (isinstance(physics_substeps, int | np.integer) and physics_substeps >= 1):
             raise ValueError(f"physics_substeps must be an integer >= 1, got {physics_substeps}")
-        nonnegative("noise_std", noise_std)
+        self.noise_std = nonnegative("noise_std", noise_std)
         self.control_dt = 1.0 / positive("control_hz", control_hz)
         self.physics_substeps = int(physics_substeps)
-        self.noise_std = float(noise_std)
         self.render_mode = render_mode
 
         self.control_points = control_points_from(control_points)

@@ -42,7 +42,6 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import dtrmm
 
-from gpcbf_gym._checks import positive
 from gpcbf_gym.learning.gp import (
     STATE_SCALES,
     checked_array,
@@ -53,6 +52,7 @@ from gpcbf_gym.learning.gp import (
     model_arrays,
 )
 from gpcbf_gym.learning.kernel_values import KernelValues
+from gpcbf_gym.robot._validate import positive
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
 if TYPE_CHECKING:

@@ -42,7 +42,6 @@ from typing import Any, Protocol, TypeVar, cast
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym._checks import nonnegative
 from gpcbf_gym.learning.affine_gp import (
     AffineGP,
     AffineGPFitConfig,
@@ -54,6 +53,7 @@ from gpcbf_gym.learning.conditioning import ConditioningWindow
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.model_file import prefixed, read_model_file, write_model_file
 from gpcbf_gym.learning.uncertainty import RowBounds
+from gpcbf_gym.robot._validate import nonnegative
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.safety.bounds import ScreenTerms, cone_bounds
 

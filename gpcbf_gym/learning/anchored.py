@@ -45,8 +45,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import dtrmm
 
-from gpcbf_gym._checks import positive
 from gpcbf_gym.learning.gp import STATE_SCALES, checked_array
+from gpcbf_gym.robot._validate import positive
 from gpcbf_gym.robot.limits import N_JOINTS
 
 if TYPE_CHECKING:

@@ -25,9 +25,9 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm.auto import tqdm
 
-from gpcbf_gym._checks import nonnegative
 from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
 from gpcbf_gym.learning.dataset import UncertaintyDataset
+from gpcbf_gym.robot._validate import nonnegative
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 from gpcbf_gym.types import PolicyPredictor
 

@@ -33,8 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_triangular
 from scipy.linalg.lapack import dtrtri
 
-from gpcbf_gym._checks import positive
-from gpcbf_gym.robot._validate import all_finite
+from gpcbf_gym.robot._validate import all_finite, positive
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
 STATE_SCALES = np.ones(2 * N_JOINTS)

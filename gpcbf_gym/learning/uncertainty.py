@@ -31,7 +31,6 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym._checks import nonnegative
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.gp import (
     STATE_SCALES,
@@ -42,6 +41,7 @@ from gpcbf_gym.learning.gp import (
     fit_gp,
 )
 from gpcbf_gym.learning.model_file import prefixed, read_model_file, write_model_file
+from gpcbf_gym.robot._validate import nonnegative
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.nominal import NominalModel, model_uncertainty

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from gpcbf_gym._checks import nonnegative
+from gpcbf_gym.robot._validate import nonnegative
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from gpcbf_gym._checks import nonnegative, positive
+from gpcbf_gym.robot._validate import nonnegative, positive
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
 QP_SOLVERS = ("daqp", "cvxpy")

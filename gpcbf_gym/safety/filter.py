@@ -87,7 +87,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.barrier import Sphere
-from gpcbf_gym.robot._validate import as_vector
+from gpcbf_gym.robot._validate import as_vector, positive
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.safety.bounds import ScreenTerms, UncertaintySource
@@ -228,11 +228,9 @@ class GPHOCBFFilter:
         self.obstacles = tuple(obstacles)
         speeds = self.config.joint_speed_limits
         self._speed_limits = None if speeds is None else np.asarray(speeds)
-        if control_dt is not None and not (np.isfinite(control_dt) and control_dt > 0.0):
-            raise ValueError(f"control_dt must be finite and > 0, got {control_dt}")
         if speeds is not None and control_dt is None:
             raise ValueError("joint_speed_limits need the control period: pass control_dt")
-        self.control_dt = 0.0 if control_dt is None else float(control_dt)
+        self.control_dt = 0.0 if control_dt is None else positive("control_dt", control_dt)
         self._model_rows: tuple[bytes, ModelRows] | None = None
 
     @property

@@ -22,7 +22,7 @@ from typing import Any, SupportsFloat
 
 import gymnasium as gym
 
-from gpcbf_gym._checks import nonnegative
+from gpcbf_gym.robot._validate import nonnegative
 
 
 class CostPenalty(gym.Wrapper[Any, Any, Any, Any]):

@@ -40,13 +40,13 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from gpcbf_gym._checks import nonnegative
 from gpcbf_gym.agents.velocity_command import (
     VelocityCommandConfig,
     VelocityCommandTracker,
     VelocityShield,
 )
 from gpcbf_gym.envs.observation import ObservationLayout
+from gpcbf_gym.robot._validate import nonnegative
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.wrappers.safety_filter import (
     find_safety_filter,
