@@ -4,10 +4,11 @@ They are for ``gpcbf-train``'s default action interface: joint-velocity commands
 control steps (a 50 Hz agent on the 500 Hz env, 100 agent steps per 2 s episode, dense reward
 ``-sum of tool distances`` over the held steps). The choices follow rl-zoo's settings for
 PyBullet reaching tasks, scaled to a 2-core machine (one gradient step per agent step for the
-off-policy methods, ``gamma = 0.98`` for the 100-step horizon). SAC is the one measured: 100k
-agent steps (31-40 min unfiltered on this machine, beside a second run) reached the goal in 60 %
-and 80 % of the evaluation episodes of two seeds (README, "Safe exploration").
-PPO and TD3 run with these settings but were not tuned or measured. The same settings are used
+off-policy methods, ``gamma = 0.98`` for the 100-step horizon). SAC is the one measured on four
+seeds: 100k agent steps unfiltered reach the goal in 40-72 % of 50 evaluation episodes per seed
+(README, "Safe exploration: what was measured"; every run in ``docs/safe_exploration.md``).
+PPO and TD3 run with these settings but were not tuned; TD3 was measured on one seed and learned
+little (14-24 % training success at 100k steps), PPO not at all. The same settings are used
 for ``--action torque``, which was not shown to learn (README).
 """
 

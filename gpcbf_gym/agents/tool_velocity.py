@@ -2,10 +2,10 @@
 
 panda-gym's default (``control_type="ee"``): a reaching policy in the tool's space is close to
 ``a = k (goal - tool)``, where joint-velocity commands make a learner find the arm's inverse
-kinematics too. (Measured here, SAC did not learn Reach better this way: README, "Tool-velocity
-commands: not the remedy".) The
-resolved-rate map is the :class:`~gpcbf_gym.agents.ResolvedRateCommander`'s, from the
-observation's ``q`` alone (kinematics are exact, so the nominal model's):
+kinematics too. (Measured here, SAC did not learn Reach better this way:
+``docs/safe_exploration.md``, "Tool-velocity commands: not the remedy".) The resolved-rate
+map is the :class:`~gpcbf_gym.agents.ResolvedRateCommander`'s, from the observation's ``q``
+alone (kinematics are exact, so the nominal model's):
 
     qd_cmd = J(q)^T (J(q) J(q)^T + lambda^2 I)^-1 (a max_tool_speed)       (damped least squares)
 
