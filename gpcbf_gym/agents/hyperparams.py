@@ -9,7 +9,7 @@ seeds: 100k agent steps unfiltered reach the goal in 40-72 % of 50 evaluation ep
 (README, "Safe exploration: what was measured"; every run in ``docs/safe_exploration.md``).
 PPO and TD3 run with these settings but were not tuned; TD3 was measured on one seed and learned
 little (14-24 % training success at 100k steps), PPO not at all. The same settings are used
-for ``--action torque``, which was not shown to learn (README).
+for ``--action torque``, which was not shown to learn (``docs/safe_exploration.md``).
 """
 
 from __future__ import annotations
