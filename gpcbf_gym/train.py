@@ -16,6 +16,12 @@ was run: algo, filter, action interface, seed, timesteps, hyperparameters, versi
 cost), with ``--save-every N`` the agent every ``N`` agent steps as ``model_<steps>_steps.zip``
 beside them (each loads as ``model.zip`` does, reading the same ``run.json``) and, if
 TensorBoard is installed, TensorBoard logs.
+
+A run can go on from where another stopped (rl-zoo's ``--trained-agent``): ``--trained-agent
+RUN/model_100000_steps.zip --timesteps 50000 --out RUN2`` trains that agent 50k agent steps more
+(checkpoints and ``total_timesteps`` count on from 100k), with the replay buffer the first run
+saved beside it (``--save-replay-buffer``) or, without one, an empty buffer. The envs restart
+from ``--seed``'s first scenario, so a continued run is not the single longer run it extends.
 """
 
 from __future__ import annotations
@@ -37,7 +43,14 @@ import torch
 
 import gpcbf_gym
 from gpcbf_gym.agents.hyperparams import HYPERPARAMS, SMOKE_OVERRIDES
-from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS, BUFFER_ACTIONS, algorithm_class
+from gpcbf_gym.agents.sb3 import (
+    ACTIONS,
+    ALGORITHMS,
+    BUFFER_ACTIONS,
+    OFF_POLICY,
+    algorithm_class,
+    run_record,
+)
 from gpcbf_gym.agents.tool_velocity import ToolVelocityConfig
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
 from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
@@ -215,10 +228,11 @@ def _infeasible_path(args: TrainConfig, index: int) -> Path | None:
 def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainResult:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+    _refuse_own_folder(args)
     args.out.mkdir(parents=True, exist_ok=True)
     # a run folder is written afresh: every checkpoint in it belongs to this run's run.json
-    for stale in _checkpoints(args.out):
-        (args.out / stale["path"]).unlink()
+    for stale in _saved_files(args.out):
+        stale.unlink()
     started = time.perf_counter()
     uncertainty = _uncertainty(args)
     fns = [
@@ -235,22 +249,29 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
             vec_env = VecPrefetchPosterior(vec_env)
     vec_env.seed(args.seed)
     tensorboard = str(args.out / "tb") if importlib.util.find_spec("tensorboard") else None
-    model = algorithm_class(args.algo, args.buffer_action)(
-        "MlpPolicy",
-        vec_env,
-        seed=args.seed,
-        verbose=0,
-        device="cpu",
-        tensorboard_log=tensorboard,
-        **_algorithm_kwargs(args.algo, args.smoke),
-    )
+    if args.trained_agent is None:
+        model = algorithm_class(args.algo, args.buffer_action)(
+            "MlpPolicy",
+            vec_env,
+            seed=args.seed,
+            verbose=0,
+            device="cpu",
+            tensorboard_log=tensorboard,
+            **_algorithm_kwargs(args.algo, args.smoke),
+        )
+        continued = None
+    else:
+        model, continued = _continued_agent(args, vec_env, tensorboard)
     model.learn(
         total_timesteps=args.timesteps,
         progress_bar=not args.smoke,
         callback=_checkpoint_callback(args),
+        reset_num_timesteps=continued is None,
     )
     model_path = args.out / "model.zip"
     model.save(model_path)
+    if args.save_replay_buffer:
+        model.save_replay_buffer(args.out / REPLAY_BUFFER)
     episodes = _monitor_rows(args.out)
     vec_env.close()
     run = {
@@ -274,7 +295,10 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         "cost_penalty": args.cost_penalty,
         "seed": args.seed,
         "timesteps": args.timesteps,
+        "total_timesteps": int(model.num_timesteps),
+        "continued_from": continued,
         "checkpoints": _checkpoints(args.out),
+        "replay_buffers": _replay_buffers(args.out),
         "n_envs": args.n_envs,
         "torch_threads": args.torch_threads,
         "blas_threads": args.blas_threads,
@@ -316,6 +340,84 @@ def _checkpoints(out: Path) -> list[dict[str, Any]]:
     return sorted(found, key=lambda c: c["timesteps"])
 
 
+REPLAY_BUFFER = "replay_buffer.pkl"
+"""The final replay buffer's file in a run folder (``--save-replay-buffer``)."""
+
+
+def replay_buffer_path(agent: Path) -> Path:
+    """Where ``--save-replay-buffer`` put the replay buffer of the saved agent ``agent``:
+    ``replay_buffer.pkl`` for ``model.zip``, ``model_replay_buffer_<steps>_steps.pkl`` for a
+    checkpoint (SB3's ``CheckpointCallback`` naming)."""
+    match = re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", agent.name)
+    if match is None:
+        return agent.parent / REPLAY_BUFFER
+    return agent.parent / f"{CHECKPOINT_PREFIX}_replay_buffer_{match[1]}_steps.pkl"
+
+
+def _replay_buffers(out: Path) -> list[str]:
+    """The replay buffer files a run saved in ``out``, by name."""
+    pattern = rf"({CHECKPOINT_PREFIX}_replay_buffer_\d+_steps|replay_buffer)\.pkl"
+    return sorted(p.name for p in out.iterdir() if re.fullmatch(pattern, p.name))
+
+
+def _saved_files(out: Path) -> list[Path]:
+    """The checkpoints and replay buffers an earlier run left in ``out``."""
+    if not out.is_dir():
+        return []
+    return [out / c["path"] for c in _checkpoints(out)] + [out / n for n in _replay_buffers(out)]
+
+
+def _refuse_own_folder(args: TrainConfig) -> None:
+    """A continued run writes a new folder: its own would delete the agent it starts from and
+    overwrite the first run's logs."""
+    if args.trained_agent is None:
+        return
+    agent = Path(args.trained_agent)
+    if not agent.is_file():
+        raise FileNotFoundError(f"no saved agent at {agent} (--trained-agent)")
+    if agent.resolve().parent == args.out.resolve():
+        raise ValueError(
+            f"--out {args.out} holds the agent it continues ({agent.name}); give another folder"
+        )
+
+
+def _continued_agent(
+    args: TrainConfig, vec_env: Any, tensorboard: str | None
+) -> tuple[Any, dict[str, Any]]:
+    """``--trained-agent``: the saved agent on the run's envs, with its replay buffer if one was
+    saved beside it, and what ``run.json`` records of where it started.
+
+    Raises:
+        ValueError: the saved agent is of another algorithm or action interface (its
+            ``run.json`` says so, or SB3 refuses the envs' spaces).
+    """
+    agent = Path(args.trained_agent)  # type: ignore[arg-type]
+    record = run_record(agent)
+    for key, value in (("algo", args.algo), ("action", args.action)):
+        if key in record and record[key] != value:
+            raise ValueError(
+                f"--trained-agent {agent} was trained with {key} {record[key]!r}, not {value!r}"
+            )
+    try:
+        model = algorithm_class(args.algo, args.buffer_action).load(
+            agent, env=vec_env, device="cpu", tensorboard_log=tensorboard
+        )
+    except (KeyError, ValueError, TypeError, RuntimeError) as error:
+        raise ValueError(f"--trained-agent {agent} cannot continue here: {error}") from error
+    model.set_random_seed(args.seed)
+    buffer = replay_buffer_path(agent)
+    loaded = args.algo in OFF_POLICY and buffer.is_file()
+    if loaded:
+        model.load_replay_buffer(buffer)
+    continued = {
+        "agent": str(agent),
+        "timesteps": int(model.num_timesteps),
+        "replay_buffer": str(buffer) if loaded else None,
+        "replay_buffer_transitions": int(model.replay_buffer.size()) if loaded else 0,
+    }
+    return model, continued
+
+
 def _checkpoint_callback(args: TrainConfig) -> Any:
     """``--save-every``: SB3's ``CheckpointCallback`` into the run folder (None without it).
 
@@ -330,6 +432,7 @@ def _checkpoint_callback(args: TrainConfig) -> Any:
         save_freq=max(args.save_every // args.n_envs, 1),
         save_path=str(args.out),
         name_prefix=CHECKPOINT_PREFIX,
+        save_replay_buffer=args.save_replay_buffer,
     )
 
 
@@ -463,6 +566,21 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="also save the agent every N agent steps as model_<steps>_steps.zip in --out "
         "(loads like model.zip; 0: the final agent only)",
+    )
+    p.add_argument(
+        "--save-replay-buffer",
+        action="store_true",
+        help="sac/td3: also save the replay buffer beside model.zip (replay_buffer.pkl) and each "
+        "checkpoint (model_replay_buffer_<steps>_steps.pkl), to continue from them",
+    )
+    p.add_argument(
+        "--trained-agent",
+        type=Path,
+        default=None,
+        metavar="ZIP",
+        help="continue training this saved agent (model.zip or a checkpoint; same algo and "
+        "action) for --timesteps more agent steps, with its saved replay buffer if any; "
+        "--out must be another folder",
     )
     p.add_argument("--seed", type=int, default=0, help="seeds the agent, the envs and the GP data")
     p.add_argument("--n-envs", type=int, default=1, help="parallel environments")

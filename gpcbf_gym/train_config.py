@@ -64,6 +64,15 @@ class TrainConfig:
         save_every: save the agent every this many agent steps (summed over the envs) as
             ``model_<steps>_steps.zip`` beside ``model.zip`` (SB3's ``CheckpointCallback``;
             rl-zoo's ``--save-freq``), >= 0; 0: the final agent only.
+        save_replay_buffer: SAC and TD3: also save the replay buffer, as
+            ``replay_buffer.pkl`` beside ``model.zip`` and ``model_replay_buffer_<steps>_steps.pkl``
+            beside each checkpoint (rl-zoo's ``--save-replay-buffer``), so a run can be continued
+            from either with what it had learned from (:attr:`trained_agent`). A checkpoint's
+            buffer lacks the checkpoint step's own transition (SB3 saves before storing it).
+        trained_agent: continue training this saved agent (a ``model.zip`` or a checkpoint of
+            the same algorithm and action interface; rl-zoo's ``--trained-agent``) for
+            ``timesteps`` more agent steps, with its replay buffer if one was saved beside it;
+            ``out`` must be another folder. None: a new agent.
         seed: seeds the agent, the envs and the GP data.
         n_envs: parallel environments, >= 1.
         vec_env: ``auto`` (``SubprocVecEnv`` for ``n_envs > 1``), ``dummy`` (one process; with
@@ -103,6 +112,8 @@ class TrainConfig:
     cost_penalty: float = 0.0
     timesteps: int = 100_000
     save_every: int = 0
+    save_replay_buffer: bool = False
+    trained_agent: Path | None = None
     seed: int = 0
     n_envs: int = 1
     vec_env: str = "auto"
@@ -152,6 +163,14 @@ class TrainConfig:
             )
         for name in ("shield_penalty", "cost_penalty"):
             nonnegative(name, getattr(self, name))
+        if self.save_replay_buffer and self.algo not in OFF_POLICY:
+            raise ValueError(
+                f"save_replay_buffer needs an off-policy algo {OFF_POLICY}, got {self.algo!r}"
+            )
+        if self.trained_agent is not None and Path(self.trained_agent).suffix != ".zip":
+            raise ValueError(
+                f"trained_agent must be a saved agent (.zip), got {self.trained_agent}"
+            )
         if self.shield_penalty > 0.0 and not (self.action != "torque" and self.shielded):
             raise ValueError(
                 "shield_penalty > 0 needs a velocity or tool action and the velocity shield"
@@ -222,5 +241,6 @@ class TrainConfig:
         out = dataclasses.asdict(self)
         out["out"] = str(self.out)
         out["uncertainty"] = None if self.uncertainty is None else str(self.uncertainty)
+        out["trained_agent"] = None if self.trained_agent is None else str(self.trained_agent)
         out["env_kwargs"] = dict(self.env_kwargs)
         return out

@@ -181,6 +181,60 @@ def test_save_every_writes_loadable_checkpoints(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "plain" / "run.json").read_text())["checkpoints"] == []
 
 
+def test_trained_agent_continues_with_its_replay_buffer(tmp_path: Path) -> None:
+    """``--save-replay-buffer`` saves the buffer beside ``model.zip`` and each checkpoint;
+    ``--trained-agent`` continues a checkpoint for ``--timesteps`` more agent steps with the
+    buffer saved beside it (checkpoints and steps count on from it), and refuses the folder it
+    starts from, a missing file, another algorithm and a buffer for an on-policy algorithm."""
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    def buffer_size(path: Path) -> int:
+        import pickle
+
+        with path.open("rb") as handle:
+            buffer = pickle.load(handle)
+        assert isinstance(buffer, ReplayBuffer)
+        return int(buffer.size())
+
+    first, second = tmp_path / "first", tmp_path / "second"
+    smoke = ["--smoke", "--algo", "sac", "--save-replay-buffer"]
+    assert main([*smoke, "--timesteps", "64", "--save-every", "32", "--out", str(first)]) == 0
+    run = json.loads((first / "run.json").read_text())
+    assert run["replay_buffers"] == [
+        "model_replay_buffer_32_steps.pkl",
+        "model_replay_buffer_64_steps.pkl",
+        "replay_buffer.pkl",
+    ]
+    assert run["continued_from"] is None and run["total_timesteps"] == 64
+    # SB3 saves a checkpoint before it stores the step's transition: 31 of the first 32
+    assert buffer_size(first / "model_replay_buffer_32_steps.pkl") == 31
+    assert buffer_size(first / "replay_buffer.pkl") == 64
+
+    checkpoint = first / "model_32_steps.zip"
+    more = [*smoke, "--timesteps", "32", "--save-every", "16", "--trained-agent", str(checkpoint)]
+    assert main([*more, "--out", str(second)]) == 0
+    run = json.loads((second / "run.json").read_text())
+    assert run["continued_from"] == {
+        "agent": str(checkpoint),
+        "timesteps": 32,
+        "replay_buffer": str(first / "model_replay_buffer_32_steps.pkl"),
+        "replay_buffer_transitions": 31,
+    }
+    assert run["total_timesteps"] == 64 and run["timesteps"] == 32
+    assert [c["timesteps"] for c in run["checkpoints"]] == [48, 64]
+    assert load_agent(second / "model.zip").num_timesteps == 64
+    assert buffer_size(second / "replay_buffer.pkl") == 63  # the checkpoint's 31 and 32 more
+
+    # the folder it starts from, nothing there, another algorithm, a buffer PPO has not
+    assert main([*more, "--out", str(first)]) == 2
+    assert checkpoint.is_file() and (first / "model_replay_buffer_32_steps.pkl").is_file()
+    assert main([*more[:-1], str(tmp_path / "none.zip"), "--out", str(tmp_path / "x")]) == 2
+    assert main([*more[:-1], str(first / "run.json"), "--out", str(tmp_path / "x")]) == 2
+    other = ["--smoke", "--algo", "td3", "--timesteps", "8", "--trained-agent", str(checkpoint)]
+    assert main([*other, "--out", str(tmp_path / "td3")]) == 2
+    assert main(["--smoke", "--algo", "ppo", "--save-replay-buffer", "--out", str(first)]) == 2
+
+
 def test_train_with_the_anchored_posterior(reach_model: Path, tmp_path: Path) -> None:
     """--posterior anchored reaches every training env's filter and run.json."""
     import gpcbf_gym.train as train_module

@@ -116,7 +116,12 @@ def load_agent(path: str | Path, algo: str | None = None) -> Any:
     raise ValueError(f"{path} is not a loadable SB3 agent ({'; '.join(errors)})")
 
 
-def _run_record(path: Path) -> dict[str, Any]:
+def run_record(path: Path) -> dict[str, Any]:
+    """The ``run.json`` that ``gpcbf-train`` wrote beside the saved agent ``path`` ({} if none).
+
+    Raises:
+        ValueError: the file is not a JSON object.
+    """
     sidecar = path.parent / "run.json"
     if not sidecar.is_file():
         return {}
@@ -146,7 +151,7 @@ def load_controller(
         FileNotFoundError, ValueError: as :func:`load_agent`, or a bad ``run.json``.
     """
     path = Path(path)
-    record = _run_record(path) if path.is_file() else {}
+    record = run_record(path) if path.is_file() else {}
     agent = load_agent(path, algo or record.get("algo"))
     action = record.get("action", "torque")
     if action not in ACTIONS:
