@@ -20,7 +20,8 @@ TensorBoard is installed, TensorBoard logs.
 A run can go on from where another stopped (rl-zoo's ``--trained-agent``): ``--trained-agent
 RUN/model_100000_steps.zip --timesteps 50000 --out RUN2`` trains that agent 50k agent steps more
 (checkpoints and ``total_timesteps`` count on from 100k), with the replay buffer the first run
-saved beside it (``--save-replay-buffer``) or, without one, an empty buffer. The envs restart
+saved beside it (``--save-replay-buffer``) or, without one, an empty buffer, and behind the gp
+filter with the first run's GP model file (:func:`uncertainty_file`). The envs restart
 from ``--seed``'s first scenario, so a continued run is not the single longer run it extends.
 """
 
@@ -82,16 +83,46 @@ def _uncertainty(args: TrainConfig) -> LearnedUncertainty | None:
     return None if model is None else with_posterior(model, args.posterior)
 
 
+FITTED_UNCERTAINTY = "uncertainty.npz"
+"""Where a run that fits its gp filter's model saves it, in its folder."""
+
+
+def uncertainty_file(args: TrainConfig) -> Path | None:
+    """The GP model file the run's gp filter loads: ``args.uncertainty``, else, continuing a
+    run that trained behind the gp filter (``trained_agent``), that run's file (the one it was
+    given, or the one it fitted and saved in its folder); None: fit one here.
+
+    Raises:
+        FileNotFoundError: the continued run's model file is gone.
+    """
+    if args.filter != "gp" or args.uncertainty is not None:
+        return args.uncertainty
+    if args.trained_agent is None:
+        return None
+    agent = Path(args.trained_agent)
+    record = run_record(agent)
+    if record.get("filter") != "gp":
+        return None
+    given = record.get("config", {}).get("uncertainty")
+    path = Path(given) if given else agent.parent / FITTED_UNCERTAINTY
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"the GP model file of the run {agent} continues is gone ({path}); pass --uncertainty"
+        )
+    return path
+
+
 def _fitted_or_loaded(args: TrainConfig) -> LearnedUncertainty | None:
     if args.filter != "gp":
         return None
-    if args.uncertainty is not None:
-        loaded: LearnedUncertainty = load_uncertainty(args.uncertainty)
+    path = uncertainty_file(args)
+    if path is not None:
+        loaded: LearnedUncertainty = load_uncertainty(path)
         return loaded
     fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if args.smoke else {}
     filtered = make_gp_filter(
         gym.make(args.env, **args.env_kwargs),  # the scenario the filter will guard
-        save_path=args.out / "uncertainty.npz",
+        save_path=args.out / FITTED_UNCERTAINTY,
         episodes=1 if args.smoke else 3,
         calibration_episodes=args.calibration_episodes,
         **fit,
@@ -284,6 +315,7 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         "joint_speed_limits": args.joint_speed_limits,
         "online_window": args.online_window if args.filter == "gp" else None,
         "posterior": getattr(uncertainty, "posterior_kind", None),
+        "uncertainty_file": None if (file := uncertainty_file(args)) is None else str(file),
         "screen": (args.screen and bool(getattr(uncertainty, "screens", False)))
         if args.filter == "gp"
         else None,  # whether the filter's screen ran (the exact posterior's only)

@@ -71,7 +71,8 @@ class TrainConfig:
             buffer lacks the checkpoint step's own transition (SB3 saves before storing it).
         trained_agent: continue training this saved agent (a ``model.zip`` or a checkpoint of
             the same algorithm and action interface; rl-zoo's ``--trained-agent``) for
-            ``timesteps`` more agent steps, with its replay buffer if one was saved beside it;
+            ``timesteps`` more agent steps, with its replay buffer if one was saved beside it
+            and, behind the gp filter, its run's GP model file unless ``uncertainty`` is given;
             ``out`` must be another folder. None: a new agent.
         seed: seeds the agent, the envs and the GP data.
         n_envs: parallel environments, >= 1.

@@ -235,6 +235,23 @@ def test_trained_agent_continues_with_its_replay_buffer(tmp_path: Path) -> None:
     assert main(["--smoke", "--algo", "ppo", "--save-replay-buffer", "--out", str(first)]) == 2
 
 
+def test_a_continued_run_keeps_its_gp_filter_model(tmp_path: Path) -> None:
+    """Continuing a run trained behind the gp filter loads the GP model file that run fitted
+    (not a new fit), says so in run.json, and refuses when that file is gone."""
+    first, second = tmp_path / "first", tmp_path / "second"
+    smoke = ["--smoke", "--filter", "gp", "--timesteps", "16"]
+    assert main([*smoke, "--out", str(first)]) == 0
+    assert json.loads((first / "run.json").read_text())["uncertainty_file"] is None  # fitted
+    more = [*smoke, "--trained-agent", str(first / "model.zip")]
+    assert main([*more, "--out", str(second)]) == 0
+    run = json.loads((second / "run.json").read_text())
+    assert run["uncertainty_file"] == str(first / "uncertainty.npz")
+    assert run["continued_from"]["timesteps"] == 16 and run["total_timesteps"] == 32
+    assert not (second / "uncertainty.npz").exists()  # nothing fitted here
+    (first / "uncertainty.npz").unlink()
+    assert main([*more, "--out", str(tmp_path / "third")]) == 2
+
+
 def test_train_with_the_anchored_posterior(reach_model: Path, tmp_path: Path) -> None:
     """--posterior anchored reaches every training env's filter and run.json."""
     import gpcbf_gym.train as train_module
