@@ -77,9 +77,10 @@ class TrainResult:
     run: dict[str, Any]
 
 
-def _uncertainty(args: TrainConfig) -> LearnedUncertainty | None:
-    """The gp filter's model (loaded or fitted), with the posterior ``args.posterior``."""
-    model = _fitted_or_loaded(args)
+def _uncertainty(args: TrainConfig, path: Path | None) -> LearnedUncertainty | None:
+    """The gp filter's model (loaded from ``path``, :func:`uncertainty_file`, or fitted), with
+    the posterior ``args.posterior``."""
+    model = _fitted_or_loaded(args, path)
     return None if model is None else with_posterior(model, args.posterior)
 
 
@@ -112,10 +113,9 @@ def uncertainty_file(args: TrainConfig) -> Path | None:
     return path
 
 
-def _fitted_or_loaded(args: TrainConfig) -> LearnedUncertainty | None:
+def _fitted_or_loaded(args: TrainConfig, path: Path | None) -> LearnedUncertainty | None:
     if args.filter != "gp":
         return None
-    path = uncertainty_file(args)
     if path is not None:
         loaded: LearnedUncertainty = load_uncertainty(path)
         return loaded
@@ -265,7 +265,8 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
     for stale in _saved_files(args.out):
         stale.unlink()
     started = time.perf_counter()
-    uncertainty = _uncertainty(args)
+    model_file = uncertainty_file(args)
+    uncertainty = _uncertainty(args, model_file)
     fns = [
         training_env_fn(args, uncertainty, args.out / f"monitor_{i}", _infeasible_path(args, i))
         for i in range(args.n_envs)
@@ -315,7 +316,7 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         "joint_speed_limits": args.joint_speed_limits,
         "online_window": args.online_window if args.filter == "gp" else None,
         "posterior": getattr(uncertainty, "posterior_kind", None),
-        "uncertainty_file": None if (file := uncertainty_file(args)) is None else str(file),
+        "uncertainty_file": None if model_file is None else str(model_file),
         "screen": (args.screen and bool(getattr(uncertainty, "screens", False)))
         if args.filter == "gp"
         else None,  # whether the filter's screen ran (the exact posterior's only)
@@ -365,9 +366,13 @@ def checkpoint_path(out: Path, timesteps: int) -> Path:
     return out / f"{CHECKPOINT_PREFIX}_{timesteps}_steps.zip"
 
 
+_CHECKPOINT_NAME = re.compile(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip")
+"""A checkpoint's file name; group 1 is its agent steps."""
+
+
 def _checkpoints(out: Path) -> list[dict[str, Any]]:
     """The run's checkpoints by agent steps: ``[{"timesteps": n, "path": file name}]``."""
-    names = (re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", p.name) for p in out.iterdir())
+    names = (_CHECKPOINT_NAME.fullmatch(p.name) for p in out.iterdir())
     found = [{"timesteps": int(m[1]), "path": m[0]} for m in names if m]
     return sorted(found, key=lambda c: c["timesteps"])
 
@@ -380,7 +385,7 @@ def replay_buffer_path(agent: Path) -> Path:
     """Where ``--save-replay-buffer`` put the replay buffer of the saved agent ``agent``:
     ``replay_buffer.pkl`` for ``model.zip``, ``model_replay_buffer_<steps>_steps.pkl`` for a
     checkpoint (SB3's ``CheckpointCallback`` naming)."""
-    match = re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", agent.name)
+    match = _CHECKPOINT_NAME.fullmatch(agent.name)
     if match is None:
         return agent.parent / REPLAY_BUFFER
     return agent.parent / f"{CHECKPOINT_PREFIX}_replay_buffer_{match[1]}_steps.pkl"
@@ -393,9 +398,7 @@ def _replay_buffers(out: Path) -> list[str]:
 
 
 def _saved_files(out: Path) -> list[Path]:
-    """The checkpoints and replay buffers an earlier run left in ``out``."""
-    if not out.is_dir():
-        return []
+    """The checkpoints and replay buffers an earlier run left in ``out`` (a folder)."""
     return [out / c["path"] for c in _checkpoints(out)] + [out / n for n in _replay_buffers(out)]
 
 
