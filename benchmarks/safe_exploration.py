@@ -249,6 +249,7 @@ def _trained_with(row: dict[str, Any]) -> str:
         *(["executed action stored"] if row.get("buffer_action") == "executed" else []),
         *([f"shield penalty {row['shield_penalty']:g}"] if row.get("shield_penalty") else []),
         *([f"cost penalty {row['cost_penalty']:g}"] if row.get("cost_penalty") else []),
+        *([f"guided warm-up {row['guide_steps']:,}"] if row.get("guide_steps") else []),
     ]
     return row["filter"] + (f" ({', '.join(options)})" if options else "")
 
@@ -444,6 +445,13 @@ def main() -> None:
         "unfiltered learner told the cost, --filters none)",
     )
     parser.add_argument(
+        "--guide-steps",
+        default="0",
+        metavar="N",
+        help="gpcbf-train --guide-steps for every run: the first N agent steps taken by the "
+        "scripted commander (a guided warm-up)",
+    )
+    parser.add_argument(
         "--save-every",
         default="0",
         metavar="N",
@@ -506,6 +514,7 @@ def main() -> None:
                         *([] if args.screen else ["--no-screen"]),
                         *("--cost-penalty", args.cost_penalty),
                         *("--save-every", args.save_every),
+                        *("--guide-steps", args.guide_steps),
                         *(
                             [
                                 *("--buffer-action", args.buffer_action),
@@ -537,6 +546,7 @@ def main() -> None:
                     "buffer_action": result.run.get("buffer_action"),
                     "shield_penalty": result.run.get("shield_penalty"),
                     "cost_penalty": result.run.get("cost_penalty"),
+                    "guide_steps": (result.run.get("guide") or {}).get("steps", 0),
                     "training": result.run["training"],
                     "train_wall_s": result.run["wall_time_s"],
                     "eval_episodes": episodes,

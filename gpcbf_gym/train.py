@@ -44,6 +44,7 @@ import torch
 
 import gpcbf_gym
 from gpcbf_gym.agents.hyperparams import HYPERPARAMS, SMOKE_OVERRIDES
+from gpcbf_gym.agents.resolved_rate import ResolvedRateCommander
 from gpcbf_gym.agents.sb3 import (
     ACTIONS,
     ALGORITHMS,
@@ -282,7 +283,7 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
     vec_env.seed(args.seed)
     tensorboard = str(args.out / "tb") if importlib.util.find_spec("tensorboard") else None
     if args.trained_agent is None:
-        model = algorithm_class(args.algo, args.buffer_action)(
+        model = algorithm_class(args.algo, args.buffer_action, guided=args.guide_steps > 0)(
             "MlpPolicy",
             vec_env,
             seed=args.seed,
@@ -291,6 +292,8 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
             tensorboard_log=tensorboard,
             **_algorithm_kwargs(args.algo, args.smoke),
         )
+        if args.guide_steps > 0:
+            model.set_guide(ResolvedRateCommander(), args.guide_steps)
         continued = None
     else:
         model, continued = _continued_agent(args, vec_env, tensorboard)
@@ -326,6 +329,7 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         "buffer_action": args.buffer_action,
         "shield_penalty": args.shield_penalty,
         "cost_penalty": args.cost_penalty,
+        "guide": _guide_record(model),
         "seed": args.seed,
         "timesteps": args.timesteps,
         "total_timesteps": int(model.num_timesteps),
@@ -359,6 +363,18 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
 
 CHECKPOINT_PREFIX = "model"
 """Checkpoints are ``<prefix>_<steps>_steps.zip`` (SB3's ``CheckpointCallback`` naming)."""
+
+
+def _guide_record(model: Any) -> dict[str, Any] | None:
+    """run.json's ``guide``: the guided warm-up's guide and its agent steps (None: none)."""
+    guide = getattr(model, "guide", None)
+    if guide is None:
+        return None
+    return {
+        "policy": type(guide).__name__,
+        "gain": getattr(guide, "gain", None),
+        "steps": model.guide_steps,
+    }
 
 
 def checkpoint_path(out: Path, timesteps: int) -> Path:
@@ -592,6 +608,15 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="reward cost per control step inside an obstacle (info['cost']; the reward-shaping "
         "baseline of safe RL, for an unfiltered learner of the constrained task)",
+    )
+    p.add_argument(
+        "--guide-steps",
+        type=int,
+        default=0,
+        metavar="N",
+        help="sac/td3, velocity action: a guided warm-up, the first N agent steps taken by the "
+        "scripted straight-at-the-goal commander (through the same shield and filter) instead "
+        "of the learner; its transitions stay in the replay buffer (0: none)",
     )
     p.add_argument("--timesteps", type=int, default=100_000, help="agent steps to train")
     p.add_argument(

@@ -60,6 +60,12 @@ class TrainConfig:
             control step, >= 0 (:class:`~gpcbf_gym.wrappers.JointVelocityAction`; shield on).
         cost_penalty: reward cost per control step inside an obstacle, >= 0
             (:class:`~gpcbf_gym.wrappers.CostPenalty`, the reward-shaping baseline; any filter).
+        guide_steps: SAC and TD3, velocity interface: the first this many agent steps (of
+            ``timesteps``) are taken by the scripted
+            :class:`~gpcbf_gym.agents.resolved_rate.ResolvedRateCommander` instead of the
+            learner (:mod:`gpcbf_gym.agents.guided_warmup`: a guided warm-up in place of uniform
+            random actions; its transitions stay in the replay buffer), >= 0; 0: none. Not with
+            ``trained_agent``.
         timesteps: agent steps to train, >= 1.
         save_every: save the agent every this many agent steps (summed over the envs) as
             ``model_<steps>_steps.zip`` beside ``model.zip`` (SB3's ``CheckpointCallback``;
@@ -111,6 +117,7 @@ class TrainConfig:
     buffer_action: str = "agent"
     shield_penalty: float = 0.0
     cost_penalty: float = 0.0
+    guide_steps: int = 0
     timesteps: int = 100_000
     save_every: int = 0
     save_replay_buffer: bool = False
@@ -145,7 +152,7 @@ class TrainConfig:
                 raise ValueError(f"posterior must be one of {POSTERIORS}, got {self.posterior!r}")
             if self.filter != "gp":
                 raise ValueError(f"posterior needs filter 'gp', got {self.filter!r}")
-        for name in ("calibration_episodes", "save_every"):
+        for name in ("calibration_episodes", "save_every", "guide_steps"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
@@ -164,6 +171,14 @@ class TrainConfig:
             )
         for name in ("shield_penalty", "cost_penalty"):
             nonnegative(name, getattr(self, name))
+        if self.guide_steps > 0:
+            if self.algo not in OFF_POLICY or self.action != "velocity":
+                raise ValueError(
+                    f"guide_steps > 0 needs an off-policy algo {OFF_POLICY} and the velocity "
+                    f"action, got {self.algo!r} and {self.action!r}"
+                )
+            if self.trained_agent is not None:
+                raise ValueError("guide_steps > 0 guides a new agent, not a trained_agent")
         if self.save_replay_buffer and self.algo not in OFF_POLICY:
             raise ValueError(
                 f"save_replay_buffer needs an off-policy algo {OFF_POLICY}, got {self.algo!r}"

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from gpcbf_gym.agents.guided_warmup import GuidedWarmup
 from gpcbf_gym.agents.tool_velocity import ToolVelocityCommander, ToolVelocityConfig
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandPolicy
 from gpcbf_gym.robot.points import ControlPoint
@@ -38,13 +39,16 @@ velocity shield let through (``info["executed_command"]`` of
 OFF_POLICY = ("sac", "td3")
 
 
-def algorithm_class(name: str, buffer_action: str = "agent") -> Any:
+def algorithm_class(name: str, buffer_action: str = "agent", guided: bool = False) -> Any:
     """The SB3 class for ``"ppo"``, ``"sac"`` or ``"td3"``.
 
     ``buffer_action="executed"`` (SAC and TD3 only) returns a subclass that stores in its
     replay buffer the action the env reports it executed (``info["executed_command"]``, in the
     env's action space) instead of the one the policy chose: the shielded-RL relabelling, so
-    the critic learns the value of what was done. Its saved models load with the plain class.
+    the critic learns the value of what was done. ``guided=True`` (SAC and TD3 only) returns a
+    subclass with a guided warm-up (:class:`~gpcbf_gym.agents.guided_warmup.GuidedWarmup`:
+    its first agent steps taken by a scripted guide, ``model.set_guide(guide, steps)``). The
+    two combine; the subclasses' saved models load with the plain class.
     """
     import stable_baselines3 as sb3
 
@@ -53,42 +57,49 @@ def algorithm_class(name: str, buffer_action: str = "agent") -> Any:
         raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {name!r}")
     if buffer_action not in BUFFER_ACTIONS:
         raise ValueError(f"buffer_action must be one of {BUFFER_ACTIONS}, got {buffer_action!r}")
-    if buffer_action == "agent":
+    if buffer_action == "agent" and not guided:
         return classes[name.lower()]
     if name.lower() not in OFF_POLICY:
-        raise ValueError(f"buffer_action 'executed' needs an off-policy algorithm {OFF_POLICY}")
-    return _executed_class(name.lower())
+        what = "a guided warm-up" if guided else "buffer_action 'executed'"
+        raise ValueError(f"{what} needs an off-policy algorithm {OFF_POLICY}")
+    return _off_policy_class(name.lower(), buffer_action == "executed", bool(guided))
+
+
+class ExecutedActions:
+    """Mixin for SAC or TD3: store ``info["executed_command"]`` as each transition's action."""
+
+    def _store_transition(
+        self,
+        replay_buffer: Any,
+        buffer_action: np.ndarray,
+        new_obs: Any,
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        try:
+            executed = np.stack([np.asarray(info["executed_command"]) for info in infos])
+        except KeyError as error:
+            raise KeyError(
+                "buffer_action 'executed' needs envs that report info['executed_command'] "
+                "(JointVelocityAction, the velocity interface)"
+            ) from error
+        me: Any = self
+        stored = me.policy.scale_action(executed).astype(buffer_action.dtype)
+        super()._store_transition(  # type: ignore[misc]
+            replay_buffer, stored, new_obs, reward, dones, infos
+        )
 
 
 @functools.cache
-def _executed_class(name: str) -> Any:
-    """SAC or TD3 storing ``info["executed_command"]`` as each transition's action."""
+def _off_policy_class(name: str, executed: bool, guided: bool) -> Any:
+    """SAC or TD3 with the :class:`ExecutedActions` and :class:`GuidedWarmup` mixins asked."""
     import stable_baselines3 as sb3
 
     base: Any = {"sac": sb3.SAC, "td3": sb3.TD3}[name]
-
-    class ExecutedActions(base):
-        def _store_transition(
-            self,
-            replay_buffer: Any,
-            buffer_action: np.ndarray,
-            new_obs: Any,
-            reward: np.ndarray,
-            dones: np.ndarray,
-            infos: list[dict[str, Any]],
-        ) -> None:
-            try:
-                executed = np.stack([np.asarray(info["executed_command"]) for info in infos])
-            except KeyError as error:
-                raise KeyError(
-                    "buffer_action 'executed' needs envs that report info['executed_command'] "
-                    "(JointVelocityAction, the velocity interface)"
-                ) from error
-            stored = self.policy.scale_action(executed).astype(buffer_action.dtype)
-            super()._store_transition(replay_buffer, stored, new_obs, reward, dones, infos)
-
-    ExecutedActions.__name__ = ExecutedActions.__qualname__ = f"{base.__name__}ExecutedActions"
-    return ExecutedActions
+    mixins = [*([GuidedWarmup] if guided else []), *([ExecutedActions] if executed else [])]
+    suffix = "".join(m.__name__ for m in mixins)
+    return type(f"{base.__name__}{suffix}", (*mixins, base), {"__module__": __name__})
 
 
 def load_agent(path: str | Path, algo: str | None = None) -> Any:
