@@ -1,7 +1,8 @@
 """Controllers: the CBF velocity planner, the PID tracker, the baseline policy and the
-joint- and tool-velocity command interfaces for learned agents."""
+joint- and tool-velocity command interfaces for learned agents, and their guided warm-up."""
 
 from gpcbf_gym.agents.baseline import PlannerPIDPolicy
+from gpcbf_gym.agents.guided_warmup import GuidedWarmup
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.agents.planner import CBFVelocityPlanner, Plan, PlannerConfig, Reference
 from gpcbf_gym.agents.references import minimum_jerk
@@ -15,6 +16,7 @@ from gpcbf_gym.agents.velocity_command import (
 
 __all__ = [
     "CBFVelocityPlanner",
+    "GuidedWarmup",
     "PIDGains",
     "PIDTracker",
     "Plan",
