@@ -249,7 +249,15 @@ def _trained_with(row: dict[str, Any]) -> str:
         *(["executed action stored"] if row.get("buffer_action") == "executed" else []),
         *([f"shield penalty {row['shield_penalty']:g}"] if row.get("shield_penalty") else []),
         *([f"cost penalty {row['cost_penalty']:g}"] if row.get("cost_penalty") else []),
-        *([f"guided warm-up {row['guide_steps']:,}"] if row.get("guide_steps") else []),
+        *(
+            [
+                f"jump-start {row['guide_steps']:,}, horizon {row['guide_horizon']}"
+                if row.get("guide_horizon")
+                else f"guided warm-up {row['guide_steps']:,}"
+            ]
+            if row.get("guide_steps")
+            else []
+        ),
     ]
     return row["filter"] + (f" ({', '.join(options)})" if options else "")
 
@@ -452,6 +460,12 @@ def main() -> None:
         "scripted commander (a guided warm-up)",
     )
     parser.add_argument(
+        "--guide-horizon",
+        default="0",
+        metavar="H",
+        help="gpcbf-train --guide-horizon for every run (with --guide-steps: jump-start)",
+    )
+    parser.add_argument(
         "--save-every",
         default="0",
         metavar="N",
@@ -515,6 +529,7 @@ def main() -> None:
                         *("--cost-penalty", args.cost_penalty),
                         *("--save-every", args.save_every),
                         *("--guide-steps", args.guide_steps),
+                        *("--guide-horizon", args.guide_horizon),
                         *(
                             [
                                 *("--buffer-action", args.buffer_action),
@@ -547,6 +562,7 @@ def main() -> None:
                     "shield_penalty": result.run.get("shield_penalty"),
                     "cost_penalty": result.run.get("cost_penalty"),
                     "guide_steps": (result.run.get("guide") or {}).get("steps", 0),
+                    "guide_horizon": (result.run.get("guide") or {}).get("horizon", 0),
                     "training": result.run["training"],
                     "train_wall_s": result.run["wall_time_s"],
                     "eval_episodes": episodes,

@@ -293,7 +293,7 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
             **_algorithm_kwargs(args.algo, args.smoke),
         )
         if args.guide_steps > 0:
-            model.set_guide(ResolvedRateCommander(), args.guide_steps)
+            model.set_guide(ResolvedRateCommander(), args.guide_steps, args.guide_horizon)
         continued = None
     else:
         model, continued = _continued_agent(args, vec_env, tensorboard)
@@ -374,6 +374,7 @@ def _guide_record(model: Any) -> dict[str, Any] | None:
         "policy": type(guide).__name__,
         "gain": getattr(guide, "gain", None),
         "steps": model.guide_steps,
+        "horizon": model.guide_horizon,
     }
 
 
@@ -617,6 +618,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="sac/td3, velocity action: a guided warm-up, the first N agent steps taken by the "
         "scripted straight-at-the-goal commander (through the same shield and filter) instead "
         "of the learner; its transitions stay in the replay buffer (0: none)",
+    )
+    p.add_argument(
+        "--guide-horizon",
+        type=int,
+        default=0,
+        metavar="H",
+        help="with --guide-steps N: jump-start, the guide takes only the first ceil(H (1 - t/N)) "
+        "agent steps of each episode at agent step t, the learner the rest (0: every step)",
     )
     p.add_argument("--timesteps", type=int, default=100_000, help="agent steps to train")
     p.add_argument(

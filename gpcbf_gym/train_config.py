@@ -66,6 +66,9 @@ class TrainConfig:
             learner (:mod:`gpcbf_gym.agents.guided_warmup`: a guided warm-up in place of uniform
             random actions; its transitions stay in the replay buffer), >= 0; 0: none. Not with
             ``trained_agent``.
+        guide_horizon: with ``guide_steps``: 0, the guide takes every one of those steps; ``H >
+            0``, jump-start: at agent step ``t`` only the first ``ceil(H (1 - t /
+            guide_steps))`` agent steps of each episode, the learner the rest, >= 0.
         timesteps: agent steps to train, >= 1.
         save_every: save the agent every this many agent steps (summed over the envs) as
             ``model_<steps>_steps.zip`` beside ``model.zip`` (SB3's ``CheckpointCallback``;
@@ -118,6 +121,7 @@ class TrainConfig:
     shield_penalty: float = 0.0
     cost_penalty: float = 0.0
     guide_steps: int = 0
+    guide_horizon: int = 0
     timesteps: int = 100_000
     save_every: int = 0
     save_replay_buffer: bool = False
@@ -152,7 +156,7 @@ class TrainConfig:
                 raise ValueError(f"posterior must be one of {POSTERIORS}, got {self.posterior!r}")
             if self.filter != "gp":
                 raise ValueError(f"posterior needs filter 'gp', got {self.filter!r}")
-        for name in ("calibration_episodes", "save_every", "guide_steps"):
+        for name in ("calibration_episodes", "save_every", "guide_steps", "guide_horizon"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
@@ -171,6 +175,8 @@ class TrainConfig:
             )
         for name in ("shield_penalty", "cost_penalty"):
             nonnegative(name, getattr(self, name))
+        if self.guide_horizon > 0 and self.guide_steps == 0:
+            raise ValueError("guide_horizon > 0 needs guide_steps > 0 (the steps it shrinks over)")
         if self.guide_steps > 0:
             if self.algo not in OFF_POLICY or self.action != "velocity":
                 raise ValueError(

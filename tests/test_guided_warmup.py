@@ -74,6 +74,27 @@ def test_the_guide_takes_the_first_steps_and_the_buffer_keeps_them(algo: str) ->
     assert np.max(np.abs(received[25:] - later)) > 0.05
 
 
+def test_jump_start_hands_each_episode_over_ever_earlier() -> None:
+    """``horizon = H``: at agent step ``t`` the guide takes the first ``ceil(H (1 - t / N))``
+    steps of each episode (10-step episodes here), the learner the rest; after ``N`` none."""
+    env, guide = _CountingEnv(), _Guide()
+    model = algorithm_class("sac", guided=True)(
+        "MlpPolicy", env, learning_starts=8, batch_size=8, buffer_size=200, seed=0, device="cpu"
+    )
+    model.set_guide(guide, 40, horizon=10)
+    model.learn(total_timesteps=60)
+    received = np.array(env.received)[:, 0]
+    t = np.arange(60)
+    rule = np.clip(0.9 - 2.0 * 0.1 * (t % 10), -1.0, 1.0)
+    by_guide = np.isclose(received, rule, atol=1e-6)
+    expected = (t < 40) & (t % 10 < np.ceil(10 * (1 - t / 40) - 1e-9))
+    np.testing.assert_array_equal(by_guide, expected)
+    # the first episode nearly all guided, the handover ever earlier, none near the end
+    assert expected[:8].all() and not expected[35:].any() and 0 < expected[10:30].sum() < 16
+    assert guide.calls == int(expected.sum())
+    np.testing.assert_allclose(model.replay_buffer.actions[:60, 0, 0], received, atol=1e-6)
+
+
 def test_without_a_guide_it_is_the_algorithm(tmp_path: Path) -> None:
     """No guide set: the uniform random warm-up (the same actions as the plain class with the
     same seed); a saved guided agent loads with the plain class, without its guide."""
@@ -97,6 +118,8 @@ def test_bad_guides_and_guided_options_are_rejected() -> None:
     for steps in (-1, 2.5, True):
         with pytest.raises(ValueError, match="guide steps"):
             model.set_guide(_Guide(), steps)  # type: ignore[arg-type]
+        with pytest.raises(ValueError, match="guide horizon"):
+            model.set_guide(_Guide(), 10, horizon=steps)  # type: ignore[arg-type]
 
     class Wrong(_Guide):
         def predict(self, observation: Any, state: Any = None, **_: Any) -> Any:
@@ -113,8 +136,10 @@ def test_bad_guides_and_guided_options_are_rejected() -> None:
         {"guide_steps": 10, "action": "torque"},
         {"guide_steps": 10, "action": "tool"},
         {"guide_steps": 10, "trained_agent": Path("run/model.zip")},
+        {"guide_horizon": 5},
+        {"guide_steps": 10, "guide_horizon": -1},
     ):
-        with pytest.raises(ValueError, match="guide_steps"):
+        with pytest.raises(ValueError, match=r"guide_(steps|horizon)"):
             TrainConfig(**bad)
 
 
@@ -126,7 +151,12 @@ def test_gpcbf_train_guides_behind_the_filter(tmp_path: Path) -> None:
     argv = ["--smoke", "--filter", "oracle", "--timesteps", "60", "--guide-steps", "40"]
     assert main([*argv, "--save-replay-buffer", "--out", str(out)]) == 0
     run = json.loads((out / "run.json").read_text())
-    assert run["guide"] == {"policy": "ResolvedRateCommander", "gain": 8.0, "steps": 40}
+    assert run["guide"] == {
+        "policy": "ResolvedRateCommander",
+        "gain": 8.0,
+        "steps": 40,
+        "horizon": 0,
+    }
     assert run["config"]["guide_steps"] == 40 and run["training"]["cost_steps"] == 0
     with (out / "replay_buffer.pkl").open("rb") as handle:
         buffer = pickle.load(handle)
