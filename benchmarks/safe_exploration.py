@@ -258,6 +258,11 @@ def _trained_with(row: dict[str, Any]) -> str:
             if row.get("guide_steps")
             else []
         ),
+        *(
+            [f"residual on the commander, scale {row['residual']['scale']:g}"]
+            if row.get("residual")
+            else []
+        ),
     ]
     return row["filter"] + (f" ({', '.join(options)})" if options else "")
 
@@ -466,6 +471,13 @@ def main() -> None:
         help="gpcbf-train --guide-horizon for every run (with --guide-steps: jump-start)",
     )
     parser.add_argument(
+        "--residual-scale",
+        default="0",
+        metavar="S",
+        help="gpcbf-train --residual-scale for every run: the agent learns a residual on the "
+        "scripted commander's joint commands",
+    )
+    parser.add_argument(
         "--save-every",
         default="0",
         metavar="N",
@@ -530,6 +542,7 @@ def main() -> None:
                         *("--save-every", args.save_every),
                         *("--guide-steps", args.guide_steps),
                         *("--guide-horizon", args.guide_horizon),
+                        *("--residual-scale", args.residual_scale),
                         *(
                             [
                                 *("--buffer-action", args.buffer_action),
@@ -563,6 +576,7 @@ def main() -> None:
                     "cost_penalty": result.run.get("cost_penalty"),
                     "guide_steps": (result.run.get("guide") or {}).get("steps", 0),
                     "guide_horizon": (result.run.get("guide") or {}).get("horizon", 0),
+                    "residual": result.run.get("residual"),
                     "training": result.run["training"],
                     "train_wall_s": result.run["wall_time_s"],
                     "eval_episodes": episodes,

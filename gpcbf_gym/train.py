@@ -44,6 +44,7 @@ import torch
 
 import gpcbf_gym
 from gpcbf_gym.agents.hyperparams import HYPERPARAMS, SMOKE_OVERRIDES
+from gpcbf_gym.agents.residual import ResidualConfig
 from gpcbf_gym.agents.resolved_rate import ResolvedRateCommander
 from gpcbf_gym.agents.sb3 import (
     ACTIONS,
@@ -66,6 +67,7 @@ from gpcbf_gym.wrappers.cost_penalty import CostPenalty
 from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
 from gpcbf_gym.wrappers.infeasible_log import RecordInfeasible, summarise_infeasible
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
+from gpcbf_gym.wrappers.residual_action import ResidualAction
 from gpcbf_gym.wrappers.safety_filter import SafetyFilter, make_gp_filter
 from gpcbf_gym.wrappers.tool_velocity import ToolVelocityAction
 
@@ -145,12 +147,16 @@ def make_env_fn(
     shield_penalty: float = 0.0,
     tool: ToolVelocityConfig | None = None,
     cost_penalty: float = 0.0,
+    residual: ResidualConfig | None = None,
 ) -> Callable[[], gym.Env[Any, Any]]:
     """A picklable-enough factory for SB3's vec envs: env -> filter -> stats -> [cost
     penalty per control step, if ``cost_penalty > 0``] -> [velocity commands, if ``command`` is
-    given] -> [tool commands, if ``tool`` is given] -> Monitor."""
-    if tool is not None and command is None:
-        raise ValueError("tool commands need the velocity command interface (command)")
+    given] -> [tool commands, if ``tool`` is given; residual commands, if ``residual`` is] ->
+    Monitor."""
+    if (tool is not None or residual is not None) and command is None:
+        raise ValueError("tool or residual commands need the velocity command interface")
+    if tool is not None and residual is not None:
+        raise ValueError("tool and residual commands do not combine")
     from stable_baselines3.common.monitor import Monitor
 
     def make() -> gym.Env[Any, Any]:
@@ -167,6 +173,8 @@ def make_env_fn(
             env = JointVelocityAction(env, command, velocity_shield, shield_penalty)
         if tool is not None:
             env = ToolVelocityAction(env, tool)
+        if residual is not None:
+            env = ResidualAction(env, residual)
         filename = str(monitor_path) if monitor_path is not None else None
         return Monitor(env, filename=filename, info_keywords=(*SAFETY_KEYWORDS, "is_success"))
 
@@ -200,6 +208,7 @@ def training_env_fn(
         args.shield_penalty,
         args.tool_config(),
         args.cost_penalty,
+        args.residual_config(),
     )
 
 
@@ -325,6 +334,7 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         else None,  # whether the filter's screen ran (the exact posterior's only)
         "command": command.as_dict() if command is not None else None,
         "tool_command": None if (tool := args.tool_config()) is None else tool.as_dict(),
+        "residual": None if (residual := args.residual_config()) is None else residual.as_dict(),
         "velocity_shield": args.shielded if command is not None else False,
         "buffer_action": args.buffer_action,
         "shield_penalty": args.shield_penalty,
@@ -626,6 +636,15 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="H",
         help="with --guide-steps N: jump-start, the guide takes only the first ceil(H (1 - t/N)) "
         "agent steps of each episode at agent step t, the learner the rest (0: every step)",
+    )
+    p.add_argument(
+        "--residual-scale",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="velocity action: the agent's action is a residual added to the scripted "
+        "straight-at-the-goal commander's joint command, S command units per action unit "
+        "(residual policy learning; 0.5 is a choice, not tuned; 0: the agent's own commands)",
     )
     p.add_argument("--timesteps", type=int, default=100_000, help="agent steps to train")
     p.add_argument(

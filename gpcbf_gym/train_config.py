@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import gpcbf_gym
+from gpcbf_gym.agents.residual import ResidualConfig
 from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS, BUFFER_ACTIONS, OFF_POLICY
 from gpcbf_gym.agents.tool_velocity import ToolVelocityConfig
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
@@ -69,6 +70,12 @@ class TrainConfig:
         guide_horizon: with ``guide_steps``: 0, the guide takes every one of those steps; ``H >
             0``, jump-start: at agent step ``t`` only the first ``ceil(H (1 - t /
             guide_steps))`` agent steps of each episode, the learner the rest, >= 0.
+        residual_scale: velocity interface: > 0, the agent's action is a residual on the
+            scripted :class:`~gpcbf_gym.agents.resolved_rate.ResolvedRateCommander`'s joint
+            command, this many command units per action unit
+            (:class:`~gpcbf_gym.wrappers.residual_action.ResidualAction`; residual policy
+            learning), >= 0; 0: the agent commands the joint velocities itself. Not with
+            ``guide_steps`` or ``buffer_action = "executed"``.
         timesteps: agent steps to train, >= 1.
         save_every: save the agent every this many agent steps (summed over the envs) as
             ``model_<steps>_steps.zip`` beside ``model.zip`` (SB3's ``CheckpointCallback``;
@@ -122,6 +129,7 @@ class TrainConfig:
     cost_penalty: float = 0.0
     guide_steps: int = 0
     guide_horizon: int = 0
+    residual_scale: float = 0.0
     timesteps: int = 100_000
     save_every: int = 0
     save_replay_buffer: bool = False
@@ -173,8 +181,18 @@ class TrainConfig:
                 f"buffer_action 'executed' needs an off-policy algo {OFF_POLICY}, the velocity "
                 "action and the velocity shield"
             )
-        for name in ("shield_penalty", "cost_penalty"):
+        for name in ("shield_penalty", "cost_penalty", "residual_scale"):
             nonnegative(name, getattr(self, name))
+        if self.residual_scale > 0.0:
+            if self.action != "velocity":
+                raise ValueError(
+                    f"residual_scale > 0 needs the velocity action, got {self.action!r}"
+                )
+            if self.guide_steps > 0 or self.buffer_action != "agent":
+                raise ValueError(
+                    "residual_scale > 0 does not combine with guide_steps or buffer_action "
+                    "'executed' (their actions are joint commands, not residuals)"
+                )
         if self.guide_horizon > 0 and self.guide_steps == 0:
             raise ValueError("guide_horizon > 0 needs guide_steps > 0 (the steps it shrinks over)")
         if self.guide_steps > 0:
@@ -227,6 +245,12 @@ class TrainConfig:
         if self.action == "torque":
             return None
         return VelocityCommandConfig(max_speed=self.max_speed, action_repeat=self.action_repeat)
+
+    def residual_config(self) -> ResidualConfig | None:
+        """The residual interface (None unless ``residual_scale > 0``)."""
+        if self.residual_scale == 0.0:
+            return None
+        return ResidualConfig(scale=self.residual_scale)
 
     def tool_config(self) -> ToolVelocityConfig | None:
         """How tool commands become joint commands (None unless ``action = "tool"``)."""

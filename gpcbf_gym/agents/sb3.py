@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from gpcbf_gym.agents.guided_warmup import GuidedWarmup
+from gpcbf_gym.agents.residual import ResidualCommander, ResidualConfig
 from gpcbf_gym.agents.tool_velocity import ToolVelocityCommander, ToolVelocityConfig
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandPolicy
 from gpcbf_gym.robot.points import ControlPoint
@@ -154,7 +155,8 @@ def load_controller(
     """Load a saved agent as a torque-level policy for an env with control period ``control_dt``.
 
     What the agent commands is read from the ``run.json`` beside it (``"action"``, default
-    ``"torque"`` when there is none, as for a model saved by hand), and whether its commands
+    ``"torque"`` when there is none, as for a model saved by hand; ``"residual"``, a residual on
+    a base controller's joint command), and whether its commands
     passed the upper-level velocity CBF in training (``"velocity_shield"``, default False);
     ``points`` are the control points that shield keeps out of the obstacles (None: the tool).
 
@@ -177,4 +179,14 @@ def load_controller(
     if action == "tool":
         tool = ToolVelocityConfig(**(record.get("tool_command") or {}))
         commander = ToolVelocityCommander(agent, tool, command.max_speed)
+    residual = record.get("residual")
+    if residual is not None:
+        if not isinstance(residual, dict) or residual.get("base") != "ResolvedRateCommander":
+            raise ValueError(f"run.json residual must name its base, got {residual!r}")
+        values: dict[str, Any] = {k: v for k, v in residual.items() if k != "base"}
+        try:
+            config = ResidualConfig(**values)
+        except TypeError as error:
+            raise ValueError(f"run.json residual: {error}") from error
+        commander = ResidualCommander(commander, config)
     return VelocityCommandPolicy(commander, command, control_dt, shield=shield, points=points)
