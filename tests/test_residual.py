@@ -117,8 +117,9 @@ def test_the_commander_replays_single_and_batched_observations() -> None:
 def test_a_saved_residual_agent_replays_the_training_wrappers(tmp_path: Path) -> None:
     """``load_controller`` of a residual agent (run.json ``residual``) gives the states the
     training stack reached, on the bare env behind the same filter (single level: with the
-    velocity shield the two stacks' shields differ in the last float32 digit, as for plain
-    joint commands, because ``load_controller`` builds its own kinematics)."""
+    velocity shield the states part in the last float32 digit, as for plain joint commands,
+    because the loaded policy's shield reads the sphere from the float32 observation and the
+    training wrapper's from the scene)."""
     from stable_baselines3 import SAC
 
     make = lambda: SafetyFilter(  # noqa: E731

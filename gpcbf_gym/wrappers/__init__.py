@@ -1,10 +1,11 @@
-"""Gymnasium wrappers: the GP-HOCBF safety filter, episode safety stats, velocity commands (joint
-or tool), the cost penalty of the reward-shaping baseline."""
+"""Gymnasium wrappers: the GP-HOCBF safety filter, episode safety stats, velocity commands (joint,
+tool or residual on a scripted commander), the cost penalty of the reward-shaping baseline."""
 
 from gpcbf_gym.wrappers.cost_penalty import CostPenalty
 from gpcbf_gym.wrappers.episode_stats import SAFETY_KEYWORDS, RecordSafetyStats
 from gpcbf_gym.wrappers.infeasible_log import RecordInfeasible, summarise_infeasible
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
+from gpcbf_gym.wrappers.residual_action import ResidualAction
 from gpcbf_gym.wrappers.safety_filter import (
     MODES,
     SafetyFilter,
@@ -21,6 +22,7 @@ __all__ = [
     "JointVelocityAction",
     "RecordInfeasible",
     "RecordSafetyStats",
+    "ResidualAction",
     "SafetyFilter",
     "ToolVelocityAction",
     "find_safety_filter",
