@@ -451,7 +451,7 @@ def _continued_agent(
 
     Raises:
         ValueError: the saved agent is of another algorithm or action interface (its
-            ``run.json`` says so, or SB3 refuses the envs' spaces).
+            ``run.json`` says so, residual or not included, or SB3 refuses the envs' spaces).
     """
     agent = Path(args.trained_agent)  # type: ignore[arg-type]
     record = run_record(agent)
@@ -460,6 +460,12 @@ def _continued_agent(
             raise ValueError(
                 f"--trained-agent {agent} was trained with {key} {record[key]!r}, not {value!r}"
             )
+    residual = None if (config := args.residual_config()) is None else config.as_dict()
+    if record and record.get("residual") != residual:
+        raise ValueError(
+            f"--trained-agent {agent} was trained with residual {record.get('residual')!r}, "
+            f"not {residual!r} (--residual-scale)"
+        )
     try:
         model = algorithm_class(args.algo, args.buffer_action).load(
             agent, env=vec_env, device="cpu", tensorboard_log=tensorboard

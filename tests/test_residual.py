@@ -166,6 +166,11 @@ def test_gpcbf_train_learns_a_residual_and_refuses_what_does_not_combine(tmp_pat
     run = json.loads((out / "run.json").read_text())
     assert run["residual"] == {"base": "ResolvedRateCommander", "scale": 0.5, "base_gain": 8.0}
     assert run["config"]["residual_scale"] == 0.5 and run["training"]["cost_steps"] == 0
+    # a continued run keeps the residual interface: without it, or at another scale, refused
+    more = ["--trained-agent", str(out / "model.zip"), "--out", str(tmp_path / "more")]
+    assert main([*argv[:-2], *more]) == 2
+    assert main([*argv[:-1], "0.25", *more]) == 2
+    assert main([*argv, *more]) == 0
     for bad in (
         {"residual_scale": -0.5},
         {"residual_scale": float("nan")},
