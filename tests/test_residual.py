@@ -15,11 +15,11 @@ from gpcbf_gym.agents import ResolvedRateCommander
 from gpcbf_gym.agents.residual import ResidualCommander, ResidualConfig, residual_command
 from gpcbf_gym.agents.sb3 import load_controller
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandPolicy
-from gpcbf_gym.rollout import rollout
 from gpcbf_gym.train import main, make_env_fn
 from gpcbf_gym.train_config import TrainConfig
 from gpcbf_gym.wrappers import JointVelocityAction, RecordSafetyStats, SafetyFilter
 from gpcbf_gym.wrappers.residual_action import ResidualAction
+from tests.replay import assert_replays
 
 
 class _Fixed:
@@ -142,16 +142,7 @@ def test_a_saved_residual_agent_replays_the_training_wrappers(tmp_path: Path) ->
     assert isinstance(policy, VelocityCommandPolicy)
     assert isinstance(policy.commander, ResidualCommander)
 
-    observation, _ = wrapped.reset(seed=3)
-    states, done = [], False
-    while not done:
-        action, _ = model.predict(observation, deterministic=True)
-        observation, _, terminated, truncated, _ = wrapped.step(action)
-        states.append(wrapped.unwrapped.state)  # type: ignore[attr-defined]
-        done = terminated or truncated
-    trajectory = rollout(make(), policy, seed=3)
-    ends = np.minimum(np.arange(1, len(states) + 1) * 5, 100) - 1
-    np.testing.assert_array_equal(trajectory.x[ends], np.array(states))
+    assert_replays(wrapped, model, make, policy, seed=3, action_repeat=5)
 
     for bad in ({"base": "Other", "scale": 0.5}, {"base": "ResolvedRateCommander", "x": 1}):
         (tmp_path / "run.json").write_text(json.dumps({**record, "residual": bad}))

@@ -15,9 +15,9 @@ from gpcbf_gym.agents.tool_velocity import ToolVelocityConfig, joint_command
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandPolicy
 from gpcbf_gym.envs import HOME_Q
 from gpcbf_gym.robot.model import RobotModel
-from gpcbf_gym.rollout import rollout
 from gpcbf_gym.wrappers import JointVelocityAction, RecordSafetyStats, SafetyFilter
 from gpcbf_gym.wrappers.tool_velocity import ToolVelocityAction
+from tests.replay import assert_replays
 
 ROBOT = RobotModel()
 
@@ -132,13 +132,4 @@ def test_a_saved_tool_agent_replays_the_training_wrappers(tmp_path: Path) -> Non
     policy = load_controller(tmp_path / "model.zip", 0.002)
     assert isinstance(policy, VelocityCommandPolicy) and policy.shield
 
-    observation, _ = wrapped.reset(seed=3)
-    states, done = [], False
-    while not done:
-        action, _ = model.predict(observation, deterministic=True)
-        observation, _, terminated, truncated, _ = wrapped.step(action)
-        states.append(wrapped.unwrapped.state)  # type: ignore[attr-defined]
-        done = terminated or truncated
-    trajectory = rollout(make(), policy, seed=3)
-    ends = np.minimum(np.arange(1, len(states) + 1) * 5, 100) - 1
-    np.testing.assert_array_equal(trajectory.x[ends], np.array(states))
+    assert_replays(wrapped, model, make, policy, seed=3, action_repeat=5)

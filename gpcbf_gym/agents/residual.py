@@ -24,9 +24,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym.robot._validate import as_vector, positive
+from gpcbf_gym.robot._validate import positive
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.types import PolicyPredictor
+
+BASE = "ResolvedRateCommander"
+"""The base controller's name in ``run.json``'s ``residual`` (the only base ``gpcbf-train``
+builds)."""
 
 
 @dataclass(frozen=True)
@@ -51,7 +55,7 @@ class ResidualConfig:
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form (run.json's ``residual``)."""
         return {
-            "base": "ResolvedRateCommander",
+            "base": BASE,
             "scale": float(self.scale),
             "base_gain": float(self.base_gain),
         }
@@ -66,15 +70,22 @@ class ResidualConfig:
 def residual_command(
     base_command: ArrayLike, residual: ArrayLike, scale: float
 ) -> NDArray[np.float32]:
-    """Joint command (6,) from the base's (6,) and the learner's residual (6,) (module
-    docstring); the residual is clipped to ``[-1, 1]^6`` and the sum to ``[-1, 1]^6``.
+    """Joint commands (..., 6) from the base's (..., 6) and the learner's residuals of the same
+    shape (module docstring); the residual is clipped to ``[-1, 1]`` and the sum to ``[-1, 1]``.
 
     Raises:
-        ValueError: a misshapen or non-finite command or residual.
+        ValueError: misshapen or non-finite commands or residuals.
     """
-    base = as_vector("base_command", base_command, N_JOINTS)
-    extra = np.clip(as_vector("residual", residual, N_JOINTS), -1.0, 1.0)
-    return np.clip(base + float(scale) * extra, -1.0, 1.0).astype(np.float32)
+    base = np.asarray(base_command, dtype=np.float64)
+    extra = np.asarray(residual, dtype=np.float64)
+    if base.shape[-1:] != (N_JOINTS,) or extra.shape != base.shape:
+        raise ValueError(
+            f"base_command and residual must both have shape (..., {N_JOINTS}), got "
+            f"{base.shape} and {extra.shape}"
+        )
+    if not (np.all(np.isfinite(base)) and np.all(np.isfinite(extra))):
+        raise ValueError("base_command and residual must be finite")
+    return np.clip(base + float(scale) * np.clip(extra, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
 
 
 class ResidualCommander:
@@ -107,10 +118,10 @@ class ResidualCommander:
         """Joint command (6,) for one observation, or (n, 6) for a batch (n, size)."""
         residual, state = self.policy.predict(observation, state, episode_start, deterministic)
         base, _ = self.base.predict(observation)
-        base = np.asarray(base, dtype=np.float64).reshape(-1, N_JOINTS)
-        residual = np.asarray(residual, dtype=np.float64).reshape(len(base), N_JOINTS)
-        commands = np.stack(
-            [residual_command(b, r, self.config.scale) for b, r in zip(base, residual, strict=True)]
+        commands = residual_command(
+            np.reshape(base, (-1, N_JOINTS)),
+            np.reshape(residual, (-1, N_JOINTS)),
+            self.config.scale,
         )
         batched = np.asarray(observation).ndim == 2
         return (commands if batched else commands[0]), state

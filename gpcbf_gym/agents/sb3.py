@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from gpcbf_gym.agents.guided_warmup import GuidedWarmup
+from gpcbf_gym.agents.residual import BASE as RESIDUAL_BASE
 from gpcbf_gym.agents.residual import ResidualCommander, ResidualConfig
 from gpcbf_gym.agents.tool_velocity import ToolVelocityCommander, ToolVelocityConfig
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandPolicy
@@ -181,7 +182,7 @@ def load_controller(
         commander = ToolVelocityCommander(agent, tool, command.max_speed)
     residual = record.get("residual")
     if residual is not None:
-        if not isinstance(residual, dict) or residual.get("base") != "ResolvedRateCommander":
+        if not isinstance(residual, dict) or residual.get("base") != RESIDUAL_BASE:
             raise ValueError(f"run.json residual must name its base, got {residual!r}")
         values: dict[str, Any] = {k: v for k, v in residual.items() if k != "base"}
         try:

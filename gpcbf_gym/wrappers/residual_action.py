@@ -53,11 +53,11 @@ class ResidualAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         self.config = config if config is not None else ResidualConfig()
         self.base = base if base is not None else self.config.base()
         self.action_space = spaces.Box(-1.0, 1.0, shape=(N_JOINTS,), dtype=np.float32)
-        self._observation: NDArray[np.float64] | None = None
+        self._observation: NDArray[np.float32] | None = None
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         observation, info = self.env.reset(**kwargs)
-        self._observation = np.asarray(observation, dtype=np.float64)
+        self._observation = np.asarray(observation, dtype=np.float32)
         return observation, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -66,11 +66,11 @@ class ResidualAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         residual = np.asarray(action, dtype=np.float64)
         if residual.shape != (N_JOINTS,) or not np.all(np.isfinite(residual)):
             raise ValueError(f"action must be 6 finite numbers, got {action!r}")
-        # the base sees the observation as the agent does (float32 from the env)
-        base, _ = self.base.predict(self._observation.astype(np.float32))
-        base = np.asarray(base, dtype=np.float64).reshape(N_JOINTS)
+        # the base sees the observation as the agent does (float32, as the env returns it)
+        base, _ = self.base.predict(self._observation)
+        base = np.asarray(base, dtype=np.float32).reshape(N_JOINTS)
         command = residual_command(base, residual, self.config.scale)
         observation, reward, terminated, truncated, info = self.env.step(command)
-        self._observation = np.asarray(observation, dtype=np.float64)
-        extra = {"base_command": base.astype(np.float32), "joint_command": command}
+        self._observation = np.asarray(observation, dtype=np.float32)
+        extra = {"base_command": base, "joint_command": command}
         return observation, reward, terminated, truncated, {**info, **extra}
