@@ -8,7 +8,8 @@ Two measurements (``docs/safe_exploration.md``, "A residual on the scripted comm
 2. **The commander as an evaluated agent**: on the evaluation episodes of
    ``benchmarks/safe_exploration.py`` (reset seeds 100000, ...) through its ``_evaluate``,
    without a filter (no velocity shield, as an unfiltered agent runs) and behind the gp filter
-   with the tag's GP model file (with the shield), over ``--episodes`` episodes.
+   with the tag's GP model file (with the shield; the filter's screen unless ``--no-screen``,
+   as the learners trained and are evaluated), over ``--episodes`` episodes.
 
     python benchmarks/residual_base.py --tag _residual
     python benchmarks/residual_base.py --smoke
@@ -66,6 +67,12 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=50, help="evaluation episodes")
     parser.add_argument("--tag", default="_residual", help="safe_exploration.py tag (GP file)")
     parser.add_argument("--results", type=Path, default=RESULTS / "safe_exploration")
+    parser.add_argument(
+        "--screen",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="the gp filter's screen in the evaluation behind it (safe_exploration.py --screen)",
+    )
     parser.add_argument("--smoke", action="store_true", help="2 episodes of 0.2 s, no JSON")
     args = parser.parse_args()
     env_kwargs: dict[str, Any] = {"episode_s": 0.2} if args.smoke else {}
@@ -79,8 +86,14 @@ def main() -> None:
     evaluation = {}
     for filtered in tqdm((False, True), desc="evaluation"):
         policy = VelocityCommandPolicy(ResolvedRateCommander(), command, 0.002, shield=filtered)
-        result = _evaluate(policy, model, filtered, episodes, env_kwargs)
-        keys = ("success_rate", "mean_return", "cost_steps", "final_distance_median_m")
+        result = _evaluate(policy, model, filtered, episodes, env_kwargs, screen=args.screen)
+        keys = (
+            "success_rate",
+            "filter_screen",
+            "mean_return",
+            "cost_steps",
+            "final_distance_median_m",
+        )
         evaluation["gp filter" if filtered else "no filter"] = {k: result[k] for k in keys}
     print("| residual scale | episodes | success (no filter) | control steps inside |")
     print("|---|---|---|---|")

@@ -29,6 +29,7 @@ from gpcbf_gym.agents.tool_velocity import ToolVelocityConfig
 from gpcbf_gym.learning import POSTERIORS, load_uncertainty, with_posterior
 from gpcbf_gym.learning.uncertainty import LearnedUncertainty
 from gpcbf_gym.rollout import rollout
+from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.train import checkpoint_path, train
 from gpcbf_gym.train_config import TrainConfig
 from gpcbf_gym.types import PolicyPredictor
@@ -43,13 +44,18 @@ def _evaluate(
     filtered: bool,
     episodes: int,
     env_kwargs: dict[str, Any],
+    screen: bool = False,
 ) -> dict[str, Any]:
+    """``episodes`` evaluation episodes of ``agent`` (reset seeds 100000, ...), without a filter
+    or behind the gp filter with ``model`` (``FilterConfig(screen=screen)``: with the screen,
+    the filter as ``gpcbf-train`` runs it, several times faster; without, the exact
+    posterior's rows at every step)."""
     finals, gaps, returns, costs = [], [], [], []
     closest, first_in, speeds, min_gaps = [], [], [], []
     for episode in range(episodes):
         env: gym.Env[Any, Any] = gym.make(ENV_ID, **env_kwargs)
         if filtered:
-            env = SafetyFilter(env, "gp", model)
+            env = SafetyFilter(env, "gp", model, FilterConfig(screen=screen))
         trajectory = rollout(env, agent, seed=100_000 + episode)
         to_goal = np.linalg.norm(trajectory.tool - trajectory.target, axis=1)
         finals.append(float(to_goal[-1]))
@@ -68,6 +74,7 @@ def _evaluate(
     final = np.array(finals)
     return {
         "success_rate": float(np.mean(final < SUCCESS_M)),
+        "filter_screen": screen if filtered else None,  # None: no filter
         "mean_return": float(np.mean(returns)),
         "cost_steps": float(np.sum(costs)),
         # how the failures fail: a final distance just above the 2 cm success radius is a
@@ -143,10 +150,15 @@ def _table(rows: list[dict[str, Any]]) -> str:
             f"{t['cost_steps']:.0f} | {'-' if infeasible is None else f'{infeasible:.0f}'} | "
             f"{t['episodes']} | "
             f"{'-' if late is None else f'{late:.2f}'} | {r['train_wall_s']:.0f} | "
-            f"{u['success_rate']:.2f} | {u['mean_return']:.1f} | {f['success_rate']:.2f} | "
+            f"{u['success_rate']:.2f} | {u['mean_return']:.1f} | {f['success_rate']:.2f}"
+            f"{'s' if f.get('filter_screen') else ''} | "
             f"{f['mean_return']:.1f} | {u['cost_steps']:.0f} / {f['cost_steps']:.0f} |"
             + "".join(_reevaluated(r, k) for k in extra)
         )
+    lines.append(
+        "\nA gp-filter success marked s was evaluated behind the filter with its screen "
+        "(`FilterConfig.screen`, as the learner trained behind it); unmarked, without."
+    )
     return "\n".join(lines) + "\n"
 
 
@@ -272,7 +284,10 @@ def _reevaluated(row: dict[str, Any], episodes: int) -> str:
     u, f = row.get(f"eval_unfiltered_{episodes}"), row.get(f"eval_gp_filtered_{episodes}")
     if u is None or f is None:
         return " - |"
-    cell = f" {u['success_rate']:.2f} / {f['success_rate']:.2f}"
+    # "s": behind the filter with its screen (as it trained; older results: without)
+    cell = (
+        f" {u['success_rate']:.2f} / {f['success_rate']:.2f}{'s' if f.get('filter_screen') else ''}"
+    )
     if "final_distance_median_m" in u and "final_distance_median_m" in f:
         near = [np.mean(np.asarray(e["final_distance_m"]) < NEAR_M) for e in (u, f)]
         cell += (
@@ -320,12 +335,23 @@ def _reevaluate(
                     )
                 )
         for results, model_path in targets:
-            if all(f"{key}_{episodes}" in results for key, _ in keys):
-                continue  # evaluated on as many episodes before (the same seeds: the same result)
+            # evaluated on as many episodes before (the same seeds: the same result), behind
+            # the same filter (results from before the screen was recorded had none)
+            todo = [
+                (key, filtered)
+                for key, filtered in keys
+                if f"{key}_{episodes}" not in results
+                or (
+                    filtered
+                    and results[f"{key}_{episodes}"].get("filter_screen", False) != args.screen
+                )
+            ]
+            if not todo:
+                continue
             agent = load_controller(model_path, control_dt, algo=row["algo"])
-            for key, filtered in keys:
+            for key, filtered in todo:
                 results[f"{key}_{episodes}"] = _evaluate(
-                    agent, model, filtered, episodes, env_kwargs
+                    agent, model, filtered, episodes, env_kwargs, screen=args.screen
                 )
             path.write_text(json.dumps(row, indent=2))
 
@@ -439,7 +465,8 @@ def main() -> None:
         "--screen",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="the gp filter's screen in training (gpcbf-train --screen, the default)",
+        help="the gp filter's screen in training (gpcbf-train --screen, the default) and in "
+        "the evaluations behind the gp filter (--reevaluate redoes those evaluated otherwise)",
     )
     parser.add_argument(
         "--buffer-action",
@@ -581,7 +608,9 @@ def main() -> None:
                     "train_wall_s": result.run["wall_time_s"],
                     "eval_episodes": episodes,
                     "eval_unfiltered": _evaluate(agent, model, False, episodes, env_kwargs),
-                    "eval_gp_filtered": _evaluate(agent, model, True, episodes, env_kwargs),
+                    "eval_gp_filtered": _evaluate(
+                        agent, model, True, episodes, env_kwargs, screen=args.screen
+                    ),
                 }
                 (out / "row.json").write_text(json.dumps(row, indent=2))
     paths = sorted(args.out.glob(pattern))
