@@ -109,7 +109,9 @@ def test_train_config_names_the_bad_field(changes: dict[str, object], field: str
         TrainConfig(**changes)  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf"), -1e-9, "x", None])
+@pytest.mark.parametrize(
+    "value", [float("nan"), float("inf"), -float("inf"), -1e-9, "x", None, True, np.bool_(True)]
+)
 def test_range_checks_refuse_every_bad_value_by_name(value: object) -> None:
     for check in (positive, nonnegative):
         with pytest.raises(ValueError, match=r"^the_gain must be"):

@@ -36,6 +36,8 @@ def as_vector(name: str, value: ArrayLike, size: int) -> NDArray[np.float64]:
 
 
 def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool | np.bool_):  # float(True) is 1.0: a flag passed for a number
+        raise ValueError(f"{name} must be a number, got {value!r}")
     try:
         return float(value)
     except (TypeError, ValueError) as error:
@@ -46,7 +48,8 @@ def positive(name: str, value: Any, unit: str = "") -> float:
     """``value`` as a float, checked finite and ``> 0`` (``unit`` is named in the error).
 
     Raises:
-        ValueError: naming ``name``, for a non-number, NaN, an infinity or a value ``<= 0``.
+        ValueError: naming ``name``, for a non-number (a bool included), NaN, an infinity or a
+            value ``<= 0``.
     """
     number = _number(name, value)
     if not (math.isfinite(number) and number > 0.0):
@@ -58,7 +61,8 @@ def nonnegative(name: str, value: Any, unit: str = "") -> float:
     """``value`` as a float, checked finite and ``>= 0`` (``unit`` is named in the error).
 
     Raises:
-        ValueError: naming ``name``, for a non-number, NaN, an infinity or a value ``< 0``.
+        ValueError: naming ``name``, for a non-number (a bool included), NaN, an infinity or a
+            value ``< 0``.
     """
     number = _number(name, value)
     if not (math.isfinite(number) and number >= 0.0):
