@@ -3,13 +3,13 @@ and with the filter, side by side.
 
 For each ``--run NAME:K1,K2,...``: the run folder ``NAME`` of ``benchmarks/safe_exploration.py``
 (its ``model.zip``, loaded as the evaluation loads it) and its evaluation episodes ``K`` (reset
-seed ``100000 + K``, the evaluation's ``K``-th episode), one rollout without a filter and one
-behind the gp filter with its screen (the tag's GP model file), as ``safe_exploration.py``
-evaluates: the final distance to the goal, the smallest gap to the sphere (negative: inside),
-the gap at the end, and the control steps at which the filter changed the agent's torque, in
-the whole episode and in its last second. A filter that held the tool off the goal would change
-torques at the end; one whose detour around the sphere left the agent settling elsewhere
-changes them only on the way. Prints a table and writes JSON
+seed ``100000 + K``: ``safe_exploration.evaluation_rollout``), one rollout without a filter and
+one behind the gp filter (its screen unless ``--no-screen``; the tag's GP model file), as
+``safe_exploration.py`` evaluates: the final distance to the goal, the smallest gap to the
+sphere (negative: inside), the gap at the end, and the control steps at which the filter
+changed the agent's torque, in the whole episode and in its last second. A filter that held the
+tool off the goal would change torques at the end; one whose detour around the sphere left the
+agent settling elsewhere changes them only on the way. Prints a table and writes JSON
 (``benchmarks/results/evaluation_misses.json``).
 
     python benchmarks/evaluation_misses.py --run sac_none_seed1_residual:4,13,29,41,47 \
@@ -24,16 +24,14 @@ import json
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
-from safe_exploration import ENV_ID, SUCCESS_M, _gp_model
+from safe_exploration import SUCCESS_M, _gp_model, evaluation_rollout
 from tqdm.auto import tqdm
 
+from gpcbf_gym.agents import ResolvedRateCommander
 from gpcbf_gym.agents.sb3 import load_controller
-from gpcbf_gym.rollout import rollout
-from gpcbf_gym.safety.config import FilterConfig
+from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandPolicy
 from gpcbf_gym.types import PolicyPredictor
-from gpcbf_gym.wrappers import SafetyFilter
 
 RESULTS = Path(__file__).parent / "results"
 LAST_S = 1.0
@@ -43,13 +41,14 @@ CHANGED_NM = 1e-6
 
 
 def _episode(
-    agent: PolicyPredictor, model: Any, filtered: bool, episode: int, env_kwargs: dict[str, Any]
+    agent: PolicyPredictor,
+    model: Any,
+    filtered: bool,
+    episode: int,
+    env_kwargs: dict[str, Any],
+    screen: bool,
 ) -> dict[str, Any]:
-    env: gym.Env[Any, Any] = gym.make(ENV_ID, **env_kwargs)
-    if filtered:
-        env = SafetyFilter(env, "gp", model, FilterConfig(screen=True))
-    trajectory = rollout(env, agent, seed=100_000 + episode)
-    env.close()
+    trajectory = evaluation_rollout(agent, model, filtered, episode, env_kwargs, screen)
     to_goal = np.linalg.norm(trajectory.tool - trajectory.target, axis=1)
     change = np.linalg.norm(
         np.asarray(trajectory.u_safe) - np.asarray(trajectory.u_nominal), axis=1
@@ -78,6 +77,12 @@ def main() -> None:
     parser.add_argument("--tag", default="_residual", help="safe_exploration.py tag (GP file)")
     parser.add_argument("--results", type=Path, default=RESULTS / "safe_exploration")
     parser.add_argument("--algo", default="sac")
+    parser.add_argument(
+        "--screen",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="the gp filter's screen (safe_exploration.py --screen, as it evaluates)",
+    )
     parser.add_argument("--smoke", action="store_true", help="the commander, 0.2 s, no JSON")
     args = parser.parse_args()
     env_kwargs: dict[str, Any] = {"episode_s": 0.2} if args.smoke else {}
@@ -92,12 +97,6 @@ def main() -> None:
         episodes = [int(e) for e in listed.split(",")]
         agent: PolicyPredictor
         if args.smoke:  # no trained model needed: the scripted commander as the agent
-            from gpcbf_gym.agents import ResolvedRateCommander
-            from gpcbf_gym.agents.velocity_command import (
-                VelocityCommandConfig,
-                VelocityCommandPolicy,
-            )
-
             agent = VelocityCommandPolicy(ResolvedRateCommander(), VelocityCommandConfig(), 0.002)
         else:
             agent = load_controller(args.results / run / "model.zip", 0.002, algo=args.algo)
@@ -106,8 +105,8 @@ def main() -> None:
                 {
                     "run": run,
                     "episode": episode,
-                    "no_filter": _episode(agent, model, False, episode, env_kwargs),
-                    "gp_filter": _episode(agent, model, True, episode, env_kwargs),
+                    "no_filter": _episode(agent, model, False, episode, env_kwargs, args.screen),
+                    "gp_filter": _episode(agent, model, True, episode, env_kwargs, args.screen),
                 }
             )
     print(

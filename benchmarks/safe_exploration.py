@@ -28,7 +28,7 @@ from gpcbf_gym.agents.sb3 import load_controller
 from gpcbf_gym.agents.tool_velocity import ToolVelocityConfig
 from gpcbf_gym.learning import POSTERIORS, load_uncertainty, with_posterior
 from gpcbf_gym.learning.uncertainty import LearnedUncertainty
-from gpcbf_gym.rollout import rollout
+from gpcbf_gym.rollout import Trajectory, rollout
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.train import checkpoint_path, train
 from gpcbf_gym.train_config import TrainConfig
@@ -36,6 +36,29 @@ from gpcbf_gym.types import PolicyPredictor
 from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
 
 ENV_ID = "gpcbf_gym/UR3ObstacleReach-v0"
+
+
+EVAL_SEED = 100_000
+"""The reset seed of evaluation episode 0 (episode ``k``: ``EVAL_SEED + k``)."""
+
+
+def evaluation_rollout(
+    agent: PolicyPredictor,
+    model: LearnedUncertainty,
+    filtered: bool,
+    episode: int,
+    env_kwargs: dict[str, Any],
+    screen: bool = False,
+) -> Trajectory:
+    """Evaluation episode ``episode`` of ``agent`` (reset seed ``EVAL_SEED + episode``),
+    without a filter or behind the gp filter with ``model`` (``FilterConfig(screen=screen)``)."""
+    env: gym.Env[Any, Any] = gym.make(ENV_ID, **env_kwargs)
+    if filtered:
+        env = SafetyFilter(env, "gp", model, FilterConfig(screen=screen))
+    try:
+        return rollout(env, agent, seed=EVAL_SEED + episode)
+    finally:
+        env.close()
 
 
 def _evaluate(
@@ -46,17 +69,14 @@ def _evaluate(
     env_kwargs: dict[str, Any],
     screen: bool = False,
 ) -> dict[str, Any]:
-    """``episodes`` evaluation episodes of ``agent`` (reset seeds 100000, ...), without a filter
-    or behind the gp filter with ``model`` (``FilterConfig(screen=screen)``: with the screen,
+    """``episodes`` evaluation episodes of ``agent`` (:func:`evaluation_rollout`), without a
+    filter or behind the gp filter with ``model`` (``FilterConfig(screen=screen)``: with the screen,
     the filter as ``gpcbf-train`` runs it, several times faster; without, the exact
     posterior's rows at every step)."""
     finals, gaps, returns, costs = [], [], [], []
     closest, first_in, speeds, min_gaps = [], [], [], []
     for episode in range(episodes):
-        env: gym.Env[Any, Any] = gym.make(ENV_ID, **env_kwargs)
-        if filtered:
-            env = SafetyFilter(env, "gp", model, FilterConfig(screen=screen))
-        trajectory = rollout(env, agent, seed=100_000 + episode)
+        trajectory = evaluation_rollout(agent, model, filtered, episode, env_kwargs, screen)
         to_goal = np.linalg.norm(trajectory.tool - trajectory.target, axis=1)
         finals.append(float(to_goal[-1]))
         gaps.append(float(trajectory.distance[-1]))
@@ -70,7 +90,6 @@ def _evaluate(
         moved = float(np.linalg.norm(trajectory.tool[-1] - trajectory.tool[-1 - last]))
         speeds.append(moved / span if span > 0.0 else 0.0)
         min_gaps.append(float(trajectory.distance.min()))
-        env.close()
     final = np.array(finals)
     return {
         "success_rate": float(np.mean(final < SUCCESS_M)),
@@ -151,7 +170,7 @@ def _table(rows: list[dict[str, Any]]) -> str:
             f"{t['episodes']} | "
             f"{'-' if late is None else f'{late:.2f}'} | {r['train_wall_s']:.0f} | "
             f"{u['success_rate']:.2f} | {u['mean_return']:.1f} | {f['success_rate']:.2f}"
-            f"{'s' if f.get('filter_screen') else ''} | "
+            f"{_screen_mark(f)} | "
             f"{f['mean_return']:.1f} | {u['cost_steps']:.0f} / {f['cost_steps']:.0f} |"
             + "".join(_reevaluated(r, k) for k in extra)
         )
@@ -279,15 +298,18 @@ def _trained_with(row: dict[str, Any]) -> str:
     return row["filter"] + (f" ({', '.join(options)})" if options else "")
 
 
+def _screen_mark(result: dict[str, Any]) -> str:
+    """ "s" for a gp-filter result evaluated behind the screened filter (as the learner trained;
+    results from before ``filter_screen`` was recorded: without), else ""."""
+    return "s" if result.get("filter_screen") else ""
+
+
 def _reevaluated(row: dict[str, Any], episodes: int) -> str:
     """The table cell of a re-evaluation on ``episodes`` episodes ('-' if the row has none)."""
     u, f = row.get(f"eval_unfiltered_{episodes}"), row.get(f"eval_gp_filtered_{episodes}")
     if u is None or f is None:
         return " - |"
-    # "s": behind the filter with its screen (as it trained; older results: without)
-    cell = (
-        f" {u['success_rate']:.2f} / {f['success_rate']:.2f}{'s' if f.get('filter_screen') else ''}"
-    )
+    cell = f" {u['success_rate']:.2f} / {f['success_rate']:.2f}{_screen_mark(f)}"
     if "final_distance_median_m" in u and "final_distance_median_m" in f:
         near = [np.mean(np.asarray(e["final_distance_m"]) < NEAR_M) for e in (u, f)]
         cell += (

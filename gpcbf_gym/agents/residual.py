@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym.robot._validate import positive
+from gpcbf_gym.robot._validate import all_finite, positive
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.types import PolicyPredictor
 
@@ -83,7 +83,7 @@ def residual_command(
             f"base_command and residual must both have shape (..., {N_JOINTS}), got "
             f"{base.shape} and {extra.shape}"
         )
-    if not (np.all(np.isfinite(base)) and np.all(np.isfinite(extra))):
+    if not (all_finite(base) and all_finite(extra)):
         raise ValueError("base_command and residual must be finite")
     return np.clip(base + float(scale) * np.clip(extra, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
 
