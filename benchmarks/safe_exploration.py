@@ -290,7 +290,14 @@ def _trained_with(row: dict[str, Any]) -> str:
             else []
         ),
         *(
-            [f"residual on the commander, scale {row['residual']['scale']:g}"]
+            [
+                f"residual on the commander, scale {row['residual']['scale']:g}"
+                + (
+                    f", gate {100 * row['residual']['gate']:g} cm"
+                    if row["residual"].get("gate")
+                    else ""
+                )
+            ]
             if row.get("residual")
             else []
         ),
@@ -527,6 +534,13 @@ def main() -> None:
         "scripted commander's joint commands",
     )
     parser.add_argument(
+        "--residual-gate",
+        default="0",
+        metavar="R",
+        help="gpcbf-train --residual-gate for every run (with --residual-scale): the residual "
+        "fades within R m of the goal",
+    )
+    parser.add_argument(
         "--save-every",
         default="0",
         metavar="N",
@@ -592,6 +606,7 @@ def main() -> None:
                         *("--guide-steps", args.guide_steps),
                         *("--guide-horizon", args.guide_horizon),
                         *("--residual-scale", args.residual_scale),
+                        *("--residual-gate", args.residual_gate),
                         *(
                             [
                                 *("--buffer-action", args.buffer_action),

@@ -464,7 +464,7 @@ def _continued_agent(
     if record and record.get("residual") != residual:
         raise ValueError(
             f"--trained-agent {agent} was trained with residual {record.get('residual')!r}, "
-            f"not {residual!r} (--residual-scale)"
+            f"not {residual!r} (--residual-scale, --residual-gate)"
         )
     try:
         model = algorithm_class(args.algo, args.buffer_action).load(
@@ -651,6 +651,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="velocity action: the agent's action is a residual added to the scripted "
         "straight-at-the-goal commander's joint command, S command units per action unit "
         "(residual policy learning; 0.5 is a choice, not tuned; 0: the agent's own commands)",
+    )
+    p.add_argument(
+        "--residual-gate",
+        type=float,
+        default=0.0,
+        metavar="R",
+        help="with --residual-scale: within R m of the goal the residual is scaled by the "
+        "tool's distance to the goal over R, so the commander settles on the goal (0: no gate)",
     )
     p.add_argument("--timesteps", type=int, default=100_000, help="agent steps to train")
     p.add_argument(

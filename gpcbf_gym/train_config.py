@@ -76,6 +76,9 @@ class TrainConfig:
             (:class:`~gpcbf_gym.wrappers.residual_action.ResidualAction`; residual policy
             learning), >= 0; 0: the agent commands the joint velocities itself. Not with
             ``guide_steps`` or ``buffer_action = "executed"``.
+        residual_gate: with ``residual_scale``: the residual's goal-gate radius, m (within it
+            the residual is scaled by the tool's distance to the goal over it,
+            :func:`~gpcbf_gym.agents.residual.residual_weight`), >= 0; 0: no gate.
         timesteps: agent steps to train, >= 1.
         save_every: save the agent every this many agent steps (summed over the envs) as
             ``model_<steps>_steps.zip`` beside ``model.zip`` (SB3's ``CheckpointCallback``;
@@ -130,6 +133,7 @@ class TrainConfig:
     guide_steps: int = 0
     guide_horizon: int = 0
     residual_scale: float = 0.0
+    residual_gate: float = 0.0
     timesteps: int = 100_000
     save_every: int = 0
     save_replay_buffer: bool = False
@@ -181,8 +185,10 @@ class TrainConfig:
                 f"buffer_action 'executed' needs an off-policy algo {OFF_POLICY}, the velocity "
                 "action and the velocity shield"
             )
-        for name in ("shield_penalty", "cost_penalty", "residual_scale"):
+        for name in ("shield_penalty", "cost_penalty", "residual_scale", "residual_gate"):
             nonnegative(name, getattr(self, name))
+        if self.residual_gate > 0.0 and self.residual_scale == 0.0:
+            raise ValueError("residual_gate > 0 needs residual_scale > 0 (the residual it gates)")
         if self.residual_scale > 0.0:
             if self.action != "velocity":
                 raise ValueError(
@@ -250,7 +256,7 @@ class TrainConfig:
         """The residual interface (None unless ``residual_scale > 0``)."""
         if self.residual_scale == 0.0:
             return None
-        return ResidualConfig(scale=self.residual_scale)
+        return ResidualConfig(scale=self.residual_scale, gate=self.residual_gate)
 
     def tool_config(self) -> ToolVelocityConfig | None:
         """How tool commands become joint commands (None unless ``action = "tool"``)."""

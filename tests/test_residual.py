@@ -12,9 +12,15 @@ import numpy as np
 import pytest
 
 from gpcbf_gym.agents import ResolvedRateCommander
-from gpcbf_gym.agents.residual import ResidualCommander, ResidualConfig, residual_command
+from gpcbf_gym.agents.residual import (
+    ResidualCommander,
+    ResidualConfig,
+    residual_command,
+    residual_weight,
+)
 from gpcbf_gym.agents.sb3 import load_controller
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandPolicy
+from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.train import main, make_env_fn
 from gpcbf_gym.train_config import TrainConfig
 from gpcbf_gym.wrappers import JointVelocityAction, RecordSafetyStats, SafetyFilter
@@ -44,9 +50,66 @@ def test_the_command_is_the_clipped_sum() -> None:
     for bad in (np.zeros(5), np.array([np.nan, 0, 0, 0, 0, 0])):
         with pytest.raises(ValueError):
             residual_command(base, bad, 0.5)
-    for kwargs in ({"scale": 0.0}, {"scale": float("inf")}, {"base_gain": -1.0}):
+    for kwargs in (
+        {"scale": 0.0},
+        {"scale": float("inf")},
+        {"base_gain": -1.0},
+        {"gate": -0.1},
+        {"gate": float("nan")},
+    ):
         with pytest.raises(ValueError):
             ResidualConfig(**kwargs)
+    # a scale per command (a gated residual's scale * w(o))
+    pair = np.stack([base, base])
+    np.testing.assert_allclose(
+        residual_command(pair, np.stack([residual, residual]), np.array([0.5, 0.0])),
+        np.stack([expected, np.clip(base, -1, 1)]),
+        atol=1e-7,
+    )
+
+
+def test_the_goal_gate_fades_the_residual_with_the_distance_to_the_goal() -> None:
+    layout = ObservationLayout()
+    observations = np.zeros((4, layout.size))
+    observations[:, layout.target] = [0.3, 0.1, 0.2]
+    observations[:, layout.tool] = observations[:, layout.target]
+    observations[:, layout.tool.start] += [0.0, 0.05, 0.1, 0.4]  # distances to the goal, m
+    np.testing.assert_allclose(residual_weight(observations, 0.1), [0.0, 0.5, 1.0, 1.0])
+    np.testing.assert_array_equal(residual_weight(observations, 0.0), np.ones(4))
+    assert residual_weight(observations[1], 0.1).shape == ()
+    assert float(residual_weight(observations[1], 0.2)) == pytest.approx(0.25)
+    with pytest.raises(ValueError, match="gate"):
+        residual_weight(observations, -1.0)
+    with pytest.raises(ValueError, match="finite"):
+        residual_weight(np.full(layout.size, np.nan), 0.1)
+    assert "gate" not in ResidualConfig().as_dict()
+    assert ResidualConfig(gate=0.1).as_dict()["gate"] == 0.1
+
+
+def test_a_gated_residual_cannot_hold_the_tool_off_the_goal() -> None:
+    """A constant residual at full scale 0.5 holds the commander 3 cm off the goal (outside the
+    task's 2 cm); gated at 0.1 m (the radius the module docstring argues for) the commander
+    settles on it."""
+    ends, weights = {}, {}
+    for gate in (0.0, 0.1):
+        env = ResidualAction(
+            JointVelocityAction(gym.make("gpcbf_gym/UR3ObstacleReach-v0")),
+            ResidualConfig(scale=0.5, gate=gate),
+        )
+        observation, _ = env.reset(seed=2)
+        done = False
+        while not done:
+            observation, _, terminated, truncated, info = env.step(
+                np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+            )
+            done = terminated or truncated
+        weights[gate] = info["residual_weight"]
+        layout = ObservationLayout()
+        ends[gate] = float(np.linalg.norm(observation[layout.target] - observation[layout.tool]))
+        env.close()
+    assert ends[0.0] > 0.02, ends  # outside the task's 2 cm
+    assert ends[0.1] < 0.005, ends
+    assert weights[0.0] == 1.0 and weights[0.1] < 0.05, weights
 
 
 def test_the_wrapper_adds_the_residual_to_the_commanders_command() -> None:
@@ -67,6 +130,7 @@ def test_the_wrapper_adds_the_residual_to_the_commanders_command() -> None:
         observation, _, _, _, info = env.step(residual)
         np.testing.assert_array_equal(info["base_command"], base)
         np.testing.assert_array_equal(info["joint_command"], residual_command(base, residual, 0.5))
+        assert info["residual_weight"] == 1.0
 
     plain = make()
     states: dict[str, list[np.ndarray]] = {"residual": [], "plain": []}
@@ -114,7 +178,8 @@ def test_the_commander_replays_single_and_batched_observations() -> None:
     env.close()
 
 
-def test_a_saved_residual_agent_replays_the_training_wrappers(tmp_path: Path) -> None:
+@pytest.mark.parametrize("gate", [0.0, 1.0])
+def test_a_saved_residual_agent_replays_the_training_wrappers(tmp_path: Path, gate: float) -> None:
     """``load_controller`` of a residual agent (run.json ``residual``) gives the states the
     training stack reached, on the bare env behind the same filter (single level: with the
     velocity shield the states part in the last float32 digit, as for plain joint commands,
@@ -125,7 +190,8 @@ def test_a_saved_residual_agent_replays_the_training_wrappers(tmp_path: Path) ->
     make = lambda: SafetyFilter(  # noqa: E731
         gym.make("gpcbf_gym/UR3ObstacleReach-v0", episode_s=0.2), "nominal"
     )
-    residual, command = ResidualConfig(scale=0.7), VelocityCommandConfig(action_repeat=5)
+    residual = ResidualConfig(scale=0.7, gate=gate)
+    command = VelocityCommandConfig(action_repeat=5)
     inner = JointVelocityAction(RecordSafetyStats(make()), command, velocity_shield=False)
     wrapped = ResidualAction(inner, residual)
     model = SAC("MlpPolicy", wrapped, learning_starts=0, buffer_size=100, device="cpu", seed=0)
@@ -161,7 +227,11 @@ def test_gpcbf_train_learns_a_residual_and_refuses_what_does_not_combine(tmp_pat
     more = ["--trained-agent", str(out / "model.zip"), "--out", str(tmp_path / "more")]
     assert main([*argv[:-2], *more]) == 2
     assert main([*argv[:-1], "0.25", *more]) == 2
+    assert main([*argv, "--residual-gate", "0.1", *more]) == 2
     assert main([*argv, *more]) == 0
+    gated = tmp_path / "gated"
+    assert main([*argv, "--residual-gate", "0.1", "--out", str(gated)]) == 0
+    assert json.loads((gated / "run.json").read_text())["residual"]["gate"] == 0.1
     for bad in (
         {"residual_scale": -0.5},
         {"residual_scale": float("nan")},
@@ -171,6 +241,9 @@ def test_gpcbf_train_learns_a_residual_and_refuses_what_does_not_combine(tmp_pat
         {"residual_scale": 0.5, "filter": "oracle", "buffer_action": "executed"},
     ):
         with pytest.raises(ValueError, match="residual_scale"):
+            TrainConfig(**bad)
+    for bad in ({"residual_gate": 0.1}, {"residual_scale": 0.5, "residual_gate": -0.1}):
+        with pytest.raises(ValueError, match="residual_gate"):
             TrainConfig(**bad)
     assert TrainConfig().residual_config() is None
     with pytest.raises(ValueError, match="do not combine"):

@@ -6,14 +6,24 @@ controller to correct instead of a task to find from nothing. For the joint-velo
 the base is the :class:`~gpcbf_gym.agents.resolved_rate.ResolvedRateCommander` (straight at the
 goal, no knowledge of the sphere) and the joint command is
 
-    c = clip(base(o) + scale * clip(a, -1, 1), -1, 1)          (6,), units of max_speed rad/s
+    c = clip(base(o) + scale * w(o) * clip(a, -1, 1), -1, 1)    (6,), units of max_speed rad/s
 
 for the learner's action ``a`` (6,) in ``[-1, 1]^6`` and the observation ``o`` it acted on. The
 base is a deterministic function of the observation, so the learner's problem stays a Markov
-decision process on the same observations; with ``a = 0`` it is the base. The command then takes
-the path of every joint command (the upper-level velocity CBF, the PID, the torque filter):
-behind the double level the base's commands go around the sphere, so the learner starts from
-safe episodes that reach the goal; without a filter they go through it.
+decision process on the same observations; with ``a = 0`` it is the base.
+
+``w(o)`` is the **goal gate** (:func:`residual_weight`): 1 without one (``gate = 0``), else
+``min(1, d / gate)`` for the tool's distance ``d`` to the goal, so the residual's authority
+fades to 0 at the goal and the base, which settles on the goal to a fraction of a millimetre,
+holds it there. Why a radius of about 0.1 m suffices: the tool moves at ``J(q) c``; the base's
+part is ``gain * (goal - p)`` (``gain * d`` m/s towards the goal) and the gated residual's at
+most ``sigma_max(J) * scale * (d / gate) * sqrt(6)``, about ``0.61 d / gate`` m/s for the UR3
+(``sigma_max(J)`` about 0.5 m/rad) at scale 0.5, less than ``8 d`` for any ``gate`` above
+0.08 m: no residual can then hold the tool off the goal (the clip on the sum aside).
+
+The command then takes the path of every joint command (the upper-level velocity CBF, the PID,
+the torque filter): behind the double level the base's commands go around the sphere, so the
+learner starts from safe episodes that reach the goal; without a filter they go through it.
 """
 
 from __future__ import annotations
@@ -24,7 +34,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym.robot._validate import all_finite, positive
+from gpcbf_gym.envs.observation import observation_batch
+from gpcbf_gym.robot._validate import all_finite, nonnegative, positive
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.types import PolicyPredictor
 
@@ -43,22 +54,30 @@ class ResidualConfig:
             random residuals still reaches the goal, unfiltered, in 10 of 10 episodes).
         base_gain: the base :class:`~gpcbf_gym.agents.ResolvedRateCommander`'s tool-error gain,
             1/s (> 0).
+        gate: goal-gate radius, m (>= 0): within it the residual is scaled by ``d / gate``
+            for the tool's distance ``d`` to the goal (module docstring); 0: no gate.
     """
 
     scale: float = 0.5
     base_gain: float = 8.0
+    gate: float = 0.0
 
     def __post_init__(self) -> None:
         positive("scale", self.scale)
         positive("base_gain", self.base_gain, "1/s")
+        nonnegative("gate", self.gate, "m")
 
     def as_dict(self) -> dict[str, Any]:
-        """JSON-ready form (run.json's ``residual``)."""
-        return {
+        """JSON-ready form (run.json's ``residual``); ``gate`` only when there is one, so a
+        record made before the gate existed reads as the same interface."""
+        record: dict[str, Any] = {
             "base": BASE,
             "scale": float(self.scale),
             "base_gain": float(self.base_gain),
         }
+        if self.gate > 0.0:
+            record["gate"] = float(self.gate)
+        return record
 
     def base(self) -> PolicyPredictor:
         """A new base controller."""
@@ -67,11 +86,29 @@ class ResidualConfig:
         return ResolvedRateCommander(self.base_gain)
 
 
+def residual_weight(observation: ArrayLike, gate: float) -> NDArray[np.float64]:
+    """The goal gate ``w(o) = min(1, d / gate)`` (module docstring), (n,) for observations
+    (n, size) or () for one (size,); all ones for ``gate = 0``.
+
+    Raises:
+        ValueError: as :func:`~gpcbf_gym.envs.observation.observation_batch`, or ``gate < 0``.
+    """
+    nonnegative("gate", gate, "m")
+    batch, layout, batched = observation_batch(observation)
+    if gate == 0.0:
+        weight = np.ones(len(batch))
+    else:
+        distance = np.linalg.norm(batch[:, layout.target] - batch[:, layout.tool], axis=1)
+        weight = np.minimum(1.0, distance / gate)
+    return weight if batched else weight[0]
+
+
 def residual_command(
-    base_command: ArrayLike, residual: ArrayLike, scale: float
+    base_command: ArrayLike, residual: ArrayLike, scale: float | ArrayLike
 ) -> NDArray[np.float32]:
     """Joint commands (..., 6) from the base's (..., 6) and the learner's residuals of the same
     shape (module docstring); the residual is clipped to ``[-1, 1]`` and the sum to ``[-1, 1]``.
+    ``scale`` is a number or, for a gated residual, one per command (...,): ``scale * w(o)``.
 
     Raises:
         ValueError: misshapen or non-finite commands or residuals.
@@ -85,7 +122,8 @@ def residual_command(
         )
     if not (all_finite(base) and all_finite(extra)):
         raise ValueError("base_command and residual must be finite")
-    return np.clip(base + float(scale) * np.clip(extra, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
+    factor = np.asarray(scale, dtype=np.float64)[..., None]
+    return np.clip(base + factor * np.clip(extra, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
 
 
 class ResidualCommander:
@@ -118,10 +156,11 @@ class ResidualCommander:
         """Joint command (6,) for one observation, or (n, 6) for a batch (n, size)."""
         residual, state = self.policy.predict(observation, state, episode_start, deterministic)
         base, _ = self.base.predict(observation)
+        weight = np.reshape(residual_weight(observation, self.config.gate), (-1,))
         commands = residual_command(
             np.reshape(base, (-1, N_JOINTS)),
             np.reshape(residual, (-1, N_JOINTS)),
-            self.config.scale,
+            self.config.scale * weight,
         )
         batched = np.asarray(observation).ndim == 2
         return (commands if batched else commands[0]), state

@@ -9,8 +9,9 @@ level), tracked and filtered as every joint command::
     env = gym.make("gpcbf_gym/UR3ObstacleReach-v0")
     env = ResidualAction(JointVelocityAction(RecordSafetyStats(SafetyFilter(env, "gp", m))))
 
-``info["base_command"]`` is the base's command (6,) and ``info["joint_command"]`` the command
-(6,) the action became; everything else of ``info`` is the inner wrapper's.
+``info["base_command"]`` is the base's command (6,), ``info["residual_weight"]`` the goal
+gate's weight ``w(o)`` of this step (1 without a gate) and ``info["joint_command"]`` the
+command (6,) the action became; everything else of ``info`` is the inner wrapper's.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from gpcbf_gym.agents.residual import ResidualConfig, residual_command
+from gpcbf_gym.agents.residual import ResidualConfig, residual_command, residual_weight
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.types import PolicyPredictor
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
@@ -69,8 +70,9 @@ class ResidualAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         # the base sees the observation as the agent does (float32, as the env returns it)
         base, _ = self.base.predict(self._observation)
         base = np.asarray(base, dtype=np.float32).reshape(N_JOINTS)
-        command = residual_command(base, residual, self.config.scale)
+        weight = float(residual_weight(self._observation, self.config.gate))
+        command = residual_command(base, residual, self.config.scale * weight)
         observation, reward, terminated, truncated, info = self.env.step(command)
         self._observation = np.asarray(observation, dtype=np.float32)
-        extra = {"base_command": base, "joint_command": command}
+        extra = {"base_command": base, "joint_command": command, "residual_weight": weight}
         return observation, reward, terminated, truncated, {**info, **extra}
