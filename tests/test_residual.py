@@ -50,6 +50,8 @@ def test_the_command_is_the_clipped_sum() -> None:
     for bad in (np.zeros(5), np.array([np.nan, 0, 0, 0, 0, 0])):
         with pytest.raises(ValueError):
             residual_command(base, bad, 0.5)
+    with pytest.raises(ValueError, match="finite"):
+        residual_command(base, residual, float("nan"))
     for kwargs in (
         {"scale": 0.0},
         {"scale": float("inf")},

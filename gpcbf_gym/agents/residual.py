@@ -111,7 +111,7 @@ def residual_command(
     ``scale`` is a number or, for a gated residual, one per command (...,): ``scale * w(o)``.
 
     Raises:
-        ValueError: misshapen or non-finite commands or residuals.
+        ValueError: misshapen or non-finite commands or residuals, a non-finite scale.
     """
     base = np.asarray(base_command, dtype=np.float64)
     extra = np.asarray(residual, dtype=np.float64)
@@ -120,9 +120,9 @@ def residual_command(
             f"base_command and residual must both have shape (..., {N_JOINTS}), got "
             f"{base.shape} and {extra.shape}"
         )
-    if not (all_finite(base) and all_finite(extra)):
-        raise ValueError("base_command and residual must be finite")
     factor = np.asarray(scale, dtype=np.float64)[..., None]
+    if not (all_finite(base) and all_finite(extra) and all_finite(factor)):
+        raise ValueError("base_command, residual and scale must be finite")
     return np.clip(base + factor * np.clip(extra, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
 
 
