@@ -79,6 +79,24 @@ class ResidualConfig:
             record["gate"] = float(self.gate)
         return record
 
+    def command(
+        self, observation: ArrayLike, base_command: ArrayLike, residual: ArrayLike
+    ) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
+        """Joint commands (..., 6) for the base's commands and the learner's residuals (..., 6)
+        at ``observation`` (size,) or (n, size), and the goal gate's weights (...,) they were
+        made with (:func:`residual_command` with ``scale * residual_weight(observation)``; the
+        observation is not read without a gate).
+
+        Raises:
+            ValueError: as :func:`residual_command` and :func:`residual_weight`.
+        """
+        base = np.asarray(base_command, dtype=np.float64)
+        if self.gate == 0.0:
+            weight = np.ones(base.shape[:-1])
+        else:
+            weight = np.reshape(residual_weight(observation, self.gate), base.shape[:-1])
+        return residual_command(base, residual, self.scale * weight), weight
+
     def base(self) -> PolicyPredictor:
         """A new base controller."""
         from gpcbf_gym.agents.resolved_rate import ResolvedRateCommander
@@ -156,11 +174,8 @@ class ResidualCommander:
         """Joint command (6,) for one observation, or (n, 6) for a batch (n, size)."""
         residual, state = self.policy.predict(observation, state, episode_start, deterministic)
         base, _ = self.base.predict(observation)
-        weight = np.reshape(residual_weight(observation, self.config.gate), (-1,))
-        commands = residual_command(
-            np.reshape(base, (-1, N_JOINTS)),
-            np.reshape(residual, (-1, N_JOINTS)),
-            self.config.scale * weight,
+        commands, _ = self.config.command(
+            observation, np.reshape(base, (-1, N_JOINTS)), np.reshape(residual, (-1, N_JOINTS))
         )
         batched = np.asarray(observation).ndim == 2
         return (commands if batched else commands[0]), state

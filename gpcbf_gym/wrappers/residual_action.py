@@ -2,9 +2,9 @@
 
 It goes outside a :class:`~gpcbf_gym.wrappers.JointVelocityAction` and turns each residual
 action (6,) into that wrapper's joint command with
-:func:`gpcbf_gym.agents.residual.residual_command`, the base acting on the observation the agent
-acted on (:mod:`gpcbf_gym.agents.residual`); the command is then held, shielded (the double
-level), tracked and filtered as every joint command::
+:meth:`gpcbf_gym.agents.residual.ResidualConfig.command`, the base acting on the observation
+the agent acted on (:mod:`gpcbf_gym.agents.residual`); the command is then held, shielded
+(the double level), tracked and filtered as every joint command::
 
     env = gym.make("gpcbf_gym/UR3ObstacleReach-v0")
     env = ResidualAction(JointVelocityAction(RecordSafetyStats(SafetyFilter(env, "gp", m))))
@@ -23,7 +23,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from gpcbf_gym.agents.residual import ResidualConfig, residual_command, residual_weight
+from gpcbf_gym.agents.residual import ResidualConfig
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.types import PolicyPredictor
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
@@ -70,9 +70,8 @@ class ResidualAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         # the base sees the observation as the agent does (float32, as the env returns it)
         base, _ = self.base.predict(self._observation)
         base = np.asarray(base, dtype=np.float32).reshape(N_JOINTS)
-        weight = float(residual_weight(self._observation, self.config.gate))
-        command = residual_command(base, residual, self.config.scale * weight)
+        command, weight = self.config.command(self._observation, base, residual)
         observation, reward, terminated, truncated, info = self.env.step(command)
         self._observation = np.asarray(observation, dtype=np.float32)
-        extra = {"base_command": base, "joint_command": command, "residual_weight": weight}
+        extra = {"base_command": base, "joint_command": command, "residual_weight": float(weight)}
         return observation, reward, terminated, truncated, {**info, **extra}
