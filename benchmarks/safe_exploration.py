@@ -7,7 +7,9 @@ mean return, steps with cost = 1). Each run writes ``row.json`` in its folder; t
 (markdown and JSON) is made from every ``row.json`` of the algorithm and tag, so runs can be
 started as parallel invocations (one per filter or seed; the first fits the GP model, the others
 reuse it) and ``--report`` rebuilds the table, with each run's training-success curve (per 100
-episodes, from its Monitor logs).
+episodes, from its Monitor logs). Run folders are not committed: a row of the tag's earlier
+``results{tag}.json`` whose folder is not here is kept as recorded (said in the table), not
+dropped.
 
     python benchmarks/safe_exploration.py --algo sac --timesteps 100000 --seeds 0
     python benchmarks/safe_exploration.py --smoke
@@ -377,12 +379,35 @@ def _reevaluate(
             ]
             if not todo:
                 continue
+            if not model_path.is_file():
+                raise SystemExit(
+                    f"{path.parent.name}: no {model_path.name} to evaluate on {episodes} "
+                    "episodes (a row kept from an earlier report, or a run not finished)"
+                )
             agent = load_controller(model_path, control_dt, algo=row["algo"])
             for key, filtered in todo:
                 results[f"{key}_{episodes}"] = _evaluate(
                     agent, model, filtered, episodes, env_kwargs, screen=args.screen
                 )
             path.write_text(json.dumps(row, indent=2))
+
+
+def _recorded_rows(
+    results: Path, tag: str, present: set[Path]
+) -> list[tuple[Path, dict[str, Any]]]:
+    """The rows of an earlier report ``results`` (``results{tag}.json``) whose run folder is
+    gone, each with the ``row.json`` path it had: run folders are not committed, and a report
+    rebuilt in another checkout would otherwise drop every run made elsewhere. Such a row has
+    no Monitor logs (no training curve) and no saved agent (it cannot be re-evaluated on more
+    episodes than it holds)."""
+    if not results.is_file():
+        return []
+    kept = []
+    for row in json.loads(results.read_text()):
+        path = results.parent / f"{row['algo']}_{row['filter']}_seed{row['seed']}{tag}" / "row.json"
+        if path not in present and not path.parent.is_dir():
+            kept.append((path, row))
+    return kept
 
 
 def _kinds_cell(result: dict[str, Any]) -> str:
@@ -421,11 +446,20 @@ def _monitor_episodes(row_path: Path) -> list[_Episode]:
     return sorted(episodes)
 
 
-def _training_until(path: Path, steps: int) -> tuple[int, float, float | None]:
+def _training_until(
+    path: Path, steps: int, row: dict[str, Any]
+) -> tuple[int, float, float | None] | None:
     """From a run's Monitor logs: the episodes that ended within its first ``steps`` agent
     steps (summed over its envs, by end time), the control steps inside an obstacle in them,
-    and the success rate of the last 50 of them (None if none ended)."""
+    and the success rate of the last 50 of them (None if none ended). A run without logs (a
+    row kept from an earlier report) has its ``row["training"]`` at its full budget and None
+    (unknown) at any other."""
     ends = _monitor_episodes(path)
+    if not ends:
+        if steps != row["timesteps"]:
+            return None
+        t = row["training"]
+        return int(t["episodes"]), float(t["cost_steps"]), t.get("success_rate_last_50")
     taken = np.cumsum([e.steps for e in ends]) <= steps
     kept = [e for e, keep in zip(ends, taken, strict=True) if keep]
     late = [e.success for e in kept[-50:]]
@@ -452,7 +486,10 @@ def _at_steps_table(paths: list[Path], rows: list[dict[str, Any]]) -> str:
             continue
         found = True
         for steps, results in [*sorted(budgets, key=lambda b: b[0]), (row["timesteps"], row)]:
-            episodes, cost, late = _training_until(path, steps)
+            training = _training_until(path, steps, row)
+            if training is None:
+                continue
+            episodes, cost, late = training
             for k in sorted(_reevaluations(results, "eval_unfiltered"), reverse=True)[:1]:
                 u, f = results[f"eval_unfiltered_{k}"], results.get(f"eval_gp_filtered_{k}")
                 if f is None:
@@ -652,6 +689,11 @@ def main() -> None:
                 (out / "row.json").write_text(json.dumps(row, indent=2))
     paths = sorted(args.out.glob(pattern))
     rows = [json.loads(p.read_text()) for p in paths]
+    kept = _recorded_rows(args.out / f"results{args.tag}.json", args.tag, set(paths))
+    for path, _ in kept:
+        print(f"kept {path.parent.name} from results{args.tag}.json (its run folder is gone)")
+    both = sorted([*zip(paths, rows, strict=True), *kept], key=lambda e: e[0])
+    paths, rows = [p for p, _ in both], [r for _, r in both]
     if not rows:
         raise SystemExit(f"no {pattern} under {args.out}: nothing to report (kept old tables)")
     if args.reevaluate:
@@ -664,6 +706,12 @@ def main() -> None:
     curves = _curves(paths)
     if curves:
         table += "\n" + curves
+    if kept:
+        names = ", ".join(f"`{p.parent.name}`" for p, _ in kept)
+        table += (
+            f"\nKept from the earlier `results{args.tag}.json` (run folders not in this "
+            f"checkout, so no training curve above): {names}.\n"
+        )
     print(table)
     (args.out / f"results{args.tag}.md").write_text(table)
     (args.out / f"results{args.tag}.json").write_text(json.dumps(rows, indent=2))
