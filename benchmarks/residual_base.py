@@ -9,7 +9,8 @@ Two measurements (``docs/safe_exploration.md``, "A residual on the scripted comm
    ``benchmarks/safe_exploration.py`` (reset seeds 100000, ...) through its ``_evaluate``,
    without a filter (no velocity shield, as an unfiltered agent runs) and behind the gp filter
    with the tag's GP model file (with the shield; the filter's screen unless ``--no-screen``,
-   as the learners trained and are evaluated), over ``--episodes`` episodes.
+   as the learners trained and are evaluated), over ``--episodes`` episodes (each episode's
+   final distance to the goal kept in the JSON, to compare misses with an agent's).
 
     python benchmarks/residual_base.py --tag _residual
     python benchmarks/residual_base.py --smoke
@@ -93,6 +94,7 @@ def main() -> None:
             "mean_return",
             "cost_steps",
             "final_distance_median_m",
+            "final_distance_m",
         )
         evaluation["gp filter" if filtered else "no filter"] = {k: result[k] for k in keys}
     print("| residual scale | episodes | success (no filter) | control steps inside |")
