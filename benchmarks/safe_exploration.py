@@ -392,9 +392,12 @@ def _reevaluate(
             path.write_text(json.dumps(row, indent=2))
 
 
-def _recorded_rows(
-    results: Path, tag: str, present: set[Path]
-) -> list[tuple[Path, dict[str, Any]]]:
+def _run_dir(out: Path, algo: str, filter_mode: str, seed: int, tag: str) -> Path:
+    """The folder of one run (its ``row.json``, ``model.zip`` and Monitor logs)."""
+    return out / f"{algo}_{filter_mode}_seed{seed}{tag}"
+
+
+def _recorded_rows(results: Path, tag: str) -> list[tuple[Path, dict[str, Any]]]:
     """The rows of an earlier report ``results`` (``results{tag}.json``) whose run folder is
     gone, each with the ``row.json`` path it had: run folders are not committed, and a report
     rebuilt in another checkout would otherwise drop every run made elsewhere. Such a row has
@@ -404,9 +407,9 @@ def _recorded_rows(
         return []
     kept = []
     for row in json.loads(results.read_text()):
-        path = results.parent / f"{row['algo']}_{row['filter']}_seed{row['seed']}{tag}" / "row.json"
-        if path not in present and not path.parent.is_dir():
-            kept.append((path, row))
+        folder = _run_dir(results.parent, row["algo"], row["filter"], row["seed"], tag)
+        if not folder.is_dir():
+            kept.append((folder / "row.json", row))
     return kept
 
 
@@ -623,7 +626,7 @@ def main() -> None:
         control_dt = 1.0 / float(make_kwargs.get("control_hz", 500.0))
         for seed in (int(s) for s in args.seeds.split(",")):
             for filter_mode in args.filters.split(","):
-                out = args.out / f"{args.algo}_{filter_mode}_seed{seed}{args.tag}"
+                out = _run_dir(args.out, args.algo, filter_mode, seed, args.tag)
                 train_args = TrainConfig.from_argv(
                     [
                         *("--algo", args.algo, "--filter", filter_mode),
@@ -689,7 +692,7 @@ def main() -> None:
                 (out / "row.json").write_text(json.dumps(row, indent=2))
     paths = sorted(args.out.glob(pattern))
     rows = [json.loads(p.read_text()) for p in paths]
-    kept = _recorded_rows(args.out / f"results{args.tag}.json", args.tag, set(paths))
+    kept = _recorded_rows(args.out / f"results{args.tag}.json", args.tag)
     for path, _ in kept:
         print(f"kept {path.parent.name} from results{args.tag}.json (its run folder is gone)")
     both = sorted([*zip(paths, rows, strict=True), *kept], key=lambda e: e[0])

@@ -38,10 +38,10 @@ def test_recorded_rows_kept_only_where_the_run_folder_is_gone(tmp_path: Path) ->
     present.parent.mkdir()
     present.write_text(json.dumps(_row("gp", 0)))
     (tmp_path / "sac_gp_seed1_t").mkdir()  # a rerun in progress: its folder, no row.json yet
-    kept = report._recorded_rows(results, "_t", {present})
+    kept = report._recorded_rows(results, "_t")
     assert [path.parent.name for path, _ in kept] == ["sac_none_seed0_t"]
     assert kept[0][1]["filter"] == "none"
-    assert report._recorded_rows(tmp_path / "absent.json", "_t", set()) == []
+    assert report._recorded_rows(tmp_path / "absent.json", "_t") == []
 
 
 def test_a_kept_row_reports_its_recorded_training_at_its_budget_only(tmp_path: Path) -> None:
