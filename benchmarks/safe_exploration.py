@@ -379,10 +379,11 @@ def _reevaluate(
             ]
             if not todo:
                 continue
-            if not model_path.is_file():
+            if not path.is_file() or not model_path.is_file():
                 raise SystemExit(
-                    f"{path.parent.name}: no {model_path.name} to evaluate on {episodes} "
-                    "episodes (a row kept from an earlier report, or a run not finished)"
+                    f"{path.parent.name}: no row.json or {model_path.name} to evaluate on "
+                    f"{episodes} episodes (a row kept from an earlier report, or a run not "
+                    "finished)"
                 )
             agent = load_controller(model_path, control_dt, algo=row["algo"])
             for key, filtered in todo:
@@ -398,18 +399,30 @@ def _run_dir(out: Path, algo: str, filter_mode: str, seed: int, tag: str) -> Pat
 
 
 def _recorded_rows(results: Path, tag: str) -> list[tuple[Path, dict[str, Any]]]:
-    """The rows of an earlier report ``results`` (``results{tag}.json``) whose run folder is
-    gone, each with the ``row.json`` path it had: run folders are not committed, and a report
-    rebuilt in another checkout would otherwise drop every run made elsewhere. Such a row has
-    no Monitor logs (no training curve) and no saved agent (it cannot be re-evaluated on more
-    episodes than it holds)."""
+    """The rows of an earlier report ``results`` (``results{tag}.json``) that no ``row.json``
+    replaces, each with the ``row.json`` path it had: run folders are not committed, and a
+    report rebuilt in another checkout would otherwise drop every run made elsewhere; a rerun
+    of the same run replaces its row once it has written its ``row.json`` (until then, its
+    folder holds only the rerun's partial logs). Such a row has no Monitor logs (no training
+    curve; :func:`_monitor_episodes`) and cannot be re-evaluated on more episodes than it
+    holds (:func:`_reevaluate`)."""
     if not results.is_file():
         return []
+    rows = json.loads(results.read_text())
+    needed = ("algo", "filter", "seed", "timesteps", "training")
+    for i, row in enumerate(rows if isinstance(rows, list) else [rows]):
+        missing = [k for k in needed if not isinstance(row, dict) or k not in row]
+        if missing or not isinstance(rows, list):
+            raise SystemExit(
+                f"{results}: not a report of this script (a list of rows; row {i} lacks "
+                f"{', '.join(missing) or 'nothing, but the file is not a list'}); move it "
+                "away or restore it"
+            )
     kept = []
-    for row in json.loads(results.read_text()):
-        folder = _run_dir(results.parent, row["algo"], row["filter"], row["seed"], tag)
-        if not folder.is_dir():
-            kept.append((folder / "row.json", row))
+    for row in rows:
+        path = _run_dir(results.parent, row["algo"], row["filter"], row["seed"], tag) / "row.json"
+        if not path.is_file():
+            kept.append((path, row))
     return kept
 
 
@@ -432,7 +445,11 @@ class _Episode(NamedTuple):
 
 def _monitor_episodes(row_path: Path) -> list[_Episode]:
     """The training episodes of the run whose ``row.json`` is ``row_path``, from all its
-    Monitor logs (several envs' interleaved), in the order they ended."""
+    Monitor logs (several envs' interleaved), in the order they ended; none while that
+    ``row.json`` does not exist (a row kept from an earlier report: logs in its folder are a
+    rerun's, in progress)."""
+    if not row_path.is_file():
+        return []
     episodes = []
     for log in sorted(row_path.parent.glob("monitor_*.monitor.csv")):
         with log.open() as f:
@@ -694,7 +711,7 @@ def main() -> None:
     rows = [json.loads(p.read_text()) for p in paths]
     kept = _recorded_rows(args.out / f"results{args.tag}.json", args.tag)
     for path, _ in kept:
-        print(f"kept {path.parent.name} from results{args.tag}.json (its run folder is gone)")
+        print(f"kept {path.parent.name} from results{args.tag}.json (no row.json replaces it)")
     both = sorted([*zip(paths, rows, strict=True), *kept], key=lambda e: e[0])
     paths, rows = [p for p, _ in both], [r for _, r in both]
     if not rows:
@@ -712,8 +729,8 @@ def main() -> None:
     if kept:
         names = ", ".join(f"`{p.parent.name}`" for p, _ in kept)
         table += (
-            f"\nKept from the earlier `results{args.tag}.json` (run folders not in this "
-            f"checkout, so no training curve above): {names}.\n"
+            f"\nKept from the earlier `results{args.tag}.json` (no finished run of theirs in "
+            f"this checkout, so no training curve above): {names}.\n"
         )
     print(table)
     (args.out / f"results{args.tag}.md").write_text(table)

@@ -1,4 +1,5 @@
-"""``benchmarks/safe_exploration.py``'s report keeps recorded rows whose run folder is gone."""
+"""``benchmarks/safe_exploration.py``'s report keeps recorded rows that no run's ``row.json``
+replaces (their folder gone, or a rerun of theirs in progress)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ import importlib.util
 import json
 from pathlib import Path
 from types import ModuleType
+
+import pytest
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
@@ -30,7 +33,7 @@ def _row(filter_mode: str, seed: int) -> dict[str, object]:
     }
 
 
-def test_recorded_rows_kept_only_where_the_run_folder_is_gone(tmp_path: Path) -> None:
+def test_recorded_rows_kept_until_a_row_json_replaces_them(tmp_path: Path) -> None:
     report = _report_module()
     results = tmp_path / "results_t.json"
     results.write_text(json.dumps([_row("gp", 0), _row("none", 0), _row("gp", 1)]))
@@ -39,9 +42,24 @@ def test_recorded_rows_kept_only_where_the_run_folder_is_gone(tmp_path: Path) ->
     present.write_text(json.dumps(_row("gp", 0)))
     (tmp_path / "sac_gp_seed1_t").mkdir()  # a rerun in progress: its folder, no row.json yet
     kept = report._recorded_rows(results, "_t")
-    assert [path.parent.name for path, _ in kept] == ["sac_none_seed0_t"]
-    assert kept[0][1]["filter"] == "none"
+    assert [path.parent.name for path, _ in kept] == ["sac_none_seed0_t", "sac_gp_seed1_t"]
+    assert [row["filter"] for _, row in kept] == ["none", "gp"]
     assert report._recorded_rows(tmp_path / "absent.json", "_t") == []
+
+
+def test_a_rerun_in_progress_lends_no_logs_to_the_kept_row(tmp_path: Path) -> None:
+    report = _report_module()
+    folder = tmp_path / "sac_gp_seed1_t"
+    folder.mkdir()
+    (folder / "monitor_0.monitor.csv").write_text(
+        '#{"t_start": 0.0}\nr,l,t,episode_cost,is_success\n-1.0,100,2.0,0.0,True\n'
+    )
+    path = folder / "row.json"
+    assert report._monitor_episodes(path) == []  # the rerun's one episode is not the row's
+    assert report._training_until(path, 1000, _row("gp", 1)) == (10, 3.0, 0.5)
+    path.write_text(json.dumps(_row("gp", 1)))  # the rerun finished: its own logs count
+    assert len(report._monitor_episodes(path)) == 1
+    assert report._training_until(path, 1000, _row("gp", 1)) == (1, 0.0, 1.0)
 
 
 def test_a_kept_row_reports_its_recorded_training_at_its_budget_only(tmp_path: Path) -> None:
@@ -49,3 +67,14 @@ def test_a_kept_row_reports_its_recorded_training_at_its_budget_only(tmp_path: P
     path = tmp_path / "sac_none_seed0_t" / "row.json"  # no folder, no Monitor logs
     assert report._training_until(path, 1000, _row("none", 0)) == (10, 3.0, 0.5)
     assert report._training_until(path, 500, _row("none", 0)) is None
+
+
+def test_a_results_file_of_another_shape_is_refused_with_its_name(tmp_path: Path) -> None:
+    report = _report_module()
+    results = tmp_path / "results_t.json"
+    results.write_text(json.dumps([_row("gp", 0), {"algo": "sac", "filter": "gp"}]))
+    with pytest.raises(SystemExit, match=r"results_t.json.*row 1 lacks seed, timesteps"):
+        report._recorded_rows(results, "_t")
+    results.write_text(json.dumps(_row("gp", 0)))
+    with pytest.raises(SystemExit, match="not a list"):
+        report._recorded_rows(results, "_t")
