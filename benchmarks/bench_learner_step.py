@@ -9,16 +9,22 @@ screen (``FilterConfig.screen``, ``gpcbf-train``'s default: the share of control
 through is reported), and with the anchored posterior (the default refresh rule, and the kernel
 metric at 0.2 lengthscales), without and with the screen (the anchored posterior screens from
 the exact mean). Prints the median and mean time per control step (an agent step is
-10 of them) and writes JSON.
+10 of them) and writes JSON. With ``--residual-scale S [--residual-gate R]`` the env is
+``gpcbf-train``'s residual interface (the agent's uniform random action a residual on the
+scripted commander, which drives to the goal), as in the gated runs of
+``docs/safe_exploration.md``.
 
     python benchmarks/bench_learner_step.py           # about 2 min
     python benchmarks/bench_learner_step.py --smoke   # seconds
+    python benchmarks/bench_learner_step.py --residual-scale 0.5 --residual-gate 0.1 \
+        --out benchmarks/results/bench_learner_step_gated.json
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -88,11 +94,18 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=400, help="timed agent steps per variant")
     parser.add_argument("--smoke", action="store_true", help="N = 60, 20 steps")
     parser.add_argument(
+        "--residual-scale", type=float, default=0.0, help="gpcbf-train --residual-scale"
+    )
+    parser.add_argument(
+        "--residual-gate", type=float, default=0.0, help="gpcbf-train --residual-gate, m"
+    )
+    parser.add_argument(
         "--out", type=Path, default=Path("benchmarks/results/bench_learner_step.json")
     )
     args = parser.parse_args()
     steps = 20 if args.smoke else args.steps
-    config = TrainConfig(filter="gp")
+    residual = {"residual_scale": args.residual_scale, "residual_gate": args.residual_gate}
+    config = TrainConfig(filter="gp", **residual)  # validates the residual options
     fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if args.smoke else {}
     rows = []
     with threadpool_limits(1):
@@ -105,7 +118,7 @@ def main() -> None:
             model = AffineGPUncertainty(fitted.gp, fitted.k_delta, approximation=approximation)
             variants[name] = (model, screen)
         for name, (model, screen) in tqdm(variants.items(), desc="variants"):
-            run = TrainConfig(filter="none" if model is None else "gp", screen=screen)
+            run = TrainConfig(filter="none" if model is None else "gp", screen=screen, **residual)
             env = training_env_fn(run, model)()
             timed, screened = _time_steps(env, steps, seed=0)
             per_agent_step = np.array(timed)
@@ -132,8 +145,8 @@ def main() -> None:
             f"{100 * r['screened_share']:.0f} % |"
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    command = "python benchmarks/bench_learner_step.py" + (" --smoke" if args.smoke else "")
-    args.out.write_text(json.dumps({"command": command, "rows": rows}, indent=2))
+    command = " ".join(["python benchmarks/bench_learner_step.py", *sys.argv[1:]])
+    args.out.write_text(json.dumps({"command": command, **residual, "rows": rows}, indent=2))
 
 
 if __name__ == "__main__":
