@@ -7,9 +7,9 @@ mean return, steps with cost = 1). Each run writes ``row.json`` in its folder; t
 (markdown and JSON) is made from every ``row.json`` of the algorithm and tag, so runs can be
 started as parallel invocations (one per filter or seed; the first fits the GP model, the others
 reuse it) and ``--report`` rebuilds the table, with each run's training-success curve (per 100
-episodes, from its Monitor logs). Run folders are not committed: a row of the tag's earlier
-``results{tag}.json`` whose folder is not here is kept as recorded (said in the table), not
-dropped.
+episodes, from its Monitor logs, and kept in the JSON as the row's ``curve``). Run folders are
+not committed: a row of the tag's earlier ``results{tag}.json`` that no ``row.json`` here
+replaces is kept as recorded, curve included (said in the table), not dropped.
 
     python benchmarks/safe_exploration.py --algo sac --timesteps 100000 --seeds 0
     python benchmarks/safe_exploration.py --smoke
@@ -218,19 +218,32 @@ CURVE_BLOCK = 100
 _TRUE = ("True", "true", "1", "1.0")
 
 
-def _curves(paths: list[Path]) -> str:
-    """Each run's training success per block of :data:`CURVE_BLOCK` episodes, in the order
-    they ended (from its Monitor logs; several envs' logs are interleaved by end time): how
-    fast it learned, not only where it stood at the end; and the wall time at the end of each
-    block, s (to compare runs that shared the machine over the same stretch)."""
-    curves = []
-    for path in paths:
-        ends = [(e.end_s, e.success) for e in _monitor_episodes(path)]
-        if ends:
-            starts = range(0, len(ends), CURVE_BLOCK)
-            success = [float(np.mean([s for _, s in ends[i : i + CURVE_BLOCK]])) for i in starts]
-            wall = [ends[min(i + CURVE_BLOCK, len(ends)) - 1][0] for i in starts]
-            curves.append((path.parent.name, success, wall))
+def _curve(path: Path) -> dict[str, Any] | None:
+    """The training curve of the run whose ``row.json`` is ``path``, from its Monitor logs
+    (several envs' logs interleaved by end time): ``{"block": CURVE_BLOCK, "success": [...],
+    "wall_s": [...]}``, the success rate over each block of :data:`CURVE_BLOCK` episodes in
+    the order they ended and the wall time at each block's end, s; None without logs."""
+    ends = [(e.end_s, e.success) for e in _monitor_episodes(path)]
+    if not ends:
+        return None
+    starts = range(0, len(ends), CURVE_BLOCK)
+    return {
+        "block": CURVE_BLOCK,
+        "success": [float(np.mean([s for _, s in ends[i : i + CURVE_BLOCK]])) for i in starts],
+        "wall_s": [ends[min(i + CURVE_BLOCK, len(ends)) - 1][0] for i in starts],
+    }
+
+
+def _curves(paths: list[Path], rows: list[dict[str, Any]]) -> str:
+    """Each run's training success per block of :data:`CURVE_BLOCK` episodes (its ``curve``,
+    :func:`_curve`): how fast it learned, not only where it stood at the end; and the wall
+    time at the end of each block, s (to compare runs that shared the machine over the same
+    stretch). Rows without a curve (kept from a report older than the curves) are left out."""
+    curves = [
+        (path.parent.name, row["curve"]["success"], row["curve"]["wall_s"])
+        for path, row in zip(paths, rows, strict=True)
+        if row.get("curve") and row["curve"].get("block") == CURVE_BLOCK
+    ]
     if not curves:
         return ""
     width = max(len(success) for _, success, _ in curves)
@@ -403,9 +416,9 @@ def _recorded_rows(results: Path, tag: str) -> list[tuple[Path, dict[str, Any]]]
     replaces, each with the ``row.json`` path it had: run folders are not committed, and a
     report rebuilt in another checkout would otherwise drop every run made elsewhere; a rerun
     of the same run replaces its row once it has written its ``row.json`` (until then, its
-    folder holds only the rerun's partial logs). Such a row has no Monitor logs (no training
-    curve; :func:`_monitor_episodes`) and cannot be re-evaluated on more episodes than it
-    holds (:func:`_reevaluate`)."""
+    folder holds only the rerun's partial logs). Such a row has no Monitor logs (its training
+    curve is the one it recorded, if any: :func:`_monitor_episodes`, :func:`_curves`) and
+    cannot be re-evaluated on more episodes than it holds (:func:`_reevaluate`)."""
     if not results.is_file():
         return []
     rows = json.loads(results.read_text())
@@ -716,6 +729,10 @@ def main() -> None:
     paths, rows = [p for p, _ in both], [r for _, r in both]
     if not rows:
         raise SystemExit(f"no {pattern} under {args.out}: nothing to report (kept old tables)")
+    for path, row in zip(paths, rows, strict=True):
+        curve = _curve(path)  # the logs, where this checkout has them, else the recorded one
+        if curve is not None:
+            row["curve"] = curve
     if args.reevaluate:
         eval_kwargs = {**json.loads(args.env_kwargs), **({"episode_s": 0.2} if args.smoke else {})}
         _reevaluate(paths, rows, args, eval_kwargs)
@@ -723,14 +740,14 @@ def main() -> None:
     at_steps = _at_steps_table(paths, rows)
     if at_steps:
         table += "\n" + at_steps
-    curves = _curves(paths)
+    curves = _curves(paths, rows)
     if curves:
         table += "\n" + curves
     if kept:
         names = ", ".join(f"`{p.parent.name}`" for p, _ in kept)
         table += (
             f"\nKept from the earlier `results{args.tag}.json` (no finished run of theirs in "
-            f"this checkout, so no training curve above): {names}.\n"
+            f"this checkout; training curves, if any above, as recorded there): {names}.\n"
         )
     print(table)
     (args.out / f"results{args.tag}.md").write_text(table)

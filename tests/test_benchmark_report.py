@@ -78,3 +78,30 @@ def test_a_results_file_of_another_shape_is_refused_with_its_name(tmp_path: Path
     results.write_text(json.dumps(_row("gp", 0)))
     with pytest.raises(SystemExit, match="not a list"):
         report._recorded_rows(results, "_t")
+
+
+def test_the_training_curve_comes_from_the_logs_or_else_from_the_recorded_row(
+    tmp_path: Path,
+) -> None:
+    report = _report_module()
+    block = report.CURVE_BLOCK
+    folder = tmp_path / "sac_gp_seed0_t"
+    folder.mkdir()
+    lines = [f"-1.0,100,{k + 1}.0,0.0,{k % 2 == 0}" for k in range(block + 1)]
+    (folder / "monitor_0.monitor.csv").write_text(
+        '#{"t_start": 0.0}\nr,l,t,episode_cost,is_success\n' + "\n".join(lines) + "\n"
+    )
+    path = folder / "row.json"
+    path.write_text(json.dumps(_row("gp", 0)))
+    curve = report._curve(path)
+    assert curve == {"block": block, "success": [0.5, 1.0], "wall_s": [float(block), block + 1.0]}
+    kept = tmp_path / "sac_none_seed0_t" / "row.json"  # no folder: the recorded curve only
+    recorded = {**_row("none", 0), "curve": {"block": block, "success": [0.25], "wall_s": [7.0]}}
+    table = report._curves(
+        [path, kept, tmp_path / "sac_gp_seed1_t" / "row.json"],
+        [{**_row("gp", 0), "curve": curve}, recorded, _row("gp", 1)],
+    )
+    assert "| sac_gp_seed0_t | 0.50 | 1.00 |" in table
+    assert "| sac_none_seed0_t | 0.25 | - |" in table
+    assert "| sac_none_seed0_t | 7 | - |" in table
+    assert "sac_gp_seed1_t" not in table  # neither logs nor a recorded curve
