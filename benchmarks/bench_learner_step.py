@@ -12,7 +12,7 @@ the exact mean). Prints the median and mean time per control step (an agent step
 10 of them) and writes JSON. With ``--residual-scale S [--residual-gate R]`` the env is
 ``gpcbf-train``'s residual interface (the agent's uniform random action a residual on the
 scripted commander, which drives to the goal), as in the gated runs of
-``docs/safe_exploration.md``.
+``docs/safe_exploration.md``; ``--n-max N`` fits the GP on N training points instead of 400.
 
     python benchmarks/bench_learner_step.py           # about 2 min
     python benchmarks/bench_learner_step.py --smoke   # seconds
@@ -94,6 +94,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=400, help="timed agent steps per variant")
     parser.add_argument("--smoke", action="store_true", help="N = 60, 20 steps")
     parser.add_argument(
+        "--n-max", type=int, default=None, help="the GP's training points (default: the fit's 400)"
+    )
+    parser.add_argument(
         "--residual-scale", type=float, default=0.0, help="gpcbf-train --residual-scale"
     )
     parser.add_argument(
@@ -107,6 +110,8 @@ def main() -> None:
     residual = {"residual_scale": args.residual_scale, "residual_gate": args.residual_gate}
     config = TrainConfig(filter="gp", **residual)  # validates the residual options
     fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if args.smoke else {}
+    if args.n_max is not None and not args.smoke:
+        fit["n_max"] = args.n_max
     rows = []
     with threadpool_limits(1):
         fitted = make_gp_filter(
