@@ -238,7 +238,8 @@ def _curves(paths: list[Path], rows: list[dict[str, Any]]) -> str:
     """Each run's training success per block of :data:`CURVE_BLOCK` episodes (its ``curve``,
     :func:`_curve`): how fast it learned, not only where it stood at the end; and the wall
     time at the end of each block, s (to compare runs that shared the machine over the same
-    stretch). Rows without a curve (kept from a report older than the curves) are left out."""
+    stretch). Rows without a curve (kept from a report older than the curves) or with one of
+    another block length are left out."""
     curves = [
         (path.parent.name, row["curve"]["success"], row["curve"]["wall_s"])
         for path, row in zip(paths, rows, strict=True)
