@@ -423,15 +423,14 @@ def _recorded_rows(results: Path, tag: str) -> list[tuple[Path, dict[str, Any]]]
     if not results.is_file():
         return []
     rows = json.loads(results.read_text())
+    refused = f"{results}: not a report of this script; move it away or restore it"
+    if not isinstance(rows, list):
+        raise SystemExit(f"{refused} (not a list of rows)")
     needed = ("algo", "filter", "seed", "timesteps", "training")
-    for i, row in enumerate(rows if isinstance(rows, list) else [rows]):
+    for i, row in enumerate(rows):
         missing = [k for k in needed if not isinstance(row, dict) or k not in row]
-        if missing or not isinstance(rows, list):
-            raise SystemExit(
-                f"{results}: not a report of this script (a list of rows; row {i} lacks "
-                f"{', '.join(missing) or 'nothing, but the file is not a list'}); move it "
-                "away or restore it"
-            )
+        if missing:
+            raise SystemExit(f"{refused} (row {i} lacks {', '.join(missing)})")
     kept = []
     for row in rows:
         path = _run_dir(results.parent, row["algo"], row["filter"], row["seed"], tag) / "row.json"
