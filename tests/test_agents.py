@@ -118,6 +118,25 @@ def test_safe_velocity_by_daqp_equals_the_cvxpy_reference(robot: RobotModel) -> 
     assert solved > 10
 
 
+def test_planning_rows_are_the_barrier_terms_a_and_b(robot: RobotModel) -> None:
+    """The shield's lean rows (position and Jacobian only, no other barrier term) are exactly
+    ``barrier_terms``' ``a`` and ``b`` at every sphere, bit for bit: the same QP as before."""
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        q = HOME_Q + rng.normal(0.0, 0.4, 6)
+        p = robot.tool_position(q)
+        spheres = [
+            Sphere(tuple(p + rng.normal(0.0, 0.1, 3)), 0.03),
+            Sphere(tuple(p + rng.normal(0.0, 0.1, 3)), 0.05),
+        ]
+        planner = CBFVelocityPlanner(robot, spheres)
+        A, b = planner._constraint(q)
+        rows = planner._pairs(q)
+        assert A.shape == (2, 6) and b.shape == (2,)
+        assert np.array_equal(A, np.array([row.a for row in rows]))
+        assert np.array_equal(b, np.array([row.b for row in rows]))
+
+
 def test_infeasible_step_is_flagged_and_best_effort(robot: RobotModel) -> None:
     q = HOME_Q.copy()
     p = robot.tool_position(q)

@@ -132,6 +132,7 @@ class CBFVelocityPlanner:
         self.config = config if config is not None else PlannerConfig()
         self._limits = np.asarray(self.config.velocity_limits)
         self._n_rows = 0
+        self._zero = np.zeros(N_JOINTS)
         self.obstacles = tuple(obstacles)
 
     @property
@@ -156,6 +157,25 @@ class CBFVelocityPlanner:
             return tuple(barrier_terms(s, kinematics, zero) for s in self.obstacles)
         many = self.robot.points_kinematics(q, zero, self.points)
         return pair_terms(self.obstacles, self.points, many, zero)
+
+    def _constraint(
+        self, q: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The planning QP's rows at ``q``: ``grad_b`` (k, 6) m^2/rad and ``b`` (k,) m^2 of
+        every row (:meth:`_pairs`' ``a`` and ``b``, the same numbers). For the tool point alone
+        only the position and the Jacobian are read and no other barrier term is formed: the
+        velocity shield asks at every control step."""
+        if self.points is not None:
+            rows = self._pairs(q)
+            return np.array([row.a for row in rows]), np.array([row.b for row in rows])
+        kinematics = self.robot.tool_kinematics(q, self._zero)
+        A = np.empty((len(self._obstacles), N_JOINTS))
+        b = np.empty(len(self._obstacles))
+        for i, sphere in enumerate(self._obstacles):  # barrier_terms' arithmetic, a and b only
+            offset = kinematics.p - sphere.center_array
+            A[i] = 2.0 * offset @ kinematics.J
+            b[i] = offset @ offset - sphere.radius**2
+        return A, b
 
     def _barriers(self, q: NDArray[np.float64], tool: NDArray[np.float64]) -> list[float]:
         """Every row's ``b`` at ``q`` (``tool``: the tool position there), m^2."""
@@ -206,9 +226,8 @@ class CBFVelocityPlanner:
         clipped = np.clip(qd_des, -self._limits, self._limits)
         if not self.obstacles:
             return clipped, True
-        rows = self._pairs(q)
-        A = np.array([row.a for row in rows])
-        rhs = -self.config.alpha * np.array([row.b for row in rows])
+        A, b = self._constraint(q)
+        rhs = -self.config.alpha * b
         if np.all(A @ clipped >= rhs):
             return clipped, True
         fast = self._solve_daqp(qd_des, A, rhs)
