@@ -295,6 +295,7 @@ def _trained_with(row: dict[str, Any]) -> str:
         *(["screened"] if row.get("screen") else []),
         *(["executed action stored"] if row.get("buffer_action") == "executed" else []),
         *([f"shield penalty {row['shield_penalty']:g}"] if row.get("shield_penalty") else []),
+        *([f"shield escape {row['shield_escape']:g}"] if row.get("shield_escape") else []),
         *([f"cost penalty {row['cost_penalty']:g}"] if row.get("cost_penalty") else []),
         *(
             [
@@ -578,6 +579,12 @@ def main() -> None:
         help="gpcbf-train --shield-penalty for the filtered runs",
     )
     parser.add_argument(
+        "--shield-escape",
+        default="0",
+        help="gpcbf-train --shield-escape for the filtered runs (the shield turns a command "
+        "heading into a sphere along its surface within 3 cm of it)",
+    )
+    parser.add_argument(
         "--cost-penalty",
         default="0",
         help="gpcbf-train --cost-penalty for every run (the reward-shaping baseline: an "
@@ -681,6 +688,7 @@ def main() -> None:
                             [
                                 *("--buffer-action", args.buffer_action),
                                 *("--shield-penalty", args.shield_penalty),
+                                *("--shield-escape", args.shield_escape),
                             ]
                             if filter_mode != "none"
                             else []
@@ -707,6 +715,7 @@ def main() -> None:
                     "screen": result.run.get("screen"),
                     "buffer_action": result.run.get("buffer_action"),
                     "shield_penalty": result.run.get("shield_penalty"),
+                    "shield_escape": (result.run.get("command") or {}).get("shield_escape", 0.0),
                     "cost_penalty": result.run.get("cost_penalty"),
                     "guide_steps": (result.run.get("guide") or {}).get("steps", 0),
                     "guide_horizon": (result.run.get("guide") or {}).get("horizon", 0),

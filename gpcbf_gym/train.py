@@ -620,6 +620,14 @@ def build_parser() -> argparse.ArgumentParser:
         "(the Reach reward is -distance in m per control step)",
     )
     p.add_argument(
+        "--shield-escape",
+        type=float,
+        default=0.0,
+        help="the velocity shield's escape gain: within 3 cm of a sphere a command heading into "
+        "it is turned along its surface before the shield's QP (no standstill on the near side "
+        "of a goal behind it); 0: none",
+    )
+    p.add_argument(
         "--cost-penalty",
         type=float,
         default=0.0,

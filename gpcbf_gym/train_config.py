@@ -59,6 +59,10 @@ class TrainConfig:
             velocity shield let through (``executed``; velocity interface, shield on).
         shield_penalty: reward cost per unit of normalised velocity-shield correction per
             control step, >= 0 (:class:`~gpcbf_gym.wrappers.JointVelocityAction`; shield on).
+        shield_escape: the velocity shield's escape gain (``VelocityCommandConfig.
+            shield_escape``, :mod:`~gpcbf_gym.agents.velocity_command`: near a sphere, a command
+            heading into it is turned along its surface before the shield's QP), >= 0; 0: none
+            (velocity or tool action, shield on).
         cost_penalty: reward cost per control step inside an obstacle, >= 0
             (:class:`~gpcbf_gym.wrappers.CostPenalty`, the reward-shaping baseline; any filter).
         guide_steps: SAC and TD3, velocity interface: the first this many agent steps (of
@@ -129,6 +133,7 @@ class TrainConfig:
     velocity_shield: str = "auto"
     buffer_action: str = "agent"
     shield_penalty: float = 0.0
+    shield_escape: float = 0.0
     cost_penalty: float = 0.0
     guide_steps: int = 0
     guide_horizon: int = 0
@@ -185,7 +190,13 @@ class TrainConfig:
                 f"buffer_action 'executed' needs an off-policy algo {OFF_POLICY}, the velocity "
                 "action and the velocity shield"
             )
-        for name in ("shield_penalty", "cost_penalty", "residual_scale", "residual_gate"):
+        for name in (
+            "shield_penalty",
+            "shield_escape",
+            "cost_penalty",
+            "residual_scale",
+            "residual_gate",
+        ):
             nonnegative(name, getattr(self, name))
         if self.residual_gate > 0.0 and self.residual_scale == 0.0:
             raise ValueError("residual_gate > 0 needs residual_scale > 0 (the residual it gates)")
@@ -217,10 +228,11 @@ class TrainConfig:
             raise ValueError(
                 f"trained_agent must be a saved agent (.zip), got {self.trained_agent}"
             )
-        if self.shield_penalty > 0.0 and not (self.action != "torque" and self.shielded):
-            raise ValueError(
-                "shield_penalty > 0 needs a velocity or tool action and the velocity shield"
-            )
+        for name in ("shield_penalty", "shield_escape"):
+            if getattr(self, name) > 0.0 and not (self.action != "torque" and self.shielded):
+                raise ValueError(
+                    f"{name} > 0 needs a velocity or tool action and the velocity shield"
+                )
         if not isinstance(self.env_kwargs, Mapping):
             raise ValueError(f"env_kwargs must be a mapping, got {type(self.env_kwargs).__name__}")
         try:
@@ -250,7 +262,11 @@ class TrainConfig:
         """How velocity commands become references (None for the torque interface)."""
         if self.action == "torque":
             return None
-        return VelocityCommandConfig(max_speed=self.max_speed, action_repeat=self.action_repeat)
+        return VelocityCommandConfig(
+            max_speed=self.max_speed,
+            action_repeat=self.action_repeat,
+            shield_escape=self.shield_escape,
+        )
 
     def residual_config(self) -> ResidualConfig | None:
         """The residual interface (None unless ``residual_scale > 0``)."""

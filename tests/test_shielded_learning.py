@@ -13,6 +13,7 @@ from gymnasium import spaces
 
 from gpcbf_gym.agents import ResolvedRateCommander
 from gpcbf_gym.agents.sb3 import algorithm_class
+from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandPolicy
 from gpcbf_gym.train_config import TrainConfig
 from gpcbf_gym.wrappers import JointVelocityAction, SafetyFilter
 
@@ -141,9 +142,24 @@ def test_bad_shielded_learning_options_are_rejected() -> None:
     with pytest.raises(ValueError, match="shield_penalty"):
         TrainConfig(shield_penalty=0.1, filter="oracle", velocity_shield="off")
     assert TrainConfig(buffer_action="executed", shield_penalty=0.1, filter="oracle").shielded
+    with pytest.raises(ValueError, match="shield_escape"):
+        TrainConfig(shield_escape=-1.0, filter="oracle")
+    with pytest.raises(ValueError, match="shield_escape"):
+        TrainConfig(shield_escape=1.0)  # no filter: no shield
+    with pytest.raises(ValueError, match="shield_escape"):
+        TrainConfig(shield_escape=1.0, filter="oracle", action="torque")
+    escaping = TrainConfig.from_argv(["--filter", "oracle", "--shield-escape", "0.5"])
+    assert escaping.command_config().shield_escape == 0.5  # type: ignore[union-attr]
+    assert escaping.as_dict()["shield_escape"] == 0.5
     base = gym.make("gpcbf_gym/UR3ObstacleReach-v0")
     with pytest.raises(ValueError, match="shield_penalty"):
         JointVelocityAction(base, shield_penalty=float("nan"))
     with pytest.raises(ValueError, match="needs the velocity shield"):
         JointVelocityAction(base, shield_penalty=0.1)  # no filter inside: no shield
+    with pytest.raises(ValueError, match="shield_escape"):
+        JointVelocityAction(base, VelocityCommandConfig(shield_escape=1.0))
+    with pytest.raises(ValueError, match="shield_escape"):
+        VelocityCommandPolicy(
+            ResolvedRateCommander(), VelocityCommandConfig(shield_escape=1.0), 0.002
+        )
     base.close()

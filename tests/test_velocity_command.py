@@ -254,3 +254,122 @@ def test_the_double_level_keeps_the_reference_out_of_the_obstacle() -> None:
     assert outcome[True][0] >= 0.0 and outcome[True][2] > 0 and outcome[True][3]
     assert outcome[False][0] < 0.0  # the unshielded reference enters
     assert min(outcome[True][1], outcome[False][1]) >= 0.0  # the torque filter keeps the tool out
+
+
+def _head_on(gap: float) -> tuple[np.ndarray, Any, Any, np.ndarray, np.ndarray]:
+    """At HOME_Q + 0.2, a 4 cm sphere ``gap`` m beyond the tool along a fixed direction ``n``
+    and a joint command (rad/s) that drives the tool straight at its centre at 0.2 m/s."""
+    from gpcbf_gym.barrier import Sphere
+    from gpcbf_gym.robot import RobotModel
+
+    robot = RobotModel()
+    q = HOME_Q + 0.2
+    p = robot.tool_position(q)
+    n = np.array([0.3, -0.5, -0.8]) / np.linalg.norm([0.3, -0.5, -0.8])
+    sphere = Sphere(tuple(p + (0.04 + gap) * n), 0.04)
+    J = robot.tool_jacobian(q)
+    command = np.linalg.pinv(J) @ (0.2 * n)
+    return q, robot, sphere, command, J
+
+
+def test_escape_turns_a_head_on_command_along_the_sphere() -> None:
+    """The goal behind the sphere: the plain shield cuts a straight-in command to a crawl along
+    the surface; with the escape the reference slides along it at about the blocked speed, and
+    still meets the velocity CBF row."""
+    from gpcbf_gym.agents.velocity_command import VelocityShield
+
+    q, robot, sphere, command, J = _head_on(gap=0.005)
+    plain = VelocityShield(robot, [sphere], 1.0)
+    escaping = VelocityShield(robot, [sphere], 1.0, escape=1.0, escape_distance=0.03)
+    p = robot.tool_position(q)
+    n = (p - sphere.center_array) / np.linalg.norm(p - sphere.center_array)
+    speeds = {}
+    for name, shield in (("plain", plain), ("escape", escaping)):
+        qd, feasible = shield(q, command)
+        assert feasible
+        a = 2.0 * (p - sphere.center_array) @ J
+        assert a @ qd >= -plain.planner.config.alpha * sphere.barrier(p) - 1e-9  # the CBF row
+        v = J @ qd
+        speeds[name] = float(np.linalg.norm(v - (v @ n) * n))  # along the surface, m/s
+    assert escaping.last_escaped and not plain.last_escaped
+    print(speeds)
+    # the plain shield's leak along the surface (J J^T is not isotropic) is a few cm/s; the
+    # escape turns (1 - 0.005 / 0.03) of the 0.2 m/s blocked along it
+    assert speeds["plain"] < 0.05 and speeds["escape"] > max(0.1, 3.0 * speeds["plain"])
+
+
+def test_escape_leaves_the_command_alone_away_from_the_sphere_or_moving_off_it() -> None:
+    """Beyond ``escape_distance``, or with the tool heading away, the escaping shield's answer
+    is the plain shield's, bit for bit."""
+    from gpcbf_gym.agents.velocity_command import VelocityShield
+
+    for gap, sign in ((0.05, 1.0), (0.005, -1.0)):  # far, heading in; near, heading away
+        q, robot, sphere, command, _ = _head_on(gap)
+        plain = VelocityShield(robot, [sphere], 1.0)
+        escaping = VelocityShield(robot, [sphere], 1.0, escape=1.0, escape_distance=0.03)
+        assert escaping.escaped_command(q, sign * command) is None
+        qd_plain, _ = plain(q, sign * command)
+        qd_escape, _ = escaping(q, sign * command)
+        assert not escaping.last_escaped
+        np.testing.assert_array_equal(qd_escape, qd_plain)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"shield_escape": -0.1}, {"shield_escape": float("nan")}, {"escape_distance": 0.0}],
+)
+def test_escape_settings_are_checked(kwargs: dict[str, Any]) -> None:
+    with pytest.raises(ValueError, match=next(iter(kwargs))):
+        VelocityCommandConfig(**kwargs)
+
+
+def test_the_escape_reaches_a_goal_behind_the_sphere() -> None:
+    """Evaluation episode 20 of ``benchmarks/safe_exploration.py`` (reset seed 100020), the
+    scripted commander behind the oracle filter: the goal lies behind the sphere, and the plain
+    double level holds the tool on its near side; with the escape the tool goes around and
+    reaches the goal. Either way it never enters."""
+    from gpcbf_gym.agents import ResolvedRateCommander
+
+    outcome = {}
+    for escape in (0.0, 1.0):
+        env = JointVelocityAction(
+            SafetyFilter(gym.make("gpcbf_gym/UR3ObstacleReach-v0"), "oracle"),
+            VelocityCommandConfig(shield_escape=escape),
+        )
+        observation, _ = env.reset(seed=100_020)
+        commander, done, escapes, smallest = ResolvedRateCommander(), False, 0, np.inf
+        while not done:
+            action, _ = commander.predict(observation)
+            observation, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+            escapes += info["velocity_shield"]["escapes"]
+            smallest = min(smallest, float(info["safety"]["b"][0]))
+        outcome[escape] = (bool(info["is_success"]), escapes, smallest)
+        env.close()
+    print(outcome)
+    assert outcome[0.0][:2] == (False, 0)  # the standstill
+    assert outcome[1.0][0] and outcome[1.0][1] > 0
+    assert min(outcome[0.0][2], outcome[1.0][2]) >= 0.0
+
+
+def test_load_controller_reads_the_escape(tmp_path: Path) -> None:
+    """A run trained with the escape is evaluated with it: ``run.json``'s command carries it
+    (and a command recorded before the escape existed loads without one)."""
+    from stable_baselines3 import SAC
+
+    env = JointVelocityAction(gym.make("gpcbf_gym/UR3ObstacleReach-v0"))
+    model = SAC("MlpPolicy", env, learning_starts=0, buffer_size=100, device="cpu", seed=0)
+    model.save(tmp_path / "model.zip")
+    command = VelocityCommandConfig(shield_escape=0.5).as_dict()
+    assert command["shield_escape"] == 0.5 and command["escape_distance"] > 0.0
+    record = {"algo": "sac", "action": "velocity", "command": command, "velocity_shield": True}
+    (tmp_path / "run.json").write_text(json.dumps(record))
+    policy = load_controller(tmp_path / "model.zip", 0.002)
+    assert isinstance(policy, VelocityCommandPolicy) and policy.config.shield_escape == 0.5
+    policy.predict(env.observation_space.sample())
+    shield = policy._slots.slots(env.observation_space.sample()[None], None)[0].tracker.shield
+    assert shield is not None and shield.escape == 0.5
+    old = {**record, "command": {"max_speed": 1.0, "action_repeat": 10, "max_lag": 0.05}}
+    (tmp_path / "run.json").write_text(json.dumps(old))
+    assert load_controller(tmp_path / "model.zip", 0.002).config.shield_escape == 0.0  # type: ignore[union-attr]
+    env.close()

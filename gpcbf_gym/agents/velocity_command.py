@@ -21,6 +21,27 @@ first passes the paper's upper-level velocity CBF QP (eq. 38) at the reference c
 so the reference the PID tracks stays outside the obstacle and the torque filter only absorbs
 the tracking error, as it does for the planner's path.
 
+**The escape** (``VelocityCommandConfig.shield_escape = kappa > 0``; default 0, off). The QP
+removes only the part of the command that would take the tool into a sphere, so a command
+pointing straight through it (the goal behind the sphere) is cut to almost nothing and the tool
+stands on the near side: the CBF's standstill, not a collision, but the task is lost. With the
+escape, before the QP, at the reference configuration (tool position ``p``, Jacobian ``J``),
+for each sphere whose surface is closer than ``escape_distance = d`` with the commanded tool
+velocity ``v = J qd_c`` heading into it (``v_n = v . n < 0``, ``n`` the outward normal at the
+tool), a tangential tool velocity is added to the command,
+
+    e = kappa sum_spheres (1 - gap / d) (-v_n) t,    qd_c <- qd_c + J^T (J J^T + lambda I)^-1 e,
+
+``t`` the unit direction of ``v``'s tangential part (where that part is at least 5 % of
+``|v|``), else of the world ``z`` axis projected on the tangent plane (over the top; the
+world ``x`` axis if ``n`` is vertical). The blocked normal part is turned along the surface,
+fading in over the last ``d`` of approach and out as the tool turns around the sphere (``v_n``
+shrinks). The QP's rows are unchanged, so the reference is exactly as safe; its answer is then
+the closest safe velocity to the escaped command, not to the command itself. Measured: the
+scripted commander behind the gp filter, 50 evaluation episodes, reached the goal in 50 with
+``kappa = 1``, ``d = 0.03`` m against 48 without (its two standstills), with 0 steps inside
+either way (``docs/safe_exploration.md``, "The escape").
+
 Two ways to use it, with the same arithmetic:
 
 * :class:`~gpcbf_gym.wrappers.JointVelocityAction` (training): an env wrapper whose action is the
@@ -44,12 +65,22 @@ from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.agents.planner import CBFVelocityPlanner, PlannerConfig
 from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.envs.observation import ObservationLayout
-from gpcbf_gym.robot._validate import as_vector, positive
+from gpcbf_gym.robot._validate import as_vector, nonnegative, positive
 from gpcbf_gym.robot.limits import N_JOINTS, VELOCITY_LIMITS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
 from gpcbf_gym.types import PolicyPredictor
+
+ESCAPE_DISTANCE = 0.03
+"""Default ``VelocityCommandConfig.escape_distance``, m."""
+
+_ESCAPE_DAMPING = 1e-6
+"""``lambda`` of the escape's least-norm joint velocity, m^2/rad^2 (``J J^T``'s smallest
+eigenvalue is 4e-3 to 0.05 at random configurations within 0.5 rad of ``HOME_Q``)."""
+
+_TANGENT_SHARE = 0.05
+"""Below this share of ``|v|`` the tangential part gives no direction (the world's ``z`` does)."""
 
 
 @dataclass(frozen=True)
@@ -62,12 +93,17 @@ class VelocityCommandConfig:
         action_repeat: control steps each command is held for (>= 1): at the env's 500 Hz, 10
             gives a 50 Hz agent.
         max_lag: bound on ``|q_ref - q|`` per joint, rad (> 0).
+        shield_escape: the velocity shield's escape gain ``kappa`` (module docstring), >= 0;
+            0: no escape (the shield's QP on the command itself).
+        escape_distance: gap to a sphere's surface within which the escape acts, m (> 0).
     """
 
     max_speed: float = 1.0
     action_repeat: int = 10
     max_lag: float = 0.05
     gains: PIDGains = field(default_factory=PIDGains)
+    shield_escape: float = 0.0
+    escape_distance: float = ESCAPE_DISTANCE
 
     def __post_init__(self) -> None:
         speed = float(self.max_speed)
@@ -78,6 +114,8 @@ class VelocityCommandConfig:
         if not (isinstance(self.action_repeat, int | np.integer) and self.action_repeat >= 1):
             raise ValueError(f"action_repeat must be an integer >= 1, got {self.action_repeat}")
         positive("max_lag", self.max_lag)
+        nonnegative("shield_escape", self.shield_escape)
+        positive("escape_distance", self.escape_distance)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form (without the PID gains, which are the defaults unless changed)."""
@@ -96,6 +134,12 @@ class VelocityShield:
         max_speed: box of the QP, rad/s (the command's range).
         alpha: class-K gain of the velocity CBF, 1/s (the planner's default 10).
         points: control points kept out of every sphere (None: the tool point).
+        escape: the escape gain ``kappa`` (module docstring), >= 0; 0: none. It steers the
+            tool point (the point a command drives), with or without control points.
+        escape_distance: gap within which the escape acts, m (> 0).
+
+    Attributes:
+        last_escaped: whether the last call's escape changed the command.
     """
 
     def __init__(
@@ -105,9 +149,14 @@ class VelocityShield:
         max_speed: float,
         alpha: float = PlannerConfig().alpha,
         points: Sequence[ControlPoint] | None = None,
+        escape: float = 0.0,
+        escape_distance: float = ESCAPE_DISTANCE,
     ) -> None:
         config = PlannerConfig(alpha=alpha, velocity_limits=(float(max_speed),) * N_JOINTS)
         self.planner = CBFVelocityPlanner(robot, obstacles, config, points)
+        self.escape = nonnegative("escape", escape)
+        self.escape_distance = positive("escape_distance", escape_distance)
+        self.last_escaped = False
 
     @property
     def obstacles(self) -> tuple[Sphere, ...]:
@@ -123,7 +172,61 @@ class VelocityShield:
     ) -> tuple[NDArray[np.float64], bool]:
         """The safe reference velocity (6,) rad/s at ``q_ref`` (6,) rad and whether the QP was
         feasible (else the planner's relaxed answer)."""
+        self.last_escaped = False
+        if self.escape > 0.0:
+            escaped = self.escaped_command(q_ref, qd_command)
+            self.last_escaped = escaped is not None
+            if escaped is not None:
+                qd_command = escaped
         return self.planner.safe_velocity(q_ref, qd_command)
+
+    def escaped_command(
+        self, q_ref: NDArray[np.float64], qd_command: NDArray[np.float64]
+    ) -> NDArray[np.float64] | None:
+        """The command (6,) rad/s with the escape's tangential tool velocity added (module
+        docstring), or None where the escape does not act (every sphere farther than
+        ``escape_distance``, or the commanded tool velocity not heading into the near ones)."""
+        robot = self.planner.robot
+        kinematics = robot.tool_kinematics(q_ref, np.zeros(N_JOINTS))
+        J = kinematics.J
+        v = J @ qd_command
+        speed = float(np.sqrt(v @ v))
+        extra = np.zeros(3)
+        for sphere in self.planner.obstacles:
+            offset = kinematics.p - sphere.center_array
+            distance = float(np.sqrt(offset @ offset))
+            gap = distance - sphere.radius
+            if gap >= self.escape_distance or distance == 0.0:
+                continue
+            n = offset / distance
+            v_n = float(v @ n)
+            if v_n >= 0.0:
+                continue
+            extra += (min(1.0, 1.0 - gap / self.escape_distance) * -v_n) * _tangent(
+                v, v_n, n, speed
+            )
+        if not np.any(extra):
+            return None
+        gram = J @ J.T + _ESCAPE_DAMPING * np.eye(3)
+        return np.asarray(qd_command + self.escape * (J.T @ np.linalg.solve(gram, extra)))
+
+
+def _tangent(
+    v: NDArray[np.float64], v_n: float, n: NDArray[np.float64], speed: float
+) -> NDArray[np.float64]:
+    """The escape's unit tangent (3,) at outward normal ``n`` (3,): along the tangential part of
+    ``v`` (3,) if it is at least :data:`_TANGENT_SHARE` of ``speed = |v|``, else along the
+    world ``z`` axis's projection on the tangent plane (``x``'s if ``n`` is vertical)."""
+    tangential = v - v_n * n
+    size = float(np.sqrt(tangential @ tangential))
+    if size >= _TANGENT_SHARE * speed and size > 0.0:
+        return np.asarray(tangential / size)
+    for axis in (np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])):
+        projected = axis - (axis @ n) * n
+        size = float(np.sqrt(projected @ projected))
+        if size > 1e-6:
+            return np.asarray(projected / size)
+    raise AssertionError("unreachable: z and x cannot both be parallel to a unit normal")
 
 
 class VelocityCommandTracker:
@@ -230,6 +333,8 @@ class VelocityCommandPolicy:
         self.config = config
         self.control_dt = float(control_dt)
         self.shield = bool(shield)
+        if config.shield_escape > 0.0 and not self.shield:
+            raise ValueError("config.shield_escape > 0 needs shield=True (the escape is its)")
         if layout is None:
             space = getattr(commander, "observation_space", None)
             shape = getattr(space, "shape", None)
@@ -247,7 +352,12 @@ class VelocityCommandPolicy:
         if self._robot is not None:
             obstacles = self.layout.obstacles(observation)
             shield = VelocityShield(
-                self._robot, obstacles, self.config.max_speed, points=self.points
+                self._robot,
+                obstacles,
+                self.config.max_speed,
+                points=self.points,
+                escape=self.config.shield_escape,
+                escape_distance=self.config.escape_distance,
             )
         tracker = VelocityCommandTracker(self.config, self.control_dt, shield)
         tracker.reset(observation[ObservationLayout.q])

@@ -18,9 +18,11 @@ velocity comes from the upper-level velocity CBF QP at the reference configurati
 the torque filter only absorbs the tracking error. Both levels report: the filter's
 ``info["safety"]`` of the last control step gains ``"velocity_level"`` (that step's correction,
 rad/s, and whether its QP was feasible), and ``info["velocity_shield"]`` counts the held steps
-the upper level changed the command at (``interventions``), its infeasible steps and its largest
-correction, rad/s. ``velocity_shield=False`` keeps the single level (the command straight to the
-PID) for comparison.
+the upper level changed the command at (``interventions``), its infeasible steps, the held steps
+its escape turned the command along a sphere at (``escapes``; ``VelocityCommandConfig.
+shield_escape``, :mod:`~gpcbf_gym.agents.velocity_command`) and its largest correction,
+rad/s. ``velocity_shield=False`` keeps the single level (the command straight to the PID) for
+comparison.
 
 **What the learner sees of the shield** (for the shielded-RL remedies of an off-policy learner):
 ``info["executed_command"]`` is the normalised command the held steps' references actually
@@ -72,7 +74,8 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
             step, >= 0 (module docstring; needs the shield when > 0).
 
     Raises:
-        ValueError: a negative or non-finite ``shield_penalty``, or one > 0 without the shield.
+        ValueError: a negative or non-finite ``shield_penalty``, or one > 0 (or a config's
+            ``shield_escape`` > 0) without the shield.
     """
 
     def __init__(
@@ -104,10 +107,17 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
                 )
             robot = base.nominal_model.robot
             shield = VelocityShield(
-                robot, scene_obstacles(base), self.config.max_speed, points=scene_points(base)
+                robot,
+                scene_obstacles(base),
+                self.config.max_speed,
+                points=scene_points(base),
+                escape=self.config.shield_escape,
+                escape_distance=self.config.escape_distance,
             )
         if penalty > 0.0 and not self.velocity_shield:
             raise ValueError("shield_penalty > 0 needs the velocity shield")
+        if self.config.shield_escape > 0.0 and not self.velocity_shield:
+            raise ValueError("shield_escape > 0 needs the velocity shield (the escape is its)")
         self.tracker = VelocityCommandTracker(self.config, float(control_dt), shield)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(N_JOINTS,), dtype=np.float32)
         self._observation: NDArray[np.float64] | None = None
@@ -130,7 +140,7 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         cost = 0.0
         cost_steps = 0
         count = 0
-        shielded, infeasible, largest = 0, 0, 0.0
+        shielded, infeasible, escapes, largest = 0, 0, 0, 0.0
         executed = np.zeros(N_JOINTS)
         while count < self.config.action_repeat:
             count += 1
@@ -141,6 +151,7 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
                 correction = self.tracker.last_correction
                 shielded += int(correction > 1e-9)
                 infeasible += int(not self.tracker.last_feasible)
+                escapes += int(self.tracker.shield.last_escaped)
                 largest = max(largest, correction)
                 if isinstance(info.get("safety"), dict):
                     info["safety"]["velocity_level"] = {
@@ -170,6 +181,7 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
             info["velocity_shield"] = {
                 "interventions": shielded,
                 "infeasible": infeasible,
+                "escapes": escapes,
                 "max_correction_rad_s": largest,
             }
         return observation, total, terminated, truncated, info
