@@ -12,7 +12,12 @@ Two measurements (``docs/safe_exploration.md``, "A residual on the scripted comm
    as the learners trained and are evaluated), over ``--episodes`` episodes (each episode's
    final distance to the goal kept in the JSON, to compare misses with an agent's).
 
+With ``--shield-escape K`` the shield behind the filter turns commands heading into the sphere
+along its surface (``VelocityCommandConfig.shield_escape``; the JSON then goes to
+``residual_base_escape.json``).
+
     python benchmarks/residual_base.py --tag _residual
+    python benchmarks/residual_base.py --tag _gated --shield-escape 1
     python benchmarks/residual_base.py --smoke
 """
 
@@ -74,6 +79,12 @@ def main() -> None:
         default=True,
         help="the gp filter's screen in the evaluation behind it (safe_exploration.py --screen)",
     )
+    parser.add_argument(
+        "--shield-escape",
+        type=float,
+        default=0.0,
+        help="the shield's escape gain behind the filter (VelocityCommandConfig.shield_escape)",
+    )
     parser.add_argument("--smoke", action="store_true", help="2 episodes of 0.2 s, no JSON")
     args = parser.parse_args()
     env_kwargs: dict[str, Any] = {"episode_s": 0.2} if args.smoke else {}
@@ -83,9 +94,10 @@ def main() -> None:
     # a smoke run fits (or reuses) a tiny model of its own, never the tag's file
     gp_file = "reach_smoke.gpu.npz" if args.smoke else f"reach{args.tag}.gpu.npz"
     model = _gp_model(args.results / gp_file, env_kwargs, args.smoke)
-    command = VelocityCommandConfig()
     evaluation = {}
     for filtered in tqdm((False, True), desc="evaluation"):
+        # the escape is the shield's: behind the filter only, as a gp-trained agent runs
+        command = VelocityCommandConfig(shield_escape=args.shield_escape if filtered else 0.0)
         policy = VelocityCommandPolicy(ResolvedRateCommander(), command, 0.002, shield=filtered)
         result = _evaluate(policy, model, filtered, episodes, env_kwargs, screen=args.screen)
         keys = (
@@ -95,6 +107,7 @@ def main() -> None:
             "cost_steps",
             "final_distance_median_m",
             "final_distance_m",
+            "min_gap_to_obstacle_m",
         )
         evaluation["gp filter" if filtered else "no filter"] = {k: result[k] for k in keys}
     print("| residual scale | episodes | success (no filter) | control steps inside |")
@@ -116,8 +129,12 @@ def main() -> None:
         )
     if args.smoke:
         return
-    out = RESULTS / "residual_base.json"
-    out.write_text(json.dumps({"noise": noise, "evaluation": evaluation}, indent=2))
+    out = RESULTS / ("residual_base_escape.json" if args.shield_escape else "residual_base.json")
+    record = {"noise": noise, "evaluation": evaluation}
+    if args.shield_escape:
+        record["shield_escape"] = args.shield_escape
+        record["tag"] = args.tag
+    out.write_text(json.dumps(record, indent=2))
     print(f"\nwrote {out}")
 
 
