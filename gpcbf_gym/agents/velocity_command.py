@@ -40,7 +40,7 @@ shrinks). The QP's rows are unchanged, so the reference is exactly as safe; its 
 the closest safe velocity to the escaped command, not to the command itself. Measured: the
 scripted commander behind the gp filter, 50 evaluation episodes, reached the goal in 50 with
 ``kappa = 1``, ``d = 0.03`` m against 48 without (its two standstills), with 0 steps inside
-either way (``docs/safe_exploration.md``, "The escape").
+either way (``docs/safe_exploration.md``, "The shield's escape on seed 0").
 
 Two ways to use it, with the same arithmetic:
 
