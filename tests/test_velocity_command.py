@@ -373,3 +373,16 @@ def test_load_controller_reads_the_escape(tmp_path: Path) -> None:
     (tmp_path / "run.json").write_text(json.dumps(old))
     assert load_controller(tmp_path / "model.zip", 0.002).config.shield_escape == 0.0  # type: ignore[union-attr]
     env.close()
+
+
+def test_escape_checks_its_inputs() -> None:
+    from gpcbf_gym.agents.velocity_command import VelocityShield
+
+    q, robot, sphere, command, _ = _head_on(gap=0.005)
+    shield = VelocityShield(robot, [sphere], 1.0, escape=1.0)
+    with pytest.raises(ValueError, match="qd_command"):
+        shield.escaped_command(q, command[:5])
+    with pytest.raises(ValueError, match="qd_command"):
+        shield.escaped_command(q, np.full(6, np.nan))
+    with pytest.raises(ValueError, match="escape"):
+        VelocityShield(robot, [sphere], 1.0, escape=-1.0)

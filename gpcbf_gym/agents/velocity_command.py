@@ -77,7 +77,8 @@ ESCAPE_DISTANCE = 0.03
 
 _ESCAPE_DAMPING = 1e-6
 """``lambda`` of the escape's least-norm joint velocity, m^2/rad^2 (``J J^T``'s smallest
-eigenvalue is 4e-3 to 0.05 at random configurations within 0.5 rad of ``HOME_Q``)."""
+eigenvalue was at least 4e-3, median 0.02, at 200 random configurations within about 0.5 rad
+of ``HOME_Q``)."""
 
 _TANGENT_SHARE = 0.05
 """Below this share of ``|v|`` the tangential part gives no direction (the world's ``z`` does)."""
@@ -185,7 +186,12 @@ class VelocityShield:
     ) -> NDArray[np.float64] | None:
         """The command (6,) rad/s with the escape's tangential tool velocity added (module
         docstring), or None where the escape does not act (every sphere farther than
-        ``escape_distance``, or the commanded tool velocity not heading into the near ones)."""
+        ``escape_distance``, or the commanded tool velocity not heading into the near ones).
+
+        Raises:
+            ValueError: if ``q_ref`` or ``qd_command`` is not 6 finite numbers.
+        """
+        qd_command = as_vector("qd_command", qd_command, N_JOINTS)
         robot = self.planner.robot
         kinematics = robot.tool_kinematics(q_ref, np.zeros(N_JOINTS))
         J = kinematics.J
@@ -334,7 +340,9 @@ class VelocityCommandPolicy:
         self.control_dt = float(control_dt)
         self.shield = bool(shield)
         if config.shield_escape > 0.0 and not self.shield:
-            raise ValueError("config.shield_escape > 0 needs shield=True (the escape is its)")
+            raise ValueError(
+                "config.shield_escape > 0 needs shield=True (the escape is the shield's)"
+            )
         if layout is None:
             space = getattr(commander, "observation_space", None)
             shape = getattr(space, "shape", None)

@@ -117,7 +117,9 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         if penalty > 0.0 and not self.velocity_shield:
             raise ValueError("shield_penalty > 0 needs the velocity shield")
         if self.config.shield_escape > 0.0 and not self.velocity_shield:
-            raise ValueError("shield_escape > 0 needs the velocity shield (the escape is its)")
+            raise ValueError(
+                "shield_escape > 0 needs the velocity shield (the escape is the shield's)"
+            )
         self.tracker = VelocityCommandTracker(self.config, float(control_dt), shield)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(N_JOINTS,), dtype=np.float32)
         self._observation: NDArray[np.float64] | None = None
