@@ -21,7 +21,6 @@ short and early in training: the split, not the ratio of a 100k-step run, is the
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import subprocess
 import sys
@@ -30,6 +29,8 @@ import time
 from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
+
+from gpcbf_gym.train import _monitor_rows
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -82,11 +83,10 @@ def _child(out: Path, train_argv: list[str]) -> None:
     (out / "timing.json").write_text(json.dumps(record, indent=2))
 
 
-def _episode_seconds(monitor: Path, skip: int) -> float:
-    """Mean wall time per episode after the first ``skip`` episodes, s (SB3's Monitor log)."""
-    with monitor.open() as handle:
-        rows = list(csv.reader(handle))[2:]
-    times = [float(row[2]) for row in rows]
+def _episode_seconds(out: Path, skip: int) -> float:
+    """Mean wall time per episode after the first ``skip`` episodes, s (the run's Monitor
+    log in ``out``)."""
+    times = [row["t"] for row in _monitor_rows(out)]
     if len(times) <= skip + 1:
         return float("nan")
     return (times[-1] - times[skip]) / (len(times) - 1 - skip)
@@ -142,7 +142,7 @@ def main() -> None:
                 raise SystemExit(f"the {filter_mode} run failed (exit {process.returncode})")
             timing = json.loads((out / "timing.json").read_text())
             per_run[filter_mode] = {
-                "episode_s": _episode_seconds(out / "monitor_0.monitor.csv", skip),
+                "episode_s": _episode_seconds(out, skip),
                 "timing": timing,
             }
     control_steps = per_run["gp"]["timing"]["command tracker (shield + PID)"]["calls"]

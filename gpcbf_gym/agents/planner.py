@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from gpcbf_gym.barrier import BarrierTerms, Sphere, barrier_terms, pair_terms
 from gpcbf_gym.robot._validate import as_vector, positive
 from gpcbf_gym.robot.limits import N_JOINTS, VELOCITY_LIMITS
-from gpcbf_gym.robot.model import RobotModel
+from gpcbf_gym.robot.model import RobotModel, ToolKinematics
 from gpcbf_gym.robot.points import ControlPoint
 
 Reference = Callable[[float], tuple[NDArray[np.float64], NDArray[np.float64]]]
@@ -159,16 +159,18 @@ class CBFVelocityPlanner:
         return pair_terms(self.obstacles, self.points, many, zero)
 
     def _constraint(
-        self, q: NDArray[np.float64]
+        self, q: NDArray[np.float64], kinematics: ToolKinematics | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The planning QP's rows at ``q``: ``grad_b`` (k, 6) m^2/rad and ``b`` (k,) m^2 of
         every row (:meth:`_pairs`' ``a`` and ``b``, the same numbers). For the tool point alone
-        only the position and the Jacobian are read and no other barrier term is formed: the
+        only the position and the Jacobian are read (``kinematics``, the tool's at ``q`` with
+        zero joint speeds, if the caller has them) and no other barrier term is formed: the
         velocity shield asks at every control step."""
         if self.points is not None:
             rows = self._pairs(q)
             return np.array([row.a for row in rows]), np.array([row.b for row in rows])
-        kinematics = self.robot.tool_kinematics(q, self._zero)
+        if kinematics is None:
+            kinematics = self.robot.tool_kinematics(q, self._zero)
         A = np.empty((len(self._obstacles), N_JOINTS))
         b = np.empty(len(self._obstacles))
         for i, sphere in enumerate(self._obstacles):  # barrier_terms' arithmetic, a and b only
@@ -216,9 +218,14 @@ class CBFVelocityPlanner:
         return np.asarray(J.T @ np.linalg.solve(J @ J.T + damping * np.eye(3), task_velocity))
 
     def safe_velocity(
-        self, q: NDArray[np.float64], qd_des: NDArray[np.float64]
+        self,
+        q: NDArray[np.float64],
+        qd_des: NDArray[np.float64],
+        kinematics: ToolKinematics | None = None,
     ) -> tuple[NDArray[np.float64], bool]:
-        """The planning QP at ``q``: ``qd_safe`` (6,) rad/s and whether the hard QP was feasible.
+        """The planning QP at ``q``: ``qd_safe`` (6,) rad/s and whether the hard QP was feasible
+        (``kinematics``: the tool's at ``q`` with zero joint speeds, if the caller has computed
+        them; read without control points).
 
         Raises:
             RuntimeError: if the solver fails on the relaxed problem too.
@@ -226,7 +233,7 @@ class CBFVelocityPlanner:
         clipped = np.clip(qd_des, -self._limits, self._limits)
         if not self.obstacles:
             return clipped, True
-        A, b = self._constraint(q)
+        A, b = self._constraint(q, kinematics)
         rhs = -self.config.alpha * b
         if np.all(A @ clipped >= rhs):
             return clipped, True

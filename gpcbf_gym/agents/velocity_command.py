@@ -67,7 +67,7 @@ from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.robot._validate import as_vector, nonnegative, positive
 from gpcbf_gym.robot.limits import N_JOINTS, VELOCITY_LIMITS
-from gpcbf_gym.robot.model import RobotModel
+from gpcbf_gym.robot.model import RobotModel, ToolKinematics
 from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
 from gpcbf_gym.types import PolicyPredictor
@@ -174,12 +174,14 @@ class VelocityShield:
         """The safe reference velocity (6,) rad/s at ``q_ref`` (6,) rad and whether the QP was
         feasible (else the planner's relaxed answer)."""
         self.last_escaped = False
-        if self.escape > 0.0:
-            escaped = self.escaped_command(q_ref, qd_command)
-            self.last_escaped = escaped is not None
-            if escaped is not None:
-                qd_command = escaped
-        return self.planner.safe_velocity(q_ref, qd_command)
+        if self.escape == 0.0:
+            return self.planner.safe_velocity(q_ref, qd_command)
+        # one kinematics pass for the escape and the QP's rows
+        kinematics = self.planner.robot.tool_kinematics(q_ref, np.zeros(N_JOINTS))
+        escaped = self._escaped(kinematics, as_vector("qd_command", qd_command, N_JOINTS))
+        self.last_escaped = escaped is not None
+        command = qd_command if escaped is None else escaped
+        return self.planner.safe_velocity(q_ref, command, kinematics)
 
     def escaped_command(
         self, q_ref: NDArray[np.float64], qd_command: NDArray[np.float64]
@@ -192,8 +194,14 @@ class VelocityShield:
             ValueError: if ``q_ref`` or ``qd_command`` is not 6 finite numbers.
         """
         qd_command = as_vector("qd_command", qd_command, N_JOINTS)
-        robot = self.planner.robot
-        kinematics = robot.tool_kinematics(q_ref, np.zeros(N_JOINTS))
+        kinematics = self.planner.robot.tool_kinematics(q_ref, np.zeros(N_JOINTS))
+        return self._escaped(kinematics, qd_command)
+
+    def _escaped(
+        self, kinematics: ToolKinematics, qd_command: NDArray[np.float64]
+    ) -> NDArray[np.float64] | None:
+        """:meth:`escaped_command` from the tool's kinematics at ``q_ref`` (zero joint
+        speeds) and a checked command."""
         J = kinematics.J
         v = J @ qd_command
         speed = float(np.sqrt(v @ v))
