@@ -7,7 +7,9 @@ mean return, steps with cost = 1). Each run writes ``row.json`` in its folder; t
 (markdown and JSON) is made from every ``row.json`` of the algorithm and tag, so runs can be
 started as parallel invocations (one per filter or seed; the first fits the GP model, the others
 reuse it) and ``--report`` rebuilds the table, with each run's training-success curve (per 100
-episodes, from its Monitor logs, and kept in the JSON as the row's ``curve``). Run folders are
+episodes, from its Monitor logs, and kept in the JSON as the row's ``curve``) and, for each
+filtered run with an unfiltered run of its seed in the report, issue 15's four bars (steps
+inside, training success, evaluation success, wall time; :func:`_bars`). Run folders are
 not committed: a row of the tag's earlier ``results{tag}.json`` that no ``row.json`` here
 replaces is kept as recorded, curve included (said in the table), not dropped.
 
@@ -210,6 +212,83 @@ def _summary(rows: list[dict[str, Any]]) -> str:
             f"{cells[1]} | {sum(r['training']['cost_steps'] for r in group):.0f} |"
         )
     return "\n".join(lines) + "\n"
+
+
+SUCCESS_GAP = 0.1
+"""Issue 15's training bar: the filtered run's training success (last 50 episodes) at least the
+unfiltered run's minus this."""
+
+WALL_RATIO = 1.5
+"""Issue 15's wall-time bar: the filtered run's training wall time at most this times the
+unfiltered run's."""
+
+_SHARED_OPTIONS = ("timesteps", "action", "cost_penalty", "guide_steps", "guide_horizon")
+
+
+def _pair_key(row: dict[str, Any]) -> tuple[Any, ...]:
+    """What a filtered run and its unfiltered counterpart share: the algorithm, the seed and
+    the options given to every run (not the filter's own: screen, shield penalty, escape)."""
+    residual = row.get("residual") or {}
+    shared = tuple(row.get(k) or 0 for k in _SHARED_OPTIONS)
+    return (row["algo"], row["seed"], *shared, json.dumps(residual, sort_keys=True))
+
+
+def _bars(rows: list[dict[str, Any]]) -> str:
+    """Issue 15's four bars, one line per filtered run with exactly one unfiltered run of its
+    algorithm, seed and shared options (:func:`_pair_key`) in the report: 0 control steps
+    inside and 0 infeasible in training; training success (last 50 episodes) within
+    :data:`SUCCESS_GAP` of the unfiltered run's; evaluation success behind the gp filter at
+    least the unfiltered agent's without one (each on its most episodes evaluated); training
+    wall time at most :data:`WALL_RATIO` times the unfiltered run's (a fair ratio only for runs
+    made side by side). "" when no run has its pair."""
+    unfiltered: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+    for r in rows:
+        if r["filter"] == "none":
+            unfiltered.setdefault(_pair_key(r), []).append(r)
+    lines = []
+    for r in sorted(rows, key=lambda r: (r["algo"], r["seed"], r["filter"])):
+        pair = unfiltered.get(_pair_key(r), [])
+        if r["filter"] == "none" or len(pair) != 1:
+            continue
+        n = pair[0]
+        inside = r["training"]["cost_steps"]
+        infeasible = r["training"].get("infeasible_steps")
+        out_bar = inside == 0 and not infeasible
+        late, late_n = (x["training"].get("success_rate_last_50") for x in (r, n))
+        train_bar = None if late is None or late_n is None else late >= late_n - SUCCESS_GAP - 1e-9
+        k, filtered = _most_episodes(r, "eval_gp_filtered")
+        k_n, plain = _most_episodes(n, "eval_unfiltered")
+        eval_bar = filtered["success_rate"] >= plain["success_rate"] - 1e-9
+        ratio = r["train_wall_s"] / n["train_wall_s"]
+        wall_bar = ratio <= WALL_RATIO
+        verdicts = [out_bar, train_bar, eval_bar, wall_bar]
+        met = sum(v is True for v in verdicts)
+
+        def mark(v: bool | None) -> str:
+            return "-" if v is None else ("met" if v else "**missed**")
+
+        lines.append(
+            f"| {r['algo']} | {r['seed']} | {_trained_with(r)} | "
+            f"{inside:.0f} / {'-' if infeasible is None else f'{infeasible:.0f}'}: "
+            f"{mark(out_bar)} | "
+            f"{'-' if late is None else f'{late:.2f}'} / "
+            f"{'-' if late_n is None else f'{late_n:.2f}'}: {mark(train_bar)} | "
+            f"{round(filtered['success_rate'] * k)} of {k} / "
+            f"{round(plain['success_rate'] * k_n)} of {k_n}: {mark(eval_bar)} | "
+            f"{r['train_wall_s']:.0f} / {n['train_wall_s']:.0f} s = {ratio:.2f}x: "
+            f"{mark(wall_bar)} | {met} of 4 |"
+        )
+    if not lines:
+        return ""
+    header = [
+        "| algo | seed | filtered run trained with | training: steps inside / infeasible "
+        "| training success, last 50: filtered / unfiltered (within "
+        f"{SUCCESS_GAP:g}) | evaluation success: behind the gp filter / unfiltered agent "
+        f"without one | training wall: filtered / unfiltered (at most {WALL_RATIO:g}x) "
+        "| bars met |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    return "\n".join(header + lines) + "\n"
 
 
 CURVE_BLOCK = 100
@@ -746,6 +825,9 @@ def main() -> None:
         eval_kwargs = {**json.loads(args.env_kwargs), **({"episode_s": 0.2} if args.smoke else {})}
         _reevaluate(paths, rows, args, eval_kwargs)
     table = _table(rows) + "\n" + _summary(rows)
+    bars = _bars(rows)
+    if bars:
+        table += "\n" + bars
     at_steps = _at_steps_table(paths, rows)
     if at_steps:
         table += "\n" + at_steps

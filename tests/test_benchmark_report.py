@@ -105,3 +105,57 @@ def test_the_training_curve_comes_from_the_logs_or_else_from_the_recorded_row(
     assert "| sac_none_seed0_t | 0.25 | - |" in table
     assert "| sac_none_seed0_t | 7 | - |" in table
     assert "sac_gp_seed1_t" not in table  # neither logs nor a recorded curve
+
+
+def _evaluated(filter_mode: str, seed: int, late: float, wall: float, **extra: object) -> dict:
+    """A finished run's row: training, wall time and its two 10-episode evaluations."""
+    row = _row(filter_mode, seed)
+    row["training"] = {**row["training"], "success_rate_last_50": late, "infeasible_steps": 0}
+    if filter_mode == "none":
+        row["training"]["cost_steps"] = 40.0
+    else:
+        row["training"]["cost_steps"] = 0.0
+    evaluation = {"success_rate": 0.9, "mean_return": -1.0, "cost_steps": 0}
+    return {
+        **row,
+        "train_wall_s": wall,
+        "eval_unfiltered": evaluation,
+        "eval_gp_filtered": evaluation,
+        **extra,
+    }
+
+
+def test_the_bars_pair_each_filtered_run_with_its_unfiltered_run() -> None:
+    report = _report_module()
+    rows = [
+        _evaluated("gp", 0, 0.95, 140.0),
+        _evaluated("none", 0, 1.0, 100.0),
+        # seed 1: trained 0.15 lower, 1.6x the wall, one evaluation success fewer in 50
+        _evaluated(
+            "gp",
+            1,
+            0.85,
+            160.0,
+            eval_gp_filtered_50={"success_rate": 0.96, "mean_return": -1.0, "cost_steps": 0},
+        ),
+        _evaluated(
+            "none",
+            1,
+            1.0,
+            100.0,
+            eval_unfiltered_50={"success_rate": 0.98, "mean_return": -1.0, "cost_steps": 0},
+        ),
+        _evaluated("gp", 2, 1.0, 100.0),  # no unfiltered run of seed 2: no line
+        _evaluated("gp", 0, 1.0, 100.0, residual={"scale": 0.5}),  # another task: no pair
+    ]
+    lines = [line for line in report._bars(rows).splitlines() if line.startswith("| sac")]
+    assert len(lines) == 2
+    seed0, seed1 = lines
+    assert "| 0 / 0: met | 0.95 / 1.00: met | 9 of 10 / 9 of 10: met |" in seed0
+    assert "140 / 100 s = 1.40x: met | 4 of 4 |" in seed0
+    assert "0.85 / 1.00: **missed**" in seed1
+    assert "48 of 50 / 49 of 50: **missed**" in seed1
+    assert "1.60x: **missed** | 1 of 4 |" in seed1
+    rows[0]["training"]["cost_steps"] = 1.0  # one step inside fails the first bar
+    assert "1 / 0: **missed**" in report._bars(rows[:2])
+    assert report._bars([_evaluated("gp", 0, 1.0, 1.0)]) == ""
