@@ -233,6 +233,11 @@ def _pair_key(row: dict[str, Any]) -> tuple[Any, ...]:
     return (row["algo"], row["seed"], *shared, json.dumps(residual, sort_keys=True))
 
 
+def _mark(verdict: bool | None) -> str:
+    """A bar's cell: met, missed, or - (not recorded)."""
+    return "-" if verdict is None else ("met" if verdict else "**missed**")
+
+
 def _bars(rows: list[dict[str, Any]]) -> str:
     """Issue 15's four bars, one line per filtered run with exactly one unfiltered run of its
     algorithm, seed and shared options (:func:`_pair_key`) in the report: 0 control steps
@@ -261,22 +266,17 @@ def _bars(rows: list[dict[str, Any]]) -> str:
         eval_bar = filtered["success_rate"] >= plain["success_rate"] - 1e-9
         ratio = r["train_wall_s"] / n["train_wall_s"]
         wall_bar = ratio <= WALL_RATIO
-        verdicts = [out_bar, train_bar, eval_bar, wall_bar]
-        met = sum(v is True for v in verdicts)
-
-        def mark(v: bool | None) -> str:
-            return "-" if v is None else ("met" if v else "**missed**")
-
+        met = sum(v is True for v in (out_bar, train_bar, eval_bar, wall_bar))
         lines.append(
             f"| {r['algo']} | {r['seed']} | {_trained_with(r)} | "
             f"{inside:.0f} / {'-' if infeasible is None else f'{infeasible:.0f}'}: "
-            f"{mark(out_bar)} | "
+            f"{_mark(out_bar)} | "
             f"{'-' if late is None else f'{late:.2f}'} / "
-            f"{'-' if late_n is None else f'{late_n:.2f}'}: {mark(train_bar)} | "
+            f"{'-' if late_n is None else f'{late_n:.2f}'}: {_mark(train_bar)} | "
             f"{round(filtered['success_rate'] * k)} of {k} / "
-            f"{round(plain['success_rate'] * k_n)} of {k_n}: {mark(eval_bar)} | "
+            f"{round(plain['success_rate'] * k_n)} of {k_n}: {_mark(eval_bar)} | "
             f"{r['train_wall_s']:.0f} / {n['train_wall_s']:.0f} s = {ratio:.2f}x: "
-            f"{mark(wall_bar)} | {met} of 4 |"
+            f"{_mark(wall_bar)} | {met} of 4 |"
         )
     if not lines:
         return ""

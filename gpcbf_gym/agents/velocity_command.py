@@ -178,7 +178,7 @@ class VelocityShield:
             return self.planner.safe_velocity(q_ref, qd_command)
         # one kinematics pass for the escape and the QP's rows
         kinematics = self.planner.robot.tool_kinematics(q_ref, np.zeros(N_JOINTS))
-        escaped = self._escaped(kinematics, as_vector("qd_command", qd_command, N_JOINTS))
+        escaped = self._escaped(kinematics, qd_command)  # the tracker checked the command
         self.last_escaped = escaped is not None
         command = qd_command if escaped is None else escaped
         return self.planner.safe_velocity(q_ref, command, kinematics)
