@@ -372,6 +372,7 @@ def _trained_with(row: dict[str, Any]) -> str:
             else []
         ),
         *(["screened"] if row.get("screen") else []),
+        *(["no screen after a QP step"] if row.get("screen_after_qp") is False else []),
         *(["executed action stored"] if row.get("buffer_action") == "executed" else []),
         *([f"shield penalty {row['shield_penalty']:g}"] if row.get("shield_penalty") else []),
         *([f"shield escape {row['shield_escape']:g}"] if row.get("shield_escape") else []),
@@ -648,6 +649,13 @@ def main() -> None:
         "the evaluations behind the gp filter (--reevaluate redoes those evaluated otherwise)",
     )
     parser.add_argument(
+        "--screen-after-qp",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="gpcbf-train --screen-after-qp in training (--no-screen-after-qp: the exact "
+        "posterior on the step after a QP step; evaluations keep the default filter)",
+    )
+    parser.add_argument(
         "--buffer-action",
         default="agent",
         help="gpcbf-train --buffer-action for the filtered runs (executed: the shielded command)",
@@ -757,6 +765,7 @@ def main() -> None:
                         *("--action-repeat", args.action_repeat, "--tool-speed", args.tool_speed),
                         *(["--smoke"] if args.smoke else []),
                         *([] if args.screen else ["--no-screen"]),
+                        *([] if args.screen_after_qp else ["--no-screen-after-qp"]),
                         *("--cost-penalty", args.cost_penalty),
                         *("--save-every", args.save_every),
                         *("--guide-steps", args.guide_steps),
@@ -792,6 +801,7 @@ def main() -> None:
                     "tool_command": result.run.get("tool_command"),
                     "posterior": result.run.get("posterior"),
                     "screen": result.run.get("screen"),
+                    "screen_after_qp": result.run.get("screen_after_qp"),
                     "buffer_action": result.run.get("buffer_action"),
                     "shield_penalty": result.run.get("shield_penalty"),
                     "shield_escape": (result.run.get("command") or {}).get("shield_escape", 0.0),

@@ -332,6 +332,7 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         "screen": (args.screen and bool(getattr(uncertainty, "screens", False)))
         if args.filter == "gp"
         else None,  # whether the filter's screen ran (the exact posterior's only)
+        "screen_after_qp": args.screen_after_qp if args.filter == "gp" else None,
         "command": command.as_dict() if command is not None else None,
         "tool_command": None if (tool := args.tool_config()) is None else tool.as_dict(),
         "residual": None if (residual := args.residual_config()) is None else residual.as_dict(),
@@ -734,6 +735,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="the filter's screen: check the nominal torque first against rows from the GP "
         "prior's covariance (the exact posterior only where it does not pass; same torques, "
         "about half the filter's time for an exploring learner)",
+    )
+    p.add_argument(
+        "--screen-after-qp",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="with --screen: screen the control step after one the filter's QP changed too; "
+        "--no-screen-after-qp goes to the exact posterior there, where the screen fails on "
+        "nearly every step (interventions come in runs; FilterConfig.screen_after_qp)",
     )
     p.add_argument(
         "--record-infeasible",

@@ -51,6 +51,9 @@ class TrainConfig:
         screen: the filter's screen (``FilterConfig.screen``: the nominal torque checked first
             against rows from the prior's covariance, the same torques without the exact
             posterior's ``N^2`` product on most of a learner's steps); on by default.
+        screen_after_qp: ``FilterConfig.screen_after_qp``: the screen also on the control step
+            after one the filter's QP changed (default True; False: the exact posterior there,
+            where the screen fails on nearly every step).
         max_speed: joint speed of a velocity command of 1, rad/s.
         tool_speed: tool speed of a tool command of 1, m/s (``action = "tool"``).
         velocity_shield: the upper-level velocity CBF before the PID (:data:`VELOCITY_SHIELDS`).
@@ -128,6 +131,7 @@ class TrainConfig:
     joint_speed_limits: bool = False
     online_window: int = FilterConfig().online_window
     screen: bool = True
+    screen_after_qp: bool = True
     max_speed: float = 1.0
     tool_speed: float = ToolVelocityConfig().max_tool_speed
     velocity_shield: str = "auto"
@@ -255,7 +259,10 @@ class TrainConfig:
         """The filter around the learner (joint-speed rows if asked)."""
         speeds = tuple(float(v) for v in VELOCITY_LIMITS) if self.joint_speed_limits else None
         return FilterConfig(
-            joint_speed_limits=speeds, online_window=self.online_window, screen=self.screen
+            joint_speed_limits=speeds,
+            online_window=self.online_window,
+            screen=self.screen,
+            screen_after_qp=self.screen_after_qp,
         )
 
     def command_config(self) -> VelocityCommandConfig | None:

@@ -12,6 +12,7 @@ import pytest
 from gpcbf_gym.eval_config import OUTPUT_OPTIONS, EvalConfig
 from gpcbf_gym.evaluate import EvalResult, build_parser, evaluate, write_results
 from gpcbf_gym.robot._validate import nonnegative, positive
+from gpcbf_gym.safety import FilterConfig
 from gpcbf_gym.train import build_parser as train_parser
 from gpcbf_gym.train_config import TrainConfig
 
@@ -137,6 +138,16 @@ def test_train_config_screens_unless_told_not_to() -> None:
     assert TrainConfig.from_argv(["--no-screen"]).filter_config().screen is False
     with pytest.raises(ValueError, match="screen must be a bool"):
         TrainConfig(screen="off")  # type: ignore[arg-type]
+
+
+def test_screen_after_qp_is_on_unless_told_off() -> None:
+    assert FilterConfig().screen_after_qp is True
+    assert TrainConfig(filter="gp").filter_config().screen_after_qp is True
+    config = TrainConfig.from_argv(["--filter", "gp", "--no-screen-after-qp"])
+    assert config.filter_config().screen_after_qp is False
+    assert FilterConfig.from_dict({"screen_after_qp": False}).screen_after_qp is False
+    with pytest.raises(ValueError, match="screen_after_qp must be a bool"):
+        FilterConfig(screen_after_qp=1)  # type: ignore[arg-type]
 
 
 def test_train_config_shield_follows_the_filter() -> None:

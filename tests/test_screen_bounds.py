@@ -185,6 +185,55 @@ def test_screened_filter_on_a_closed_loop_returns_the_exact_filters_torques(
     assert counts.get((2, True), 0) > 0, counts  # the nearby covariance passes some
 
 
+def test_no_screen_after_a_qp_step_gives_the_same_torques_without_a_window(
+    payload_env: UR3ObstacleEnv, payload_affine: AffineGPUncertainty
+) -> None:
+    """``screen_after_qp=False``: on the call after one whose QP changed the torque the screen
+    does not run (the report says unscreened), on the call after an unchanged one it does
+    again, and without an online window every torque is the screening filter's."""
+    payload_env.reset(seed=3)
+    trajectory = rollout(payload_env, PlannerPIDPolicy.from_env(payload_env))
+    rng = np.random.default_rng(6)
+    torques = np.clip(
+        trajectory.u_nominal + rng.normal(0.0, 0.05, trajectory.u_nominal.shape) * TORQUE_LIMITS,
+        -TORQUE_LIMITS,
+        TORQUE_LIMITS,
+    )
+    make = lambda after: GPHOCBFFilter(  # noqa: E731
+        payload_env.nominal_model,
+        [payload_env.obstacle],
+        AffineGPUncertainty(_fresh(payload_affine.gp)),
+        FilterConfig(online_window=0, screen=True, screen_after_qp=after),
+        payload_env.control_dt,
+    )
+    screening, skipping = make(True), make(False)
+    previous = False
+    skipped = screened = 0
+    for x, u_nom in zip(trajectory.x, torques, strict=True):
+        u_screen, r_screen = screening.filter(x, u_nom)
+        u_skip, r_skip = skipping.filter(x, u_nom)
+        np.testing.assert_allclose(u_skip, u_screen, atol=1e-9)
+        if previous:  # the last call intervened: straight to the exact posterior
+            assert not r_skip.screened and r_skip.screen_level is None
+            skipped += 1
+        else:  # after an unchanged torque the screen runs as before
+            assert r_skip.screened == r_screen.screened  # (the level may differ: other kept
+            screened += r_skip.screened  # states; any level passes iff the tightest does)
+        previous = r_skip.intervened
+    assert skipped > 5 and screened > 5, (skipped, screened)
+    hit = next(
+        k for k, x in enumerate(trajectory.x) if skipping.filter(x, torques[k])[1].intervened
+    )
+    free = next(
+        k for k, x in enumerate(trajectory.x) if screening.filter(x, torques[k])[1].screened
+    )
+    for reset, screens in ((False, False), (True, True)):
+        assert skipping.filter(trajectory.x[hit], torques[hit])[1].intervened
+        if reset:  # a new episode: its first call screens
+            skipping.reset()
+        assert skipping.filter(trajectory.x[free], torques[free])[1].screened is screens
+
+
 def test_kept_rings_share_their_states_through_a_copy_and_a_pickle(
     payload_affine: AffineGPUncertainty, payload_data: UncertaintyDataset
 ) -> None:

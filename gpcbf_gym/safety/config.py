@@ -71,6 +71,13 @@ class FilterConfig:
             training-data posterior. Off by
             default so that the reports (``sig_*``, ``margin``, ``error_lower``) are always
             the exact posterior's; ``gpcbf-train`` turns it on.
+        screen_after_qp: with ``screen``, run the screen on the control step after one whose
+            torque the QP changed too (default True). False goes straight to the exact
+            posterior there: interventions come in runs (behind a learner the screen failed on
+            97 % of the steps after one), so the screen's cost on them buys nothing. The same
+            torques without an online window; with one, the posterior that reads the window
+            decides those steps instead of the screen, which does not (the step after the
+            run's end screens again).
     """
 
     k1: float = 10.0
@@ -89,6 +96,7 @@ class FilterConfig:
     online_window: int = 25
     online_stride: int = 2
     screen: bool = False
+    screen_after_qp: bool = True
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> FilterConfig:
@@ -142,9 +150,11 @@ class FilterConfig:
             if not integral or value < least:
                 raise ValueError(f"FilterConfig.{name} must be an integer >= {least}, got {value}")
             object.__setattr__(self, name, int(value))
-        if not isinstance(self.screen, bool | np.bool_):
-            raise ValueError(f"FilterConfig.screen must be a bool, got {self.screen!r}")
-        object.__setattr__(self, "screen", bool(self.screen))
+        for name in ("screen", "screen_after_qp"):
+            value = getattr(self, name)
+            if not isinstance(value, bool | np.bool_):
+                raise ValueError(f"FilterConfig.{name} must be a bool, got {value!r}")
+            object.__setattr__(self, name, bool(value))
         if self.cost not in COST_METRICS:
             raise ValueError(f"FilterConfig.cost must be one of {COST_METRICS}, got {self.cost!r}")
         limits = np.asarray(self.torque_limits, dtype=np.float64)

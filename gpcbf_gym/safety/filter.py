@@ -43,7 +43,9 @@ answer is checked against the rows before it is called feasible.
    it certifies against the posterior given the training data alone (a proper posterior given
    part of the data). The anchored posterior shares the exact mean, so its screen is the
    exact posterior's: it lets through torques that meet the exact chance constraint, which
-   the anchored rows (never tighter) might have changed.
+   the anchored rows (never tighter) might have changed. With
+   ``FilterConfig.screen_after_qp=False`` the screen is skipped on the call after one whose QP
+   changed the torque (interventions come in runs: there it would fail anyway).
 1. ``u_nom`` inside the box and satisfying every row: it is the optimum; returned as is
    (``solver_status="inactive"``, ``intervened=False``).
 2. The hard QP on the configured backend, in its well-scaled form (``qp.py``), its answer made
@@ -220,6 +222,7 @@ class GPHOCBFFilter:
             else uncertainty
         )
         self._observed = 0
+        self._after_qp = False  # the last call's QP changed the torque
         self.limits = np.asarray(self.config.torque_limits)
         weight = self.config.slack_weight
         self.qp: QPBackend = QP_BACKENDS[self.config.qp_solver](weight)
@@ -305,6 +308,7 @@ class GPHOCBFFilter:
         if forget is not None:
             forget()
         self._observed = 0
+        self._after_qp = False
         self._model_rows = None
 
     @property
@@ -430,9 +434,10 @@ class GPHOCBFFilter:
             getattr(self.uncertainty, "centres", False)
         )
         in_box = all((np.abs(u_nom) <= self.limits).tolist())  # a list: faster on 6 numbers
-        if in_box and self.screens:
+        if in_box and self.screens and (self.config.screen_after_qp or not self._after_qp):
             screened = self._screen(x, u_nom, centred)
             if screened is not None:
+                self._after_qp = False
                 return self._screened_report(start, u_nom, screened)
         centre = u_nom.clip(-self.limits, self.limits)
         rows = self.rows(x, centre if centred else None)
@@ -444,6 +449,8 @@ class GPHOCBFFilter:
         else:
             outcome = self._solve(rows, u_nom)
         u = outcome.u
+        intervened = bool(np.max(np.abs(u - u_nom)) > 1e-9)
+        self._after_qp = intervened
         qp_s = time.perf_counter() - solve_start
         # the exact cone where there is one: every form is below it
         margin, error_lower = rows.cone_terms(u)
@@ -452,7 +459,7 @@ class GPHOCBFFilter:
             mode=self.mode,
             u_nominal=u_nom,
             u_safe=u,
-            intervened=bool(np.max(np.abs(u - u_nom)) > 1e-9),
+            intervened=intervened,
             b=np.array([t.b for t in rows.barriers]),
             psi1=psi1,
             margin=margin,
