@@ -6,11 +6,13 @@ uniform random velocity commands, as an exploring agent early in training, with 
 as ``gpcbf-train`` sets; the GP is the one ``gpcbf-train`` fits (3 baseline Reach episodes,
 N = 400). Variants: no filter, the gp filter with the exact posterior without and with the
 screen (``FilterConfig.screen``, ``gpcbf-train``'s default: the share of control steps it let
-through is reported), and with the anchored posterior (the default refresh rule, and the kernel
-metric at 0.2 lengthscales), without and with the screen (the anchored posterior screens from
-the exact mean). Prints the median and mean time per control step (an agent step is
-10 of them) and writes JSON. With ``--residual-scale S [--residual-gate R]`` the env is
-``gpcbf-train``'s residual interface (the agent's uniform random action a residual on the
+through is reported, and the share of the steps right after one the filter changed that it did
+not let through), the screen skipped on those steps (``FilterConfig.screen_after_qp=False``,
+``gpcbf-train --no-screen-after-qp``), and with the anchored posterior (the default refresh
+rule, and the kernel metric at 0.2 lengthscales), without and with the screen (the anchored
+posterior screens from the exact mean). Prints the median and mean time per control step (an
+agent step is 10 of them) and writes JSON. With ``--residual-scale S [--residual-gate R]``
+the env is ``gpcbf-train``'s residual interface (the agent's uniform random action a residual on the
 scripted commander, which drives to the goal), as in the gated runs of
 ``docs/safe_exploration.md``; ``--n-max N`` fits the GP on N training points instead of 400.
 
@@ -23,6 +25,7 @@ scripted commander, which drives to the goal), as in the gated runs of
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 import time
@@ -42,6 +45,7 @@ from gpcbf_gym.wrappers import find_safety_filter, make_gp_filter
 VARIANTS: dict[str, tuple[AnchoredConfig | None, bool]] = {
     "exact": (None, False),
     "exact, screened": (None, True),
+    "exact, screened, no screen after a QP step": (None, True),
     "anchored (scaled 0.1)": (AnchoredConfig(), False),
     "anchored (kernel 0.2)": (AnchoredConfig(refresh_metric="kernel", refresh_distance=0.2), False),
     "anchored (kernel 0.2), screened": (
@@ -49,12 +53,18 @@ VARIANTS: dict[str, tuple[AnchoredConfig | None, bool]] = {
         True,
     ),
 }
-"""name: (posterior approximation, FilterConfig.screen)."""
+"""name: (posterior approximation, FilterConfig.screen); the variant named "no screen after a
+QP step" trains with ``FilterConfig.screen_after_qp=False``."""
+
+NO_SCREEN_AFTER_QP = "no screen after a QP step"
 
 
-def _time_steps(env: gym.Env[Any, Any], steps: int, seed: int) -> tuple[list[float], float]:
-    """Seconds per agent step for ``steps`` random velocity commands (after 50 untimed), and
-    the share of the timed control steps the filter's screen let through."""
+def _time_steps(
+    env: gym.Env[Any, Any], steps: int, seed: int
+) -> tuple[list[float], float, float | None]:
+    """Seconds per agent step for ``steps`` random velocity commands (after 50 untimed), the
+    share of the timed control steps the filter's screen let through, and the share of those
+    right after a step the filter changed that it did not let through (None: none such)."""
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
     reports = _reports(env)
@@ -69,12 +79,19 @@ def _time_steps(env: gym.Env[Any, Any], steps: int, seed: int) -> tuple[list[flo
             times.append(time.perf_counter() - start)
         if terminated or truncated:
             env.reset()
-    return times, float(np.mean(reports)) if reports else 0.0
+    screened = [r[0] for r in reports]
+    after = [now[0] for before, now in itertools.pairwise(reports) if before[1]]
+    return (
+        times,
+        float(np.mean(screened)) if screened else 0.0,
+        1.0 - float(np.mean(after)) if after else None,
+    )
 
 
-def _reports(env: gym.Env[Any, Any]) -> list[bool]:
-    """Whether each filter call of ``env``'s safety filter was screened, appended as it runs."""
-    screened: list[bool] = []
+def _reports(env: gym.Env[Any, Any]) -> list[tuple[bool, bool]]:
+    """Whether each filter call of ``env``'s safety filter was screened and whether it changed
+    the torque, appended as it runs."""
+    screened: list[tuple[bool, bool]] = []
     inner = find_safety_filter(env)
     if inner is not None:
         core = inner.filter
@@ -82,7 +99,7 @@ def _reports(env: gym.Env[Any, Any]) -> list[bool]:
 
         def counted(x: Any, u_nom: Any) -> Any:
             u, report = call(x, u_nom)
-            screened.append(report.screened)
+            screened.append((report.screened, report.intervened))
             return u, report
 
         core.filter = counted  # type: ignore[method-assign]
@@ -123,9 +140,14 @@ def main() -> None:
             model = AffineGPUncertainty(fitted.gp, fitted.k_delta, approximation=approximation)
             variants[name] = (model, screen)
         for name, (model, screen) in tqdm(variants.items(), desc="variants"):
-            run = TrainConfig(filter="none" if model is None else "gp", screen=screen, **residual)
+            run = TrainConfig(
+                filter="none" if model is None else "gp",
+                screen=screen,
+                screen_after_qp=NO_SCREEN_AFTER_QP not in name,
+                **residual,
+            )
             env = training_env_fn(run, model)()
-            timed, screened = _time_steps(env, steps, seed=0)
+            timed, screened, unscreened_after_qp = _time_steps(env, steps, seed=0)
             per_agent_step = np.array(timed)
             env.close()
             per_control = per_agent_step / config.action_repeat
@@ -137,17 +159,23 @@ def main() -> None:
                     "control_step_median_ms": 1e3 * float(np.median(per_control)),
                     "control_step_mean_ms": 1e3 * float(np.mean(per_control)),
                     "screened_share": screened,
+                    "unscreened_after_a_qp_step": unscreened_after_qp,
                 }
             )
     base = rows[0]["control_step_mean_ms"]
     print(f"\nN = {rows[0]['N']}, {steps} agent steps (x{config.action_repeat} control steps)\n")
-    print("| variant | control step median (ms) | mean (ms) | mean vs no filter | screened |")
-    print("|---|---|---|---|---|")
+    print(
+        "| variant | control step median (ms) | mean (ms) | mean vs no filter | screened "
+        "| not screened after a step the filter changed |"
+    )
+    print("|---|---|---|---|---|---|")
     for r in rows:
+        after = r["unscreened_after_a_qp_step"]
         print(
             f"| {r['variant']} | {r['control_step_median_ms']:.3f} | "
-            f"{r['control_step_mean_ms']:.3f} | {r['control_step_mean_ms'] / base:.1f}x | "
-            f"{100 * r['screened_share']:.0f} % |"
+            f"{r['control_step_mean_ms']:.3f} | {r['control_step_mean_ms'] / base:.2f}x | "
+            f"{100 * r['screened_share']:.0f} % | "
+            f"{'-' if after is None else f'{100 * after:.0f} %'} |"
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     command = " ".join(["python benchmarks/bench_learner_step.py", *sys.argv[1:]])
