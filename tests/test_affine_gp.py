@@ -293,6 +293,25 @@ def test_kernel_values_are_the_kernels_near_and_far_without_subnormal_numbers(
     np.testing.assert_allclose(gp.compound_row(fresh, y), want, rtol=1e-12)
 
 
+def test_query_features_are_the_full_triangular_products(
+    affine: AffineGPUncertainty, held_out: UncertaintyDataset
+) -> None:
+    """``V = L^-1 C^T`` of a query from the drift column's matrix-vector product and the gain
+    columns' product with ``L^-1`` at the points with a torque equals the full triangular
+    product (:meth:`AffineGP.features`) to rounding, on states near the data and far from it;
+    the data hold points without a torque, so the shortcut is taken."""
+    gp = affine.gp
+    assert 0 < len(gp.gain_points) < gp.n_train
+    rng = np.random.default_rng(4)
+    for x in [*held_out.total_x[:5], *(held_out.total_x[:3] + rng.normal(0.0, 0.5, (3, 12)))]:
+        C = gp.query_covariances(x)
+        full = gp.features(C.transpose(0, 2, 1))
+        scale = np.abs(full).max()
+        np.testing.assert_allclose(gp.query_features(C), full, rtol=0.0, atol=1e-12 * scale)
+        _, _, V = gp.training_rows(x)  # the exact rows read the shortcut
+        np.testing.assert_allclose(V, full, rtol=0.0, atol=1e-12 * scale)
+
+
 def test_a_gp_of_drift_samples_alone_has_no_gain_points_and_still_answers() -> None:
     """With no torque in the data (``u = 0`` everywhere) the gain kernels meet no training
     point: the step's kernel values, the mean, the screen's levels and the exact rows still
@@ -306,8 +325,10 @@ def test_a_gp_of_drift_samples_alone_has_no_gain_points_and_still_answers() -> N
     step = gp.kernels_at(query)
     assert step.gain.shape == (36, 0)
     np.testing.assert_allclose(step.drift, gp.query_kernels(query)[:, 0], rtol=1e-12)
-    _, C, _ = gp.training_rows(query)
+    _, C, V = gp.training_rows(query)
     assert np.all(C[:, 1:] == 0.0)
+    assert np.all(V[:, :, 1:] == 0.0)
+    np.testing.assert_allclose(V, gp.features(C.transpose(0, 2, 1)), rtol=1e-12, atol=1e-15)
     u = np.full(6, 3.0)
     for level in range(gp.screening_levels):
         mean, variance, _ = gp.screening_moments(query + 0.01, u, level)

@@ -40,7 +40,7 @@ import gpytorch
 import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg.blas import dtrmm
+from scipy.linalg.blas import dtrmm, dtrmv
 
 from gpcbf_gym.learning.gp import (
     STATE_SCALES,
@@ -319,6 +319,10 @@ class AffineGP:
         for name in ("outputscale", "noise"):
             checked_array(name, h[name], positive=True)
         d = Z.shape[1] - N_COEFFICIENTS
+        # the points without a torque first (stable): a query's gain columns of C are then
+        # zero on a leading block, so their features are a trailing block's (query_features)
+        self._order = np.argsort(np.any(Z[:, d + 1 :] != 0.0, axis=1), kind="stable")
+        Z, R = Z[self._order], R[:, self._order]
         self._states = np.ascontiguousarray(Z[:, :d])  # (N, 12) scaled
         self._lengthscale, self._outputscale, self._mean, self._noise = (
             h["lengthscale"],
@@ -424,8 +428,16 @@ class AffineGP:
 
     @property
     def training_states(self) -> NDArray[np.float64]:
-        """(N, 12) the training states in scaled units (divided by the state scales)."""
+        """(N, 12) the training states in scaled units (divided by the state scales), in the
+        order the GP holds them (:attr:`training_order`), as every per-point array here."""
         return self._states
+
+    @property
+    def training_order(self) -> NDArray[np.intp]:
+        """(N,) the stored training data's row (``state()["train_x"]``) of each training
+        point as the GP holds them: those without a torque (the drift samples) first, each
+        kind in the stored order (the posterior does not depend on the order)."""
+        return self._order
 
     @property
     def L_inv(self) -> NDArray[np.float64]:
@@ -453,6 +465,28 @@ class AffineGP:
             out[i] = dtrmm(1.0, L_inv.T, np.asfortranarray(c[i]), side=0, lower=0, trans_a=1)
         return out
 
+    def query_features(self, C: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``V = L^-1 C^T`` (6, N, 7) of a query's covariances ``C`` (6, 7, N) (zero in the
+        gain columns at the points without a torque, as :meth:`query_covariances` makes them).
+        The training points are held with those without a torque first
+        (:attr:`training_order`), so the six gain columns are zero on a leading block and
+        their features are the trailing ``T x T`` block of ``L^-1`` times theirs; the drift
+        column is one triangular matrix-vector product per output (BLAS ``dtrmv``; ``dtrmm``
+        with seven columns is slow for so few). Half of :meth:`features`' time on the recorded
+        data (``N`` = 400, ``T`` = 211; ``benchmarks/bench_features.py``), equal to it to
+        rounding."""
+        gains = len(self._gain_points)
+        if gains == self.n_train:  # no leading block to skip
+            return self.features(C.transpose(0, 2, 1))
+        first = self.n_train - gains
+        out = np.empty((N_JOINTS, self.n_train, N_COEFFICIENTS))
+        for i, L_inv in enumerate(self._L_inv):
+            out[i, :, 0] = dtrmv(L_inv.T, C[i, 0], lower=0, trans=1)
+        out[:, :first, 1:] = 0.0
+        trailing = self._L_inv[:, first:, first:]  # (6, T, T), lower triangular
+        out[:, first:, 1:] = trailing @ C[:, 1:, first:].transpose(0, 2, 1)
+        return out
+
     @property
     def alpha(self) -> NDArray[np.float64]:
         """(6, N) ``(K + s^2 I)^-1 (r - m)`` per output."""
@@ -475,7 +509,7 @@ class AffineGP:
 
     @property
     def training_coordinates(self) -> NDArray[np.float64]:
-        """(7, N) ``y = [1, u / s]`` of the training points."""
+        """(7, N) ``y = [1, u / s]`` of the training points (:attr:`training_order`)."""
         return self._Y
 
     def normalised_query(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -521,7 +555,7 @@ class AffineGP:
         if entry.rows is None:
             C = entry.covariances(self)
             if entry.V is None:
-                entry.V = self.features(C.transpose(0, 2, 1))  # (6, N, 7)
+                entry.V = self.query_features(C)  # (6, N, 7)
             entry.rows = (entry.query(self), C, entry.V)
         return entry.rows
 
@@ -600,7 +634,8 @@ class AffineGP:
     @property
     def gain_points(self) -> NDArray[np.intp]:
         """(T,) the training points with a torque (``u != 0``: the total samples), where the
-        input-gain coefficients' covariances with the data are not zero."""
+        input-gain coefficients' covariances with the data are not zero: the last ``T`` of
+        :attr:`training_order`."""
         return self._gain_points
 
     def query_covariances(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -695,8 +730,8 @@ class AffineGP:
         """(6, m) per output, the training points whose posterior is level 1 of
         :meth:`screening_posterior`: ``m = min(SCREEN_SUBSET, N // 2)`` chosen greedily, each
         the point with the largest variance left given those before (pivoted Cholesky of
-        ``K + s^2 I``)."""
-        return self._subset
+        ``K + s^2 I``), as rows of the stored training data (``state()["train_x"]``)."""
+        return self._order[self._subset]
 
     def screening_posterior(self, x: ArrayLike, level: int = 0) -> AffinePosterior:
         """At state ``x`` (12,): the exact posterior mean given the training data, with a
