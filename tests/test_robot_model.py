@@ -154,6 +154,18 @@ def test_jdot_qd_matches_finite_difference_of_jacobian(robot: RobotModel) -> Non
         np.testing.assert_allclose(kin.p, robot.tool_position(q), atol=1e-14)
 
 
+def test_tool_kinematics_at_rest_is_tool_kinematics_at_zero_speed(robot: RobotModel) -> None:
+    """The velocity-level CBF's kinematics: bitwise the full pass's position and Jacobian at
+    ``qd = 0``, even after a pass at another state, and ``Jdot qd`` zero."""
+    for q, qd in random_states(np.random.default_rng(8), 10):
+        robot.tool_kinematics(q + 0.3, qd)  # the data hold another state's placements
+        rest, full = robot.tool_kinematics_at_rest(q), robot.tool_kinematics(q, np.zeros(6))
+        assert np.array_equal(rest.p, full.p) and np.array_equal(rest.J, full.J)
+        assert np.array_equal(rest.jdot_qd, full.jdot_qd) and not np.any(rest.jdot_qd)
+    with pytest.raises(ValueError, match="q"):
+        robot.tool_kinematics_at_rest(np.full(6, np.nan))
+
+
 def test_forward_dynamics_inverts_the_equation_of_motion(robot: RobotModel) -> None:
     rng = np.random.default_rng(4)
     for q, qd in random_states(rng, 5):

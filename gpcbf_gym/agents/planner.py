@@ -132,7 +132,6 @@ class CBFVelocityPlanner:
         self.config = config if config is not None else PlannerConfig()
         self._limits = np.asarray(self.config.velocity_limits)
         self._n_rows = 0
-        self._zero = np.zeros(N_JOINTS)
         self.obstacles = tuple(obstacles)
 
     @property
@@ -170,7 +169,7 @@ class CBFVelocityPlanner:
             rows = self._pairs(q)
             return np.array([row.a for row in rows]), np.array([row.b for row in rows])
         if kinematics is None:
-            kinematics = self.robot.tool_kinematics(q, self._zero)
+            kinematics = self.robot.tool_kinematics_at_rest(q)
         A = np.empty((len(self._obstacles), N_JOINTS))
         b = np.empty(len(self._obstacles))
         for i, sphere in enumerate(self._obstacles):  # barrier_terms' arithmetic, a and b only

@@ -177,7 +177,7 @@ class VelocityShield:
         if self.escape == 0.0:
             return self.planner.safe_velocity(q_ref, qd_command)
         # one kinematics pass for the escape and the QP's rows
-        kinematics = self.planner.robot.tool_kinematics(q_ref, np.zeros(N_JOINTS))
+        kinematics = self.planner.robot.tool_kinematics_at_rest(q_ref)
         escaped = self._escaped(kinematics, qd_command)  # the tracker checked the command
         self.last_escaped = escaped is not None
         command = qd_command if escaped is None else escaped
@@ -194,7 +194,7 @@ class VelocityShield:
             ValueError: if ``q_ref`` or ``qd_command`` is not 6 finite numbers.
         """
         qd_command = as_vector("qd_command", qd_command, N_JOINTS)
-        kinematics = self.planner.robot.tool_kinematics(q_ref, np.zeros(N_JOINTS))
+        kinematics = self.planner.robot.tool_kinematics_at_rest(q_ref)
         return self._escaped(kinematics, qd_command)
 
     def _escaped(

@@ -185,6 +185,18 @@ class RobotModel:
         J = pin.getFrameJacobian(model, data, tool, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
         return ToolKinematics(p=p, J=J, jdot_qd=jdot_qd)
 
+    def tool_kinematics_at_rest(self, q: ArrayLike) -> ToolKinematics:
+        """:meth:`tool_kinematics` at ``(q, 0)``: the same position and Jacobian (bitwise:
+        the same placements), ``jdot_qd`` zero, without the velocity pass (about a third of
+        the time; what a velocity-level CBF reads at every control step)."""
+        q = as_vector("q", q, N_JOINTS)
+        model, data, tool = self.model, self.data, self._tool_id
+        pin.forwardKinematics(model, data, q)
+        p = pin.updateFramePlacement(model, data, tool).translation.copy()
+        pin.computeJointJacobians(model, data)  # at the placements forwardKinematics left
+        J = pin.getFrameJacobian(model, data, tool, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
+        return ToolKinematics(p=p, J=J, jdot_qd=np.zeros(3))
+
     # -- control points ---------------------------------------------------------------------
     def point_frame_id(self, point: ControlPoint) -> int:
         """The frame whose origin is ``point``: its own frame if the offset is zero, else an
