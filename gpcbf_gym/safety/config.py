@@ -73,8 +73,9 @@ class FilterConfig:
             the exact posterior's; ``gpcbf-train`` turns it on.
         screen_after_qp: with ``screen``, run the screen on the control step after one whose
             torque the QP changed too (default True). False goes straight to the exact
-            posterior there: interventions come in runs (behind a learner the screen failed on
-            97 % of the steps after one), so the screen's cost on them buys nothing. The same
+            posterior there: interventions come in runs (behind random residuals on the gated
+            commander the screen let none of the steps after one through:
+            ``benchmarks/bench_learner_step.py``), so its cost on them buys nothing. The same
             torques without an online window; with one, the posterior that reads the window
             decides those steps instead of the screen, which does not (the step after the
             run's end screens again).
