@@ -15,11 +15,19 @@ agent step is 10 of them) and writes JSON. With ``--residual-scale S [--residual
 the env is ``gpcbf-train``'s residual interface (the agent's uniform random action a residual on the
 scripted commander, which drives to the goal), as in the gated runs of
 ``docs/safe_exploration.md``; ``--n-max N`` fits the GP on N training points instead of 400.
+``--variants`` picks variants (the unfiltered env always runs); ``--interleave`` steps their envs
+in turn with the same commands (each with its own copy of the GP), so that the machine's drift
+on this shared host hits them alike: the ratios are then steadier than one variant after
+another.
 
     python benchmarks/bench_learner_step.py           # about 2 min
     python benchmarks/bench_learner_step.py --smoke   # seconds
     python benchmarks/bench_learner_step.py --residual-scale 0.5 --residual-gate 0.1 \
         --out benchmarks/results/bench_learner_step_gated.json
+    python benchmarks/bench_learner_step.py --residual-scale 0.5 --residual-gate 0.1 \
+        --interleave --variants "exact, screened" \
+        "exact, screened, no screen after a QP step" \
+        --out benchmarks/results/bench_learner_step_gated_interleaved.json
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from gpcbf_gym.learning import AffineGPUncertainty, AnchoredConfig
+from gpcbf_gym.learning.affine_gp import AffineGP
 from gpcbf_gym.train import training_env_fn
 from gpcbf_gym.train_config import TrainConfig
 from gpcbf_gym.wrappers import find_safety_filter, make_gp_filter
@@ -60,32 +69,42 @@ NO_SCREEN_AFTER_QP = "no screen after a QP step"
 
 
 def _time_steps(
-    env: gym.Env[Any, Any], steps: int, seed: int
-) -> tuple[list[float], float, float | None]:
-    """Seconds per agent step for ``steps`` random velocity commands (after 50 untimed), the
-    share of the timed control steps the filter's screen let through, and the share of those
-    right after a step the filter changed that it did not let through (None: none such)."""
+    envs: list[gym.Env[Any, Any]], steps: int, seed: int
+) -> list[tuple[list[float], float, float | None]]:
+    """Per env of ``envs``: seconds per agent step for ``steps`` random velocity commands
+    (after 50 untimed; the same commands for every env, stepped in turn, the order rotating
+    so that no env always goes first), the share of the timed control steps the filter's
+    screen let through, and the share of those right after a step the filter changed that it
+    did not let through (None: none such)."""
     rng = np.random.default_rng(seed)
-    env.reset(seed=seed)
-    reports = _reports(env)
-    times = []
+    for env in envs:
+        env.reset(seed=seed)
+    reports = [_reports(env) for env in envs]
+    times: list[list[float]] = [[] for _ in envs]
     for k in range(50 + steps):
         if k == 50:
-            reports.clear()
+            for kept in reports:
+                kept.clear()
         action = rng.uniform(-1.0, 1.0, 6)
-        start = time.perf_counter()
-        _, _, terminated, truncated, _ = env.step(action)
-        if k >= 50:
-            times.append(time.perf_counter() - start)
-        if terminated or truncated:
-            env.reset()
-    screened = [r[0] for r in reports]
-    after = [now[0] for before, now in itertools.pairwise(reports) if before[1]]
-    return (
-        times,
-        float(np.mean(screened)) if screened else 0.0,
-        1.0 - float(np.mean(after)) if after else None,
-    )
+        for i in np.roll(np.arange(len(envs)), -k):
+            start = time.perf_counter()
+            _, _, terminated, truncated, _ = envs[i].step(action)
+            if k >= 50:
+                times[i].append(time.perf_counter() - start)
+            if terminated or truncated:
+                envs[i].reset()
+    out = []
+    for timed, kept in zip(times, reports, strict=True):
+        screened = [r[0] for r in kept]
+        after = [now[0] for before, now in itertools.pairwise(kept) if before[1]]
+        out.append(
+            (
+                timed,
+                float(np.mean(screened)) if screened else 0.0,
+                1.0 - float(np.mean(after)) if after else None,
+            )
+        )
+    return out
 
 
 def _reports(env: gym.Env[Any, Any]) -> list[tuple[bool, bool]]:
@@ -120,37 +139,67 @@ def main() -> None:
         "--residual-gate", type=float, default=0.0, help="gpcbf-train --residual-gate, m"
     )
     parser.add_argument(
+        "--variants",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="run only these variants (their names as in the table; 'none' is always run)",
+    )
+    parser.add_argument(
+        "--interleave",
+        action="store_true",
+        help="step every variant's env in turn, the same command for all, each with its own "
+        "copy of the GP (machine drift then hits them alike; default: one after another)",
+    )
+    parser.add_argument(
         "--out", type=Path, default=Path("benchmarks/results/bench_learner_step.json")
     )
     args = parser.parse_args()
+    unknown = sorted(set(args.variants or ()) - set(VARIANTS))
+    if unknown:
+        parser.error(f"unknown variants {unknown}; known: {sorted(VARIANTS)}")
     steps = 20 if args.smoke else args.steps
     residual = {"residual_scale": args.residual_scale, "residual_gate": args.residual_gate}
     config = TrainConfig(filter="gp", **residual)  # validates the residual options
     fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if args.smoke else {}
     if args.n_max is not None and not args.smoke:
         fit["n_max"] = args.n_max
-    rows = []
+    rows: list[dict[str, Any]] = []
     with threadpool_limits(1):
         fitted = make_gp_filter(
             gym.make(config.env), episodes=1 if args.smoke else 3, **fit
         ).filter.uncertainty
         assert isinstance(fitted, AffineGPUncertainty)
+        chosen = VARIANTS if args.variants is None else {n: VARIANTS[n] for n in args.variants}
         variants: dict[str, tuple[AffineGPUncertainty | None, bool]] = {"none": (None, False)}
-        for name, (approximation, screen) in VARIANTS.items():
-            model = AffineGPUncertainty(fitted.gp, fitted.k_delta, approximation=approximation)
+        for name, (approximation, screen) in chosen.items():
+            gp = AffineGP.from_state(fitted.gp.state()) if args.interleave else fitted.gp
+            model = AffineGPUncertainty(gp, fitted.k_delta, approximation=approximation)
             variants[name] = (model, screen)
-        for name, (model, screen) in tqdm(variants.items(), desc="variants"):
+
+        def make(name: str) -> gym.Env[Any, Any]:
+            model, screen = variants[name]
             run = TrainConfig(
                 filter="none" if model is None else "gp",
                 screen=screen,
                 screen_after_qp=NO_SCREEN_AFTER_QP not in name,
                 **residual,
             )
-            env = training_env_fn(run, model)()
-            timed, screened, unscreened_after_qp = _time_steps(env, steps, seed=0)
-            per_agent_step = np.array(timed)
-            env.close()
-            per_control = per_agent_step / config.action_repeat
+            return training_env_fn(run, model)()
+
+        if args.interleave:
+            envs = [make(name) for name in variants]
+            timings = _time_steps(envs, steps, seed=0)
+            for env in envs:
+                env.close()
+        else:
+            timings = []
+            for name in tqdm(variants, desc="variants"):
+                env = make(name)
+                timings += _time_steps([env], steps, seed=0)
+                env.close()
+        for name, (timed, screened, unscreened_after_qp) in zip(variants, timings, strict=True):
+            per_control = np.array(timed) / config.action_repeat
             rows.append(
                 {
                     "variant": name,
@@ -179,7 +228,8 @@ def main() -> None:
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     command = " ".join(["python benchmarks/bench_learner_step.py", *sys.argv[1:]])
-    args.out.write_text(json.dumps({"command": command, **residual, "rows": rows}, indent=2))
+    record = {"command": command, **residual, "interleaved": args.interleave, "rows": rows}
+    args.out.write_text(json.dumps(record, indent=2))
 
 
 if __name__ == "__main__":
