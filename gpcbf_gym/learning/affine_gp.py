@@ -457,8 +457,9 @@ class AffineGP:
         """``L^-1 c`` (6, N, n) for training-covariance columns ``c`` (6, N, n).
 
         One triangular product per output (BLAS ``dtrmm``): it reads only the triangle of
-        ``L^-1``, half the bytes of a full product, which is what the step's time is at
-        ``N`` in the hundreds (memory-bound; equal to the full product to rounding)."""
+        ``L^-1``, half the bytes of a full product (equal to it to rounding). For few columns
+        it is slow for its bytes (seven columns took 10 times one ``dtrmv`` with the matrix
+        warm in the cache): a query's own rows use :meth:`query_features`."""
         out = np.empty((N_JOINTS, self.n_train, c.shape[2]))
         for i, L_inv in enumerate(self._L_inv):
             # L_inv.T is a Fortran-ordered view of the upper triangle U = L^-T: U^T c = L^-1 c
