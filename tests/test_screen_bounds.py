@@ -7,6 +7,7 @@ exact filter's."""
 from __future__ import annotations
 
 import itertools
+from typing import Any
 
 import numpy as np
 import pytest
@@ -20,7 +21,7 @@ from gpcbf_gym.learning import (
 from gpcbf_gym.learning.affine_gp import KEPT_STATES, TORQUE_SCALES, AffineGP
 from gpcbf_gym.learning.gp import STATE_SCALES
 from gpcbf_gym.robot import TORQUE_LIMITS
-from gpcbf_gym.rollout import rollout
+from gpcbf_gym.rollout import Trajectory, rollout
 from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
 
 OFFSETS = (1e-4, 1e-3, 1e-2, 0.1, 1.0)
@@ -147,6 +148,29 @@ def test_bounded_walk_computes_no_kernel_values_at_the_training_points(
     assert np.all(oldest[1] > 0.0)  # pushed out: bounded from the nearest kept one
 
 
+def _noisy_closed_loop(env: UR3ObstacleEnv, seed: int) -> tuple[Trajectory, np.ndarray]:
+    """The planner's closed loop on the scenario of seed 3, and its nominal torques with noise
+    of 5 % of the limits (``seed``), clipped to the box."""
+    env.reset(seed=3)
+    trajectory = rollout(env, PlannerPIDPolicy.from_env(env))
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(0.0, 0.05, trajectory.u_nominal.shape) * TORQUE_LIMITS
+    return trajectory, np.clip(trajectory.u_nominal + noise, -TORQUE_LIMITS, TORQUE_LIMITS)
+
+
+def _window_free_filter(
+    env: UR3ObstacleEnv, affine: AffineGPUncertainty, **config: Any
+) -> GPHOCBFFilter:
+    """A filter on a fresh copy of ``affine``'s GP without an online window."""
+    return GPHOCBFFilter(
+        env.nominal_model,
+        [env.obstacle],
+        AffineGPUncertainty(_fresh(affine.gp)),
+        FilterConfig(online_window=0, **config),
+        env.control_dt,
+    )
+
+
 @pytest.mark.parametrize("centre", ["nominal", "origin"])
 def test_screened_filter_on_a_closed_loop_returns_the_exact_filters_torques(
     payload_env: UR3ObstacleEnv, payload_affine: AffineGPUncertainty, centre: str
@@ -155,22 +179,12 @@ def test_screened_filter_on_a_closed_loop_returns_the_exact_filters_torques(
     steps with the mean bounded, and every torque is the unscreened exact filter's, with the
     bound centred at the nominal torque (the default) or at zero (the per-coefficient
     bounds)."""
-    payload_env.reset(seed=3)
-    trajectory = rollout(payload_env, PlannerPIDPolicy.from_env(payload_env))
-    rng = np.random.default_rng(5)
-    torques = trajectory.u_nominal + rng.normal(0.0, 0.05, trajectory.u_nominal.shape) * (
-        TORQUE_LIMITS
+    trajectory, clipped = _noisy_closed_loop(payload_env, seed=5)
+    exact, screened = (
+        _window_free_filter(payload_env, payload_affine, screen=screen, bound_centre=centre)
+        for screen in (False, True)
     )
-    make = lambda screen: GPHOCBFFilter(  # noqa: E731
-        payload_env.nominal_model,
-        [payload_env.obstacle],
-        AffineGPUncertainty(_fresh(payload_affine.gp)),
-        FilterConfig(online_window=0, screen=screen, bound_centre=centre),
-        payload_env.control_dt,
-    )
-    exact, screened = make(False), make(True)
     counts: dict[tuple[int | None, bool | None], int] = {}
-    clipped = np.clip(torques, -TORQUE_LIMITS, TORQUE_LIMITS)
     for x, u_nom in zip(trajectory.x, clipped, strict=True):
         u_exact, r_exact = exact.filter(x, u_nom)
         u_screen, r_screen = screened.filter(x, u_nom)
@@ -191,22 +205,11 @@ def test_no_screen_after_a_qp_step_gives_the_same_torques_without_a_window(
     """``screen_after_qp=False``: on the call after one whose QP changed the torque the screen
     does not run (the report says unscreened), on the call after an unchanged one it does
     again, and without an online window every torque is the screening filter's."""
-    payload_env.reset(seed=3)
-    trajectory = rollout(payload_env, PlannerPIDPolicy.from_env(payload_env))
-    rng = np.random.default_rng(6)
-    torques = np.clip(
-        trajectory.u_nominal + rng.normal(0.0, 0.05, trajectory.u_nominal.shape) * TORQUE_LIMITS,
-        -TORQUE_LIMITS,
-        TORQUE_LIMITS,
+    trajectory, torques = _noisy_closed_loop(payload_env, seed=6)
+    screening, skipping = (
+        _window_free_filter(payload_env, payload_affine, screen=True, screen_after_qp=after)
+        for after in (True, False)
     )
-    make = lambda after: GPHOCBFFilter(  # noqa: E731
-        payload_env.nominal_model,
-        [payload_env.obstacle],
-        AffineGPUncertainty(_fresh(payload_affine.gp)),
-        FilterConfig(online_window=0, screen=True, screen_after_qp=after),
-        payload_env.control_dt,
-    )
-    screening, skipping = make(True), make(False)
     previous = False
     skipped = screened = 0
     for x, u_nom in zip(trajectory.x, torques, strict=True):

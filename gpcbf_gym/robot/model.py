@@ -187,8 +187,8 @@ class RobotModel:
 
     def tool_kinematics_at_rest(self, q: ArrayLike) -> ToolKinematics:
         """:meth:`tool_kinematics` at ``(q, 0)``: the same position and Jacobian (bitwise:
-        the same placements), ``jdot_qd`` zero, without the velocity pass (about a third of
-        the time; what a velocity-level CBF reads at every control step)."""
+        the same placements), ``jdot_qd`` zero, without the velocity pass (what a
+        velocity-level CBF reads at every control step)."""
         q = as_vector("q", q, N_JOINTS)
         model, data, tool = self.model, self.data, self._tool_id
         pin.forwardKinematics(model, data, q)
