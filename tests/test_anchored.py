@@ -27,6 +27,7 @@ from gpcbf_gym.learning import (
     with_posterior,
 )
 from gpcbf_gym.learning.affine_gp import STATE_SCALES, AffinePosterior
+from gpcbf_gym.learning.anchored import predicted_state
 from gpcbf_gym.learning.conditioning import ConditioningWindow
 from gpcbf_gym.learning.model_file import read_model_file, write_model_file
 from gpcbf_gym.rollout import rollout
@@ -147,6 +148,38 @@ def test_a_worker_thread_changes_no_answer_and_pickles(
     assert differs  # the lag does change which basis answers
     second.reset()
     assert second.refreshes == 0 and second.n_features == 0
+
+
+def test_predicted_state_extrapolates_a_quadratic_exactly() -> None:
+    rng = np.random.default_rng(3)
+    x0, v, a = rng.normal(size=(3, 12))
+    path = [x0 + k * v + 0.5 * k**2 * a for k in range(3)]
+    np.testing.assert_allclose(predicted_state(path, 7), x0 + 9 * v + 40.5 * a, rtol=1e-12)
+    np.testing.assert_array_equal(predicted_state(path, 0), path[-1])
+    np.testing.assert_allclose(predicted_state(path[:2], 4), path[1] + 4 * (path[1] - path[0]))
+    np.testing.assert_array_equal(predicted_state(path[:1], 4), path[0])
+
+
+def test_a_lagged_anchor_sits_where_the_state_is_when_it_arrives(
+    affine: AffineGPUncertainty, path: np.ndarray
+) -> None:
+    """On a path quadratic in the query index the state predicted ``lag`` queries ahead is the
+    state at the query that takes the anchor in: the posterior there is exact (but for the
+    basis' dropped near-null directions), and never below the exact anywhere."""
+    lag, start = 6, path[40]
+    step = np.r_[[0.004] * 6, [0.03] * 6]
+    curve = np.array([start + k * step + 0.5 * k**2 * 1e-3 * step for k in range(40)])
+    config = AnchoredConfig(anchors=2, refresh_steps=8, refresh_distance=100.0, lag=lag)
+    projection = AnchoredProjection(affine.gp, config)
+    exact_at_arrival = []
+    for k, x in enumerate(curve):
+        refreshes = projection.refreshes
+        approx, exact = projection.posterior(x), affine.gp.posterior(x)
+        if projection.refreshes > refreshes and k > 0:  # a predicted anchor arrived
+            exact_at_arrival.append(k)
+            np.testing.assert_allclose(approx.cov, exact.cov, rtol=1e-6, atol=1e-12)
+        assert _excess(approx, exact) >= -1e-9
+    assert exact_at_arrival == [8 + lag, 16 + lag, 24 + lag, 32 + lag]  # asked every 8
 
 
 def test_window_on_top_stays_sound(

@@ -39,11 +39,11 @@ from __future__ import annotations
 
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg.blas import dtrmm
+from scipy.linalg.blas import dtrmv
 
 from gpcbf_gym.learning.gp import STATE_SCALES, checked_array
 from gpcbf_gym.robot._validate import positive
@@ -58,6 +58,17 @@ REFRESH_METRICS = ("scaled", "kernel")
 """``AnchoredConfig.refresh_metric``: how far the state is from the newest anchor."""
 POSTERIORS = ("exact", "anchored")
 """``AffineGPUncertainty.posterior``: the exact posterior, or :class:`AnchoredProjection`."""
+
+
+class _Anchor(NamedTuple):
+    state: NDArray[np.float64]  # (12,) scaled
+    B: NDArray[np.float64]  # (6, N, 7) A^-1 C^T
+    V: NDArray[np.float64]  # (6, N, 7) L^-1 C^T
+
+
+class _Basis(NamedTuple):
+    anchors: list[_Anchor]
+    BRt: NDArray[np.float64]  # (6, r, N)
 
 
 @dataclass(frozen=True)
@@ -79,8 +90,11 @@ class AnchoredConfig:
         lag: 0: a new anchor's ``O(N^2)`` product is computed at once, in the query that asks
             for it; ``lag > 0``: in a worker thread, and the basis takes it in at the
             ``lag``-th query after (waiting for it then if need be), so that the control loop
-            does not pay for it while the other core does. Which basis answers which query
-            depends on the queries alone, never on timing: runs stay reproducible.
+            does not pay for it while the other core does. The anchor is then placed at the
+            state **predicted** for that query (:func:`predicted_state`: the last three
+            queries extrapolated ``lag`` queries ahead), not at the state that asked for it,
+            which the trajectory has left by then. Which basis answers which query depends on
+            the queries alone, never on timing: runs stay reproducible.
     """
 
     anchors: int = 3
@@ -118,6 +132,21 @@ class AnchoredConfig:
         }
 
 
+def predicted_state(history: list[NDArray[np.float64]], lead: int) -> NDArray[np.float64]:
+    """The state ``lead`` queries after the last of ``history`` (the last states asked about,
+    oldest first, at least one), extrapolated from the last three by Newton's backward formula,
+    ``x + lead d1 + lead (lead + 1) d2 / 2`` with ``d1 = x_t - x_t-1`` and
+    ``d2 = x_t - 2 x_t-1 + x_t-2`` (exact on a quadratic; fewer terms with fewer states). Any
+    anchor keeps the posterior sound; a predicted one is near the states the basis will answer
+    for (docs/speed.md, "Predicted anchors")."""
+    x = history[-1]
+    if lead == 0 or len(history) == 1:
+        return x
+    d1 = x - history[-2]
+    d2 = x - 2.0 * history[-2] + history[-3] if len(history) >= 3 else 0.0 * d1
+    return np.asarray(x + lead * d1 + 0.5 * lead * (lead + 1) * d2)
+
+
 class AnchoredProjection:
     """The Galerkin posterior of an :class:`~gpcbf_gym.learning.affine_gp.AffineGP` on the
     basis ``A^-1 C(z)^T`` of recent anchor states (module docstring).
@@ -150,12 +179,12 @@ class AnchoredProjection:
         """Forget the anchors (the next query becomes the first)."""
         self._wait()
         n = self.gp.n_train
-        self._anchors: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []  # (C, B)
+        self._anchors: list[_Anchor] = []
         self._newest: NDArray[np.float64] | None = None  # the last anchor asked for, scaled
+        self._history: list[NDArray[np.float64]] = []  # the last three states asked, scaled
         self._since = 0
         self._queries = 0
-        self._pending: tuple[int, NDArray[np.float64], Future[Any] | NDArray[np.float64]] | None
-        self._pending = None  # (due query, C, B or its future)
+        self._pending: tuple[int, Future[_Basis] | _Basis] | None = None  # (due query, basis)
         self._BRt = np.zeros((N_JOINTS, 0, n))
         self._last: tuple[bytes, tuple[Any, Any, Any]] | None = None
         self.refreshes = 0
@@ -172,8 +201,8 @@ class AnchoredProjection:
     def _wait(self) -> None:
         """Finish a pending anchor's product (it keeps its due query)."""
         pending = getattr(self, "_pending", None)
-        if pending is not None and isinstance(pending[2], Future):
-            self._pending = (pending[0], pending[1], pending[2].result())
+        if pending is not None and isinstance(pending[1], Future):
+            self._pending = (pending[0], pending[1].result())
 
     def kernel_rows(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """``c_ij = [y_aj k_ij(x, x_a)]_a`` (6, 7, N) at state ``x`` (12,): the GP's own
@@ -200,6 +229,7 @@ class AnchoredProjection:
         self._queries += 1
         self._since += 1
         scaled = x / STATE_SCALES
+        self._history = [*self._history[-2:], scaled]
         if self._pending is not None and self._queries >= self._pending[0]:
             self._install()
         if self._pending is None and (
@@ -207,7 +237,7 @@ class AnchoredProjection:
             or self._since >= self.config.refresh_steps
             or self._distance(scaled - self._newest) > self.config.refresh_distance
         ):
-            self._request(scaled, C)
+            self._request(C)
         rows = (self.gp.normalised_query(x), C, self.features(C.transpose(0, 2, 1)))
         self._last = (key, rows)
         return rows
@@ -222,47 +252,66 @@ class AnchoredProjection:
         """(6, r, n) projected features of training-covariance columns ``c`` (6, N, n)."""
         return np.asarray(self._BRt @ c)
 
-    def _request(self, scaled: NDArray[np.float64], C: NDArray[np.float64]) -> None:
-        """A new anchor at this state: its ``O(N^2)`` product ``B = A^-1 C^T`` now (``lag =
-        0``, taken in at once) or in the worker thread (taken in ``lag`` queries later)."""
-        self._newest, self._since = scaled, 0
+    def _request(self, C: NDArray[np.float64]) -> None:
+        """A new anchor: with ``lag = 0`` (or no basis yet) at this state, whose rows ``C``
+        (6, 7, N) are at hand, computed and taken in at once; else at the state predicted for
+        the ``lag``-th query from now, its kernel rows, ``O(N^2)`` product and new basis
+        computed in the worker thread and taken in at that query."""
         lag = self.config.lag
+        kept = self._anchors[-(self.config.anchors - 1) :] if self.config.anchors > 1 else []
+        self._since = 0
         if lag == 0 or not self._anchors:  # the first anchor at once: no basis to use before
-            self._pending = (self._queries, C, self._product(C))
+            self._newest = self._history[-1]
+            self._pending = (self._queries, self._basis(kept, self._history[-1], C))
             self._install()
             return
+        target = predicted_state(self._history, lag)
+        self._newest = target
         pool = self._pool
         if pool is None:
             pool = self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="anchored")
-        self._pending = (self._queries + lag, C, pool.submit(self._product, C))
+        self._pending = (self._queries + lag, pool.submit(self._basis, kept, target, None))
 
-    def _product(self, C: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``[B, V]`` (6, N, 14): ``V = L^-1 C^T`` (whitened) and ``B = L^-T V = A^-1 C^T``."""
-        out = np.empty((N_JOINTS, self.gp.n_train, 2 * self.gp.n_coefficients))
-        for i, L_inv in enumerate(self.gp.L_inv):  # triangular products: half of a full one
-            upper = L_inv.T  # a Fortran-ordered view of L^-1: the upper triangle U = L^-T
-            V = dtrmm(1.0, upper, np.asfortranarray(C[i].T), side=0, lower=0, trans_a=1)
-            out[i, :, 7:] = V  # U^T C^T = L^-1 C^T
-            out[i, :, :7] = dtrmm(1.0, upper, V, side=0, lower=0, trans_a=0)  # U V = L^-T V
-        return out
-
-    def _install(self) -> None:
-        """Take the pending anchor into the basis: the Gram of the kept anchors and its
-        truncated eigenbasis."""
-        self._wait()
-        assert self._pending is not None
-        _, C, B = self._pending
-        assert not isinstance(B, Future)
-        self._pending = None
-        self._anchors = [*self._anchors, (C, B)][-self.config.anchors :]
-        Bz = np.concatenate([b[:, :, :7] for _, b in self._anchors], axis=2)  # (6, N, r)
-        Vz = np.concatenate([b[:, :, 7:] for _, b in self._anchors], axis=2)  # (6, N, r)
+    def _basis(
+        self, kept: list[_Anchor], scaled: NDArray[np.float64], C: NDArray[np.float64] | None
+    ) -> _Basis:
+        """The basis of the ``kept`` anchors and a new one at state ``scaled`` (12,) (scaled
+        units; its rows ``C`` if known): the new anchor's product, the Gram of all and its
+        truncated eigenbasis, ``R^T B^T`` (6, r, N). Reads the GP's factors, changes nothing:
+        safe in the worker thread."""
+        if C is None:
+            C = self.gp.query_covariances(scaled * STATE_SCALES)
+        anchors = [*kept, _Anchor(scaled, *self._product(C))]
+        Bz = np.concatenate([a.B for a in anchors], axis=2)  # (6, N, r)
+        Vz = np.concatenate([a.V for a in anchors], axis=2)  # (6, N, r)
         G = Vz.transpose(0, 2, 1) @ Vz  # B^T A B in the exact path's metric: a Gram, PSD
         w, U = np.linalg.eigh(G)  # ascending, per output
         keep = w > self.config.rtol * w[:, -1:]
         root = np.where(keep, 1.0 / np.sqrt(np.where(keep, w, 1.0)), 0.0)  # dropped: 0
         R = U * root[:, None, :]  # (6, r, r): G^+ = R R^T on the kept eigenvectors
-        self._BRt = np.ascontiguousarray((Bz @ R).transpose(0, 2, 1))  # (6, r, N)
+        return _Basis(anchors, np.ascontiguousarray((Bz @ R).transpose(0, 2, 1)))
+
+    def _product(self, C: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``B = A^-1 C^T`` and ``V = L^-1 C^T`` (each (6, N, 7)) of rows ``C`` (6, 7, N):
+        ``V`` as the exact path forms it (:meth:`~gpcbf_gym.learning.affine_gp.AffineGP.
+        query_features`), ``B = L^-T V`` one triangular matrix-vector product per column
+        (BLAS ``dtrmv``: with seven columns faster than ``dtrmm``)."""
+        V = self.gp.query_features(C)
+        B = np.empty_like(V)
+        for i, L_inv in enumerate(self.gp.L_inv):
+            upper = L_inv.T  # a Fortran-ordered view of the upper triangle U = L^-T
+            for j in range(V.shape[2]):
+                B[i, :, j] = dtrmv(upper, V[i, :, j], lower=0, trans=0)
+        return B, V
+
+    def _install(self) -> None:
+        """Take the pending basis in (the kept anchors and the new one)."""
+        self._wait()
+        assert self._pending is not None
+        basis = self._pending[1]
+        assert not isinstance(basis, Future)
+        self._pending = None
+        self._anchors, self._BRt = basis.anchors, basis.BRt
         self.refreshes += 1
         self.version += 1
 
