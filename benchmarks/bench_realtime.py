@@ -26,7 +26,7 @@ over the steps where the filter changed the torque, the share of steps answered 
 and for gp the ratio (min, median, p90, max) and the mean correction over the exact's. Prints a
 markdown table and writes JSON.
 
-    python benchmarks/bench_realtime.py                      # N = 1000 and 4000, ~25 min
+    python benchmarks/bench_realtime.py --sizes 1000         # about 6 min here
     python benchmarks/bench_realtime.py --smoke              # N = 200, 300 steps, ~1 min
     python benchmarks/bench_realtime.py --posterior anchored --sizes 1000
 """
@@ -258,12 +258,10 @@ def main() -> None:
             if args.lag is not None and model.approximation is not None:
                 lagged = replace(model.approximation, lag=args.lag)
                 model = AffineGPUncertainty(model.gp, model.k_delta, approximation=lagged)
-            for mode in ("gp", "oracle"):
+            modes = ("gp", "oracle") if n == sizes[0] else ("gp",)  # the oracle has no N
+            for mode in modes:
                 result = _episode(scene, mode, model if mode == "gp" else None, config, steps)
                 rows.append({"scene": scene_name, "N": n, "filter": mode, **result})
-            if n == sizes[0]:  # the oracle does not depend on N
-                continue
-            rows.pop()
     print(_table(rows))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     payload = {

@@ -61,7 +61,6 @@ POSTERIORS = ("exact", "anchored")
 
 
 class _Anchor(NamedTuple):
-    state: NDArray[np.float64]  # (12,) scaled
     B: NDArray[np.float64]  # (6, N, 7) A^-1 C^T
     V: NDArray[np.float64]  # (6, N, 7) L^-1 C^T
 
@@ -143,7 +142,9 @@ def predicted_state(history: list[NDArray[np.float64]], lead: int) -> NDArray[np
     if lead == 0 or len(history) == 1:
         return x
     d1 = x - history[-2]
-    d2 = x - 2.0 * history[-2] + history[-3] if len(history) >= 3 else 0.0 * d1
+    if len(history) == 2:
+        return np.asarray(x + lead * d1)
+    d2 = d1 - (history[-2] - history[-3])
     return np.asarray(x + lead * d1 + 0.5 * lead * (lead + 1) * d2)
 
 
@@ -276,12 +277,12 @@ class AnchoredProjection:
         self, kept: list[_Anchor], scaled: NDArray[np.float64], C: NDArray[np.float64] | None
     ) -> _Basis:
         """The basis of the ``kept`` anchors and a new one at state ``scaled`` (12,) (scaled
-        units; its rows ``C`` if known): the new anchor's product, the Gram of all and its
-        truncated eigenbasis, ``R^T B^T`` (6, r, N). Reads the GP's factors, changes nothing:
-        safe in the worker thread."""
+        units; its rows ``C`` if known, else computed here): the new anchor's product, the
+        Gram of all and its truncated eigenbasis, ``R^T B^T`` (6, r, N). Reads the GP's
+        factors, changes nothing: safe in the worker thread."""
         if C is None:
             C = self.gp.query_covariances(scaled * STATE_SCALES)
-        anchors = [*kept, _Anchor(scaled, *self._product(C))]
+        anchors = [*kept, _Anchor(*self._product(C))]
         Bz = np.concatenate([a.B for a in anchors], axis=2)  # (6, N, r)
         Vz = np.concatenate([a.V for a in anchors], axis=2)  # (6, N, r)
         G = Vz.transpose(0, 2, 1) @ Vz  # B^T A B in the exact path's metric: a Gram, PSD
