@@ -14,7 +14,8 @@ For a sphere with centre ``p_o`` and radius ``r`` and the tool point ``p(q)``:
 
 A control point of radius ``rho`` on the arm (:class:`gpcbf_gym.robot.ControlPoint`) has the
 same barrier with the sphere inflated by ``rho`` and its own ``p``, ``J``, ``Jdot qd``:
-:func:`pair_terms` gives one set of terms per (point, obstacle) pair, point-major.
+:func:`pair_arrays` gives the terms of every (point, obstacle) pair, point-major, as arrays in
+one vectorised pass (:func:`pair_terms`: the same as objects).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.robot._validate import positive
-from gpcbf_gym.robot.model import ToolKinematics
+from gpcbf_gym.robot.model import PointsKinematics, ToolKinematics
 from gpcbf_gym.robot.points import ControlPoint
 
 MAX_OBSTACLES = 8
@@ -142,20 +143,71 @@ def sphere_terms(
     return a, b, a @ qd, h
 
 
+@functools.lru_cache(maxsize=64)
+def point_radii(points: tuple[ControlPoint, ...]) -> NDArray[np.float64]:
+    """The radii (n,) m of ``points`` as a read-only array, made once per tuple of points."""
+    radii = np.array([point.radius for point in points], dtype=np.float64)
+    radii.flags.writeable = False
+    return radii
+
+
+def pair_arrays(
+    centres: NDArray[np.float64],
+    radii: NDArray[np.float64],
+    ball_radii: NDArray[np.float64],
+    kinematics: PointsKinematics,
+    qd: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`barrier_terms` of every (point, sphere) pair in one vectorised pass, point-major
+    (the first point with every sphere first), each sphere inflated by the point's ball radius:
+    for centres (k, 3) m, radii (k,) m, ball radii (n,) m, the points' stacked kinematics and
+    ``qd`` (6,) rad/s, ``(a (n k, 6), b, bd, h (n k,))``."""
+    n, k = len(ball_radii), len(radii)
+    offsets = kinematics.p[:, None, :] - centres[None, :, :]  # (n, k, 3)
+    a = 2.0 * np.matmul(offsets, kinematics.J).reshape(n * k, -1)  # (n, k, 6) -> (n k, 6)
+    velocity = kinematics.J @ qd  # (n, 3)
+    speed2 = np.add.reduce(velocity * velocity, axis=1)  # (n,)
+    curvature = np.matmul(offsets, kinematics.jdot_qd[:, :, None])[:, :, 0]  # (n, k)
+    h = 2.0 * (speed2[:, None] + curvature)
+    reach = radii[None, :] + ball_radii[:, None]
+    b = np.add.reduce(offsets * offsets, axis=2) - reach * reach
+    return a, b.reshape(n * k), a @ qd, h.reshape(n * k)
+
+
 def pair_terms(
     obstacles: Sequence[Sphere],
     points: Sequence[ControlPoint],
-    kinematics: Sequence[ToolKinematics],
+    kinematics: Sequence[ToolKinematics] | PointsKinematics,
     qd: ArrayLike,
 ) -> tuple[BarrierTerms, ...]:
     """The barrier terms of every (point, obstacle) pair, point-major (``points[0]`` with every
     obstacle first), each obstacle inflated by the point's radius; ``kinematics[i]`` is
-    ``points[i]``'s."""
-    return tuple(
-        barrier_terms(sphere.inflated(point.radius), kin, qd)
-        for point, kin in zip(points, kinematics, strict=True)
-        for sphere in obstacles
+    ``points[i]``'s (or the points' stacked kinematics). :func:`pair_arrays` as objects."""
+    if not isinstance(kinematics, PointsKinematics):
+        kinematics = PointsKinematics.stack(kinematics)
+    if len(kinematics) != len(points):
+        raise ValueError(f"{len(points)} points but kinematics of {len(kinematics)}")
+    a, b, bd, h = pair_arrays(
+        *sphere_arrays(tuple(obstacles)),
+        point_radii(tuple(points)),
+        kinematics,
+        np.asarray(qd, dtype=np.float64),
     )
+    return tuple(
+        BarrierTerms(b=float(b[i]), a=a[i], bd=float(bd[i]), h=float(h[i])) for i in range(len(b))
+    )
+
+
+def pair_barriers(
+    obstacles: Sequence[Sphere], points: Sequence[ControlPoint], positions: ArrayLike
+) -> NDArray[np.float64]:
+    """(n_points, n_obstacles) barrier ``b`` of each point's ball against each sphere, m^2
+    (negative: inside), for point positions (n_points, 3) m, in one vectorised pass."""
+    centres, radii = sphere_arrays(tuple(obstacles))
+    positions = np.asarray(positions, dtype=np.float64).reshape(len(points), 3)
+    offsets = positions[:, None, :] - centres[None, :, :]
+    reach = radii[None, :] + point_radii(tuple(points))[:, None]
+    return np.add.reduce(offsets * offsets, axis=2) - reach * reach
 
 
 def pair_distances(
@@ -163,13 +215,10 @@ def pair_distances(
 ) -> NDArray[np.float64]:
     """(n_points, n_obstacles) signed distance from each point's ball to each sphere, m
     (negative: inside), for point positions (n_points, 3) m."""
+    centres, radii = sphere_arrays(tuple(obstacles))
     positions = np.asarray(positions, dtype=np.float64).reshape(len(points), 3)
-    return np.array(
-        [
-            [sphere.surface_distance(p) - point.radius for sphere in obstacles]
-            for point, p in zip(points, positions, strict=True)
-        ]
-    ).reshape(len(points), len(obstacles))
+    gaps = np.linalg.norm(positions[:, None, :] - centres[None, :, :], axis=2)
+    return gaps - radii[None, :] - point_radii(tuple(points))[:, None]
 
 
 def spheres_from(name: str, value: Any) -> tuple[Sphere, ...]:

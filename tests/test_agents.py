@@ -18,9 +18,9 @@ from gpcbf_gym.agents import (
     minimum_jerk,
 )
 from gpcbf_gym.agents.planner import Plan
-from gpcbf_gym.barrier import Sphere
+from gpcbf_gym.barrier import Sphere, barrier_terms
 from gpcbf_gym.envs import HOME_Q, TrackTask, UR3ObstacleEnv
-from gpcbf_gym.robot import TORQUE_LIMITS, RobotModel
+from gpcbf_gym.robot import TORQUE_LIMITS, UR3_CONTROL_POINTS, RobotModel
 from gpcbf_gym.rollout import rollout, summarise
 
 
@@ -102,9 +102,8 @@ def test_safe_velocity_by_daqp_equals_the_cvxpy_reference(robot: RobotModel) -> 
     solved = 0
     for _ in range(40):
         qd_des = rng.normal(0.0, 2.0, 6)
-        rows = planner._pairs(q)
-        A = np.array([row.a for row in rows])
-        rhs = -planner.config.alpha * np.array([row.b for row in rows])
+        A, b = planner._constraint(q)
+        rhs = -planner.config.alpha * b
         clipped = np.clip(qd_des, -planner._limits, planner._limits)
         if np.all(A @ clipped >= rhs):
             continue
@@ -119,9 +118,12 @@ def test_safe_velocity_by_daqp_equals_the_cvxpy_reference(robot: RobotModel) -> 
 
 
 def test_planning_rows_are_the_barrier_terms_a_and_b(robot: RobotModel) -> None:
-    """The shield's lean rows (position and Jacobian only, no other barrier term) are exactly
-    ``barrier_terms``' ``a`` and ``b`` at every sphere, bit for bit: the same QP as before."""
+    """The shield's lean rows (position and Jacobian only, no other barrier term) are
+    ``barrier_terms``' ``a`` and ``b`` at every sphere, for the tool alone and for control
+    points (each sphere inflated by the point's radius, point-major), to rounding."""
     rng = np.random.default_rng(5)
+    points = tuple(UR3_CONTROL_POINTS.values())[:3]
+    zero = np.zeros(6)
     for _ in range(20):
         q = HOME_Q + rng.normal(0.0, 0.4, 6)
         p = robot.tool_position(q)
@@ -131,10 +133,21 @@ def test_planning_rows_are_the_barrier_terms_a_and_b(robot: RobotModel) -> None:
         ]
         planner = CBFVelocityPlanner(robot, spheres)
         A, b = planner._constraint(q)
-        rows = planner._pairs(q)
+        rows = [barrier_terms(s, robot.tool_kinematics(q, zero), zero) for s in spheres]
         assert A.shape == (2, 6) and b.shape == (2,)
-        assert np.array_equal(A, np.array([row.a for row in rows]))
-        assert np.array_equal(b, np.array([row.b for row in rows]))
+        np.testing.assert_allclose(A, np.array([row.a for row in rows]), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(b, np.array([row.b for row in rows]), rtol=1e-12, atol=1e-15)
+        with_points = CBFVelocityPlanner(robot, spheres, points=points)
+        A, b = with_points._constraint(q)
+        rows = [
+            barrier_terms(s.inflated(point.radius), kin, zero)
+            for point, kin in zip(points, robot.points_kinematics(q, zero, points), strict=True)
+            for s in spheres
+        ]
+        assert A.shape == (6, 6) and b.shape == (6,)
+        np.testing.assert_allclose(A, np.array([row.a for row in rows]), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(b, np.array([row.b for row in rows]), rtol=1e-12, atol=1e-15)
+        assert with_points._barriers(q, p) == pytest.approx(b.tolist(), rel=1e-12, abs=1e-15)
 
 
 def test_infeasible_step_is_flagged_and_best_effort(robot: RobotModel) -> None:

@@ -9,7 +9,15 @@ import numpy as np
 import pytest
 
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.barrier import Sphere, pair_distances, pair_terms
+from gpcbf_gym.barrier import (
+    Sphere,
+    barrier_terms,
+    pair_arrays,
+    pair_distances,
+    pair_terms,
+    point_radii,
+    sphere_arrays,
+)
 from gpcbf_gym.envs import UR3ObstacleEnv
 from gpcbf_gym.eval_config import EvalConfig
 from gpcbf_gym.evaluate import evaluate
@@ -87,6 +95,36 @@ def test_pairs_are_point_major_with_inflated_spheres() -> None:
     distances = pair_distances(spheres, points, [k.p for k in kinematics])
     assert distances.shape == (2, 2)
     assert distances[1, 0] == pytest.approx(spheres[0].surface_distance(kinematics[1].p) - 0.035)
+
+
+def test_vectorised_pairs_equal_the_terms_pair_by_pair() -> None:
+    """``pair_arrays`` (one pass for all pairs) gives every pair's ``a``, ``b``, ``bd``, ``h``
+    of ``barrier_terms`` on the inflated sphere, point-major, at moving states; the stacked
+    kinematics' tool row is ``tool_kinematics``' (Jacobians taken after the velocity pass)."""
+    robot = RobotModel()
+    points = list(UR3_CONTROL_POINTS.values())
+    rng = np.random.default_rng(11)
+    centres = rng.uniform(-0.3, 0.4, (3, 3))
+    spheres = [Sphere(tuple(c), r) for c, r in zip(centres, (0.03, 0.05, 0.08), strict=True)]
+    for _ in range(10):
+        q, qd = Q + rng.normal(0.0, 0.5, 6), rng.normal(0.0, 1.0, 6)
+        stacked = robot.points_arrays(q, qd, points)
+        each = robot.points_kinematics(q, qd, points)
+        a, b, bd, h = pair_arrays(
+            *sphere_arrays(tuple(spheres)), point_radii(tuple(points)), stacked, qd
+        )
+        assert a.shape == (15, 6) and b.shape == bd.shape == h.shape == (15,)
+        tool = robot.tool_kinematics(q, qd)
+        np.testing.assert_allclose(stacked.p[0], tool.p, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(stacked.J[0], tool.J, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(stacked.jdot_qd[0], tool.jdot_qd, rtol=0, atol=1e-14)
+        for i, (point, kin) in enumerate(zip(points, each, strict=True)):
+            for j, sphere in enumerate(spheres):
+                want = barrier_terms(sphere.inflated(point.radius), kin, qd)
+                row = 3 * i + j
+                np.testing.assert_allclose(a[row], want.a, rtol=1e-12, atol=1e-14)
+                for got, value in ((b, want.b), (bd, want.bd), (h, want.h)):
+                    assert got[row] == pytest.approx(value, rel=1e-12, abs=1e-14)
 
 
 def test_tool_only_rows_equal_the_rows_without_points() -> None:

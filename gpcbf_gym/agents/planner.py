@@ -34,7 +34,7 @@ import daqp
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym.barrier import BarrierTerms, Sphere, barrier_terms, pair_terms
+from gpcbf_gym.barrier import Sphere, pair_arrays, point_radii, sphere_arrays
 from gpcbf_gym.robot._validate import as_vector, positive
 from gpcbf_gym.robot.limits import N_JOINTS, VELOCITY_LIMITS
 from gpcbf_gym.robot.model import RobotModel, ToolKinematics
@@ -148,46 +148,36 @@ class CBFVelocityPlanner:
             self._n_rows = rows
             self._build_problems()
 
-    def _pairs(self, q: NDArray[np.float64]) -> tuple[BarrierTerms, ...]:
-        """Barrier terms of every row at ``q`` (joint speeds zero: ``a`` and ``b`` only)."""
-        zero = np.zeros(N_JOINTS)
-        if self.points is None:
-            kinematics = self.robot.tool_kinematics(q, zero)
-            return tuple(barrier_terms(s, kinematics, zero) for s in self.obstacles)
-        many = self.robot.points_kinematics(q, zero, self.points)
-        return pair_terms(self.obstacles, self.points, many, zero)
-
     def _constraint(
         self, q: NDArray[np.float64], kinematics: ToolKinematics | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The planning QP's rows at ``q``: ``grad_b`` (k, 6) m^2/rad and ``b`` (k,) m^2 of
-        every row (:meth:`_pairs`' ``a`` and ``b``, the same numbers). For the tool point alone
-        only the position and the Jacobian are read (``kinematics``, the tool's at ``q`` with
-        zero joint speeds, if the caller has them) and no other barrier term is formed: the
-        velocity shield asks at every control step."""
+        every row, point-major, from the filter's vectorised barrier terms with the joint speeds
+        zero (:func:`~gpcbf_gym.barrier.pair_arrays`; for the tool point alone only its
+        position and Jacobian are read, ``kinematics`` if the caller has them at ``q``: the
+        velocity shield asks at every control step)."""
+        centres, radii = sphere_arrays(self._obstacles)
         if self.points is not None:
-            rows = self._pairs(q)
-            return np.array([row.a for row in rows]), np.array([row.b for row in rows])
+            stacked = self.robot.points_arrays(q, np.zeros(N_JOINTS), self.points)
+            A, b, _, _ = pair_arrays(
+                centres, radii, point_radii(self.points), stacked, np.zeros(N_JOINTS)
+            )
+            return A, b
         if kinematics is None:
             kinematics = self.robot.tool_kinematics_at_rest(q)
-        A = np.empty((len(self._obstacles), N_JOINTS))
-        b = np.empty(len(self._obstacles))
-        for i, sphere in enumerate(self._obstacles):  # barrier_terms' arithmetic, a and b only
-            offset = kinematics.p - sphere.center_array
-            A[i] = 2.0 * offset @ kinematics.J
-            b[i] = offset @ offset - sphere.radius**2
-        return A, b
+        offsets = kinematics.p - centres  # (k, 3)
+        return 2.0 * offsets @ kinematics.J, np.add.reduce(offsets * offsets, axis=1) - radii**2
 
     def _barriers(self, q: NDArray[np.float64], tool: NDArray[np.float64]) -> list[float]:
         """Every row's ``b`` at ``q`` (``tool``: the tool position there), m^2."""
+        centres, radii = sphere_arrays(self._obstacles)
         if self.points is None:
-            return [s.barrier(tool) for s in self.obstacles]
+            offsets = tool - centres
+            return (np.add.reduce(offsets * offsets, axis=1) - radii**2).tolist()
         positions = self.robot.point_positions(q, self.points)
-        return [
-            s.inflated(point.radius).barrier(p)
-            for point, p in zip(self.points, positions, strict=True)
-            for s in self.obstacles
-        ]
+        offsets = positions[:, None, :] - centres[None, :, :]
+        reach = radii[None, :] + point_radii(self.points)[:, None]
+        return (np.add.reduce(offsets * offsets, axis=2) - reach**2).ravel().tolist()
 
     def _build_problems(self) -> None:
         n_rows = self._n_rows

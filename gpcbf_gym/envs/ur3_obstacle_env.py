@@ -52,7 +52,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym.barrier import Sphere, pair_distances, spheres_from
+from gpcbf_gym.barrier import Sphere, pair_barriers, pair_distances, spheres_from
 from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.envs.sim import PyBulletSim
 from gpcbf_gym.envs.tasks import TASKS, ReachTask, Task
@@ -374,12 +374,10 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         points = self.control_points
         tool_only = beyond_tool(points) is None
         positions = p[None] if tool_only else self.true_model.point_positions(q, points)
-        pairs = [
-            (sphere.inflated(point.radius).barrier(position), point.name, j)
-            for point, position in zip(points, positions, strict=True)
-            for j, sphere in enumerate(obstacles)
-        ]
-        b, name, index = min(pairs)
+        barriers = pair_barriers(obstacles, points, positions)  # (points, obstacles)
+        point_index, obstacle_index = np.unravel_index(int(np.argmin(barriers)), barriers.shape)
+        b = float(barriers[point_index, obstacle_index])
+        name, index = points[point_index].name, int(obstacle_index)
         distances = pair_distances(obstacles, points, positions)
         observation = self.layout.build(q, qd, p, target, obstacles)
         info = {

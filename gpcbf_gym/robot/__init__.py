@@ -7,7 +7,7 @@ from gpcbf_gym.robot.limits import (
     TORQUE_LIMITS,
     VELOCITY_LIMITS,
 )
-from gpcbf_gym.robot.model import RobotModel, ToolKinematics
+from gpcbf_gym.robot.model import PointsKinematics, RobotModel, ToolKinematics
 from gpcbf_gym.robot.nominal import (
     ModelScales,
     NominalModel,
@@ -36,6 +36,7 @@ __all__ = [
     "ControlPoint",
     "ModelScales",
     "NominalModel",
+    "PointsKinematics",
     "RobotModel",
     "ToolKinematics",
     "TorqueScaling",

@@ -48,6 +48,39 @@ class ToolKinematics:
     jdot_qd: NDArray[np.float64]
 
 
+@dataclass(frozen=True)
+class PointsKinematics:
+    """Position-level kinematics of ``n`` control points at one state, stacked.
+
+    Attributes:
+        p: (n, 3) point positions, world frame, m.
+        J: (n, 3, 6) world-aligned position Jacobians, m/rad.
+        jdot_qd: (n, 3) ``Jdot(q, qd) qd`` of each point, m/s^2.
+    """
+
+    p: NDArray[np.float64]
+    J: NDArray[np.float64]
+    jdot_qd: NDArray[np.float64]
+
+    @classmethod
+    def stack(cls, kinematics: Sequence[ToolKinematics]) -> PointsKinematics:
+        """The points' kinematics ``kinematics[i]`` stacked (copies)."""
+        return cls(
+            p=np.array([kin.p for kin in kinematics], dtype=np.float64).reshape(-1, 3),
+            J=np.array([kin.J for kin in kinematics], dtype=np.float64).reshape(-1, 3, N_JOINTS),
+            jdot_qd=np.array([kin.jdot_qd for kin in kinematics], dtype=np.float64).reshape(-1, 3),
+        )
+
+    def __len__(self) -> int:
+        return len(self.p)
+
+    def point(self, i: int) -> ToolKinematics:
+        """Point ``i``'s kinematics as a :class:`ToolKinematics` (copies)."""
+        return ToolKinematics(
+            p=self.p[i].copy(), J=self.J[i].copy(), jdot_qd=self.jdot_qd[i].copy()
+        )
+
+
 class RobotModel:
     """Pinocchio model of the UR3 (optionally carrying a payload at the tool).
 
@@ -241,29 +274,32 @@ class RobotModel:
     ) -> tuple[ToolKinematics, ...]:
         """Position, world-aligned Jacobian and ``Jdot qd`` of every point at ``(q, qd)``, from
         one kinematics pass (the tool point's values equal :meth:`tool_kinematics`')."""
+        stacked = self.points_arrays(q, qd, points)
+        return tuple(stacked.point(i) for i in range(len(stacked)))
+
+    def points_arrays(
+        self, q: ArrayLike, qd: ArrayLike, points: Sequence[ControlPoint]
+    ) -> PointsKinematics:
+        """:meth:`points_kinematics` as stacked arrays (one kinematics pass, one Jacobian pass,
+        no per-point objects): what the filter's and the planner's rows read."""
         q = as_vector("q", q, N_JOINTS)
         qd = as_vector("qd", qd, N_JOINTS)
         ids = [self.point_frame_id(point) for point in points]
         model, data = self.model, self.data
+        n = len(ids)
+        positions = np.empty((n, 3))
+        accelerations = np.empty((n, 3))
+        jacobians = np.empty((n, 3, N_JOINTS))
         pin.forwardKinematics(model, data, q, qd, self._zero)
-        positions, accelerations = [], []
-        for frame_id in ids:
-            pin.updateFramePlacement(model, data, frame_id)
-            positions.append(data.oMf[frame_id].translation.copy())
-            accelerations.append(
-                pin.getFrameClassicalAcceleration(
-                    model, data, frame_id, pin.LOCAL_WORLD_ALIGNED
-                ).linear.copy()
-            )
         pin.computeJointJacobians(model, data, q)
-        return tuple(
-            ToolKinematics(
-                p=p,
-                J=pin.getFrameJacobian(model, data, frame_id, pin.LOCAL_WORLD_ALIGNED)[:3].copy(),
-                jdot_qd=a,
-            )
-            for frame_id, p, a in zip(ids, positions, accelerations, strict=True)
-        )
+        world = pin.LOCAL_WORLD_ALIGNED
+        for i, frame_id in enumerate(ids):
+            pin.updateFramePlacement(model, data, frame_id)
+            positions[i] = data.oMf[frame_id].translation
+            acceleration = pin.getFrameClassicalAcceleration(model, data, frame_id, world)
+            accelerations[i] = acceleration.linear
+            jacobians[i] = pin.getFrameJacobian(model, data, frame_id, world)[:3]
+        return PointsKinematics(p=positions, J=jacobians, jdot_qd=accelerations)
 
 
 _UPPER = np.triu(np.ones((N_JOINTS, N_JOINTS), dtype=bool))

@@ -27,7 +27,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS
-from gpcbf_gym.robot.model import RobotModel, ToolKinematics, _symmetric_from_upper
+from gpcbf_gym.robot.model import (
+    PointsKinematics,
+    RobotModel,
+    ToolKinematics,
+    _symmetric_from_upper,
+)
 from gpcbf_gym.robot.points import ControlPoint
 
 
@@ -157,6 +162,12 @@ class NominalModel:
     ) -> tuple[ToolKinematics, ...]:
         """Exact kinematics of every control point (:meth:`RobotModel.points_kinematics`)."""
         return self.robot.points_kinematics(q, qd, points)
+
+    def points_arrays(
+        self, q: ArrayLike, qd: ArrayLike, points: Sequence[ControlPoint]
+    ) -> PointsKinematics:
+        """Exact kinematics of every control point, stacked (:meth:`RobotModel.points_arrays`)."""
+        return self.robot.points_arrays(q, qd, points)
 
 
 @dataclass(frozen=True)

@@ -454,14 +454,13 @@ class GPHOCBFFilter:
         qp_s = time.perf_counter() - solve_start
         # the exact cone where there is one: every form is below it
         margin, error_lower = rows.cone_terms(u)
-        psi1 = np.array([t.psi1(self.config.k1) for t in rows.barriers])
         report = SafetyReport(
             mode=self.mode,
             u_nominal=u_nom,
             u_safe=u,
             intervened=intervened,
-            b=np.array([t.b for t in rows.barriers]),
-            psi1=psi1,
+            b=rows.part.b.copy(),
+            psi1=rows.part.psi1.copy(),
             margin=margin,
             slack=outcome.slack,
             feasible=bool((margin >= -self._tol).all()),

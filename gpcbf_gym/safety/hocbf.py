@@ -48,7 +48,7 @@ space, bounded by the same uncertainty source (units: rad/s).
 
 Rows are ordered: one per obstacle, then one per joint. With control points (``points``, see
 :mod:`gpcbf_gym.robot.points`) the obstacle rows are one per (point, obstacle) pair, point-major,
-each point's ball kept out of every sphere (:func:`~gpcbf_gym.barrier.pair_terms`).
+each point's ball kept out of every sphere (:func:`~gpcbf_gym.barrier.pair_arrays`).
 """
 
 from __future__ import annotations
@@ -61,7 +61,15 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym.barrier import BarrierTerms, Sphere, pair_terms, sphere_arrays, sphere_terms
+from gpcbf_gym.barrier import (
+    BarrierTerms,
+    Sphere,
+    pair_arrays,
+    point_radii,
+    sphere_arrays,
+    sphere_terms,
+)
+from gpcbf_gym.robot.model import PointsKinematics
 from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.safety.bounds import RowBounds, UncertaintySource
 from gpcbf_gym.types import ControlModel
@@ -75,9 +83,9 @@ class HOCBFRows:
         c: (k,) constant part, m^2/s^2.
         G: (k, 6) linear part, m^2/s^2 per Nm.
         rho: (k, 6) robust part (>= 0), m^2/s^2 per Nm.
-        barriers: the barrier terms of each row (``b``, ``a``, ``bd``, ``h``).
+        part: the nominal-model part they were bounded from (barrier terms as arrays,
+            ``g0_low``).
         bounds: the error bounds used.
-        g0_low: (6, 6) ``Mh^-1`` at the state (reused by the inverse-inertia cost).
         timings: wall time of each part, s: ``model_s`` (kinematics and nominal dynamics),
             ``uncertainty_s`` (GP posterior or truth), ``assembly_s`` (the rows).
     """
@@ -85,16 +93,25 @@ class HOCBFRows:
     c: NDArray[np.float64]
     G: NDArray[np.float64]
     rho: NDArray[np.float64]
-    barriers: tuple[BarrierTerms, ...]
+    part: ModelRows
     bounds: RowBounds
-    g0_low: NDArray[np.float64]
     timings: dict[str, float]
+
+    @property
+    def barriers(self) -> tuple[BarrierTerms, ...]:
+        """The barrier terms of each obstacle row (``b``, ``a``, ``bd``, ``h``) as objects."""
+        return self.part.barriers
+
+    @property
+    def g0_low(self) -> NDArray[np.float64]:
+        """(6, 6) ``Mh^-1`` at the state (reused by the inverse-inertia cost)."""
+        return self.part.g0_low
 
     @property
     def n_obstacle_rows(self) -> int:
         """How many of the ``k`` rows are obstacle rows (the first ones); the rest are
         joint-speed rows."""
-        return len(self.barriers)
+        return len(self.part.b)
 
     @property
     def centre(self) -> NDArray[np.float64] | None:
@@ -188,23 +205,15 @@ def model_rows(
         if points is None:
             kinematics = model.tool_kinematics(q, qd)
         else:
-            points_kinematics = getattr(model, "points_kinematics", None)
-            if points_kinematics is None:
-                raise TypeError(
-                    f"control points need a model with points_kinematics; "
-                    f"{type(model).__name__} has none"
-                )
-            many = points_kinematics(q, qd, points)
+            stacked = _points_arrays(model, q, qd, points)
         f0_low, g0_low = model.acceleration_terms(x)
     modelled = time.perf_counter()
     if points is None:
         A, b, bd, h = sphere_terms(*sphere_arrays(tuple(obstacles)), kinematics, qd)
     else:
-        pairs = pair_terms(obstacles, points, many, qd)
-        A = np.array([t.a for t in pairs]).reshape(len(pairs), 6)
-        b = np.array([t.b for t in pairs])
-        bd = np.array([t.bd for t in pairs])
-        h = np.array([t.h for t in pairs])
+        A, b, bd, h = pair_arrays(
+            *sphere_arrays(tuple(obstacles)), point_radii(tuple(points)), stacked, qd
+        )
     terms = (A, b, bd, h)
     if sampled_data:  # b and bd at the end of the hold (module docstring)
         dt = control_dt
@@ -237,6 +246,29 @@ def model_rows(
     )
 
 
+def _points_arrays(
+    model: ControlModel,
+    q: NDArray[np.float64],
+    qd: NDArray[np.float64],
+    points: Sequence[ControlPoint],
+) -> PointsKinematics:
+    """The points' stacked kinematics from ``model`` (its ``points_arrays``, else its
+    ``points_kinematics`` stacked).
+
+    Raises:
+        TypeError: a model with neither.
+    """
+    arrays = getattr(model, "points_arrays", None)
+    if arrays is not None:
+        return arrays(q, qd, points)
+    points_kinematics = getattr(model, "points_kinematics", None)
+    if points_kinematics is None:
+        raise TypeError(
+            f"control points need a model with points_kinematics; {type(model).__name__} has none"
+        )
+    return PointsKinematics.stack(points_kinematics(q, qd, points))
+
+
 def bounded_rows(
     x: NDArray[np.float64],
     part: ModelRows,
@@ -261,7 +293,7 @@ def bounded_rows(
         "uncertainty_s": bounded - before_bounds,
         "assembly_s": part.assembly_s + (time.perf_counter() - bounded),
     }
-    return HOCBFRows(c, G, np.asarray(bounds.rho), part.barriers, bounds, part.g0_low, timings)
+    return HOCBFRows(c, G, np.asarray(bounds.rho), part, bounds, timings)
 
 
 def hocbf_rows(
