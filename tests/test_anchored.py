@@ -204,6 +204,38 @@ def test_window_on_top_stays_sound(
         ConditioningWindow(other.gp, 3, source=projection)
 
 
+def test_samples_projected_in_the_worker_change_no_answer(
+    affine: AffineGPUncertainty, data: UncertaintyDataset, path: np.ndarray
+) -> None:
+    """With a lag, the window's samples are projected onto each pending basis in the worker
+    (``prefetched``) and taken at the due query instead of computed there: the posterior equals,
+    to rounding, that of a window that projects every sample itself, and stays sound."""
+    gp = affine.gp
+    config = AnchoredConfig(refresh_steps=4, lag=6)
+    projection, plain = AnchoredProjection(gp, config), AnchoredProjection(gp, config)
+    window, own = ConditioningWindow(gp, 8, source=projection), ConditioningWindow(gp, 8, plain)
+    plain._columns = None  # this one projects every sample at the due query itself
+    exact_window = ConditioningWindow(gp, 8)
+    rng = np.random.default_rng(7)
+    taken = 0
+    for k, x in enumerate(path[:90]):
+        approx, reference = projection.posterior(x, window), plain.posterior(x, own)
+        exact = gp.posterior(x, exact_window)
+        np.testing.assert_allclose(approx.cov, reference.cov, rtol=1e-7, atol=1e-11)
+        np.testing.assert_allclose(approx.mean, reference.mean, rtol=1e-7, atol=1e-9)
+        assert _excess(approx, exact) >= -1e-9
+        prefetched = projection.prefetched
+        if prefetched is not None and prefetched[0] == projection.version:
+            taken = max(taken, len(prefetched[1]))
+        if k % 2 == 0:
+            u, r = rng.normal(0.0, 5.0, 6), data.total_r[k]
+            for w in (window, own, exact_window):
+                w.add(x, u, r)
+    assert plain.prefetched is None and taken >= 5  # most of the window came from the worker
+    projection.reset()
+    assert projection.prefetched is None
+
+
 def test_window_reprojection_keeps_the_prior_block(
     affine: AffineGPUncertainty, data: UncertaintyDataset, path: np.ndarray
 ) -> None:

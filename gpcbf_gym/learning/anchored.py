@@ -37,6 +37,8 @@ covariance is below the one reported, so the pair stays sound.
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -68,6 +70,24 @@ class _Anchor(NamedTuple):
 class _Basis(NamedTuple):
     anchors: list[_Anchor]
     BRt: NDArray[np.float64]  # (6, r, N)
+
+
+Columns = tuple[NDArray[np.int64], NDArray[np.float64]]
+"""A window's samples as ``(ids (n,), c (6, N, n))``: their serial numbers and training
+covariance columns ``K_i(X, w)``."""
+
+PREFETCH_LEAD = 4
+"""With ``lag > 0`` and a window attached, the window's samples are projected onto a pending
+basis in the worker this many queries before the basis is due (``min`` with the lag), so that
+at the due query only the samples added since (about two at the default stride) cost a product
+on the control thread."""
+
+
+@dataclass
+class _Pending:
+    due: int  # the query that takes the basis in
+    basis: Future[_Basis] | _Basis
+    window: Future[Columns] | Columns | None = None  # the window's samples projected onto it
 
 
 @dataclass(frozen=True)
@@ -165,6 +185,7 @@ class AnchoredProjection:
         self.gp = gp
         self.config = config if config is not None else AnchoredConfig()
         self._pool: ThreadPoolExecutor | None = None
+        self._columns: Callable[[], Columns] | None = None
         self.version = 0
         """Changes whenever the basis does (a new anchor)."""
         self.refreshes = 0
@@ -185,8 +206,12 @@ class AnchoredProjection:
         self._history: list[NDArray[np.float64]] = []  # the last three states asked, scaled
         self._since = 0
         self._queries = 0
-        self._pending: tuple[int, Future[_Basis] | _Basis] | None = None  # (due query, basis)
+        self._pending: _Pending | None = None
         self._BRt = np.zeros((N_JOINTS, 0, n))
+        self.prefetched: tuple[int, NDArray[np.int64], NDArray[np.float64]] | None = None
+        """``(version, ids, F)``: the attached window's samples ``ids`` projected onto the basis
+        of that version in the worker (``F`` (6, r, n): :meth:`features` of their columns), for
+        the window to take instead of computing them (:meth:`attach`)."""
         self._last: tuple[bytes, tuple[Any, Any, Any]] | None = None
         self.refreshes = 0
         self.version += 1
@@ -200,10 +225,20 @@ class AnchoredProjection:
         return state
 
     def _wait(self) -> None:
-        """Finish a pending anchor's product (it keeps its due query)."""
+        """Finish a pending anchor's product and window projection (it keeps its due query)."""
         pending = getattr(self, "_pending", None)
-        if pending is not None and isinstance(pending[1], Future):
-            self._pending = (pending[0], pending[1].result())
+        if pending is None:
+            return
+        if isinstance(pending.basis, Future):
+            pending.basis = pending.basis.result()
+        if isinstance(pending.window, Future):
+            pending.window = pending.window.result()
+
+    def attach(self, columns: Callable[[], Columns]) -> None:
+        """Let a conditioning window's samples be projected onto each new basis in the worker:
+        ``columns()`` gives them (called on the control thread, :data:`PREFETCH_LEAD` queries
+        before a lagged basis is due); the result is :attr:`prefetched`."""
+        self._columns = columns
 
     def kernel_rows(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """``c_ij = [y_aj k_ij(x, x_a)]_a`` (6, 7, N) at state ``x`` (12,): the GP's own
@@ -231,8 +266,16 @@ class AnchoredProjection:
         self._since += 1
         scaled = x / STATE_SCALES
         self._history = [*self._history[-2:], scaled]
-        if self._pending is not None and self._queries >= self._pending[0]:
-            self._install()
+        pending = self._pending
+        if pending is not None:
+            if self._queries >= pending.due:
+                self._install()
+            elif (
+                pending.window is None
+                and self._columns is not None
+                and self._queries >= pending.due - min(self.config.lag, PREFETCH_LEAD)
+            ):
+                self._prefetch(pending)
         if self._pending is None and (
             self._newest is None
             or self._since >= self.config.refresh_steps
@@ -263,15 +306,32 @@ class AnchoredProjection:
         self._since = 0
         if lag == 0 or not self._anchors:  # the first anchor at once: no basis to use before
             self._newest = self._history[-1]
-            self._pending = (self._queries, self._basis(kept, self._history[-1], C))
+            self._pending = _Pending(self._queries, self._basis(kept, self._history[-1], C))
             self._install()
             return
         target = predicted_state(self._history, lag)
         self._newest = target
-        pool = self._pool
-        if pool is None:
-            pool = self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="anchored")
-        self._pending = (self._queries + lag, pool.submit(self._basis, kept, target, None))
+        job = self._worker().submit(self._basis, kept, target, None)
+        self._pending = _Pending(self._queries + lag, job)
+
+    def _worker(self) -> ThreadPoolExecutor:
+        """The one worker thread (made on first use, and again after unpickling)."""
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="anchored")
+        return self._pool
+
+    def _prefetch(self, pending: _Pending) -> None:
+        """Submit the projection of the attached window's samples (taken now) onto the pending
+        basis, after it, to the worker."""
+        assert self._columns is not None
+        ids, c = self._columns()
+        basis = pending.basis
+
+        def project() -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+            done = basis.result() if isinstance(basis, Future) else basis
+            return ids, np.asarray(done.BRt @ c)
+
+        pending.window = self._worker().submit(project)
 
     def _basis(
         self, kept: list[_Anchor], scaled: NDArray[np.float64], C: NDArray[np.float64] | None
@@ -296,25 +356,32 @@ class AnchoredProjection:
         """``B = A^-1 C^T`` and ``V = L^-1 C^T`` (each (6, N, 7)) of rows ``C`` (6, 7, N):
         ``V`` as the exact path forms it (:meth:`~gpcbf_gym.learning.affine_gp.AffineGP.
         query_features`), ``B = L^-T V`` one triangular matrix-vector product per column
-        (BLAS ``dtrmv``: with seven columns faster than ``dtrmm``)."""
+        (BLAS ``dtrmv``: with seven columns faster than ``dtrmm`` or blocked matrix products,
+        which took 3 times as long here). SciPy's ``dtrmv`` holds the GIL for its call, and a
+        thread holding it gives it up only every ``sys.getswitchinterval()`` (5 ms): the worker
+        yields it after every column (``time.sleep(0)``), so that a control thread beside it
+        waits at most one column's product."""
         V = self.gp.query_features(C)
         B = np.empty_like(V)
         for i, L_inv in enumerate(self.gp.L_inv):
             upper = L_inv.T  # a Fortran-ordered view of the upper triangle U = L^-T
             for j in range(V.shape[2]):
+                time.sleep(0)
                 B[i, :, j] = dtrmv(upper, V[i, :, j], lower=0, trans=0)
         return B, V
 
     def _install(self) -> None:
         """Take the pending basis in (the kept anchors and the new one)."""
         self._wait()
-        assert self._pending is not None
-        basis = self._pending[1]
-        assert not isinstance(basis, Future)
+        pending = self._pending
+        assert pending is not None and not isinstance(pending.basis, Future)
         self._pending = None
-        self._anchors, self._BRt = basis.anchors, basis.BRt
+        self._anchors, self._BRt = pending.basis.anchors, pending.basis.BRt
         self.refreshes += 1
         self.version += 1
+        window = pending.window
+        assert not isinstance(window, Future)  # _wait finished it
+        self.prefetched = None if window is None else (self.version, window[0], window[1])
 
     def posterior(self, x: ArrayLike, window: ConditioningWindow | None = None) -> AffinePosterior:
         """The posterior at state ``x`` (12,), physical units: the exact mean, the Galerkin

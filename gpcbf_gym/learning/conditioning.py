@@ -87,6 +87,7 @@ class ConditioningWindow:
         if getattr(self.source, "gp", gp) is not gp:
             raise ValueError("the row source belongs to another GP")
         self._basis = self.source.version
+        self._new_basis = False
         n_train, d = gp.n_train, 2 * N_JOINTS
         self._Wn = np.zeros((N_JOINTS, gp.n_coefficients, self.size, d))  # states / lengthscale
         self._Wsq = np.zeros((N_JOINTS, gp.n_coefficients, self.size))  # their squared norms
@@ -102,8 +103,13 @@ class ConditioningWindow:
         self._pending = np.zeros(self.size, dtype=bool)  # V_w and P not computed yet
         self._unrowed = np.zeros(self.size, dtype=bool)  # nor K(X, w) and e_w
         self._unkerneled = np.zeros(self.size, dtype=bool)  # nor K(w, .), nor the normalised w
+        self._ids = np.full(self.size, -1, dtype=np.int64)  # each slot's sample's serial number
+        self._serial = 0
         self._count, self._next = 0, 0
         self._factor: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        attach = getattr(self.source, "attach", None)
+        if attach is not None:  # the source may project the samples onto its next basis
+            attach(self.columns)
         self.version = 0
         """Changes whenever the window does (a key for caches of the posterior)."""
         self.failures = 0
@@ -139,6 +145,7 @@ class ConditioningWindow:
             c = np.einsum("ijn,j->in", C, y)
         self._sync()  # the rows may have come in a new feature space
         slot = self._next
+        self._ids[slot], self._serial = self._serial, self._serial + 1
         self._x[slot] = x
         self._Yw[:, slot] = y
         self._t[:, slot] = (r - gp.target_mean) / gp.target_std
@@ -154,6 +161,12 @@ class ConditioningWindow:
         self._count, self._next = min(self._count + 1, self.size), (slot + 1) % self.size
         self._factor = None
         self.version += 1
+
+    def columns(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """The samples whose rows are known, as ``(ids (n,), K(X, w) (6, N, n))`` (copies): for
+        a source that projects them onto its next basis ahead of time (``attach``)."""
+        rowed = np.flatnonzero(~self._unrowed[: self._count])
+        return self._ids[rowed].copy(), self._c[:, :, rowed].copy()
 
     def correct(
         self,
@@ -194,7 +207,7 @@ class ConditioningWindow:
             self._unrowed[unrowed] = False
         stale_mask, pending_mask = self._unkerneled[:n], self._pending[:n]
         redo = np.flatnonzero(stale_mask | pending_mask)
-        if not len(redo):
+        if not len(redo) and not self._new_basis:
             return
         stale = np.flatnonzero(stale_mask)
         if len(stale):
@@ -211,7 +224,8 @@ class ConditioningWindow:
             self._V[:, :, pending] = self.source.features(self._c[:, :, pending])
             pending_mask[:] = False
         V = self._V[:, :, :n]
-        if len(redo) == n:  # every sample (a new feature space): one product
+        if len(redo) == n or self._new_basis:  # a new feature space: every row, one product
+            self._new_basis = False
             self._P[:, :n, :n] = self._K[:, :n, :n] - V.transpose(0, 2, 1) @ V
         else:
             rows = self._K[:, redo, :n] - V[:, :, redo].transpose(0, 2, 1) @ V
@@ -234,8 +248,18 @@ class ConditioningWindow:
         if version == self._basis:
             return
         self._basis = version
+        self._new_basis = True  # every row of P again, also of samples projected ahead
         self._V = np.zeros((N_JOINTS, self.source.n_features, self.size))
         self._pending[: self._count] = True
+        prefetched = getattr(self.source, "prefetched", None)
+        if prefetched is not None and prefetched[0] == version:  # projected in the worker
+            ids, features = prefetched[1], prefetched[2]
+            where = {int(sample): j for j, sample in enumerate(ids)}
+            for slot in range(self._count):
+                j = where.get(int(self._ids[slot]))
+                if j is not None and not self._unrowed[slot]:
+                    self._V[:, :, slot] = features[:, :, j]
+                    self._pending[slot] = False
         self._factor = None
         self.version += 1
 
