@@ -21,7 +21,8 @@ default sphere and the forearm scenario's, 4 control points: 8 rows) and ``stres
 8 spheres drawn per episode, all 5 UR3 control points: 40 rows).
 
 Per (scene, N, filter): median, p90, p99 and max per-step time after 20 warm-up steps, the same
-over the steps where the filter changed the torque, the share of steps answered by each level
+over the steps where the filter changed the torque (and their mean split by
+``SafetyReport.timings``' parts), the share of steps answered by each level
 (screen levels 0 / 1 / 2, the posterior with the nominal torque accepted, a QP), steps inside,
 and for gp the ratio (min, median, p90, max) and the mean correction over the exact's. Prints a
 markdown table and writes JSON.
@@ -141,6 +142,7 @@ def _episode(
     if mode == "gp" and model is not None:
         reference = _core(env, with_posterior(model, "exact"), config)
     times, active, levels, ratios, corrections, inside = [], [], [], [], [], 0
+    parts: list[dict[str, float]] = []  # the active steps' timings
     limits = env.torque_scaling.limits
     total = env.max_steps if steps is None else min(steps, env.max_steps)
     for k in range(total):
@@ -168,6 +170,7 @@ def _episode(
             levels.append(_level(report))
             if report.intervened:
                 active.append(elapsed)
+                parts.append(report.timings)
         if terminated or truncated:
             break
     env.close()
@@ -178,6 +181,9 @@ def _episode(
         "ms": _percentiles(times_ms),
         "active_steps": len(active),
         "active_ms": _percentiles(1e3 * np.array(active)),
+        "active_parts_ms": {k: 1e3 * float(np.mean([p[k] for p in parts])) for k in parts[0]}
+        if parts
+        else {},
         "levels": {name: levels.count(name) / max(1, len(levels)) for name in names},
         "inside": inside,
     }

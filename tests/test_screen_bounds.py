@@ -23,6 +23,7 @@ from gpcbf_gym.learning.gp import STATE_SCALES
 from gpcbf_gym.robot import TORQUE_LIMITS
 from gpcbf_gym.rollout import Trajectory, rollout
 from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
+from gpcbf_gym.safety.filter import TIMING_PARTS, SafetyReport
 
 OFFSETS = (1e-4, 1e-3, 1e-2, 0.1, 1.0)
 """Scales of the query's offset from the kept state, rad and rad/s."""
@@ -171,6 +172,20 @@ def _window_free_filter(
     )
 
 
+def _assert_timings_add_up(report: SafetyReport, screens: bool) -> None:
+    """The report's parts are each measured (none counted twice) and add up to its time."""
+    t = report.timings
+    assert set(t) == {*TIMING_PARTS, "other_s"} and min(t.values()) >= 0.0, t
+    assert sum(t.values()) == pytest.approx(report.solve_time_s, rel=1e-9, abs=1e-12), t
+    assert (t["screen_s"] > 0.0) == screens, t  # the screen ran before the posterior
+    if report.screened:
+        assert t["uncertainty_s"] == 0.0 and t["qp_s"] == 0.0, t
+    else:
+        assert t["uncertainty_s"] > 0.0 and t["model_s"] > 0.0, t
+    if report.solver_status.startswith("optimal"):
+        assert t["qp_s"] > 0.0, t
+
+
 @pytest.mark.parametrize("centre", ["nominal", "origin"])
 def test_screened_filter_on_a_closed_loop_returns_the_exact_filters_torques(
     payload_env: UR3ObstacleEnv, payload_affine: AffineGPUncertainty, centre: str
@@ -189,6 +204,8 @@ def test_screened_filter_on_a_closed_loop_returns_the_exact_filters_torques(
         u_exact, r_exact = exact.filter(x, u_nom)
         u_screen, r_screen = screened.filter(x, u_nom)
         np.testing.assert_allclose(u_screen, u_exact, atol=1e-9)
+        _assert_timings_add_up(r_exact, screens=False)
+        _assert_timings_add_up(r_screen, screens=bool(np.all(np.abs(u_nom) <= screened.limits)))
         key = (r_screen.screen_level, r_screen.screen_bounded_mean)
         counts[key] = counts.get(key, 0) + 1
         if r_screen.screened:

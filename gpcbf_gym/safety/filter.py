@@ -101,6 +101,9 @@ from gpcbf_gym.safety.kkt import polish
 from gpcbf_gym.safety.qp import QP_BACKENDS, QPBackend, RobustQP, ScaledQP, scale
 from gpcbf_gym.types import ControlModel
 
+TIMING_PARTS = ("model_s", "screen_s", "uncertainty_s", "assembly_s", "qp_s")
+"""The parts of a filter call :attr:`SafetyReport.timings` measures (with ``other_s``)."""
+
 
 @dataclass(frozen=True)
 class SafetyReport:
@@ -120,7 +123,11 @@ class SafetyReport:
         solver_status: ``inactive``, ``optimal``, ``feasible_point``, ``relaxed`` or
             ``fallback``, with the backend (and a failed solver's own status) after colons.
         solve_time_s: wall time of the call, s.
-        timings: its parts, s: ``model_s``, ``uncertainty_s``, ``assembly_s``, ``qp_s``.
+        timings: its parts, s, adding up to ``solve_time_s``: ``model_s`` (kinematics and
+            nominal dynamics), ``screen_s`` (step 0's levels), ``uncertainty_s`` (the
+            posterior and the error bounds of every row form built), ``assembly_s`` (the rows'
+            arithmetic), ``qp_s`` (solves, polish, certificate and checks, without the row
+            forms built meanwhile), ``other_s`` (input checks, the final margins).
         sig_a: (6,) drift GP std at ``x`` (gp mode), else None.
         sig_d: (6, 6) total GP std at the query points (interval GP), else None.
         sig_dm: (6, 6) posterior std of ``Dm`` (affine GP), rad/s^2 per Nm, else None.
@@ -235,6 +242,7 @@ class GPHOCBFFilter:
             raise ValueError("joint_speed_limits need the control period: pass control_dt")
         self.control_dt = 0.0 if control_dt is None else positive("control_dt", control_dt)
         self._model_rows: tuple[bytes, ModelRows] | None = None
+        self._spent = dict.fromkeys(TIMING_PARTS, 0.0)  # this call's parts so far, s
 
     @property
     def obstacles(self) -> tuple[Sphere, ...]:
@@ -327,9 +335,13 @@ class GPHOCBFFilter:
         at zero."""
         can = getattr(self.uncertainty, "centres", False)
         part = self._part(x)
-        return bounded_rows(
+        rows = bounded_rows(
             x, part, self.uncertainty, self.config.k_delta, centre if can else None, gradient
         )
+        spent = self._spent
+        spent["uncertainty_s"] += rows.timings["uncertainty_s"]
+        spent["assembly_s"] += rows.timings["assembly_s"] - part.assembly_s
+        return rows
 
     def _part(self, x: NDArray[np.float64]) -> ModelRows:
         """The model's part of the rows at ``x`` (computed once per state)."""
@@ -349,6 +361,8 @@ class GPHOCBFFilter:
                 self._points,
             )
             self._model_rows = (key, part)
+            self._spent["model_s"] += part.model_s
+            self._spent["assembly_s"] += part.assembly_s
         return self._model_rows[1]
 
     @property
@@ -391,8 +405,9 @@ class GPHOCBFFilter:
         screened: tuple[ModelRows, NDArray[np.float64], ScreenTerms, float, int],
     ) -> tuple[NDArray[np.float64], SafetyReport]:
         """``u_nom`` as the answer, with the report of a step the screen let through."""
-        part, margin, terms, uncertainty_s, level = screened
+        part, margin, terms, _, level = screened
         u = u_nom.copy()
+        end = time.perf_counter()
         report = SafetyReport(
             mode=self.mode,
             u_nominal=u_nom,
@@ -404,13 +419,8 @@ class GPHOCBFFilter:
             slack=np.zeros(len(margin)),
             feasible=all((margin >= -self._tol).tolist()),
             solver_status="inactive",
-            solve_time_s=time.perf_counter() - start,
-            timings={
-                "model_s": part.model_s,
-                "uncertainty_s": uncertainty_s,
-                "assembly_s": part.assembly_s,
-                "qp_s": 0.0,
-            },
+            solve_time_s=end - start,
+            timings=self._timings(start, end),
             sig_a=terms.sig_a,
             sig_dm=terms.sig_dm,
             error_lower=terms.cone,
@@ -428,6 +438,9 @@ class GPHOCBFFilter:
             ValueError: if ``x`` or ``u_nom`` has the wrong shape or is not finite.
         """
         start = time.perf_counter()
+        spent = self._spent
+        for name in spent:
+            spent[name] = 0.0
         x = as_vector("x", x, 2 * N_JOINTS)
         u_nom = as_vector("u_nom", u_nom, N_JOINTS)
         centred = self.config.bound_centre == "nominal" and bool(
@@ -435,13 +448,16 @@ class GPHOCBFFilter:
         )
         in_box = all((np.abs(u_nom) <= self.limits).tolist())  # a list: faster on 6 numbers
         if in_box and self.screens and (self.config.screen_after_qp or not self._after_qp):
+            screen_start, before = time.perf_counter(), spent["model_s"] + spent["assembly_s"]
             screened = self._screen(x, u_nom, centred)
+            inside = spent["model_s"] + spent["assembly_s"] - before  # the model part, if made
+            spent["screen_s"] = time.perf_counter() - screen_start - inside
             if screened is not None:
                 self._after_qp = False
                 return self._screened_report(start, u_nom, screened)
         centre = u_nom.clip(-self.limits, self.limits)
         rows = self.rows(x, centre if centred else None)
-        solve_start = time.perf_counter()
+        solve_start, before = time.perf_counter(), spent["uncertainty_s"] + spent["assembly_s"]
         if in_box and (rows.margin(u_nom) >= 0.0).all():
             outcome = _Outcome(u_nom.copy(), "inactive", np.zeros(len(rows.c)))  # exact at u_nom
         elif centred:
@@ -451,9 +467,11 @@ class GPHOCBFFilter:
         u = outcome.u
         intervened = bool(np.max(np.abs(u - u_nom)) > 1e-9)
         self._after_qp = intervened
-        qp_s = time.perf_counter() - solve_start
+        rows_inside = spent["uncertainty_s"] + spent["assembly_s"] - before  # forms built there
+        spent["qp_s"] = time.perf_counter() - solve_start - rows_inside
         # the exact cone where there is one: every form is below it
         margin, error_lower = rows.cone_terms(u)
+        end = time.perf_counter()
         report = SafetyReport(
             mode=self.mode,
             u_nominal=u_nom,
@@ -465,8 +483,8 @@ class GPHOCBFFilter:
             slack=outcome.slack,
             feasible=bool((margin >= -self._tol).all()),
             solver_status=outcome.status,
-            solve_time_s=time.perf_counter() - start,
-            timings={**rows.timings, "qp_s": qp_s},
+            solve_time_s=end - start,
+            timings=self._timings(start, end),
             sig_a=rows.bounds.sig_a,
             sig_d=rows.bounds.sig_d,
             sig_dm=rows.bounds.sig_dm,
@@ -477,6 +495,13 @@ class GPHOCBFFilter:
             screened=False,
         )
         return u, report
+
+    def _timings(self, start: float, end: float) -> dict[str, float]:
+        """This call's parts (:data:`TIMING_PARTS`), s, ``other_s`` the rest of ``end -
+        start`` (input checks, the choice of path, the final margins): they add up to it."""
+        timings = dict(self._spent)
+        timings["other_s"] = max(0.0, (end - start) - sum(timings.values()))
+        return timings
 
     def _solve_centred(
         self,
