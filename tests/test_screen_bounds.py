@@ -284,3 +284,37 @@ def test_kept_rings_share_their_states_through_a_copy_and_a_pickle(
         exact = twin.posterior(query).mean @ np.concatenate([[1.0], u])
         assert np.all(np.abs(exact - walked.mean) <= walked.mean_error + 1e-9)
         np.testing.assert_allclose(nearby.variance, std[0] ** 2)
+
+
+def test_a_spent_time_budget_takes_the_shorter_sound_path(
+    payload_env: UR3ObstacleEnv, payload_affine: AffineGPUncertainty
+) -> None:
+    """With a budget spent before the QP (1 ns) the centred filter skips the refinement (or
+    the forms after a failed one) on every step it changes the torque: each answer still meets
+    the exact cone, the report names the cut, and the mean correction stays close to the full
+    path's; without a budget nothing is cut."""
+    trajectory, clipped = _noisy_closed_loop(payload_env, seed=5)
+    full = _window_free_filter(payload_env, payload_affine)
+    rushed = _window_free_filter(payload_env, payload_affine, time_budget_s=1e-9)
+    corrections, cuts = [], []
+    for x, u_nom in zip(trajectory.x, clipped, strict=True):
+        u_full, r_full = full.filter(x, u_nom)
+        u_rushed, r_rushed = rushed.filter(x, u_nom)
+        assert r_full.budget_cut is None
+        assert r_rushed.feasible and np.all(r_rushed.margin >= -1e-7)  # the exact cone
+        if r_full.intervened:
+            cuts.append(r_rushed.budget_cut)
+            corrections.append((np.linalg.norm(u_rushed - u_nom), np.linalg.norm(u_full - u_nom)))
+        else:
+            np.testing.assert_array_equal(u_rushed, u_full)  # nothing to cut
+    assert len(cuts) >= 5 and set(cuts) <= {"refinement", "forms"} and "refinement" in cuts
+    rushed_mean, full_mean = np.mean(corrections, axis=0)
+    assert full_mean <= rushed_mean * (1 + 1e-9) and rushed_mean <= 1.2 * full_mean
+
+
+@pytest.mark.parametrize("budget", [0.0, -1e-3, float("nan"), True, "fast"])
+def test_time_budget_must_be_positive(budget: object) -> None:
+    with pytest.raises(ValueError, match="time_budget_s"):
+        FilterConfig(time_budget_s=budget)  # type: ignore[arg-type]
+    assert FilterConfig.from_dict({"time_budget_s": "none"}).time_budget_s is None
+    assert FilterConfig.from_dict({"time_budget_s": "2e-3"}).time_budget_s == 2e-3

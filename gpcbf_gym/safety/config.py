@@ -79,6 +79,14 @@ class FilterConfig:
             torques without an online window; with one, the posterior that reads the window
             decides those steps instead of the screen, which does not (the step after the
             run's end screens again).
+        time_budget_s: wall time a call may spend before it takes the shorter sound path,
+            s (> 0): with the bound centred at the nominal torque, past it the filter keeps
+            the first inner approximation's answer without the refinement on the tangent at
+            it, and after a form that accepts no answer goes straight to the rows centred at
+            zero (steps 3-5 of ``filter.py``) instead of trying the next form; every answer
+            still meets the exact rows (``SafetyReport.budget_cut`` names what was skipped).
+            None (default): no budget, so that seeded runs repeat exactly (a budget makes the
+            torques depend on the machine's speed); ``1.6e-3`` is 80 % of a 500 Hz period.
     """
 
     k1: float = 10.0
@@ -98,6 +106,7 @@ class FilterConfig:
     online_stride: int = 2
     screen: bool = False
     screen_after_qp: bool = True
+    time_budget_s: float | None = None
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> FilterConfig:
@@ -151,6 +160,15 @@ class FilterConfig:
             if not integral or value < least:
                 raise ValueError(f"FilterConfig.{name} must be an integer >= {least}, got {value}")
             object.__setattr__(self, name, int(value))
+        if self.time_budget_s is not None:
+            budget = self.time_budget_s
+            if isinstance(budget, bool) or not isinstance(budget, int | float | np.number):
+                raise ValueError(
+                    f"FilterConfig.time_budget_s must be a number or None, got {budget!r}"
+                )
+            if not budget > 0.0:  # NaN too
+                raise ValueError(f"FilterConfig.time_budget_s must be > 0, got {budget}")
+            object.__setattr__(self, "time_budget_s", float(budget))
         for name in ("screen", "screen_after_qp"):
             value = getattr(self, name)
             if not isinstance(value, bool | np.bool_):
@@ -181,7 +199,8 @@ class FilterConfig:
 
 def _plain(key: str, value: Any, default: Any) -> Any:
     """``value`` converted to the kind of the field's default (:meth:`FilterConfig.from_dict`)."""
-    if key == "joint_speed_limits" and (value is None or str(value).lower() in ("none", "null")):
+    nullable = key in ("joint_speed_limits", "time_budget_s")
+    if nullable and (value is None or str(value).lower() in ("none", "null")):
         return None
     if isinstance(default, bool):
         if isinstance(value, bool | np.bool_):

@@ -73,6 +73,10 @@ answer is checked against the rows before it is called feasible.
    accepts one, steps 3-5 run on the rows centred at zero. (On the demo's
    active states, trying all three and keeping the cheapest before the refinement gave the
    same cost, and at most 0.4 % less on a payload scenario's.)
+   With ``FilterConfig.time_budget_s`` spent, the refinement is skipped (the answer already
+   meets the exact cone), and after a form that accepts no answer the rows centred at zero go
+   straight to steps 2-5 (``SafetyReport.budget_cut``). The budget never cuts the posterior,
+   whose rows every answer is checked against.
 
 The filter computes from the nominal model, the obstacles, an uncertainty source and the state:
 never from a simulator.
@@ -82,7 +86,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -149,6 +153,9 @@ class SafetyReport:
         screen_bounded_mean: whether that level bounded the posterior mean from a recent
             state's instead of computing it (no kernel values at the training points), None
             for a step the screen did not pass.
+        budget_cut: what the call skipped because it had spent ``FilterConfig.time_budget_s``
+            (``"refinement"``: the QP on the tangent at the first answer; ``"forms"``: the
+            inner approximations after one that accepted no answer), None if nothing.
     """
 
     mode: str
@@ -173,6 +180,7 @@ class SafetyReport:
     screened: bool = False
     screen_level: int | None = None
     screen_bounded_mean: bool | None = None
+    budget_cut: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (for ``info["safety"]``); ``None`` entries are left out."""
@@ -243,6 +251,9 @@ class GPHOCBFFilter:
         self.control_dt = 0.0 if control_dt is None else positive("control_dt", control_dt)
         self._model_rows: tuple[bytes, ModelRows] | None = None
         self._spent = dict.fromkeys(TIMING_PARTS, 0.0)  # this call's parts so far, s
+        budget = self.config.time_budget_s
+        self.time_budget_s = np.inf if budget is None else budget
+        """s: past it a call takes the shorter sound path (``FilterConfig.time_budget_s``)."""
 
     @property
     def obstacles(self) -> tuple[Sphere, ...]:
@@ -461,7 +472,7 @@ class GPHOCBFFilter:
         if in_box and (rows.margin(u_nom) >= 0.0).all():
             outcome = _Outcome(u_nom.copy(), "inactive", np.zeros(len(rows.c)))  # exact at u_nom
         elif centred:
-            rows, outcome = self._solve_centred(x, u_nom, centre, rows)
+            rows, outcome = self._solve_centred(x, u_nom, centre, rows, start)
         else:
             outcome = self._solve(rows, u_nom)
         u = outcome.u
@@ -493,6 +504,7 @@ class GPHOCBFFilter:
             error_lower=error_lower,
             online_samples=getattr(self.uncertainty, "online_samples", None),
             screened=False,
+            budget_cut=outcome.budget_cut,
         )
         return u, report
 
@@ -509,11 +521,13 @@ class GPHOCBFFilter:
         u_nom: NDArray[np.float64],
         centre: NDArray[np.float64],
         centred: HOCBFRows,
+        start: float,
     ) -> tuple[HOCBFRows, _Outcome]:
         """Step 6 of the module docstring: the hard QP on the first inner approximation of the
         exact cone that accepts an answer (``centred`` at ``u_c``, the cone's tangent at ``u_c``,
         centred at zero), refined once on the tangent at that answer; if none does, steps 2-5 on
-        the rows centred at zero."""
+        the rows centred at zero. Past the time budget (the call began at ``start``,
+        ``time.perf_counter``) the refinement and the forms after a failed one are skipped."""
         best: tuple[float, HOCBFRows, NDArray[np.float64]] | None = None
         built: list[HOCBFRows] = []
         makers = (
@@ -522,22 +536,37 @@ class GPHOCBFFilter:
             lambda: self.rows(x),
         )
         backend = self.qp
+        cut: str | None = None
         for backend in (self.qp, self.backup_qp):  # the other backend only if one failed all
             for k, make in enumerate(makers):  # built only when the previous one accepted nothing
                 if k == len(built):
                     built.append(make())
                 best = self._better(built[k], u_nom, None, backend)
-                if best is not None:
+                if best is not None or self._over_budget(start):
                     break
-            if best is not None:
+            if best is not None or self._over_budget(start):
                 break
         if best is None:
+            if self._over_budget(start):
+                cut = "forms"
+                if len(built) < len(makers):
+                    built.append(makers[-1]())  # straight to the rows centred at zero
             rows = built[-1]  # the last form, centred at zero
-            return rows, self._solve(rows, u_nom)
+            outcome = self._solve(rows, u_nom)
+            return rows, replace(outcome, budget_cut=cut)
+        if self._over_budget(start):
+            _, rows, u = best  # sound as it is: it meets the exact cone
+            return rows, _Outcome(
+                u, f"optimal:{backend.name}", np.zeros(len(rows.c)), None, None, "refinement"
+            )
         # once more on the tangent at the answer: exact there, so never worse
         refined = self._better(self.rows(x, best[2], gradient=True), u_nom, best, backend)
         _, rows, u = refined if refined is not None else best
         return rows, _Outcome(u, f"optimal:{backend.name}", np.zeros(len(rows.c)))
+
+    def _over_budget(self, start: float) -> bool:
+        """Whether the call that began at ``start`` has spent its time budget."""
+        return time.perf_counter() - start > self.time_budget_s
 
     def _better(
         self,
@@ -653,6 +682,7 @@ class _Outcome:
     slack: NDArray[np.float64]
     certificate: FeasibilityCertificate | None = None
     infeasibility: dict[str, Any] | None = None
+    budget_cut: str | None = None
 
 
 def _closest_feasible_on_segment(
