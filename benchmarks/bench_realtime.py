@@ -6,7 +6,8 @@ baseline through the filter core (``GPHOCBFFilter``: what ``SafetyFilter`` calls
 call with the wall clock around ``filter`` (everything the step pays: screen, posterior, rows,
 QP, report), for
 
-* ``gp``: the filter configuration given (``--posterior``, ``--screen``; the defaults of
+* ``gp``: the filter configuration given (``--posterior``, ``--lag``, ``--screen``,
+  ``--screen-after-qp``, ``--time-budget``; the defaults of
   ``FilterConfig`` and of the model otherwise), the online window fed as the wrapper feeds it;
 * ``oracle``: the true model error (no GP): the row and QP floor.
 
@@ -143,6 +144,7 @@ def _episode(
         reference = _core(env, with_posterior(model, "exact"), config)
     times, active, levels, ratios, corrections, inside = [], [], [], [], [], 0
     parts: list[dict[str, float]] = []  # the active steps' timings
+    cuts = 0  # steps the time budget cut short
     limits = env.torque_scaling.limits
     total = env.max_steps if steps is None else min(steps, env.max_steps)
     for k in range(total):
@@ -171,6 +173,7 @@ def _episode(
             if report.intervened:
                 active.append(elapsed)
                 parts.append(report.timings)
+            cuts += int(report.budget_cut is not None)
         if terminated or truncated:
             break
     env.close()
@@ -186,6 +189,7 @@ def _episode(
         else {},
         "levels": {name: levels.count(name) / max(1, len(levels)) for name in names},
         "inside": inside,
+        "budget_cuts": cuts,
     }
     if ratios:
         r = np.concatenate(ratios)
@@ -244,6 +248,15 @@ def main() -> None:
         "--lag", type=int, default=None, help="AnchoredConfig.lag of --posterior anchored"
     )
     parser.add_argument("--screen", choices=("on", "off"), default=None, help="FilterConfig.screen")
+    parser.add_argument(
+        "--screen-after-qp",
+        choices=("on", "off"),
+        default=None,
+        help="FilterConfig.screen_after_qp",
+    )
+    parser.add_argument(
+        "--time-budget", type=float, default=None, help="FilterConfig.time_budget_s, s"
+    )
     parser.add_argument("--steps", type=int, default=None, help="control steps per episode")
     parser.add_argument("--smoke", action="store_true", help="N = 200, 300 steps, tool scene")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/bench_realtime.json"))
@@ -254,7 +267,12 @@ def main() -> None:
     if unknown:
         parser.error(f"unknown scenes {sorted(unknown)}, expected some of {list(SCENES)}")
     steps = 300 if args.smoke else args.steps
-    config = FilterConfig() if args.screen is None else FilterConfig(screen=args.screen == "on")
+    options: dict[str, Any] = {"time_budget_s": args.time_budget}
+    if args.screen is not None:
+        options["screen"] = args.screen == "on"
+    if args.screen_after_qp is not None:
+        options["screen_after_qp"] = args.screen_after_qp == "on"
+    config = FilterConfig(**options)
     rows: list[dict[str, Any]] = []
     jobs = [(scene, n) for scene in scenes for n in sizes]
     with threadpool_limits(1):  # one BLAS thread on the control path, as in gpcbf-train
@@ -275,6 +293,8 @@ def main() -> None:
         "machine": {"platform": platform.platform(), "processor": platform.processor()},
         "config": {
             "screen": config.screen,
+            "screen_after_qp": config.screen_after_qp,
+            "time_budget_s": config.time_budget_s,
             "posterior": args.posterior or "model's",
             "lag": args.lag,
         },
