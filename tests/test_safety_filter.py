@@ -115,6 +115,12 @@ def test_bad_inputs_raise() -> None:
         f.filter(state(0.5, 0), np.zeros(7))
     with pytest.raises(ValueError, match="obstacles"):
         f.obstacles = []
+    with pytest.raises(ValueError, match="x must be real numbers"):
+        f.filter(np.full(12, True), np.zeros(6))
+    with pytest.raises(ValueError, match="u_nom must be real numbers"):
+        f.filter(state(0.5, 0), np.full(6, 1.0 + 0.0j))
+    with pytest.raises(ValueError, match="qdd must be real numbers"):
+        f.observe(state(0.5, 0), np.zeros(6), ["0"] * 6)
 
 
 @pytest.mark.parametrize(

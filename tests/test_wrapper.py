@@ -55,13 +55,28 @@ def test_wrapper_refuses_to_overwrite_its_info_key() -> None:
 
 
 @pytest.mark.parametrize(
-    "action", [np.zeros(5), np.array([0, 0, np.nan, 0, 0, 0]), np.full(6, np.inf)]
+    "action",
+    [
+        np.zeros(5),
+        np.array([0, 0, np.nan, 0, 0, 0]),
+        np.full(6, np.inf),
+        [True, False, True, False, True, False],  # bools are not torques
+        np.array(["0.1"] * 6),  # numeric strings
+        np.full(6, 0.1 + 0.2j),  # complex: NumPy would drop the imaginary part
+        np.array([0.1, None, 0.1, 0.1, 0.1, 0.1], dtype=object),
+    ],
 )
 def test_wrapper_rejects_bad_actions(action: np.ndarray) -> None:
+    """The wrapper refuses what the bare env refuses, before stepping (the episode goes on)."""
     env = SafetyFilter(PointMassEnv(), mode="nominal")
     env.reset(seed=0)
+    before = env.unwrapped.state.copy()
     with pytest.raises(ValueError, match="action"):
         env.step(action)
+    with pytest.raises(ValueError, match="action"):
+        env.safe_action(action)
+    np.testing.assert_array_equal(env.unwrapped.state, before)
+    env.step(np.zeros(6))  # still usable
 
 
 def test_wrapper_mode_checks() -> None:

@@ -25,9 +25,21 @@ def all_finite(array: NDArray[np.float64]) -> bool:
     return bool(np.isfinite(array).all())
 
 
+def real_array(name: str, value: ArrayLike) -> NDArray[np.float64]:
+    """``value`` as float64 if it holds real numbers (integers or floats), else ``ValueError``:
+    a bool, string, complex or object array is a caller's mistake, not a number (NumPy would
+    turn ``True`` into 1.0 and ``"0.5"`` into 0.5 without a word, and drop an imaginary part
+    with only a warning)."""
+    array = np.asarray(value)
+    if array.dtype.kind not in "iuf":
+        raise ValueError(f"{name} must be real numbers, got dtype {array.dtype}: {value!r}")
+    return array.astype(np.float64, copy=False)
+
+
 def as_vector(name: str, value: ArrayLike, size: int) -> NDArray[np.float64]:
-    """Return ``value`` as a finite float64 vector of shape ``(size,)`` or raise ``ValueError``."""
-    array = np.asarray(value, dtype=np.float64)
+    """Return ``value`` as a finite float64 vector of shape ``(size,)`` or raise ``ValueError``
+    (also for bools, strings, complex or object values: :func:`real_array`)."""
+    array = real_array(name, value)
     if array.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {array.shape}")
     if not all_finite(array):

@@ -45,6 +45,7 @@ from gpcbf_gym.learning.uncertainty import (
     OracleUncertainty,
     UncertaintySource,
 )
+from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.points import ControlPoint, beyond_tool
 from gpcbf_gym.robot.scaling import TorqueScaling
@@ -179,11 +180,7 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         return observation, info
 
     def step(self, action: ArrayLike) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        normalised = np.asarray(action, dtype=np.float64)
-        if normalised.shape != (N_JOINTS,):
-            raise ValueError(f"action must have shape ({N_JOINTS},), got {normalised.shape}")
-        if not np.all(np.isfinite(normalised)):
-            raise ValueError(f"action must be finite, got {normalised}")
+        normalised = as_vector("action", action, N_JOINTS)  # real, (6,), finite
         u_nom = self._scaling.torque(normalised)
         x = self._plant.state
         u_safe, report = self.filter.filter(x, u_nom)
@@ -212,8 +209,12 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         return np.asarray((self._plant.state[N_JOINTS:] - x[N_JOINTS:]) / self._dt)
 
     def safe_action(self, action: ArrayLike) -> NDArray[np.float64]:
-        """The normalised action (6,) the filter would apply now, without stepping."""
-        u_nom = self._scaling.torque(action)
+        """The normalised action (6,) the filter would apply now, without stepping.
+
+        Raises:
+            ValueError: for an action that is not 6 finite real numbers.
+        """
+        u_nom = self._scaling.torque(as_vector("action", action, N_JOINTS))
         u_safe, _ = self.filter.filter(self._plant.state, u_nom)
         return u_safe / self._scaling.limits
 
