@@ -279,6 +279,26 @@ def test_bad_reset_options_raise_and_change_nothing(options: dict, message: str)
     env.close()
 
 
+def test_an_obstacle_covering_the_start_pose_is_refused() -> None:
+    """Track starts at a fixed pose: an obstacle over any control point there is refused at
+    construction (gym.make's keywords) and at a reset (its options), naming the point; the
+    refused reset changes nothing. One that only touches the path is accepted."""
+    env = UR3ObstacleEnv(task="track", control_points=["tool", "wrist"])
+    env.reset(seed=0)
+    x_before, obstacle = env.state, env.obstacle
+    tool, wrist = env.true_model.point_positions(env.task.q0, env.control_points)
+    for centre, name in ((tool, "'tool'"), (wrist + [0.0, 0.0, 0.07], "'wrist'")):
+        with pytest.raises(ValueError, match=f"covers the start pose's {name} point"):
+            env.reset(options={"obstacle_center": tuple(centre), "obstacle_radius": 0.05})
+        np.testing.assert_array_equal(env.state, x_before)
+        assert env.obstacle == obstacle
+    with pytest.raises(ValueError, match=r"obstacles: obstacle 1 .* covers the start pose"):
+        gym.make("gpcbf_gym/UR3ObstacleTrack-v0", obstacles=[obstacle, [*tool, 0.02]])
+    beside = tuple(tool + [0.0, 0.0, -0.1])  # 0.1 m below the tool: on the path, clear of it
+    env.reset(options={"obstacle_center": beside, "obstacle_radius": 0.05})
+    env.close()
+
+
 def test_reach_reset_options_need_both_fields_and_a_possible_episode() -> None:
     env = UR3ObstacleEnv(task="reach")
     with pytest.raises(ValueError, match="both"):

@@ -55,9 +55,9 @@ from numpy.typing import ArrayLike, NDArray
 from gpcbf_gym.barrier import Sphere, pair_barriers, pair_distances, spheres_from
 from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.envs.sim import PyBulletSim
-from gpcbf_gym.envs.tasks import TASKS, ReachTask, Task
+from gpcbf_gym.envs.tasks import TASKS, ReachTask, Task, TrackTask
 from gpcbf_gym.envs.ur3_sim import UR3Sim
-from gpcbf_gym.robot._validate import nonnegative, positive
+from gpcbf_gym.robot._validate import nonnegative, positive, real_array
 from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.nominal import ModelScales, NominalModel
@@ -79,12 +79,8 @@ def obstacle_from_observation(observation: NDArray[np.floating[Any]]) -> Sphere:
 
 
 def _real_array(name: str, value: ArrayLike) -> NDArray[np.float64]:
-    """``value`` as float64 if it holds real numbers (integers or floats), else ``ValueError``:
-    a bool, string, complex or object array is a caller's mistake, not an action."""
-    array = np.asarray(value)
-    if array.dtype.kind not in "iuf":
-        raise ValueError(f"{name} must be real numbers, got dtype {array.dtype}: {array!r}")
-    return array.astype(np.float64)
+    """:func:`~gpcbf_gym.robot._validate.real_array` as a copy the env may keep."""
+    return real_array(name, value).copy()
 
 
 def _real_scalar(name: str, value: Any) -> float:
@@ -175,6 +171,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise ValueError(f"obstacle_count is for the reach task, got task={task!r}")
         else:
             self.task = TASKS[task](robot, scene)
+        self._check_clear_of_start(self.task.obstacles, "obstacles")
         count = len(self.task.obstacles)
         self.layout = ObservationLayout(count if obstacle_slots is None else obstacle_slots)
         """Where everything is in the observation (:mod:`gpcbf_gym.envs.observation`)."""
@@ -291,6 +288,8 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         obstacles = self._episode_obstacles(options)
+        if obstacles is not None:  # refused before anything of the episode changes
+            self._check_clear_of_start(obstacles, "reset options")
         super().reset(seed=seed)
         noise_seed = int(self.np_random.integers(2**63))
         self._noise_rng = np.random.default_rng(noise_seed)
@@ -301,6 +300,26 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._sync_markers()
         observation, info = self._observe(np.zeros(N_JOINTS))
         return observation, info
+
+    def _check_clear_of_start(self, spheres: Sequence[Sphere], where: str) -> None:
+        """Refuse obstacles that cover a control point at a fixed start pose (the Track task's
+        home pose: the episode would begin inside; Reach draws its starts clear of them).
+
+        Raises:
+            ValueError: naming the obstacle, the point and how deep it starts inside.
+        """
+        if not isinstance(self.task, TrackTask):
+            return
+        points = self.control_points
+        positions = self.nominal_model.robot.point_positions(self.task.q0, points)
+        distances = pair_distances(spheres, points, positions)  # (points, obstacles)
+        if distances.min() < 0.0:
+            i, j = np.unravel_index(int(np.argmin(distances)), distances.shape)
+            raise ValueError(
+                f"{where}: obstacle {int(j)} {spheres[int(j)]} covers the start pose's "
+                f"{points[int(i)].name!r} point ({-distances[i, j] * 1e3:.1f} mm inside): the "
+                "episode would begin inside it"
+            )
 
     def _episode_obstacles(self, options: dict[str, Any] | None) -> tuple[Sphere, ...] | None:
         """The obstacles ``options`` ask for (module docstring), or None for the task's own."""
