@@ -135,6 +135,37 @@ def test_file_round_trip_and_kind_dispatch(
         load_uncertainty(tmp_path / "kind.npz")
 
 
+@pytest.mark.parametrize(
+    "suffix, value, match",
+    [
+        ("raw_noise_constraint.lower_bound", -1e-4, "finite and > 0"),  # noise may go < 0
+        ("raw_noise_constraint.lower_bound", np.inf, "finite and > 0"),
+        ("raw_noise_constraint.upper_bound", 1.0, "upper_bound was edited"),
+        ("raw_outputscale_constraint.upper_bound", 1e3, "upper_bound was edited"),
+        ("raw_outputscale_constraint.lower_bound", -np.inf, "lower_bound was edited"),
+        ("raw_lengthscale_constraint.upper_bound", np.inf, "upper_bound was edited"),
+        ("raw_lengthscale_constraint.lower_bound", 0.0, "lower_bound was edited"),
+    ],
+)
+def test_edited_hyperparameter_bounds_are_refused(
+    affine: AffineGPUncertainty, tmp_path: Path, suffix: str, value: float, match: str
+) -> None:
+    """A model file whose constraint bounds were edited does not load (only the noise floor the
+    fit used is the file's, and it must stay positive); the untouched file loads."""
+    path = tmp_path / "affine.npz"
+    affine.save(path)
+    with np.load(path) as archive:
+        arrays = {k: archive[k] for k in archive.files}
+    keys = [k for k in arrays if k.endswith(suffix)]
+    assert keys, suffix
+    for key in keys:
+        arrays[key] = np.full_like(arrays[key], value)
+    np.savez(tmp_path / "edited.npz", **arrays)
+    with pytest.raises(ValueError, match=match):
+        load_uncertainty(tmp_path / "edited.npz")
+    load_uncertainty(path)
+
+
 def test_centred_bounds_are_exact_at_their_centre_and_inner_elsewhere(
     affine: AffineGPUncertainty, held_out: UncertaintyDataset
 ) -> None:

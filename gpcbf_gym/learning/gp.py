@@ -339,10 +339,47 @@ def load_parameters(model: gpytorch.models.ExactGP, arrays: dict[str, NDArray[An
         for key, value in arrays.items()
         if key.startswith("param/")
     }
+    built = {
+        name: (type(c), c.lower_bound.clone(), c.upper_bound.clone())
+        for name, c in model.named_constraints()
+    }
     try:
         model.load_state_dict(params)
     except RuntimeError as error:
         raise ValueError(f"hyperparameters do not fit the model: {error}") from error
+    for name, constraint in model.named_constraints():
+        _check_constraint(name, constraint, *built[name])
+
+
+def _check_constraint(
+    name: str,
+    constraint: Any,
+    kind: type,
+    lower: torch.Tensor,
+    upper: torch.Tensor,
+) -> None:
+    """A loaded constraint must be the one the model was built with: only a lower bound of a
+    ``GreaterThan`` (the noise floor the fit used) may differ, and it must stay finite and
+    positive (every hyperparameter here is a positive quantity: a negative noise floor would
+    let the noise, and with it the Gram's diagonal, go below zero).
+
+    Raises:
+        ValueError: naming the constraint's file key.
+    """
+    key = f"param/{name}"
+    if not torch.equal(constraint.upper_bound, upper):
+        raise ValueError(
+            f"{key}.upper_bound was edited: {constraint.upper_bound.tolist()}, the model's is "
+            f"{upper.tolist()}"
+        )
+    loaded = constraint.lower_bound
+    if kind is gpytorch.constraints.GreaterThan:
+        if not bool(torch.all(torch.isfinite(loaded) & (loaded > 0))):
+            raise ValueError(f"{key}.lower_bound must be finite and > 0, got {loaded.tolist()}")
+    elif not torch.equal(loaded, lower):
+        raise ValueError(
+            f"{key}.lower_bound was edited: {loaded.tolist()}, the model's is {lower.tolist()}"
+        )
 
 
 def maximise_marginal_likelihood(
