@@ -92,6 +92,43 @@ def test_covariance_never_below_the_exact_and_the_mean_is_exact(
         assert np.median(ratios) < 1.05, np.median(ratios)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("lag", [0, 5])
+def test_sound_on_ten_thousand_states_near_and_far_for_every_row(
+    affine: AffineGPUncertainty, data: UncertaintyDataset, lag: int
+) -> None:
+    """Issue 47's soundness check: on 10,000 states in walks (5,000 starting at training states
+    and staying near them, 5,000 far: poses 1 rad and speeds 3 rad/s off), the anchored
+    covariance is never below the exact one in the PSD order of every output (so no row's
+    quadratic form ``sum_i a_i^2 y^T S_i y`` is, for any row ``a`` and torque), and it is the
+    exact one to rounding somewhere (it is exact at its anchors)."""
+    gp = affine.gp
+    rng = np.random.default_rng(47 + lag)
+    step = np.r_[[0.003] * 6, [0.02] * 6]
+    walks = []
+    for start in data.total_x[rng.choice(len(data.total_x), 50)]:  # 50 walks of 100 near
+        walks.append(start + np.cumsum(rng.normal(0.0, 1.0, (100, 12)) * step, axis=0))
+    for start in data.total_x[rng.choice(len(data.total_x), 50)]:  # and 50 far
+        far = start + np.r_[[1.0] * 6, [3.0] * 6] * rng.choice([-1.0, 1.0], 12)
+        walks.append(far + np.cumsum(rng.normal(0.0, 1.0, (100, 12)) * step, axis=0))
+    states = np.concatenate(walks)
+    assert states.shape == (10_000, 12)
+    projection = AnchoredProjection(gp, AnchoredConfig(lag=lag))
+    excess = np.empty(len(states))
+    for k, x in enumerate(states):
+        if k % 100 == 0:
+            projection.reset()  # a new walk: a new trajectory
+        approx, exact = projection.posterior(x), gp.posterior(x)
+        excess[k] = _excess(approx, exact)
+    assert excess.min() >= -1e-9, (excess.min(), int(np.argmin(excess)))
+    assert np.sum(excess < 1e-9) > 100  # exact at (and next to) its anchors
+    rows = rng.normal(size=(200, 6))  # every row's quadratic form, sampled: never below
+    y = np.concatenate([np.ones((200, 1)), rng.uniform(-20.0, 20.0, (200, 6))], axis=1)
+    approx, exact = projection.posterior(states[-1]), gp.posterior(states[-1])
+    row_var = [np.einsum("ri,rj,ijl,rl->r", rows**2, y, p.cov, y) for p in (approx, exact)]
+    assert np.all(row_var[0] >= row_var[1] * (1.0 - 1e-9))
+
+
 def test_kernel_metric_counts_distance_in_lengthscales(
     affine: AffineGPUncertainty, path: np.ndarray
 ) -> None:
