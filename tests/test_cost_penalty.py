@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.train import training_env_fn
 from gpcbf_gym.train_config import TrainConfig
 from gpcbf_gym.wrappers import CostPenalty
@@ -16,20 +17,24 @@ from gpcbf_gym.wrappers import CostPenalty
 TRACK = "gpcbf_gym/UR3ObstacleTrack-v0"
 
 
-def _on_the_tool(env: gym.Env[Any, Any]) -> dict[str, Any]:
-    """Reset options that put a 5 cm obstacle around the tool's start (cost 1 at once)."""
+def _start_inside(env: gym.Env[Any, Any]) -> None:
+    """Reset ``env`` (seed 0) and put a 5 cm obstacle around the tool's start (cost 1 at once).
+    The env refuses such an obstacle through its options (an episode would begin inside), so
+    the test sets the task's obstacles directly."""
+    env.reset(seed=0)
     base = env.unwrapped
-    base.reset(seed=0)
     tool = base.true_model.tool_position(base.robot.state()[0])  # type: ignore[attr-defined]
-    return {"obstacle_center": tool, "obstacle_radius": 0.05}
+    base.task.obstacles = (Sphere(tuple(tool), 0.05),)  # type: ignore[attr-defined]
 
 
 @pytest.mark.parametrize("inside", [False, True])
 def test_the_penalty_is_charged_on_the_steps_inside_only(inside: bool) -> None:
     plain, shaped = gym.make(TRACK), CostPenalty(gym.make(TRACK), penalty=2.5)
-    options = _on_the_tool(plain) if inside else None
-    plain.reset(seed=0, options=options)
-    shaped.reset(seed=0, options=options)
+    for env in (plain, shaped):
+        if inside:
+            _start_inside(env)
+        else:
+            env.reset(seed=0)
     rng = np.random.default_rng(1)
     for _ in range(5):
         action = rng.uniform(-0.05, 0.05, 6)
@@ -71,9 +76,8 @@ def test_train_charges_every_held_control_step_inside() -> None:
         plain = TrainConfig(env=TRACK, filter=filter_mode, smoke=True)
         shaped = TrainConfig(env=TRACK, filter=filter_mode, smoke=True, cost_penalty=0.5)
         envs = [training_env_fn(c, None)() for c in (plain, shaped)]
-        options = _on_the_tool(envs[0])
         for env in envs:
-            env.reset(seed=0, options=options)
+            _start_inside(env)
         command = np.full(6, 0.1, dtype=np.float32)
         _, reward, *_, info = envs[0].step(command)
         _, charged, *_, shaped_info = envs[1].step(command)
