@@ -356,11 +356,12 @@ class AnchoredProjection:
         """``B = A^-1 C^T`` and ``V = L^-1 C^T`` (each (6, N, 7)) of rows ``C`` (6, 7, N):
         ``V`` as the exact path forms it (:meth:`~gpcbf_gym.learning.affine_gp.AffineGP.
         query_features`), ``B = L^-T V`` one triangular matrix-vector product per column
-        (BLAS ``dtrmv``: with seven columns faster than ``dtrmm`` or blocked matrix products,
-        which took 3 times as long here). SciPy's ``dtrmv`` holds the GIL for its call, and a
-        thread holding it gives it up only every ``sys.getswitchinterval()`` (5 ms): the worker
-        yields it after every column (``time.sleep(0)``), so that a control thread beside it
-        waits at most one column's product."""
+        (BLAS ``dtrmv``: with seven columns faster than ``dtrmm``; row blocks of
+        ``np.matmul``, which release the GIL, took 26 against 21 ms median in the worker beside
+        a control loop at N = 1000, one-off measurement). SciPy's ``dtrmv`` holds the GIL for
+        its call, and a thread holding it gives it up only every ``sys.getswitchinterval()``
+        (5 ms): the worker yields it after every column (``time.sleep(0)``), so that a control
+        thread beside it waits at most one column's product."""
         V = self.gp.query_features(C)
         B = np.empty_like(V)
         for i, L_inv in enumerate(self.gp.L_inv):
