@@ -134,13 +134,15 @@ def sphere_terms(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """:func:`barrier_terms` of ``k`` spheres at once, as arrays: for centres (k, 3) m, radii
     (k,) m, one point's kinematics and ``qd`` (6,) rad/s (finite float64), ``(a (k, 6), b (k,),
-    bd (k,), h (k,))`` (the same to rounding; one product per term for all spheres)."""
-    offsets = kinematics.p - centres  # (k, 3)
-    a = 2.0 * offsets @ kinematics.J
-    tool_velocity = kinematics.J @ qd
-    h = 2.0 * (tool_velocity @ tool_velocity) + 2.0 * (offsets @ kinematics.jdot_qd)
-    b = np.add.reduce(offsets * offsets, axis=1) - radii * radii
-    return a, b, a @ qd, h
+    bd (k,), h (k,))``: :func:`pair_arrays` for that one point with a ball of radius 0."""
+    one = PointsKinematics(
+        p=kinematics.p[None], J=kinematics.J[None], jdot_qd=kinematics.jdot_qd[None]
+    )
+    return pair_arrays(centres, radii, _NO_BALL, one, qd)
+
+
+_NO_BALL = np.zeros(1)
+_NO_BALL.flags.writeable = False
 
 
 @functools.lru_cache(maxsize=64)
@@ -164,7 +166,7 @@ def pair_arrays(
     ``qd`` (6,) rad/s, ``(a (n k, 6), b, bd, h (n k,))``."""
     n, k = len(ball_radii), len(radii)
     offsets = kinematics.p[:, None, :] - centres[None, :, :]  # (n, k, 3)
-    a = 2.0 * np.matmul(offsets, kinematics.J).reshape(n * k, -1)  # (n, k, 6) -> (n k, 6)
+    a = 2.0 * np.matmul(offsets, kinematics.J).reshape(n * k, kinematics.J.shape[2])  # (n k, 6)
     velocity = kinematics.J @ qd  # (n, 3)
     speed2 = np.add.reduce(velocity * velocity, axis=1)  # (n,)
     curvature = np.matmul(offsets, kinematics.jdot_qd[:, :, None])[:, :, 0]  # (n, k)
@@ -198,15 +200,23 @@ def pair_terms(
     )
 
 
+def _pair_offsets(
+    obstacles: Sequence[Sphere], points: Sequence[ControlPoint], positions: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Each point's offset from each sphere's centre (n_points, n_obstacles, 3) m and the sum
+    of the two radii (n_points, n_obstacles) m, for point positions (n_points, 3) m."""
+    centres, radii = sphere_arrays(tuple(obstacles))
+    positions = np.asarray(positions, dtype=np.float64).reshape(len(points), 3)
+    reach = radii[None, :] + point_radii(tuple(points))[:, None]
+    return positions[:, None, :] - centres[None, :, :], reach
+
+
 def pair_barriers(
     obstacles: Sequence[Sphere], points: Sequence[ControlPoint], positions: ArrayLike
 ) -> NDArray[np.float64]:
     """(n_points, n_obstacles) barrier ``b`` of each point's ball against each sphere, m^2
     (negative: inside), for point positions (n_points, 3) m, in one vectorised pass."""
-    centres, radii = sphere_arrays(tuple(obstacles))
-    positions = np.asarray(positions, dtype=np.float64).reshape(len(points), 3)
-    offsets = positions[:, None, :] - centres[None, :, :]
-    reach = radii[None, :] + point_radii(tuple(points))[:, None]
+    offsets, reach = _pair_offsets(obstacles, points, positions)
     return np.add.reduce(offsets * offsets, axis=2) - reach * reach
 
 
@@ -215,10 +225,8 @@ def pair_distances(
 ) -> NDArray[np.float64]:
     """(n_points, n_obstacles) signed distance from each point's ball to each sphere, m
     (negative: inside), for point positions (n_points, 3) m."""
-    centres, radii = sphere_arrays(tuple(obstacles))
-    positions = np.asarray(positions, dtype=np.float64).reshape(len(points), 3)
-    gaps = np.linalg.norm(positions[:, None, :] - centres[None, :, :], axis=2)
-    return gaps - radii[None, :] - point_radii(tuple(points))[:, None]
+    offsets, reach = _pair_offsets(obstacles, points, positions)
+    return np.linalg.norm(offsets, axis=2) - reach
 
 
 def spheres_from(name: str, value: Any) -> tuple[Sphere, ...]:

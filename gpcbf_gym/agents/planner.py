@@ -34,11 +34,11 @@ import daqp
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym.barrier import Sphere, pair_arrays, point_radii, sphere_arrays
+from gpcbf_gym.barrier import Sphere, pair_arrays, pair_barriers, point_radii, sphere_arrays
 from gpcbf_gym.robot._validate import as_vector, positive
 from gpcbf_gym.robot.limits import N_JOINTS, VELOCITY_LIMITS
 from gpcbf_gym.robot.model import RobotModel, ToolKinematics
-from gpcbf_gym.robot.points import ControlPoint
+from gpcbf_gym.robot.points import TOOL_POINT, ControlPoint
 
 Reference = Callable[[float], tuple[NDArray[np.float64], NDArray[np.float64]]]
 """A tool reference: time (s) -> ``P(t)`` (3,) m and ``Pdot(t)`` (3,) m/s."""
@@ -169,15 +169,12 @@ class CBFVelocityPlanner:
         return 2.0 * offsets @ kinematics.J, np.add.reduce(offsets * offsets, axis=1) - radii**2
 
     def _barriers(self, q: NDArray[np.float64], tool: NDArray[np.float64]) -> list[float]:
-        """Every row's ``b`` at ``q`` (``tool``: the tool position there), m^2."""
-        centres, radii = sphere_arrays(self._obstacles)
+        """Every row's ``b`` at ``q`` (``tool``: the tool position there), m^2, point-major
+        (:func:`~gpcbf_gym.barrier.pair_barriers`)."""
         if self.points is None:
-            offsets = tool - centres
-            return (np.add.reduce(offsets * offsets, axis=1) - radii**2).tolist()
+            return pair_barriers(self._obstacles, (TOOL_POINT,), tool[None]).ravel().tolist()
         positions = self.robot.point_positions(q, self.points)
-        offsets = positions[:, None, :] - centres[None, :, :]
-        reach = radii[None, :] + point_radii(self.points)[:, None]
-        return (np.add.reduce(offsets * offsets, axis=2) - reach**2).ravel().tolist()
+        return pair_barriers(self._obstacles, self.points, positions).ravel().tolist()
 
     def _build_problems(self) -> None:
         n_rows = self._n_rows

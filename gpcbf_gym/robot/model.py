@@ -54,7 +54,7 @@ class PointsKinematics:
 
     Attributes:
         p: (n, 3) point positions, world frame, m.
-        J: (n, 3, 6) world-aligned position Jacobians, m/rad.
+        J: (n, 3, nv) world-aligned position Jacobians, m/rad (nv: the model's joints).
         jdot_qd: (n, 3) ``Jdot(q, qd) qd`` of each point, m/s^2.
     """
 
@@ -66,9 +66,9 @@ class PointsKinematics:
     def stack(cls, kinematics: Sequence[ToolKinematics]) -> PointsKinematics:
         """The points' kinematics ``kinematics[i]`` stacked (copies)."""
         return cls(
-            p=np.array([kin.p for kin in kinematics], dtype=np.float64).reshape(-1, 3),
-            J=np.array([kin.J for kin in kinematics], dtype=np.float64).reshape(-1, 3, N_JOINTS),
-            jdot_qd=np.array([kin.jdot_qd for kin in kinematics], dtype=np.float64).reshape(-1, 3),
+            p=np.stack([kin.p for kin in kinematics]).astype(np.float64),
+            J=np.stack([kin.J for kin in kinematics]).astype(np.float64),
+            jdot_qd=np.stack([kin.jdot_qd for kin in kinematics]).astype(np.float64),
         )
 
     def __len__(self) -> int:
@@ -289,7 +289,7 @@ class RobotModel:
         n = len(ids)
         positions = np.empty((n, 3))
         accelerations = np.empty((n, 3))
-        jacobians = np.empty((n, 3, N_JOINTS))
+        jacobians = np.empty((n, 3, model.nv))
         pin.forwardKinematics(model, data, q, qd, self._zero)
         pin.computeJointJacobians(model, data, q)
         world = pin.LOCAL_WORLD_ALIGNED
