@@ -2,7 +2,8 @@
 
 :data:`EPISODE_METRICS` is the one place a metric of ``gpcbf-eval`` is added: how it is read
 from a recorded :class:`~gpcbf_gym.rollout.Trajectory`, how a controller's episodes combine
-(``min``, ``sum``, ``mean``, ``nanmean``: the mean of finite values, ``nanmedian``), and, if it
+(``min``, ``sum``, ``mean``, ``nanmean``: the mean of finite values, ``nanmedian``,
+``nanmax``), and, if it
 is a column of ``results.md`` / ``results.csv``, its title and format.
 """
 
@@ -32,6 +33,7 @@ def _nanmedian(values: Sequence[float]) -> float:
 
 AGGREGATES: dict[str, Callable[[Sequence[float]], Any]] = {
     "min": lambda v: min(v),
+    "nanmax": lambda v: max((x for x in v if np.isfinite(x)), default=float("nan")),
     "sum": lambda v: int(sum(v)),
     "mean": lambda v: float(np.mean(v)),
     "nanmean": _nanmean,
@@ -60,9 +62,14 @@ def _rmse(tr: Trajectory) -> float:
     return float(np.sqrt(np.mean(np.sum((tr.tool - tr.target) ** 2, axis=1))))
 
 
-def _filter_ms(tr: Trajectory) -> float:
-    times = tr.solve_time_s[np.isfinite(tr.solve_time_s)]
-    return float(1e3 * np.median(times)) if len(times) else float("nan")
+def _filter_ms(statistic: Callable[[Any], Any]) -> Callable[[Trajectory], float]:
+    """A statistic of the episode's per-step filter times, ms (NaN unfiltered)."""
+
+    def of(tr: Trajectory) -> float:
+        times = tr.solve_time_s[np.isfinite(tr.solve_time_s)]
+        return float(1e3 * statistic(times)) if len(times) else float("nan")
+
+    return of
 
 
 def _cause(cause: str) -> Callable[[Trajectory], float]:
@@ -101,12 +108,25 @@ EPISODE_METRICS: tuple[EpisodeMetric, ...] = (
     ),
     EpisodeMetric("success", lambda tr: float(tr.success[-1]), "nanmean", "success", "{:.2f}", 7),
     *(EpisodeMetric(f"infeasible_{c}", _cause(c), "sum") for c in CAUSES),
-    EpisodeMetric("filter_ms_median", _filter_ms, "nanmedian", "filter ms (median)", "{:.2f}", 8),
+    EpisodeMetric(
+        "filter_ms_median", _filter_ms(np.median), "nanmedian", "filter ms (median)", "{:.2f}", 8
+    ),
+    EpisodeMetric(
+        "filter_ms_p99",
+        _filter_ms(lambda t: np.percentile(t, 99)),
+        "nanmax",
+        "filter ms (p99)",
+        "{:.2f}",
+        9,
+    ),
+    EpisodeMetric("filter_ms_max", _filter_ms(np.max), "nanmax", "filter ms (max)", "{:.2f}", 10),
 )
 """Every metric, in the order of the JSON (``tracking_rmse_m``: RMS tool-target distance over
 the episode; ``mean_intervention_nm``: mean ``||u_safe - u_nom||``; ``success``: the task's
 success at the last step, NaN for tasks without one; ``infeasible_<cause>``: infeasible steps
-per :data:`~gpcbf_gym.safety.diagnosis.CAUSES`; ``filter_ms_median``: NaN unfiltered)."""
+per :data:`~gpcbf_gym.safety.diagnosis.CAUSES`; ``filter_ms_median``, ``filter_ms_p99``,
+``filter_ms_max``: the per-step filter time's median (the median over episodes), 99th
+percentile and maximum (the largest over episodes), ms, every step counted, NaN unfiltered)."""
 
 CAUSES_COLUMN = ("infeasible_causes", "infeasible: drift σ / input gain / both / box", "{}")
 """The per-cause counts joined into one column (column 6, after ``infeasible_steps``)."""

@@ -283,9 +283,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--screen",
-        action="store_true",
+        action=argparse.BooleanOptionalAction,
+        default=FilterConfig().screen,
         help="the filter's screen: check the nominal torque first against sound looser rows "
-        "(the exact posterior only where it does not pass; reports then the screen's)",
+        "(the posterior only where it does not pass; reports then the screen's); "
+        "--no-screen: the posterior's report on every step",
     )
     p.add_argument(
         "--online-stride",
@@ -498,7 +500,15 @@ def _estimates(model: LearnedUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -
     return (truth_da, truth_delta, *model.predict_error(tr.x, tr.u_safe))
 
 
-TIMING_KEYS = ("filter_ms_median", "collect_s", "fit_s", "rounds_s", "wall_time_s")
+TIMING_KEYS = (
+    "filter_ms_median",
+    "filter_ms_p99",
+    "filter_ms_max",
+    "collect_s",
+    "fit_s",
+    "rounds_s",
+    "wall_time_s",
+)
 """Wall-clock values: ``--timings separate`` moves them to ``timings.json``."""
 
 

@@ -61,6 +61,13 @@ def test_json_agrees_with_the_saved_trajectories(smoke_run: Path) -> None:
             assert row["mean_intervention_nm"] == pytest.approx(
                 float(np.linalg.norm(du, axis=1).mean())
             )
+            ms = 1e3 * trajectories[f"{name}/0/solve_time_s"]
+            if name == "pid":  # unfiltered: no filter time
+                assert all(np.isnan(row[f"filter_ms_{s}"]) for s in ("median", "p99", "max"))
+                continue
+            assert row["filter_ms_p99"] == pytest.approx(float(np.percentile(ms, 99)))
+            assert row["filter_ms_max"] == pytest.approx(float(ms.max()))
+            assert row["filter_ms_median"] <= row["filter_ms_p99"] <= row["filter_ms_max"]
     csv_lines = (smoke_run / "results.csv").read_text().splitlines()
     assert csv_lines[0].startswith("controller,min_b") and len(csv_lines) == 5
     assert (smoke_run / "results.md").read_text().count("\n") == 6

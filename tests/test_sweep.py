@@ -91,16 +91,20 @@ def test_cli_reports_a_bad_source_in_one_line(capsys: pytest.CaptureFixture[str]
     assert "may not set ['--out']" in capsys.readouterr().err
 
 
+_RESULT = {
+    "violation_steps": 0,
+    "min_distance_m": 0.01,
+    "infeasible_steps": 0,
+    "tracking_rmse_m": 0.02,
+    "mean_intervention_nm": 0.3,
+    "success": float("nan"),
+    "filter_ms_median": 1.0,
+}
+"""One controller's row of a scenario's results.json, as written before the tail columns."""
+
+
 def test_metrics_read_ratios_against_the_same_scenario() -> None:
-    base = {
-        "violation_steps": 0,
-        "min_distance_m": 0.01,
-        "infeasible_steps": 0,
-        "tracking_rmse_m": 0.02,
-        "mean_intervention_nm": 0.3,
-        "success": float("nan"),
-        "filter_ms_median": 1.0,
-    }
+    base = dict(_RESULT)
     runs = run_metrics(
         {
             "nominal": {**base, "violation_steps": 10, "mean_intervention_nm": 0.0},
@@ -116,6 +120,17 @@ def test_metrics_read_ratios_against_the_same_scenario() -> None:
     assert summary["violation_rate_steps"] == pytest.approx(10 / 200)
     assert summary["solver_failure_rate_steps"] == 0.0  # results without the key: none
     assert np.isnan(summary["success"])
+    assert np.isnan(summary["filter_ms_p99"])  # results written before the tail columns
+
+
+def test_summary_reads_the_filter_steps_tail() -> None:
+    """The sweep's summary: the median over scenarios of each one's p99, the worst max."""
+    rows = []
+    for p99, worst in ((3.0, 5.0), (4.0, 9.0), (8.0, 12.0)):
+        row = {**_RESULT, "filter_ms_p99": p99, "filter_ms_max": worst}
+        rows.append(run_metrics({"gp": row}, {"gp": 100})["gp"])
+    summary = summarise_runs(rows)
+    assert summary["filter_ms_p99"] == 4.0 and summary["filter_ms_max"] == 12.0
 
 
 def test_solver_failures_are_counted_from_the_filter_status() -> None:

@@ -43,6 +43,8 @@ def run_metrics(
                 "filter_ms_median",
             )
         }
+        for key in ("filter_ms_p99", "filter_ms_max"):  # results written before them: NaN
+            row[key] = float(r.get(key, np.nan))
         row["solver_failure_steps"] = float(r.get("solver_failure_steps", 0))
         row["steps"] = float(steps[name])
         for ratio, (key, reference) in RATIO_REFERENCES.items():
@@ -146,6 +148,18 @@ METRICS: tuple[Metric, ...] = (
         "filter_ms_median",
         "filter step (ms, median)",
         lambda rs: _finite(_column(rs, "filter_ms_median"), np.median),
+        "{:.2f}",
+    ),
+    Metric(
+        "filter_ms_p99",
+        "filter step (ms, p99: median over scenarios)",
+        lambda rs: _finite(_column(rs, "filter_ms_p99"), np.median),
+        "{:.2f}",
+    ),
+    Metric(
+        "filter_ms_max",
+        "filter step (ms, max: worst scenario)",
+        lambda rs: _finite(_column(rs, "filter_ms_max"), np.max),
         "{:.2f}",
     ),
 )

@@ -118,6 +118,8 @@ SCENARIO_COLUMNS = (
     "mean_intervention_nm",
     "intervention_ratio",
     "filter_ms_median",
+    "filter_ms_p99",
+    "filter_ms_max",
 )
 
 
