@@ -158,10 +158,9 @@ class CBFVelocityPlanner:
         velocity shield asks at every control step)."""
         centres, radii = sphere_arrays(self._obstacles)
         if self.points is not None:
-            stacked = self.robot.points_arrays(q, np.zeros(N_JOINTS), self.points)
-            A, b, _, _ = pair_arrays(
-                centres, radii, point_radii(self.points), stacked, np.zeros(N_JOINTS)
-            )
+            at_rest = np.zeros_like(q)  # the planner's rows are position-level
+            stacked = self.robot.points_arrays(q, at_rest, self.points)
+            A, b, _, _ = pair_arrays(centres, radii, point_radii(self.points), stacked, at_rest)
             return A, b
         if kinematics is None:
             kinematics = self.robot.tool_kinematics_at_rest(q)

@@ -383,15 +383,15 @@ class GPHOCBFFilter:
 
     def _screen(
         self, x: NDArray[np.float64], u_nom: NDArray[np.float64], centred: bool
-    ) -> tuple[ModelRows, NDArray[np.float64], ScreenTerms, float, int] | None:
+    ) -> tuple[ModelRows, NDArray[np.float64], ScreenTerms, int] | None:
         """Step 0 of the module docstring: if ``u_nom`` (in the box) meets the rows of one of
         the source's screening levels (loosest first), the model part of the rows, their
-        values at ``u_nom`` with the screen's cone bound, that level's bounds, the time they
-        took, s, and the level; else None. The rows at ``u_nom`` need no row object:
-        ``c_model + A g0_low u_nom`` plus the screen's bound on ``A Delta(x, u_nom)``."""
+        values at ``u_nom`` with the screen's cone bound, that level's bounds and the level;
+        else None (its time is ``SafetyReport.timings["screen_s"]``, measured by the caller).
+        The rows at ``u_nom`` need no row object: ``c_model + A g0_low u_nom`` plus the
+        screen's bound on ``A Delta(x, u_nom)``."""
         part = self._part(x)
         model_part = part.c_model + part.A @ (part.g0_low @ u_nom)
-        start = time.perf_counter()
         source: Any = self.uncertainty
         k_delta = self.config.k_delta
         walk = getattr(source, "screen_levels", None)  # a source with screen_terms alone: each
@@ -406,17 +406,17 @@ class GPHOCBFFilter:
         for step, terms in enumerate(levels):
             if all((model_part + terms.lower >= 0.0).tolist()):  # NaN: False
                 level = step if terms.level is None else terms.level
-                return part, model_part + terms.cone, terms, time.perf_counter() - start, level
+                return part, model_part + terms.cone, terms, level
         return None
 
     def _screened_report(
         self,
         start: float,
         u_nom: NDArray[np.float64],
-        screened: tuple[ModelRows, NDArray[np.float64], ScreenTerms, float, int],
+        screened: tuple[ModelRows, NDArray[np.float64], ScreenTerms, int],
     ) -> tuple[NDArray[np.float64], SafetyReport]:
         """``u_nom`` as the answer, with the report of a step the screen let through."""
-        part, margin, terms, _, level = screened
+        part, margin, terms, level = screened
         u = u_nom.copy()
         end = time.perf_counter()
         report = SafetyReport(

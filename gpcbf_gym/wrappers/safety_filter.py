@@ -180,7 +180,7 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         return observation, info
 
     def step(self, action: ArrayLike) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        normalised = as_vector("action", action, N_JOINTS)  # real, (6,), finite
+        normalised = as_vector("action", action, len(self._scaling.limits))  # real, (6,), finite
         u_nom = self._scaling.torque(normalised)
         x = self._plant.state
         u_safe, report = self.filter.filter(x, u_nom)
@@ -214,7 +214,7 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         Raises:
             ValueError: for an action that is not 6 finite real numbers.
         """
-        u_nom = self._scaling.torque(as_vector("action", action, N_JOINTS))
+        u_nom = self._scaling.torque(as_vector("action", action, len(self._scaling.limits)))
         u_safe, _ = self.filter.filter(self._plant.state, u_nom)
         return u_safe / self._scaling.limits
 
