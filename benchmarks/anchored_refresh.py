@@ -32,7 +32,7 @@ from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import (
     AffineGP,
     AffineGPFitConfig,
@@ -69,7 +69,7 @@ def _sd(posterior: AffinePosterior, u: NDArray[np.float64]) -> NDArray[np.float6
 
 def _track(episodes: int, span: tuple[int, int]) -> tuple[AffineGP, NDArray[Any], NDArray[Any]]:
     """The Track GP (all the data) and a held-out episode's states and nominal torques."""
-    env = UR3ObstacleEnv(task="track")
+    env = ArmObstacleEnv(task="track")
     policy = PlannerPIDPolicy.from_env(env)
     data = collect(env, policy, episodes=episodes, stride=5, seed=10_000)
     gp = fit_affine_uncertainty(data, AffineGPFitConfig(n_max=len(data) * 2)).gp

@@ -51,7 +51,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from gpcbf_gym.agents import CBFVelocityPlanner, PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import (
     CALIBRATION_EXCITATION,
     POSTERIORS,
@@ -72,7 +72,7 @@ from gpcbf_gym.wrappers import SafetyFilter
 PARTS = ("model_s", "uncertainty_s", "assembly_s", "qp_s")
 
 
-def _states(env: UR3ObstacleEnv, n: int, seed: int) -> tuple[np.ndarray, ...]:
+def _states(env: ArmObstacleEnv, n: int, seed: int) -> tuple[np.ndarray, ...]:
     """``n`` seeded states near the Track obstacle, torques, and accelerations to observe
     (the trajectory's own, at the unperturbed states: only their cost matters here)."""
     trajectory = rollout(env, PlannerPIDPolicy.from_env(env))
@@ -155,7 +155,7 @@ def _levels(row: dict[str, Any]) -> str:
     return f" ({' / '.join(f'{v:.2f}' for v in shares)}; {bounded:.2f} bounded)"
 
 
-def _sequence(env: UR3ObstacleEnv, n: int, seed: int) -> tuple[np.ndarray, ...]:
+def _sequence(env: ArmObstacleEnv, n: int, seed: int) -> tuple[np.ndarray, ...]:
     """``n`` states of held-out Track episodes **in order** (each shifted by one random offset
     of 0.02 rad, 0.1 rad/s), torques perturbed as in :func:`_states`, and the accelerations."""
     rng = np.random.default_rng(seed)
@@ -176,7 +176,7 @@ def _sequence(env: UR3ObstacleEnv, n: int, seed: int) -> tuple[np.ndarray, ...]:
 
 
 def _soundness(
-    env: UR3ObstacleEnv,
+    env: ArmObstacleEnv,
     exact: AffineGPUncertainty,
     config: AnchoredConfig,
     n: int,
@@ -324,7 +324,7 @@ def main() -> None:
     affine_sizes = [200] if args.smoke else [int(s) for s in args.affine_sizes.split(",") if s]
     steps = 60 if args.smoke else args.steps
 
-    env = UR3ObstacleEnv(task="track")
+    env = ArmObstacleEnv(task="track")
     policy = PlannerPIDPolicy.from_env(env)
     largest = max(sizes + affine_sizes)
     data = collect(env, policy, episodes=1 + largest // 1500, stride=1, seed=0)
@@ -449,8 +449,8 @@ def main() -> None:
             )
 
     model_500 = models.get(500, models[sizes[0]])
-    raw = UR3ObstacleEnv(task="track")
-    wrapped = SafetyFilter(UR3ObstacleEnv(task="track"), "gp", model_500)
+    raw = ArmObstacleEnv(task="track")
+    wrapped = SafetyFilter(ArmObstacleEnv(task="track"), "gp", model_500)
     env_rates = {
         "env_steps_per_s": _steps_per_second(raw, 200 if args.smoke else 3000),
         "filtered_env_steps_per_s": _steps_per_second(wrapped, 100 if args.smoke else 1000),

@@ -29,7 +29,7 @@ from tqdm.auto import tqdm
 
 from gpcbf_gym.agents import PlannerPIDPolicy
 from gpcbf_gym.barrier import Sphere
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import AffineGPFitConfig, collect, fit_affine_uncertainty
 from gpcbf_gym.robot import TORQUE_LIMITS, UR3_CONTROL_POINTS
 from gpcbf_gym.rollout import rollout
@@ -49,7 +49,7 @@ def main() -> None:
     args = parser.parse_args()
     n_train, steps = (60, 40) if args.smoke else (args.n_train, args.steps)
 
-    env = UR3ObstacleEnv(task="track")
+    env = ArmObstacleEnv(task="track")
     data = collect(env, PlannerPIDPolicy.from_env(env), episodes=2, stride=2, seed=0)
     fit = AffineGPFitConfig(n_max=n_train, iterations=10 if args.smoke else 30)
     model = fit_affine_uncertainty(data, fit)

@@ -50,7 +50,7 @@ from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import AffineGPFitConfig, AffineGPUncertainty, collect
 from gpcbf_gym.learning.affine_uncertainty import fit_affine_uncertainty, with_posterior
 from gpcbf_gym.robot.points import UR3_CONTROL_POINTS
@@ -75,7 +75,7 @@ def _scene(name: str) -> dict[str, Any]:
     """The env keywords of scene ``name`` (the Track task's default sphere filled in)."""
     scene = dict(SCENES[name])
     if "obstacles" in scene:
-        default = UR3ObstacleEnv(task="track").obstacle
+        default = ArmObstacleEnv(task="track").obstacle
         track = [*default.center, default.radius]
         scene["obstacles"] = [track if o == "track" else o for o in scene["obstacles"]]
     return scene
@@ -94,7 +94,7 @@ def _percentiles(values: NDArray[np.float64]) -> dict[str, float | None]:
 
 def _fit(scene: dict[str, Any], n: int) -> AffineGPUncertainty:
     """The affine GP on at most ``n`` of the scene's baseline samples (enough episodes)."""
-    env = UR3ObstacleEnv(**scene)
+    env = ArmObstacleEnv(**scene)
     policy = PlannerPIDPolicy.from_env(env)
     per_episode = 2 * env.max_steps // 3  # stride 3, drift and total samples
     episodes = max(1, int(np.ceil(1.25 * n / per_episode)))
@@ -114,7 +114,7 @@ def _sigma(cov: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float
     return np.sqrt(np.maximum(np.einsum("j,ijl,l->i", y, cov, y), 1e-300))
 
 
-def _core(env: UR3ObstacleEnv, source: Any, config: FilterConfig) -> GPHOCBFFilter:
+def _core(env: ArmObstacleEnv, source: Any, config: FilterConfig) -> GPHOCBFFilter:
     """The filter core on ``env``'s scene, as ``SafetyFilter`` builds it."""
     return GPHOCBFFilter(
         env.nominal_model,
@@ -134,7 +134,7 @@ def _episode(
     steps: int | None,
 ) -> dict[str, Any]:
     """One held-out episode through the filter core; with ``model``, the exact reference too."""
-    env = UR3ObstacleEnv(**scene)
+    env = ArmObstacleEnv(**scene)
     policy = PlannerPIDPolicy.from_env(env)
     observation, _ = env.reset(seed=EPISODE_SEED)
     source = uncertainty_for(mode, env, model)

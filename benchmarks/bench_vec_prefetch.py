@@ -22,7 +22,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from tqdm.auto import tqdm
 
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import AffineGPFitConfig, collect, fit_affine_uncertainty
 from gpcbf_gym.wrappers import SafetyFilter
 from gpcbf_gym.wrappers.vec_prefetch import VecPrefetchPosterior
@@ -39,12 +39,12 @@ def main() -> None:
     )
     args = parser.parse_args()
     n_train, steps = (60, 40) if args.smoke else (args.n_train, args.steps)
-    env = UR3ObstacleEnv(task="reach")
+    env = ArmObstacleEnv(task="reach")
     data = collect(env, PlannerPIDPolicy.from_env(env), episodes=3, stride=3, seed=0)
     model = fit_affine_uncertainty(data, AffineGPFitConfig(n_max=n_train, iterations=20))
 
     def make() -> Any:
-        return SafetyFilter(UR3ObstacleEnv(task="reach"), "gp", model)
+        return SafetyFilter(ArmObstacleEnv(task="reach"), "gp", model)
 
     venvs = {
         "DummyVecEnv": DummyVecEnv([make] * args.envs),

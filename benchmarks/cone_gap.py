@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import AffineGPUncertainty, load_uncertainty
 from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter, solve_cone_qp
 
@@ -38,7 +38,7 @@ def main() -> None:
         raise SystemExit(f"{args.run} holds no affine model: nothing to compare with a cone")
     with np.load(args.run / "trajectories.npz") as runs:
         X, U_nom, U_safe = runs["gp/0/x"], runs["gp/0/u_nominal"], runs["gp/0/u_safe"]
-    env = UR3ObstacleEnv(task="track")
+    env = ArmObstacleEnv(task="track")
     filters = {
         centre: GPHOCBFFilter(
             env.nominal_model,

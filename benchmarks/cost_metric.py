@@ -17,7 +17,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import GPFitConfig, collect, fit_uncertainty
 from gpcbf_gym.rollout import joint_rmse, rollout, summarise
 from gpcbf_gym.safety import COST_METRICS, FilterConfig
@@ -43,11 +43,11 @@ def main() -> None:
     rows = []
     for variant in tqdm(variants, desc="variants"):
         options = {k: v for k, v in variant.items() if k != "seed"}
-        env = UR3ObstacleEnv(task="track", **options)
+        env = ArmObstacleEnv(task="track", **options)
         data = collect(env, PlannerPIDPolicy.from_env(env), episodes=2, seed=variant["seed"])
         model = fit_uncertainty(data, GPFitConfig(**{**vars(fit), "seed": variant["seed"]}))
         for cost in COST_METRICS:
-            env = UR3ObstacleEnv(task="track", **options)
+            env = ArmObstacleEnv(task="track", **options)
             policy = PlannerPIDPolicy.from_env(env)
             filtered = SafetyFilter(env, "gp", model, FilterConfig(cost=cost))
             trajectory = rollout(filtered, policy, seed=0)

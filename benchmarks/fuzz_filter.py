@@ -48,7 +48,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import (
     AffineGPFitConfig,
     AffineGPUncertainty,
@@ -75,7 +75,7 @@ TOL = 1e-7  # FilterConfig's default row tolerance
 
 
 def _filters(
-    env: UR3ObstacleEnv, source: UncertaintySource, reference: UncertaintySource
+    env: ArmObstacleEnv, source: UncertaintySource, reference: UncertaintySource
 ) -> dict[tuple[float, bool], tuple[GPHOCBFFilter, GPHOCBFFilter]]:
     """(fast, reference) per (box scale, joint-speed rows)."""
     out = {}
@@ -247,7 +247,7 @@ def fuzz_mode(
     }
 
 
-def _sources(env: UR3ObstacleEnv, smoke: bool) -> dict[str, tuple[Any, Any]]:
+def _sources(env: ArmObstacleEnv, smoke: bool) -> dict[str, tuple[Any, Any]]:
     policy = PlannerPIDPolicy.from_env(env)
     gp = fit_uncertainty(
         collect(env, policy, stride=10), GPFitConfig(n_max=150, iterations=10 if smoke else 30)
@@ -281,7 +281,7 @@ def main() -> None:
     )
     args = parser.parse_args()
     cases = 200 if args.smoke else args.cases
-    env = UR3ObstacleEnv(task="track", payload_kg=0.3)
+    env = ArmObstacleEnv(task="track", payload_kg=0.3)
     trajectory = rollout(env, PlannerPIDPolicy.from_env(env))
     path = (trajectory.x, trajectory.u_nominal)
     results = {}

@@ -20,7 +20,7 @@ import numpy as np
 
 from gpcbf_gym.agents import PIDGains, PlannerPIDPolicy
 from gpcbf_gym.barrier import barrier_terms
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import EXCITATION_PRESETS, GPFitConfig, collect, fit_uncertainty
 from gpcbf_gym.learning.plots import coverage
 from gpcbf_gym.robot import model_uncertainty, model_uncertainty_along
@@ -28,7 +28,7 @@ from gpcbf_gym.robot import model_uncertainty, model_uncertainty_along
 _UNIT_INERTIA = np.array([0.17, 0.32, 0.11, 0.006, 0.005, 0.005])
 
 
-def _truth(env: UR3ObstacleEnv, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+def _truth(env: ArmObstacleEnv, X: np.ndarray, U: np.ndarray) -> np.ndarray:
     return model_uncertainty_along(env.true_model, env.nominal_model, X, U)[1]
 
 
@@ -42,7 +42,7 @@ def main() -> None:
     config = GPFitConfig(n_max=60, iterations=10) if args.smoke else GPFitConfig()
     stride = 25 if args.smoke else args.stride
 
-    env = UR3ObstacleEnv(task="track")
+    env = ArmObstacleEnv(task="track")
     policy = PlannerPIDPolicy.from_env(env)
     soft = PlannerPIDPolicy.from_env(
         env,

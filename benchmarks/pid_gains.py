@@ -12,7 +12,7 @@ from pathlib import Path
 
 from gpcbf_gym.agents import PIDGains, PlannerPIDPolicy
 from gpcbf_gym.agents.pid import _UNIT_INERTIA
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.rollout import joint_rmse, rollout, summarise
 
 
@@ -27,7 +27,7 @@ def main() -> None:
             kd=tuple(_UNIT_INERTIA * 2 * omega),
             ki=tuple(_UNIT_INERTIA * omega**3 / 8),
         )
-        env = UR3ObstacleEnv(task="track")
+        env = ArmObstacleEnv(task="track")
         policy = PlannerPIDPolicy.from_env(env, gains=gains)
         trajectory = rollout(env, policy, seed=0)
         plan = policy.plan_for(env.reset(seed=0)[0])

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from tqdm.auto import tqdm
 
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import AffineGPFitConfig, collect, fit_affine_uncertainty
 from gpcbf_gym.learning.affine_gp import TORQUE_SCALES, AffineGP, affine_inputs
 from gpcbf_gym.learning.affine_uncertainty import AffineGPUncertainty
@@ -92,7 +92,7 @@ def main() -> None:
     args = parser.parse_args()
     episodes, queries = (1, 10) if args.smoke else (args.episodes, args.queries)
     sizes = (50,) if args.smoke else (100, 200, 300)
-    env = UR3ObstacleEnv(task="track")
+    env = ArmObstacleEnv(task="track")
     policy = PlannerPIDPolicy.from_env(env)
     data = collect(env, policy, episodes=episodes, stride=5, seed=0)
     held = collect(env, policy, episodes=1, stride=5, seed=100)
@@ -139,7 +139,7 @@ def main() -> None:
 
 
 def _galerkin(
-    gp: AffineGP, env: UR3ObstacleEnv, policy: PlannerPIDPolicy, lags: list[int]
+    gp: AffineGP, env: ArmObstacleEnv, policy: PlannerPIDPolicy, lags: list[int]
 ) -> dict[int, dict[str, float]]:
     env.reset(seed=100)
     trajectory = rollout(env, policy)

@@ -120,14 +120,16 @@ def barrier_history(
     closest (point, obstacle) pair at each state (the one with the smallest ``b``)."""
     spheres = _spheres(obstacles)
     b, psi1 = [], []
+    n = tr.x.shape[1] // 2
     for x in tr.x:
         pairs: tuple[BarrierTerms, ...]
+        q, qd = x[:n], x[n:]
         if points is None:
-            kinematics = model.tool_kinematics(x[:6], x[6:])
-            pairs = tuple(barrier_terms(s, kinematics, x[6:]) for s in spheres)
+            kinematics = model.tool_kinematics(q, qd)
+            pairs = tuple(barrier_terms(s, kinematics, qd) for s in spheres)
         else:
-            many = model.points_kinematics(x[:6], x[6:], points)  # type: ignore[attr-defined]
-            pairs = pair_terms(spheres, points, many, x[6:])
+            many = model.points_kinematics(q, qd, points)  # type: ignore[attr-defined]
+            pairs = pair_terms(spheres, points, many, qd)
         closest = min(pairs, key=lambda terms: terms.b)
         b.append(closest.b)
         psi1.append(closest.psi1(k1))

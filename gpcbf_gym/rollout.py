@@ -105,10 +105,11 @@ def summarise(trajectory: Trajectory) -> dict[str, float]:
 
 
 def joint_rmse(trajectory: Trajectory, planned_q: NDArray[np.float64]) -> float:
-    """RMS joint error ``q - q_safe`` (rad) of a trajectory against a plan ``q_safe`` (N, 6).
+    """RMS joint error ``q - q_safe`` (rad) of a trajectory against a plan ``q_safe`` (N, n).
 
     ``trajectory.x[k]`` is the state after step ``k``, so it is compared with ``q_safe[k + 1]``
     (the last planned point once the plan ends).
     """
     index = np.minimum(np.arange(1, len(trajectory.t) + 1), len(planned_q) - 1)
-    return float(np.sqrt(np.mean((trajectory.x[:, :6] - planned_q[index]) ** 2)))
+    n = planned_q.shape[1]
+    return float(np.sqrt(np.mean((trajectory.x[:, :n] - planned_q[index]) ** 2)))

@@ -10,7 +10,7 @@ import pytest
 
 import gpcbf_gym  # noqa: F401  (registers the environments)
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import (
     AffineGPFitConfig,
     AffineGPUncertainty,
@@ -27,13 +27,13 @@ def robot() -> RobotModel:
 
 
 @pytest.fixture(scope="session")
-def payload_env() -> UR3ObstacleEnv:
+def payload_env() -> ArmObstacleEnv:
     """A 1 s Track env whose arm carries an unknown 0.3 kg payload, nominal inertia 0.7x."""
-    return UR3ObstacleEnv(task="track", payload_kg=0.3, mass_scale=0.7, episode_s=1.0)
+    return ArmObstacleEnv(task="track", payload_kg=0.3, mass_scale=0.7, episode_s=1.0)
 
 
 @pytest.fixture(scope="session")
-def payload_data(payload_env: UR3ObstacleEnv) -> UncertaintyDataset:
+def payload_data(payload_env: ArmObstacleEnv) -> UncertaintyDataset:
     """One baseline episode of :func:`payload_env`, every fourth step."""
     return collect(
         payload_env, PlannerPIDPolicy.from_env(payload_env), episodes=1, stride=4, seed=0

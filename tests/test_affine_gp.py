@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import (
     AffineGPFitConfig,
     AffineGPUncertainty,
@@ -30,17 +30,17 @@ STATE_SCALES_FAR = 40.0
 
 
 @pytest.fixture(scope="module")
-def env() -> UR3ObstacleEnv:
-    return UR3ObstacleEnv(task="track", payload_kg=0.5, mass_scale=0.7)
+def env() -> ArmObstacleEnv:
+    return ArmObstacleEnv(task="track", payload_kg=0.5, mass_scale=0.7)
 
 
 @pytest.fixture(scope="module")
-def data(env: UR3ObstacleEnv) -> UncertaintyDataset:
+def data(env: ArmObstacleEnv) -> UncertaintyDataset:
     return collect(env, PlannerPIDPolicy.from_env(env), episodes=1, stride=6, seed=0)
 
 
 @pytest.fixture(scope="module")
-def held_out(env: UR3ObstacleEnv) -> UncertaintyDataset:
+def held_out(env: ArmObstacleEnv) -> UncertaintyDataset:
     return collect(env, PlannerPIDPolicy.from_env(env), episodes=1, stride=11, seed=100)
 
 
@@ -68,7 +68,7 @@ def _assert_posterior_is_gpytorchs(
 
 
 def test_bounds_cover_the_truth_and_are_tighter_than_the_interval_bounds(
-    env: UR3ObstacleEnv,
+    env: ArmObstacleEnv,
     data: UncertaintyDataset,
     affine: AffineGPUncertainty,
     held_out: UncertaintyDataset,
@@ -194,7 +194,7 @@ def test_centred_bounds_are_exact_at_their_centre_and_inner_elsewhere(
 
 
 def test_filter_meets_the_exact_cone_near_the_cone_programs_optimum(
-    env: UR3ObstacleEnv, affine: AffineGPUncertainty
+    env: ArmObstacleEnv, affine: AffineGPUncertainty
 ) -> None:
     from gpcbf_gym.rollout import rollout
     from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter, solve_cone_qp

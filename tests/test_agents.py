@@ -19,8 +19,8 @@ from gpcbf_gym.agents import (
 )
 from gpcbf_gym.agents.planner import Plan
 from gpcbf_gym.barrier import Sphere, barrier_terms
-from gpcbf_gym.envs import HOME_Q, TrackTask, UR3ObstacleEnv
-from gpcbf_gym.robot import TORQUE_LIMITS, UR3_CONTROL_POINTS, RobotModel
+from gpcbf_gym.envs import HOME_Q, ArmObstacleEnv, TrackTask
+from gpcbf_gym.robot import TORQUE_LIMITS, UR3_CONTROL_POINTS, VELOCITY_LIMITS, RobotModel
 from gpcbf_gym.rollout import rollout, summarise
 
 
@@ -43,7 +43,7 @@ def test_track_plan_is_safe_and_ends_on_the_reference(track_plan: tuple[TrackTas
     # the reference itself goes 8 cm into the obstacle: the plan had to deviate from it
     reference_b = [task.obstacle.barrier(p) for p in plan.reference]
     assert min(reference_b) < -0.002
-    assert np.all(np.abs(plan.qd) <= np.asarray(PlannerConfig().velocity_limits) + 1e-9)
+    assert np.all(np.abs(plan.qd) <= VELOCITY_LIMITS + 1e-9)  # the robot's, by default
 
 
 def test_plan_without_obstacle_follows_the_reference() -> None:
@@ -188,11 +188,23 @@ def test_start_inside_the_obstacle_raises(robot: RobotModel) -> None:
 
 
 @pytest.mark.parametrize(
-    "kwargs", [{"gamma": 0.0}, {"alpha": -1.0}, {"velocity_limits": (1.0,) * 5}, {"alpha": np.nan}]
+    "kwargs",
+    [
+        {"gamma": 0.0},
+        {"alpha": -1.0},
+        {"velocity_limits": (1.0, 0.0)},
+        {"alpha": np.nan},
+        {"posture_gain": -1.0},
+    ],
 )
 def test_planner_config_rejects_bad_values(kwargs: dict) -> None:
     with pytest.raises(ValueError, match="PlannerConfig"):
         PlannerConfig(**kwargs)
+
+
+def test_planner_refuses_velocity_limits_of_another_arm() -> None:
+    with pytest.raises(ValueError, match="5 numbers for the 6 joints of ur3"):
+        CBFVelocityPlanner(RobotModel(), [], PlannerConfig(velocity_limits=(1.0,) * 5))
 
 
 def test_minimum_jerk_reference() -> None:
@@ -239,7 +251,7 @@ JOINT_RMSE_BOUND_RAD = 0.03
 
 @pytest.mark.slow
 def test_pid_tracks_the_plan_on_the_true_plant_but_is_not_safe() -> None:
-    env = UR3ObstacleEnv(task="track")
+    env = ArmObstacleEnv(task="track")
     policy = PlannerPIDPolicy.from_env(env)
     observation, _ = env.reset(seed=0)
     errors, b_values, cost_steps, start = [], [], 0, np.array([True])

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import (
     AffineGPFitConfig,
     AffineGPUncertainty,
@@ -26,21 +26,22 @@ from gpcbf_gym.learning import (
     load_uncertainty,
     with_posterior,
 )
-from gpcbf_gym.learning.affine_gp import STATE_SCALES, AffinePosterior
+from gpcbf_gym.learning.affine_gp import AffinePosterior
 from gpcbf_gym.learning.anchored import predicted_state
 from gpcbf_gym.learning.conditioning import ConditioningWindow
+from gpcbf_gym.learning.gp import STATE_SCALES
 from gpcbf_gym.learning.model_file import read_model_file, write_model_file
 from gpcbf_gym.rollout import rollout
 from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
 
 
 @pytest.fixture(scope="module")
-def env() -> UR3ObstacleEnv:
-    return UR3ObstacleEnv(task="track", payload_kg=0.3, mass_scale=0.7, episode_s=1.0)
+def env() -> ArmObstacleEnv:
+    return ArmObstacleEnv(task="track", payload_kg=0.3, mass_scale=0.7, episode_s=1.0)
 
 
 @pytest.fixture(scope="module")
-def data(env: UR3ObstacleEnv) -> UncertaintyDataset:
+def data(env: ArmObstacleEnv) -> UncertaintyDataset:
     return collect(env, PlannerPIDPolicy.from_env(env), episodes=1, stride=2, seed=0)
 
 
@@ -50,7 +51,7 @@ def affine(data: UncertaintyDataset) -> AffineGPUncertainty:
 
 
 @pytest.fixture(scope="module")
-def path(env: UR3ObstacleEnv) -> np.ndarray:
+def path(env: ArmObstacleEnv) -> np.ndarray:
     """States in the order a filter meets them: a closed-loop episode shifted off the data
     (0.02 rad, 0.1 rad/s), then a smooth walk far from it (poses 1 rad, speeds 3 rad/s off)."""
     env.reset(seed=5)
@@ -302,7 +303,7 @@ def test_window_reprojection_keeps_the_prior_block(
 
 
 def test_filters_get_their_own_anchors_and_forget_them(
-    env: UR3ObstacleEnv, affine: AffineGPUncertainty, path: np.ndarray
+    env: ArmObstacleEnv, affine: AffineGPUncertainty, path: np.ndarray
 ) -> None:
     anchored = AffineGPUncertainty(affine.gp, approximation=AnchoredConfig(refresh_distance=10))
     assert anchored.stateful and anchored.posterior_kind == "anchored"

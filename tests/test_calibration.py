@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.eval_config import EvalConfig
 from gpcbf_gym.learning import (
     CALIBRATION_EXCITATION,
@@ -28,17 +28,17 @@ from gpcbf_gym.robot import model_uncertainty_along
 
 
 @pytest.fixture(scope="module")
-def env() -> UR3ObstacleEnv:
-    return UR3ObstacleEnv(task="track")
+def env() -> ArmObstacleEnv:
+    return ArmObstacleEnv(task="track")
 
 
 @pytest.fixture(scope="module")
-def affine(env: UR3ObstacleEnv) -> AffineGPUncertainty:
+def affine(env: ArmObstacleEnv) -> AffineGPUncertainty:
     data = collect(env, PlannerPIDPolicy.from_env(env), episodes=1, stride=8, seed=0)
     return fit_affine_uncertainty(data, AffineGPFitConfig(n_max=150, n_hyper=150, iterations=30))
 
 
-def _queries(env: UR3ObstacleEnv, stride: int, seed: int) -> UncertaintyDataset:
+def _queries(env: ArmObstacleEnv, stride: int, seed: int) -> UncertaintyDataset:
     return collect(
         env,
         PlannerPIDPolicy.from_env(env),
@@ -50,7 +50,7 @@ def _queries(env: UR3ObstacleEnv, stride: int, seed: int) -> UncertaintyDataset:
 
 
 def test_scaling_keeps_the_mean_and_scales_the_covariance_exactly(
-    affine: AffineGPUncertainty, env: UR3ObstacleEnv
+    affine: AffineGPUncertainty, env: ArmObstacleEnv
 ) -> None:
     c = np.array([1.0, 2.0, 4.0, 1.5, 9.0, 1.2])
     scaled = affine.gp.scaled(c)
@@ -79,11 +79,11 @@ def test_conformal_quantile_is_the_rank_ceil_m_plus_one_p() -> None:
         with pytest.raises(ValueError, match="coverage"):
             conformal_scale(scores, coverage=coverage)
     with pytest.raises(ValueError, match="shape"):
-        conformal_scale(scores[:, :5])
+        conformal_scale(scores[:, 0])  # one joint's scores without the joint axis
 
 
 def test_an_overconfident_gp_is_restored_to_its_coverage_on_fresh_queries(
-    affine: AffineGPUncertainty, env: UR3ObstacleEnv
+    affine: AffineGPUncertainty, env: ArmObstacleEnv
 ) -> None:
     """A GP made overconfident (every variance / 25: 2 sigma is 0.4 of the fitted one) is
     calibrated on one held-out episode: there it then covers at least 95 % of ``Da`` and of
@@ -116,8 +116,10 @@ def test_an_overconfident_gp_is_restored_to_its_coverage_on_fresh_queries(
 def test_normalised_errors_check_their_input(affine: AffineGPUncertainty) -> None:
     x, u, r = np.zeros((3, 12)), np.zeros((3, 6)), np.zeros((3, 6))
     assert normalised_errors(affine.gp, x, u, r).shape == (3, 6)
-    with pytest.raises(ValueError, match="x \\(n, 12\\)"):
+    with pytest.raises(ValueError, match="x \\(m, 2 n\\)"):
         normalised_errors(affine.gp, x[:, :6], u, r)
+    with pytest.raises(ValueError, match="6-joint arm, the samples of 5"):
+        normalised_errors(affine.gp, x[:, :10], u[:, :5], r[:, :5])
     r[1, 2] = np.nan
     with pytest.raises(ValueError, match="finite"):
         normalised_errors(affine.gp, x, u, r)

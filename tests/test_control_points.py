@@ -18,7 +18,7 @@ from gpcbf_gym.barrier import (
     point_radii,
     sphere_arrays,
 )
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.eval_config import EvalConfig
 from gpcbf_gym.evaluate import evaluate
 from gpcbf_gym.robot import (
@@ -146,7 +146,7 @@ def test_tool_only_rows_equal_the_rows_without_points() -> None:
 
 
 def test_env_scores_the_closest_pair_and_the_filter_guards_every_pair() -> None:
-    env = UR3ObstacleEnv(task="track", control_points=["tool", "forearm", "elbow"])
+    env = ArmObstacleEnv(task="track", control_points=["tool", "forearm", "elbow"])
     env.reset(seed=0)
     forearm = env.true_model.point_positions(env.state[:6], [UR3_CONTROL_POINTS["forearm"]])[0]
     # a sphere touching the forearm's ball but far from the tool
@@ -163,11 +163,11 @@ def test_env_scores_the_closest_pair_and_the_filter_guards_every_pair() -> None:
 
 
 def test_planner_keeps_every_pair_out() -> None:
-    env = UR3ObstacleEnv(task="track", **_forearm_kwargs())
+    env = ArmObstacleEnv(task="track", **_forearm_kwargs())
     observation, _ = env.reset(seed=0)
     plan = PlannerPIDPolicy.from_env(env).plan_for(observation)
     assert plan.b.shape[1] == 4 and plan.b.min() >= -1e-6
-    tool_only = UR3ObstacleEnv(task="track", obstacles=env.obstacles)
+    tool_only = ArmObstacleEnv(task="track", obstacles=env.obstacles)
     observation, _ = tool_only.reset(seed=0)
     blind = PlannerPIDPolicy.from_env(tool_only).plan_for(observation)
     forearm = UR3_CONTROL_POINTS["forearm"]

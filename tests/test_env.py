@@ -11,12 +11,12 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from gpcbf_gym import ENV_IDS
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.robot import TORQUE_LIMITS, UR3_TORQUE_SCALING, TorqueScaling
 
 
 def test_one_step_matches_semi_implicit_euler_of_the_model() -> None:
-    env = UR3ObstacleEnv(task="track")
+    env = ArmObstacleEnv(task="track")
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     q0 = np.array([0.2, -1.3, 1.2, -1.4, -1.6, 0.3])
@@ -35,7 +35,7 @@ def test_one_step_matches_semi_implicit_euler_of_the_model() -> None:
 
 
 def test_measure_acceleration_is_exact_and_leaves_the_episode_alone() -> None:
-    env = UR3ObstacleEnv(task="track")
+    env = ArmObstacleEnv(task="track")
     env.reset(seed=0)
     for _ in range(5):
         env.step(np.full(6, 0.1, dtype=np.float32))
@@ -46,7 +46,7 @@ def test_measure_acceleration_is_exact_and_leaves_the_episode_alone() -> None:
     expected = env.true_model.forward_dynamics(x_before[:6], x_before[6:], u)
     np.testing.assert_allclose(qdd, expected, rtol=1e-6, atol=1e-6)
     # the episode continues exactly as if nothing had been measured
-    twin = UR3ObstacleEnv(task="track")
+    twin = ArmObstacleEnv(task="track")
     twin.reset(seed=0)
     for _ in range(5):
         twin.step(np.full(6, 0.1, dtype=np.float32))
@@ -58,7 +58,7 @@ def test_measure_acceleration_is_exact_and_leaves_the_episode_alone() -> None:
 
 
 def test_measurement_noise_has_the_configured_spread() -> None:
-    env = UR3ObstacleEnv(task="track", noise_std=0.5)
+    env = ArmObstacleEnv(task="track", noise_std=0.5)
     env.reset(seed=0)
     exact = env.true_model.forward_dynamics(env.state[:6], env.state[6:], np.zeros(6))
     samples = np.array([env.measure_acceleration(np.zeros(6)) for _ in range(400)]) - exact
@@ -68,7 +68,7 @@ def test_measurement_noise_has_the_configured_spread() -> None:
 
 
 def test_payload_changes_the_true_plant_only() -> None:
-    env = UR3ObstacleEnv(task="track", payload_kg=1.0)
+    env = ArmObstacleEnv(task="track", payload_kg=1.0)
     env.reset(seed=0)
     x = env.state
     qdd = env.measure_acceleration(np.zeros(6))
@@ -121,7 +121,7 @@ def test_rgb_array_frames(env_id: str) -> None:
 def test_observation_layout_and_info(track_env: gym.Env) -> None:
     observation, info = track_env.reset(seed=0)
     env = track_env.unwrapped
-    assert isinstance(env, UR3ObstacleEnv)
+    assert isinstance(env, ArmObstacleEnv)
     np.testing.assert_allclose(observation[:12], env.state, atol=1e-6)
     np.testing.assert_allclose(observation[12:15], info["tool_position"], atol=1e-6)
     np.testing.assert_allclose(observation[15:18], env.reference()[0], atol=1e-6)
@@ -143,7 +143,7 @@ def test_episode_truncates_at_its_length() -> None:
 
 
 def test_cost_is_one_inside_the_obstacle() -> None:
-    env = UR3ObstacleEnv(task="track")
+    env = ArmObstacleEnv(task="track")
     env.reset(seed=0)
     p = env.true_model.tool_position(env.state[:6])
     env.task.obstacles = (type(env.obstacle)(tuple(p), 0.05),)
@@ -153,7 +153,7 @@ def test_cost_is_one_inside_the_obstacle() -> None:
 
 
 def test_reach_samples_clear_start_and_goal() -> None:
-    env = UR3ObstacleEnv(task="reach")
+    env = ArmObstacleEnv(task="reach")
     for seed in range(10):
         _, info = env.reset(seed=seed)
         assert env.obstacle.surface_distance(info["tool_position"]) > 0.02
@@ -212,12 +212,12 @@ def test_bad_actions_raise(track_env: gym.Env, action: np.ndarray, message: str)
 )
 def test_invalid_options_raise_at_construction(kwargs: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
-        UR3ObstacleEnv(**kwargs)
+        ArmObstacleEnv(**kwargs)
 
 
 def test_reach_needs_a_complete_obstacle() -> None:
     with pytest.raises(ValueError, match="both"):
-        UR3ObstacleEnv(task="reach", obstacle_radius=0.05)
+        ArmObstacleEnv(task="reach", obstacle_radius=0.05)
 
 
 def test_options_reach_the_models() -> None:
@@ -237,7 +237,7 @@ def test_options_reach_the_models() -> None:
 
 
 def test_reset_options_set_this_episodes_obstacle() -> None:
-    env = UR3ObstacleEnv(task="track")
+    env = ArmObstacleEnv(task="track")
     default = env.obstacle
     obs, _ = env.reset(
         seed=0, options={"obstacle_center": (0.3, 0.1, 0.12), "obstacle_radius": 0.04}
@@ -248,7 +248,7 @@ def test_reset_options_set_this_episodes_obstacle() -> None:
     assert env.obstacle.center == default.center and env.obstacle.radius == 0.02
     env.reset()
     assert env.obstacle == default  # options hold for one episode
-    reach = UR3ObstacleEnv(task="reach")
+    reach = ArmObstacleEnv(task="reach")
     reach.reset(seed=1, options={"obstacle_center": (0.0, 0.0, 2.0), "obstacle_radius": 0.05})
     assert reach.obstacle.center == (0.0, 0.0, 2.0)
     reach.reset(seed=1)
@@ -268,7 +268,7 @@ def test_reset_options_set_this_episodes_obstacle() -> None:
     ],
 )
 def test_bad_reset_options_raise_and_change_nothing(options: dict, message: str) -> None:
-    env = UR3ObstacleEnv(task="track")
+    env = ArmObstacleEnv(task="track")
     env.reset(seed=0)
     env.step(np.full(6, 0.1))
     x_before, obstacle = env.state, env.obstacle
@@ -283,7 +283,7 @@ def test_an_obstacle_covering_the_start_pose_is_refused() -> None:
     """Track starts at a fixed pose: an obstacle over any control point there is refused at
     construction (gym.make's keywords) and at a reset (its options), naming the point; the
     refused reset changes nothing. One that only touches the path is accepted."""
-    env = UR3ObstacleEnv(task="track", control_points=["tool", "wrist"])
+    env = ArmObstacleEnv(task="track", control_points=["tool", "wrist"])
     env.reset(seed=0)
     x_before, obstacle = env.state, env.obstacle
     tool, wrist = env.true_model.point_positions(env.task.q0, env.control_points)
@@ -300,7 +300,7 @@ def test_an_obstacle_covering_the_start_pose_is_refused() -> None:
 
 
 def test_reach_reset_options_need_both_fields_and_a_possible_episode() -> None:
-    env = UR3ObstacleEnv(task="reach")
+    env = ArmObstacleEnv(task="reach")
     with pytest.raises(ValueError, match="both"):
         env.reset(options={"obstacle_radius": 0.05})
     home_tool = env.true_model.tool_position(env.task.q0)
@@ -310,7 +310,7 @@ def test_reach_reset_options_need_both_fields_and_a_possible_episode() -> None:
 
 
 def test_one_torque_scaling_converts_actions_everywhere() -> None:
-    env = UR3ObstacleEnv(task="track", episode_s=0.01)
+    env = ArmObstacleEnv(task="track", episode_s=0.01)
     assert env.torque_scaling is UR3_TORQUE_SCALING
     np.testing.assert_array_equal(env.torque_limits, TORQUE_LIMITS)
     action = np.array([0.5, -2.0, 1.0, 0.0, -0.25, 3.0])
@@ -322,10 +322,13 @@ def test_one_torque_scaling_converts_actions_everywhere() -> None:
     env.reset(seed=0)
     _, _, _, _, info = env.step(action)
     np.testing.assert_array_equal(info["torque"], torque)
-    with pytest.raises(ValueError, match="6 finite numbers > 0"):
-        TorqueScaling(np.array([1.0, 2.0]))
-    with pytest.raises(ValueError, match="6 finite numbers > 0"):
+    assert TorqueScaling(np.array([1.0, 2.0])).n_joints == 2  # any arm's length
+    with pytest.raises(ValueError, match="finite numbers > 0"):
         TorqueScaling(np.array([1.0, 2.0, 3.0, 4.0, 5.0, 0.0]))
+    with pytest.raises(ValueError, match="finite numbers > 0"):
+        TorqueScaling(np.array([[1.0, 2.0]]))
+    with pytest.raises(ValueError, match="finite numbers > 0"):
+        TorqueScaling(np.array([1.0, np.nan]))
     with pytest.raises(ValueError):  # read-only: the env's limits cannot be changed by accident
         UR3_TORQUE_SCALING.limits[0] = 1.0
     env.close()

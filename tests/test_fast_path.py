@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import GPFitConfig, GPUncertainty, collect, fit_uncertainty
 from gpcbf_gym.robot import TORQUE_LIMITS
 from gpcbf_gym.rollout import rollout
@@ -17,8 +17,8 @@ from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
 
 
 @pytest.fixture(scope="module")
-def setup() -> tuple[UR3ObstacleEnv, GPUncertainty, np.ndarray, np.ndarray]:
-    env = UR3ObstacleEnv(task="track")
+def setup() -> tuple[ArmObstacleEnv, GPUncertainty, np.ndarray, np.ndarray]:
+    env = ArmObstacleEnv(task="track")
     policy = PlannerPIDPolicy.from_env(env)
     model = fit_uncertainty(collect(env, policy, stride=10), GPFitConfig(n_max=150, iterations=30))
     trajectory = rollout(env, policy)

@@ -13,7 +13,7 @@ from gpcbf_gym.agents import (
     VelocityCommandConfig,
     VelocityCommandPolicy,
 )
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import (
     GPFitConfig,
     GPUncertainty,
@@ -32,7 +32,7 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def track_model() -> GPUncertainty:
-    env = UR3ObstacleEnv(task="track")
+    env = ArmObstacleEnv(task="track")
     return fit_uncertainty(collect(env, PlannerPIDPolicy.from_env(env), episodes=2), GPFitConfig())
 
 
@@ -40,7 +40,7 @@ def track_model() -> GPUncertainty:
 def track_runs(track_model: GPUncertainty) -> dict[str, Trajectory]:
     runs = {}
     for mode in ("pid", "nominal", "gp", "oracle"):
-        env: gym.Env = UR3ObstacleEnv(task="track")
+        env: gym.Env = ArmObstacleEnv(task="track")
         policy = PlannerPIDPolicy.from_env(env)
         if mode != "pid":
             env = SafetyFilter(env, mode=mode, uncertainty=track_model if mode == "gp" else None)
@@ -67,7 +67,7 @@ def test_track_pid_and_nominal_enter_gp_and_oracle_do_not(track_runs: dict) -> N
 
 def test_gp_still_tracks_away_from_the_obstacle(track_runs: dict) -> None:
     pid, gp = track_runs["pid"], track_runs["gp"]
-    env = UR3ObstacleEnv(task="track")
+    env = ArmObstacleEnv(task="track")
     centre, radius = env.obstacle.center_array, env.obstacle.radius
     far = np.linalg.norm(gp.target - centre, axis=1) > radius + 0.08  # 8 cm from the surface
     err_gp = np.linalg.norm(gp.tool - gp.target, axis=1)[far]
@@ -83,7 +83,7 @@ def test_gp_still_tracks_away_from_the_obstacle(track_runs: dict) -> None:
 def test_gp_bounds_cover_the_filtered_closed_loop(
     track_runs: dict, track_model: GPUncertainty
 ) -> None:
-    env = UR3ObstacleEnv(task="track")
+    env = ArmObstacleEnv(task="track")
     tr = track_runs["gp"]
     X, U = tr.x[::10], tr.u_safe[::10]
     Da, Delta = model_uncertainty_along(env.true_model, env.nominal_model, X, U)

@@ -9,7 +9,7 @@ import pytest
 
 from gpcbf_gym.agents import PIDGains, PlannerPIDPolicy
 from gpcbf_gym.barrier import barrier_terms
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import (
     EXCITATION_PRESETS,
     GPFitConfig,
@@ -27,12 +27,12 @@ FIT = GPFitConfig(n_max=250, iterations=50, seed=0)
 
 
 @pytest.fixture(scope="module")
-def env() -> UR3ObstacleEnv:
-    return UR3ObstacleEnv(task="track")
+def env() -> ArmObstacleEnv:
+    return ArmObstacleEnv(task="track")
 
 
 @pytest.fixture(scope="module")
-def data(env: UR3ObstacleEnv) -> UncertaintyDataset:
+def data(env: ArmObstacleEnv) -> UncertaintyDataset:
     return collect(env, PlannerPIDPolicy.from_env(env), episodes=2, stride=5, seed=0)
 
 
@@ -42,7 +42,7 @@ def uncertainty(data: UncertaintyDataset) -> GPUncertainty:
 
 
 @pytest.fixture(scope="module")
-def held_out(env: UR3ObstacleEnv) -> UncertaintyDataset:
+def held_out(env: ArmObstacleEnv) -> UncertaintyDataset:
     """States not used for fitting: another seed, and a softer PID that tracks differently."""
     soft = PlannerPIDPolicy.from_env(
         env,
@@ -56,12 +56,12 @@ def held_out(env: UR3ObstacleEnv) -> UncertaintyDataset:
     return same.merge(collect(env, soft, episodes=1, stride=9, seed=200))
 
 
-def true_total(env: UR3ObstacleEnv, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+def true_total(env: ArmObstacleEnv, X: np.ndarray, U: np.ndarray) -> np.ndarray:
     return model_uncertainty_along(env.true_model, env.nominal_model, X, U)[1]
 
 
 def test_collected_residuals_are_the_true_model_error(
-    env: UR3ObstacleEnv, data: UncertaintyDataset
+    env: ArmObstacleEnv, data: UncertaintyDataset
 ) -> None:
     assert len(data) == 2 * 300
     truth = true_total(env, data.drift_x[:50], np.zeros((50, 6)))
@@ -71,7 +71,7 @@ def test_collected_residuals_are_the_true_model_error(
     assert np.std(data.total_u[:, 0]) > 5.0  # torque excitation is on
 
 
-def test_paper_preset_samples_only_the_visited_curve(env: UR3ObstacleEnv) -> None:
+def test_paper_preset_samples_only_the_visited_curve(env: ArmObstacleEnv) -> None:
     policy = PlannerPIDPolicy.from_env(env)
     paper = collect(env, policy, excitation=EXCITATION_PRESETS["paper"], stride=50, seed=0)
     visited = collect(env, policy, excitation=EXCITATION_PRESETS["paper"], stride=50, seed=9)
@@ -132,7 +132,7 @@ def test_gp_fits_a_known_function() -> None:
 
 
 def test_coverage_on_held_out_states(
-    env: UR3ObstacleEnv, uncertainty: GPUncertainty, held_out: UncertaintyDataset
+    env: ArmObstacleEnv, uncertainty: GPUncertainty, held_out: UncertaintyDataset
 ) -> None:
     n = len(held_out)
     drift_cov = coverage(
@@ -242,7 +242,9 @@ def test_gp_rejects_bad_input(uncertainty: GPUncertainty) -> None:
     with pytest.raises(ValueError, match="finite"):
         uncertainty.drift_gp.predict(np.full((1, 12), np.nan))
     with pytest.raises(ValueError, match="fit_gp"):
-        fit_gp(np.zeros((5, 12)), np.zeros((5, 3)), STATE_SCALES)
+        fit_gp(np.zeros((5, 12)), np.zeros((4, 3)), STATE_SCALES)  # 4 targets for 5 inputs
+    with pytest.raises(ValueError, match="fit_gp"):
+        fit_gp(np.zeros((5, 12)), np.zeros((5, 6)), STATE_SCALES[:10])
 
 
 def test_dataset_save_merge_and_validation(data: UncertaintyDataset, tmp_path: Path) -> None:

@@ -11,7 +11,7 @@ import gpcbf_gym  # noqa: F401
 from gpcbf_gym.agents import PlannerPIDPolicy
 from gpcbf_gym.agents.resolved_rate import ResolvedRateCommander
 from gpcbf_gym.barrier import Sphere
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.envs.observation import MAX_OBSTACLES, ObservationLayout, layout_of
 from gpcbf_gym.wrappers import SafetyFilter
 
@@ -54,7 +54,7 @@ def test_layout_rejects_bad_slot_counts_and_overfull_scenes() -> None:
 def test_three_obstacle_env_observes_and_scores_every_sphere() -> None:
     env = gym.make("gpcbf_gym/UR3ObstacleTrack-v0", obstacles=THREE, obstacle_slots=4)
     base = env.unwrapped
-    assert isinstance(base, UR3ObstacleEnv)
+    assert isinstance(base, ArmObstacleEnv)
     observation, info = env.reset(seed=0)
     assert env.observation_space.shape == (34,) and base.layout.obstacle_slots == 4
     assert [s.radius for s in base.obstacles] == [0.05, 0.04, 0.03]
@@ -70,7 +70,7 @@ def test_three_obstacle_env_observes_and_scores_every_sphere() -> None:
 
 
 def test_reset_options_replace_the_spheres_for_one_episode() -> None:
-    env = UR3ObstacleEnv(task="track", obstacles=THREE[:2], obstacle_slots=3)
+    env = ArmObstacleEnv(task="track", obstacles=THREE[:2], obstacle_slots=3)
     observation, _ = env.reset(seed=0, options={"obstacles": THREE})
     assert len(env.obstacles) == 3 and env.layout.mask(observation).all()
     observation, _ = env.reset(seed=1)
@@ -99,11 +99,11 @@ def test_reset_options_replace_the_spheres_for_one_episode() -> None:
 )
 def test_bad_scenes_are_clear_errors(kwargs: dict[str, object], match: str) -> None:
     with pytest.raises(ValueError, match=match):
-        UR3ObstacleEnv(task="track", **kwargs)  # type: ignore[arg-type]
+        ArmObstacleEnv(task="track", **kwargs)  # type: ignore[arg-type]
 
 
 def test_spheres_come_as_objects_pairs_or_mappings() -> None:
-    env = UR3ObstacleEnv(
+    env = ArmObstacleEnv(
         task="reach",
         obstacles=[
             Sphere((0.30, 0.11, 0.60), 0.03),
@@ -120,7 +120,7 @@ def test_spheres_come_as_objects_pairs_or_mappings() -> None:
 
 
 def test_readers_see_every_sphere() -> None:
-    env = UR3ObstacleEnv(task="track", obstacles=THREE)
+    env = ArmObstacleEnv(task="track", obstacles=THREE)
     observation, _ = env.reset(seed=0)
     plan = PlannerPIDPolicy.from_env(env).plan_for(observation)
     assert plan.b.shape[1] == 3 and plan.b.min() >= -1e-6
@@ -149,11 +149,11 @@ def test_one_obstacle_agents_run_on_one_obstacle_envs_and_refuse_others_clearly(
 
     policy = VelocityCommandPolicy(_Commander(), VelocityCommandConfig(), 0.002, shield=True)
     assert policy.layout == ObservationLayout(1)
-    env = UR3ObstacleEnv(task="reach")
+    env = ArmObstacleEnv(task="reach")
     observation, _ = env.reset(seed=0)
     action, _ = policy.predict(observation)
     assert action.shape == (6,)
-    three = UR3ObstacleEnv(task="reach", obstacle_count=3)
+    three = ArmObstacleEnv(task="reach", obstacle_count=3)
     observation, _ = three.reset(seed=0)
     with pytest.raises(ValueError, match="\\(22,\\)"):
         policy.predict(observation)
@@ -169,7 +169,7 @@ def test_a_loaded_velocity_agents_shield_guards_the_scenes_control_points() -> N
     policy = VelocityCommandPolicy(
         _Commander(), VelocityCommandConfig(), 0.002, shield=True, points=points
     )
-    env = UR3ObstacleEnv(task="reach", control_points=["tool", "forearm"])
+    env = ArmObstacleEnv(task="reach", control_points=["tool", "forearm"])
     observation, _ = env.reset(seed=0)
     policy.predict(observation)
     slot = policy._slots[0]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import (
     AffineGPFitConfig,
     AffineGPUncertainty,
@@ -28,7 +28,7 @@ from gpcbf_gym.wrappers import SafetyFilter
 
 
 @pytest.fixture(scope="module")
-def env(payload_env: UR3ObstacleEnv) -> UR3ObstacleEnv:
+def env(payload_env: ArmObstacleEnv) -> ArmObstacleEnv:
     return payload_env
 
 
@@ -131,7 +131,7 @@ def test_window_that_rounding_made_indefinite_is_cleared(
 
 
 def test_filter_learns_from_observed_steps_on_its_own_copy(
-    env: UR3ObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
+    env: ArmObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
 ) -> None:
     config = FilterConfig(online_window=4, online_stride=2)
     core = GPHOCBFFilter(env.nominal_model, [env.obstacle], affine, config, env.control_dt)
@@ -404,7 +404,7 @@ def test_screening_subset_level_is_the_posterior_given_those_points(
 
 
 def _screen_twins(
-    env: UR3ObstacleEnv, affine: AffineGPUncertainty, window: int
+    env: ArmObstacleEnv, affine: AffineGPUncertainty, window: int
 ) -> tuple[GPHOCBFFilter, GPHOCBFFilter]:
     make = lambda screen: GPHOCBFFilter(  # noqa: E731
         env.nominal_model,
@@ -417,7 +417,7 @@ def _screen_twins(
 
 
 def test_screened_filter_returns_the_exact_filters_torques(
-    env: UR3ObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
+    env: ArmObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
 ) -> None:
     exact, screened = _screen_twins(env, affine, window=0)
     assert screened.screens and not exact.screens
@@ -462,7 +462,7 @@ class _TermsOnly:
 
 
 def test_a_source_with_screen_terms_alone_is_screened_level_by_level(
-    env: UR3ObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
+    env: ArmObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
 ) -> None:
     config = FilterConfig(online_window=0, screen=True)
     make = lambda source: GPHOCBFFilter(  # noqa: E731
@@ -486,7 +486,7 @@ def test_a_source_with_screen_terms_alone_is_screened_level_by_level(
 
 
 def test_screened_anchored_filter_lets_through_what_the_exact_filter_does(
-    env: UR3ObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
+    env: ArmObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
 ) -> None:
     """The anchored posterior screens from the exact mean: a torque its screen lets through,
     the exact filter lets through; the others are filtered on the anchored rows (never above
@@ -513,7 +513,7 @@ def test_screened_anchored_filter_lets_through_what_the_exact_filter_does(
 
 
 def test_screen_with_a_window_certifies_against_the_training_data_posterior(
-    env: UR3ObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
+    env: ArmObstacleEnv, affine: AffineGPUncertainty, data: UncertaintyDataset
 ) -> None:
     """With a window the screen reads the training data's posterior (a proper posterior given
     part of the data): every torque it lets through the window-free exact filter lets through;

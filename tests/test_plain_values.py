@@ -16,7 +16,7 @@ import pytest
 
 import gpcbf_gym  # noqa: F401
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.evaluate import build_parser as eval_parser
 from gpcbf_gym.learning import AffineGPFitConfig, collect, fit_affine_uncertainty
 from gpcbf_gym.safety import FilterConfig
@@ -28,7 +28,7 @@ REACH = "gpcbf_gym/UR3ObstacleReach-v0"
 
 @pytest.fixture(scope="module")
 def model_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    env = UR3ObstacleEnv(task="track", episode_s=0.3)
+    env = ArmObstacleEnv(task="track", episode_s=0.3)
     data = collect(env, PlannerPIDPolicy.from_env(env), episodes=1, stride=3, seed=0)
     fit = AffineGPFitConfig(n_max=60, n_hyper=60, iterations=3)
     path = tmp_path_factory.mktemp("model") / "uncertainty.npz"

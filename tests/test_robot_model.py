@@ -5,19 +5,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from gpcbf_gym.envs.arm_sim import ArmSim
 from gpcbf_gym.envs.sim import PyBulletSim
-from gpcbf_gym.envs.ur3_sim import UR3Sim
 from gpcbf_gym.robot import ModelScales, NominalModel, RobotModel, model_uncertainty
 from gpcbf_gym.robot._validate import all_finite
 from tests.conftest import random_states
 
 
 @pytest.fixture(scope="module")
-def bullet() -> UR3Sim:
-    return UR3Sim(PyBulletSim(physics_dt=0.002))
+def bullet() -> ArmSim:
+    return ArmSim(PyBulletSim(physics_dt=0.002))
 
 
-def test_mass_matrix_and_bias_match_pybullet(robot: RobotModel, bullet: UR3Sim) -> None:
+def test_mass_matrix_and_bias_match_pybullet(robot: RobotModel, bullet: ArmSim) -> None:
     client = bullet.sim.client
     for q, qd in random_states(np.random.default_rng(0), 20):
         M_bullet = np.array(client.calculateMassMatrix(bullet.body, list(q)))
@@ -90,7 +90,7 @@ def test_control_terms_equal_the_kinematics_and_acceleration_terms(robot: RobotM
 
 
 def test_sim_state_is_read_once_per_physics_step_and_after_every_set_state(
-    bullet: UR3Sim, monkeypatch: pytest.MonkeyPatch
+    bullet: ArmSim, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     client = bullet.sim.client
     read = client.getJointStates
@@ -114,7 +114,7 @@ def test_sim_state_is_read_once_per_physics_step_and_after_every_set_state(
     assert not np.allclose(fresh, qd0)
 
 
-def test_tool_position_matches_pybullet(robot: RobotModel, bullet: UR3Sim) -> None:
+def test_tool_position_matches_pybullet(robot: RobotModel, bullet: ArmSim) -> None:
     for q, qd in random_states(np.random.default_rng(1), 10):
         bullet.set_state(q, qd)
         # PyBullet stores link frames in single precision internally: 1e-7 m.
@@ -123,7 +123,7 @@ def test_tool_position_matches_pybullet(robot: RobotModel, bullet: UR3Sim) -> No
 
 def test_payload_model_matches_pybullet_payload() -> None:
     heavy = RobotModel(payload_kg=0.5)
-    bullet = UR3Sim(PyBulletSim(physics_dt=0.002), payload_kg=0.5)
+    bullet = ArmSim(PyBulletSim(physics_dt=0.002), payload_kg=0.5)
     q = np.array([0.3, -1.2, 1.4, -1.0, -1.5, 0.2])
     M_bullet = np.array(bullet.sim.client.calculateMassMatrix(bullet.body, list(q)))
     np.testing.assert_allclose(heavy.mass_matrix(q), M_bullet, atol=1e-9)
@@ -233,11 +233,11 @@ def test_model_rejects_bad_states(robot: RobotModel) -> None:
 
 def test_unreadable_urdf_raises(tmp_path) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(ValueError, match="cannot read URDF"):
-        RobotModel.from_urdf(tmp_path / "missing.urdf")
+        RobotModel.from_urdf(tmp_path / "missing.urdf", "tool0")
     broken = tmp_path / "broken.urdf"
     broken.write_text("<robot name='x'><link name='a'/>")
     with pytest.raises(ValueError):
-        RobotModel.from_urdf(broken)
+        RobotModel.from_urdf(broken, "tool0")
 
 
 @pytest.mark.parametrize("shape", [(1,), (12,), (6, 7), (65,), (2000,)])

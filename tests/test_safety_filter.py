@@ -130,7 +130,8 @@ def test_bad_inputs_raise() -> None:
         {"k2": -1.0},
         {"k_delta": -0.5},
         {"cost": "l1"},
-        {"torque_limits": (1.0,) * 5},
+        {"torque_limits": (1.0, 0.0)},
+        {"torque_limits": ((1.0, 2.0),)},
         {"slack_weight": np.inf},
     ],
 )
@@ -200,17 +201,37 @@ def test_joint_speed_rows_bound_the_speed_after_one_step() -> None:
             PointMassModel(),
             [SPHERE],
             NominalUncertainty(),
-            FilterConfig(joint_speed_limits=tuple(limits)),
+            FilterConfig(torque_limits=tuple(LIMITS), joint_speed_limits=tuple(limits)),
         )
 
 
-@pytest.mark.parametrize("speeds", [(1.0,) * 5, (1.0, 1.0, 1.0, 1.0, 1.0, 0.0), (np.nan,) * 6])
+@pytest.mark.parametrize("speeds", [((1.0,),) * 6, (1.0, 1.0, 1.0, 1.0, 1.0, 0.0), (np.nan,) * 6])
 def test_joint_speed_limits_are_validated(speeds: tuple[float, ...]) -> None:
     with pytest.raises(ValueError, match="joint_speed_limits"):
         FilterConfig(joint_speed_limits=speeds)
     for decay in (0.0, 1.5, float("nan")):
         with pytest.raises(ValueError, match="speed_decay"):
             FilterConfig(speed_decay=decay)
+
+
+def test_the_filter_takes_its_limits_from_the_arm_and_refuses_another_arms() -> None:
+    from gpcbf_gym.robot import NominalModel, RobotModel
+
+    ur3 = NominalModel(RobotModel())
+    f = GPHOCBFFilter(ur3, [SPHERE], NominalUncertainty())
+    np.testing.assert_array_equal(f.limits, [56.0, 56.0, 28.0, 12.0, 12.0, 12.0])
+    with pytest.raises(ValueError, match="5 numbers for the 6 joints of ur3"):
+        GPHOCBFFilter(ur3, [SPHERE], NominalUncertainty(), FilterConfig(torque_limits=(1.0,) * 5))
+    with pytest.raises(ValueError, match="joint_speed_limits has 5 numbers for 6 joints"):
+        GPHOCBFFilter(
+            ur3,
+            [SPHERE],
+            NominalUncertainty(),
+            FilterConfig(joint_speed_limits=(1.0,) * 5),
+            control_dt=0.002,
+        )
+    with pytest.raises(ValueError, match="no robot spec"):
+        GPHOCBFFilter(PointMassModel(), [SPHERE], NominalUncertainty())
 
 
 def test_the_filter_core_loads_no_learning_code_env_or_simulator() -> None:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import (
     AffineGPUncertainty,
     UncertaintyDataset,
@@ -149,7 +149,7 @@ def test_bounded_walk_computes_no_kernel_values_at_the_training_points(
     assert np.all(oldest[1] > 0.0)  # pushed out: bounded from the nearest kept one
 
 
-def _noisy_closed_loop(env: UR3ObstacleEnv, seed: int) -> tuple[Trajectory, np.ndarray]:
+def _noisy_closed_loop(env: ArmObstacleEnv, seed: int) -> tuple[Trajectory, np.ndarray]:
     """The planner's closed loop on the scenario of seed 3, and its nominal torques with noise
     of 5 % of the limits (``seed``), clipped to the box."""
     env.reset(seed=3)
@@ -160,7 +160,7 @@ def _noisy_closed_loop(env: UR3ObstacleEnv, seed: int) -> tuple[Trajectory, np.n
 
 
 def _window_free_filter(
-    env: UR3ObstacleEnv, affine: AffineGPUncertainty, **config: Any
+    env: ArmObstacleEnv, affine: AffineGPUncertainty, **config: Any
 ) -> GPHOCBFFilter:
     """A filter on a fresh copy of ``affine``'s GP without an online window."""
     return GPHOCBFFilter(
@@ -188,7 +188,7 @@ def _assert_timings_add_up(report: SafetyReport, screens: bool) -> None:
 
 @pytest.mark.parametrize("centre", ["nominal", "origin"])
 def test_screened_filter_on_a_closed_loop_returns_the_exact_filters_torques(
-    payload_env: UR3ObstacleEnv, payload_affine: AffineGPUncertainty, centre: str
+    payload_env: ArmObstacleEnv, payload_affine: AffineGPUncertainty, centre: str
 ) -> None:
     """Along a closed loop in order (what the kept states are for), the screen passes most
     steps with the mean bounded, and every torque is the unscreened exact filter's, with the
@@ -217,7 +217,7 @@ def test_screened_filter_on_a_closed_loop_returns_the_exact_filters_torques(
 
 
 def test_no_screen_after_a_qp_step_gives_the_same_torques_without_a_window(
-    payload_env: UR3ObstacleEnv, payload_affine: AffineGPUncertainty
+    payload_env: ArmObstacleEnv, payload_affine: AffineGPUncertainty
 ) -> None:
     """``screen_after_qp=False``: on the call after one whose QP changed the torque the screen
     does not run (the report says unscreened), on the call after an unchanged one it does
@@ -287,7 +287,7 @@ def test_kept_rings_share_their_states_through_a_copy_and_a_pickle(
 
 
 def test_a_spent_time_budget_takes_the_shorter_sound_path(
-    payload_env: UR3ObstacleEnv, payload_affine: AffineGPUncertainty
+    payload_env: ArmObstacleEnv, payload_affine: AffineGPUncertainty
 ) -> None:
     """With a budget spent before the QP (1 ns) the centred filter skips the refinement (or
     the forms after a failed one) on every step it changes the torque: each answer still meets

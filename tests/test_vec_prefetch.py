@@ -7,7 +7,7 @@ import pytest
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from gpcbf_gym.agents import PlannerPIDPolicy
-from gpcbf_gym.envs import UR3ObstacleEnv
+from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import AffineGPFitConfig, collect, fit_affine_uncertainty
 from gpcbf_gym.safety import FilterConfig
 from gpcbf_gym.wrappers import SafetyFilter
@@ -16,7 +16,7 @@ from gpcbf_gym.wrappers.vec_prefetch import VecPrefetchPosterior, prefetch_poste
 
 @pytest.fixture(scope="module")
 def model():  # type: ignore[no-untyped-def]
-    env = UR3ObstacleEnv(task="track", episode_s=0.6)
+    env = ArmObstacleEnv(task="track", episode_s=0.6)
     data = collect(env, PlannerPIDPolicy.from_env(env), episodes=1, stride=3, seed=0)
     env.close()
     return fit_affine_uncertainty(data, AffineGPFitConfig(n_max=80, n_hyper=80, iterations=5))
@@ -40,7 +40,7 @@ def test_prefetched_rows_equal_the_one_state_rows(model) -> None:  # type: ignor
 
 def _venv(model, n: int, prefetch: bool):  # type: ignore[no-untyped-def]
     def make():  # type: ignore[no-untyped-def]
-        return SafetyFilter(UR3ObstacleEnv(task="reach", episode_s=0.2), "gp", model)
+        return SafetyFilter(ArmObstacleEnv(task="reach", episode_s=0.2), "gp", model)
 
     venv = DummyVecEnv([make] * n)
     return VecPrefetchPosterior(venv) if prefetch else venv
@@ -60,7 +60,7 @@ def test_vec_env_with_prefetch_steps_like_without(model) -> None:  # type: ignor
         for x, y in zip(i1, i2, strict=True):
             np.testing.assert_allclose(x["safety"]["u_safe"], y["safety"]["u_safe"], atol=1e-7)
     assert prefetch_posteriors(fetched.venv.envs) == 3
-    assert prefetch_posteriors([UR3ObstacleEnv(task="track")]) == 0  # no filter: nothing to do
+    assert prefetch_posteriors([ArmObstacleEnv(task="track")]) == 0  # no filter: nothing to do
     with pytest.raises(TypeError, match="DummyVecEnv"):
         VecPrefetchPosterior(object())
 
@@ -69,16 +69,16 @@ def test_anchored_and_screening_filters_are_not_prefetched(model) -> None:  # ty
     from gpcbf_gym.learning import AffineGPUncertainty, AnchoredConfig
 
     anchored = AffineGPUncertainty(model.gp, approximation=AnchoredConfig())
-    envs = [SafetyFilter(UR3ObstacleEnv(task="reach", episode_s=0.2), "gp", anchored)] * 2
+    envs = [SafetyFilter(ArmObstacleEnv(task="reach", episode_s=0.2), "gp", anchored)] * 2
     for env in envs:
         env.reset(seed=0)
     assert prefetch_posteriors(envs) == 0  # it would be the exact rows' O(N^2), unused
-    exact = [SafetyFilter(UR3ObstacleEnv(task="reach", episode_s=0.2), "gp", model)] * 2
+    exact = [SafetyFilter(ArmObstacleEnv(task="reach", episode_s=0.2), "gp", model)] * 2
     for env in exact:
         env.reset(seed=0)
     assert prefetch_posteriors(exact) == 2
     screening = FilterConfig(screen=True)
-    screened = [SafetyFilter(UR3ObstacleEnv(task="reach"), "gp", model, screening)] * 2
+    screened = [SafetyFilter(ArmObstacleEnv(task="reach"), "gp", model, screening)] * 2
     for env in screened:
         env.reset(seed=0)
     assert prefetch_posteriors(screened) == 0  # its screen needs no rows on most steps

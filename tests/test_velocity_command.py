@@ -43,7 +43,7 @@ class SineCommander:
     "kwargs",
     [
         {"max_speed": 0.0},
-        {"max_speed": 4.0},
+        {"max_speed": -1.0},
         {"max_speed": float("nan")},
         {"action_repeat": 0},
         {"action_repeat": 2.5},
@@ -54,6 +54,21 @@ class SineCommander:
 def test_config_rejects_bad_values(kwargs: dict[str, Any]) -> None:
     with pytest.raises(ValueError):
         VelocityCommandConfig(**kwargs)
+
+
+def test_the_tracker_bounds_the_speed_by_its_arms_slowest_joint() -> None:
+    fast = VelocityCommandConfig(max_speed=4.0)
+    with pytest.raises(ValueError, match=r"at most 3.142 rad/s \(the ur3's slowest joint\)"):
+        VelocityCommandTracker(fast, 0.002)
+    VelocityCommandTracker(fast, 0.002, robot="so101")  # its joints turn at 10 rad/s
+    with pytest.raises(ValueError, match=r"at most 10.000 rad/s \(the so101's"):
+        VelocityCommandTracker(VelocityCommandConfig(max_speed=11.0), 0.002, robot="so101")
+    panda = VelocityCommandTracker(VelocityCommandConfig(max_speed=2.0), 0.002, robot="panda")
+    assert panda.n_joints == 7 and panda.pid.gains.n_joints == 7
+    obs = np.zeros(panda.layout.size)
+    obs[panda.layout.q] = panda.arm.home_array
+    panda.reset(panda.arm.home_array)
+    assert panda.action(obs, np.ones(7)).shape == (7,)
 
 
 def test_tracker_integrates_the_command_within_the_lag_bound() -> None:

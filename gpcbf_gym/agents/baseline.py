@@ -27,12 +27,12 @@ from gpcbf_gym.agents.episodes import EpisodeSlots
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.agents.planner import CBFVelocityPlanner, Plan, PlannerConfig, Reference
 from gpcbf_gym.agents.references import minimum_jerk
+from gpcbf_gym.envs.arm_obstacle_env import ArmObstacleEnv
 from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.envs.tasks import TrackTask
-from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.points import ControlPoint, beyond_tool
-from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
+from gpcbf_gym.robot.scaling import TorqueScaling
 
 
 @dataclass
@@ -43,17 +43,20 @@ class _Episode:
 
 
 class PlannerPIDPolicy:
-    """CBF-planner + PID baseline for the UR3 obstacle environments.
+    """CBF-planner + PID baseline for the arm obstacle environments (any arm).
 
     Args:
-        robot: kinematics used by the planner (the nominal model's, which are exact).
+        robot: kinematics used by the planner (the nominal model's, which are exact); its
+            spec sets the defaults of ``layout``, ``gains`` and the torque scaling.
         control_dt: control period of the environment, s.
         horizon_s: how far ahead to plan, s (the episode length).
         reference: the tool reference for the Track task; ``None`` plans a minimum-jerk path to
             the observed goal (Reach task).
         reach_move_s: duration of the minimum-jerk move when ``reference`` is ``None``, s.
-        planner_config: planner gains; ``gains``: PID gains.
-        layout: the observation's slots (default: one obstacle slot; ``from_env``: the env's).
+        planner_config: planner gains; ``gains``: PID gains (default
+            :meth:`PIDGains.for_robot` of the arm).
+        layout: the observation's slots (default: one obstacle slot of the arm; ``from_env``:
+            the env's).
         points: control points the plan keeps out of every obstacle (default: the tool point;
             ``from_env``: the env's).
     """
@@ -71,16 +74,26 @@ class PlannerPIDPolicy:
         points: Sequence[ControlPoint] | None = None,
     ) -> None:
         self.robot = robot
-        self.layout = layout if layout is not None else ObservationLayout()
+        arm = robot.spec
+        self.layout = layout if layout is not None else ObservationLayout(robot=arm)
         """The observation's slots (the env's ``layout``; default: one obstacle slot)."""
-        self.points = beyond_tool(points)
+        if self.layout.robot.n_joints != arm.n_joints:
+            raise ValueError(
+                f"layout is for {self.layout.robot.name} ({self.layout.robot.n_joints} joints), "
+                f"the model for {arm.name} ({arm.n_joints})"
+            )
+        self.points = beyond_tool(points, arm)
         """Control points the plan keeps out of the obstacles (None: the tool point)."""
         self.control_dt = float(control_dt)
         self.horizon_s = float(horizon_s)
         self.reference = reference
         self.reach_move_s = float(reach_move_s)
         self.planner_config = planner_config if planner_config is not None else PlannerConfig()
-        self.gains = gains if gains is not None else PIDGains()
+        self.gains = gains if gains is not None else PIDGains.for_robot(arm)
+        if self.gains.n_joints != arm.n_joints:
+            raise ValueError(f"gains have {self.gains.n_joints} joints, {arm.name} {arm.n_joints}")
+        self.torque_scaling = TorqueScaling.of(arm)
+        """Normalises the PID torque (the arm's torque limits)."""
         self._episodes = EpisodeSlots(self._start_episode, self.layout.size)
 
     def reset(self) -> None:
@@ -92,10 +105,10 @@ class PlannerPIDPolicy:
 
     @classmethod
     def from_env(cls, env: gym.Env[Any, Any], **kwargs: Any) -> PlannerPIDPolicy:
-        """Build for a (possibly wrapped) UR3 obstacle environment."""
+        """Build for a (possibly wrapped) arm obstacle environment."""
         base = env.unwrapped
-        if not isinstance(base, UR3ObstacleEnv):
-            raise TypeError(f"expected a UR3ObstacleEnv underneath, got {type(base).__name__}")
+        if not isinstance(base, ArmObstacleEnv):
+            raise TypeError(f"expected an ArmObstacleEnv underneath, got {type(base).__name__}")
         reference = base.task.target if isinstance(base.task, TrackTask) else None
         return cls(
             base.nominal_model.robot,
@@ -137,4 +150,4 @@ class PlannerPIDPolicy:
             obs[layout.q], obs[layout.qd], episode.plan.q[k], episode.plan.qd[k]
         )
         episode.step += 1
-        return UR3_TORQUE_SCALING.action(u)
+        return self.torque_scaling.action(u)

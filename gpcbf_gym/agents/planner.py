@@ -3,6 +3,7 @@
 At every planning step, with tool error ``e = p(q) - P(t)``:
 
     qd_des  = J^+ (Pdot(t) - gamma e)                      J^+: damped pseudo-inverse
+              + k_posture (I - J^+ J) (q_home - q)         optional, off by default
     qd_safe = argmin_qd ||qd - qd_des||^2
               s.t.  grad_b_i(q) qd + alpha b_i(q) >= 0      one row per spherical obstacle i
                     -qd_max <= qd <= qd_max
@@ -20,6 +21,12 @@ If the QP is infeasible (e.g. velocity limits too tight for the barrier rows), t
 a relaxed QP with a heavily penalised slack on the rows, returns that best-effort velocity and
 records the step as infeasible in the :class:`Plan`.
 
+Redundancy: the tool position is 3 numbers and every shipped arm has 5 to 7 joints, so ``qd_des``
+is the minimum-norm joint velocity of the task; ``posture_gain > 0`` adds a pull toward the arm's
+home pose in the Jacobian's null space (it does not change the tool velocity), which keeps a
+long track on a 7-joint arm (Panda) away from its joint limits. Off by default: the UR3's figures
+are those of the paper's planner.
+
 Damping: ``J^+ = J^T (J J^T + lambda^2 I)^-1`` with ``lambda^2 = lambda_max^2 (1 - (s/eps)^2)``
 when the smallest singular value ``s`` of ``J`` is below ``eps``, else 0 (Nakamura-Hanafusa).
 """
@@ -27,7 +34,7 @@ when the smallest singular value ``s`` of ``J`` is below ``eps``, else 0 (Nakamu
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cvxpy as cp
 import daqp
@@ -36,7 +43,6 @@ from numpy.typing import NDArray
 
 from gpcbf_gym.barrier import Sphere, pair_arrays, pair_barriers, point_radii, sphere_arrays
 from gpcbf_gym.robot._validate import as_vector, positive
-from gpcbf_gym.robot.limits import N_JOINTS, VELOCITY_LIMITS
 from gpcbf_gym.robot.model import RobotModel, ToolKinematics
 from gpcbf_gym.robot.points import TOOL_POINT, ControlPoint
 
@@ -55,25 +61,38 @@ class PlannerConfig:
     Attributes:
         gamma: task-space error gain in ``qd_des``, 1/s (paper: 10).
         alpha: linear class-K gain of the velocity CBF, 1/s (paper: 10).
-        velocity_limits: (6,) joint speed limits, rad/s.
+        velocity_limits: (n,) joint speed limits, rad/s (None: the robot's,
+            :attr:`~gpcbf_gym.robot.RobotSpec.velocity_limits`; the planner checks the length).
         damping_max: ``lambda_max`` of the damped pseudo-inverse, m.
         singular_threshold: ``eps``: damping starts when the smallest singular value is below, m.
+        posture_gain: ``k_posture``, 1/s, of the null-space pull toward home (0: none).
     """
 
     gamma: float = 10.0
     alpha: float = 10.0
-    velocity_limits: tuple[float, ...] = field(default=tuple(VELOCITY_LIMITS))
+    velocity_limits: tuple[float, ...] | None = None
     damping_max: float = 0.02
     singular_threshold: float = 0.02
+    posture_gain: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("gamma", "alpha", "damping_max", "singular_threshold"):
             value = getattr(self, name)
             positive(f"PlannerConfig.{name}", value)
+        gain = self.posture_gain
+        if not (isinstance(gain, int | float) and np.isfinite(gain) and gain >= 0.0):
+            raise ValueError(f"PlannerConfig.posture_gain must be a finite number >= 0, got {gain}")
+        if self.velocity_limits is None:
+            return
         limits = np.asarray(self.velocity_limits, dtype=np.float64)
-        if limits.shape != (N_JOINTS,) or not np.all(np.isfinite(limits)) or np.any(limits <= 0):
+        if (
+            limits.ndim != 1
+            or not limits.size
+            or not np.all(np.isfinite(limits))
+            or np.any(limits <= 0)
+        ):
             raise ValueError(
-                f"PlannerConfig.velocity_limits must be 6 finite numbers > 0, got "
+                f"PlannerConfig.velocity_limits must be finite numbers > 0 (one per joint), got "
                 f"{self.velocity_limits}"
             )
         object.__setattr__(self, "velocity_limits", tuple(float(v) for v in limits))
@@ -85,10 +104,10 @@ class Plan:
 
     Attributes:
         t: (N,) time, s.
-        q: (N, 6) planned joint positions ``q_safe``, rad.
-        qd: (N, 6) planned joint velocities ``qd_safe``, rad/s (``qd[k]`` moves ``q[k]`` to
+        q: (N, n) planned joint positions ``q_safe``, rad.
+        qd: (N, n) planned joint velocities ``qd_safe``, rad/s (``qd[k]`` moves ``q[k]`` to
             ``q[k+1]``).
-        qdd: (N, 6) finite-difference accelerations of ``qd``, rad/s^2.
+        qdd: (N, n) finite-difference accelerations of ``qd``, rad/s^2.
         tool: (N, 3) planned tool positions, m.
         reference: (N, 3) the reference ``P(t)``, m.
         b: (N, n_pairs) barrier values along the plan, m^2: one per obstacle, or with control
@@ -118,6 +137,9 @@ class CBFVelocityPlanner:
         config: gains and limits.
         points: control points kept out of every sphere (one row per (point, obstacle) pair,
             :mod:`gpcbf_gym.robot.points`); None: the tool point alone.
+
+    Raises:
+        ValueError: if ``config.velocity_limits`` is not one number per joint of ``robot``.
     """
 
     def __init__(
@@ -130,7 +152,15 @@ class CBFVelocityPlanner:
         self.robot = robot
         self.points = None if points is None else tuple(points)
         self.config = config if config is not None else PlannerConfig()
-        self._limits = np.asarray(self.config.velocity_limits)
+        self.n_joints = robot.n_joints
+        limits = self.config.velocity_limits
+        self._limits = robot.spec.velocity_limit_array if limits is None else np.asarray(limits)
+        if self._limits.shape != (self.n_joints,):
+            raise ValueError(
+                f"PlannerConfig.velocity_limits has {self._limits.size} numbers for the "
+                f"{self.n_joints} joints of {robot.spec.name}"
+            )
+        self._home = robot.spec.home_array
         self._n_rows = 0
         self.obstacles = tuple(obstacles)
 
@@ -151,7 +181,7 @@ class CBFVelocityPlanner:
     def _constraint(
         self, q: NDArray[np.float64], kinematics: ToolKinematics | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The planning QP's rows at ``q``: ``grad_b`` (k, 6) m^2/rad and ``b`` (k,) m^2 of
+        """The planning QP's rows at ``q``: ``grad_b`` (k, n) m^2/rad and ``b`` (k,) m^2 of
         every row, point-major, from the filter's vectorised barrier terms with the joint speeds
         zero (:func:`~gpcbf_gym.barrier.pair_arrays`; for the tool point alone only its
         position and Jacobian are read, ``kinematics`` if the caller has them at ``q``: the
@@ -177,10 +207,11 @@ class CBFVelocityPlanner:
 
     def _build_problems(self) -> None:
         n_rows = self._n_rows
-        self._qd = cp.Variable(N_JOINTS)
+        n = self.n_joints
+        self._qd = cp.Variable(n)
         self._slack = cp.Variable(n_rows, nonneg=True)
-        self._qd_des = cp.Parameter(N_JOINTS)
-        self._A = cp.Parameter((n_rows, N_JOINTS))
+        self._qd_des = cp.Parameter(n)
+        self._A = cp.Parameter((n_rows, n))
         self._rhs = cp.Parameter(n_rows)
         box = [cp.abs(self._qd) <= self._limits]
         objective = cp.sum_squares(self._qd - self._qd_des)
@@ -193,14 +224,20 @@ class CBFVelocityPlanner:
     def desired_velocity(
         self, q: NDArray[np.float64], P: NDArray[np.float64], Pdot: NDArray[np.float64]
     ) -> NDArray[np.float64]:
-        """``qd_des = J^+ (Pdot - gamma (p(q) - P))`` (6,) rad/s, damped near singularities."""
+        """``qd_des = J^+ (Pdot - gamma (p(q) - P))`` (n,) rad/s, damped near singularities,
+        plus the posture term if ``posture_gain > 0``."""
         J = self.robot.tool_jacobian(q)
         error = self.robot.tool_position(q) - P
         s_min = np.linalg.svd(J, compute_uv=False)[-1]
         eps, lam_max = self.config.singular_threshold, self.config.damping_max
         damping = lam_max**2 * (1.0 - (s_min / eps) ** 2) if s_min < eps else 0.0
         task_velocity = Pdot - self.config.gamma * error
-        return np.asarray(J.T @ np.linalg.solve(J @ J.T + damping * np.eye(3), task_velocity))
+        gram = J @ J.T + damping * np.eye(3)
+        qd_des = J.T @ np.linalg.solve(gram, task_velocity)
+        if self.config.posture_gain > 0.0:
+            pull = self.config.posture_gain * (self._home - q)
+            qd_des = qd_des + pull - J.T @ np.linalg.solve(gram, J @ pull)
+        return np.asarray(qd_des)
 
     def safe_velocity(
         self,
@@ -208,7 +245,7 @@ class CBFVelocityPlanner:
         qd_des: NDArray[np.float64],
         kinematics: ToolKinematics | None = None,
     ) -> tuple[NDArray[np.float64], bool]:
-        """The planning QP at ``q``: ``qd_safe`` (6,) rad/s and whether the hard QP was feasible
+        """The planning QP at ``q``: ``qd_safe`` (n,) rad/s and whether the hard QP was feasible
         (``kinematics``: the tool's at ``q`` with zero joint speeds, if the caller has computed
         them; read without control points).
 
@@ -239,7 +276,7 @@ class CBFVelocityPlanner:
     ) -> NDArray[np.float64] | None:
         """The hard QP by DAQP (``H = 2 I``, ``f = -2 qd_des``): its answer (6,) rad/s if it
         meets every row and the box to :data:`_DAQP_TOLERANCE`, else None."""
-        n = N_JOINTS
+        n = self.n_joints
         upper = np.concatenate([self._limits, np.full(len(rhs), 1e30)])
         lower = np.concatenate([-self._limits, rhs])
         sense = np.zeros(n + len(rhs), dtype=np.int32)
@@ -262,7 +299,7 @@ class CBFVelocityPlanner:
             ValueError: if ``q0`` puts the tool (or a control point) inside an obstacle, or on
                 bad arguments.
         """
-        q = as_vector("q0", q0, N_JOINTS).copy()
+        q = as_vector("q0", q0, self.n_joints).copy()
         positive("dt", dt)
         positive("duration_s", duration_s)
         p0 = self.robot.tool_position(q)

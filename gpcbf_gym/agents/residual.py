@@ -36,7 +36,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.envs.observation import observation_batch
 from gpcbf_gym.robot._validate import all_finite, nonnegative, positive
-from gpcbf_gym.robot.limits import N_JOINTS
+from gpcbf_gym.robot.arms import UR3
+from gpcbf_gym.robot.spec import RobotSpec
 from gpcbf_gym.types import PolicyPredictor
 
 BASE = "ResolvedRateCommander"
@@ -80,12 +81,16 @@ class ResidualConfig:
         return record
 
     def command(
-        self, observation: ArrayLike, base_command: ArrayLike, residual: ArrayLike
+        self,
+        observation: ArrayLike,
+        base_command: ArrayLike,
+        residual: ArrayLike,
+        robot: RobotSpec = UR3,
     ) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
         """Joint commands (..., 6) for the base's commands and the learner's residuals (..., 6)
         at ``observation`` (size,) or (n, size), and the goal gate's weights (...,) they were
         made with (:func:`residual_command` with ``scale * residual_weight(observation)``; the
-        observation is not read without a gate).
+        observation, of ``robot``, is not read without a gate).
 
         Raises:
             ValueError: as :func:`residual_command` and :func:`residual_weight`.
@@ -94,17 +99,20 @@ class ResidualConfig:
         if self.gate == 0.0:
             weight = np.ones(base.shape[:-1])
         else:
-            weight = np.reshape(residual_weight(observation, self.gate), base.shape[:-1])
+            weight = np.reshape(residual_weight(observation, self.gate, robot), base.shape[:-1])
         return residual_command(base, residual, self.scale * weight), weight
 
-    def base(self) -> PolicyPredictor:
-        """A new base controller."""
+    def base(self, robot: RobotSpec | str = "ur3") -> PolicyPredictor:
+        """A new base controller for ``robot`` (default the UR3)."""
         from gpcbf_gym.agents.resolved_rate import ResolvedRateCommander
+        from gpcbf_gym.robot.model import RobotModel
 
-        return ResolvedRateCommander(self.base_gain)
+        return ResolvedRateCommander(self.base_gain, RobotModel(robot))
 
 
-def residual_weight(observation: ArrayLike, gate: float) -> NDArray[np.float64]:
+def residual_weight(
+    observation: ArrayLike, gate: float, robot: RobotSpec = UR3
+) -> NDArray[np.float64]:
     """The goal gate ``w(o) = min(1, d / gate)`` (module docstring), (n,) for observations
     (n, size) or () for one (size,); all ones for ``gate = 0``.
 
@@ -112,7 +120,7 @@ def residual_weight(observation: ArrayLike, gate: float) -> NDArray[np.float64]:
         ValueError: as :func:`~gpcbf_gym.envs.observation.observation_batch`, or ``gate < 0``.
     """
     nonnegative("gate", gate, "m")
-    batch, layout, batched = observation_batch(observation)
+    batch, layout, batched = observation_batch(observation, robot)
     if gate == 0.0:
         weight = np.ones(len(batch))
     else:
@@ -133,9 +141,9 @@ def residual_command(
     """
     base = np.asarray(base_command, dtype=np.float64)
     extra = np.asarray(residual, dtype=np.float64)
-    if base.shape[-1:] != (N_JOINTS,) or extra.shape != base.shape:
+    if base.ndim < 1 or not base.shape[-1] or extra.shape != base.shape:
         raise ValueError(
-            f"base_command and residual must both have shape (..., {N_JOINTS}), got "
+            "base_command and residual must both have shape (..., n), n the arm's joints, got "
             f"{base.shape} and {extra.shape}"
         )
     factor = np.asarray(scale, dtype=np.float64)[..., None]
@@ -174,8 +182,9 @@ class ResidualCommander:
         """Joint command (6,) for one observation, or (n, 6) for a batch (n, size)."""
         residual, state = self.policy.predict(observation, state, episode_start, deterministic)
         base, _ = self.base.predict(observation)
+        n = np.shape(base)[-1]
         commands, _ = self.config.command(
-            observation, np.reshape(base, (-1, N_JOINTS)), np.reshape(residual, (-1, N_JOINTS))
+            observation, np.reshape(base, (-1, n)), np.reshape(residual, (-1, n))
         )
         batched = np.asarray(observation).ndim == 2
         return (commands if batched else commands[0]), state

@@ -18,7 +18,6 @@ from numpy.typing import NDArray
 
 from gpcbf_gym.envs.observation import observation_batch
 from gpcbf_gym.robot._validate import positive
-from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.model import RobotModel
 
 
@@ -44,8 +43,8 @@ class ResolvedRateCommander:
     ) -> tuple[NDArray[np.float32], Any]:
         """Command (6,) for one observation (size,), or (n, 6) for a batch (n, size): any
         obstacle slot count (:class:`~gpcbf_gym.envs.observation.ObservationLayout`)."""
-        batch, layout, batched = observation_batch(observation)
-        commands = np.empty((len(batch), N_JOINTS), dtype=np.float32)
+        batch, layout, batched = observation_batch(observation, self.robot.spec)
+        commands = np.empty((len(batch), self.robot.n_joints), dtype=np.float32)
         for i, row in enumerate(batch):
             jacobian = self.robot.tool_jacobian(row[layout.q])
             command = self.gain * np.linalg.pinv(jacobian) @ (row[layout.target] - row[layout.tool])

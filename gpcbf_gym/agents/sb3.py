@@ -25,7 +25,9 @@ from gpcbf_gym.agents.residual import BASE as RESIDUAL_BASE
 from gpcbf_gym.agents.residual import ResidualCommander, ResidualConfig
 from gpcbf_gym.agents.tool_velocity import ToolVelocityCommander, ToolVelocityConfig
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandPolicy
+from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.points import ControlPoint
+from gpcbf_gym.robot.spec import RobotSpec
 from gpcbf_gym.types import PolicyPredictor
 
 ALGORITHMS = ("ppo", "sac", "td3")
@@ -152,8 +154,10 @@ def load_controller(
     control_dt: float,
     algo: str | None = None,
     points: Sequence[ControlPoint] | None = None,
+    robot: RobotSpec | str = "ur3",
 ) -> PolicyPredictor:
-    """Load a saved agent as a torque-level policy for an env with control period ``control_dt``.
+    """Load a saved agent as a torque-level policy for an env of ``robot`` (default the UR3)
+    with control period ``control_dt``.
 
     What the agent commands is read from the ``run.json`` beside it (``"action"``, default
     ``"torque"`` when there is none, as for a model saved by hand; ``"residual"``, a residual on
@@ -179,7 +183,7 @@ def load_controller(
     commander: PolicyPredictor = agent
     if action == "tool":
         tool = ToolVelocityConfig(**(record.get("tool_command") or {}))
-        commander = ToolVelocityCommander(agent, tool, command.max_speed)
+        commander = ToolVelocityCommander(agent, tool, command.max_speed, RobotModel(robot))
     residual = record.get("residual")
     if residual is not None:
         if not isinstance(residual, dict) or residual.get("base") != RESIDUAL_BASE:
@@ -189,5 +193,7 @@ def load_controller(
             config = ResidualConfig(**values)
         except TypeError as error:
             raise ValueError(f"run.json residual: {error}") from error
-        commander = ResidualCommander(commander, config)
-    return VelocityCommandPolicy(commander, command, control_dt, shield=shield, points=points)
+        commander = ResidualCommander(commander, config, config.base(robot))
+    return VelocityCommandPolicy(
+        commander, command, control_dt, shield=shield, points=points, robot=robot
+    )

@@ -28,7 +28,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.envs.observation import observation_batch
 from gpcbf_gym.robot._validate import as_vector, nonnegative, positive
-from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.types import PolicyPredictor
 
@@ -119,12 +118,12 @@ class ToolVelocityCommander:
         deterministic: bool = True,
     ) -> tuple[NDArray[np.float32], Any]:
         """Joint command (6,) for one observation (size,), or (n, 6) for a batch (n, size)."""
-        batch, layout, batched = observation_batch(observation)
+        batch, layout, batched = observation_batch(observation, self.robot.spec)
         actions, state = self.policy.predict(
             batch.astype(np.float32), state, episode_start, deterministic
         )
         actions = np.asarray(actions, dtype=np.float64).reshape(len(batch), TOOL_DIM)
-        commands = np.empty((len(batch), N_JOINTS), dtype=np.float32)
+        commands = np.empty((len(batch), self.robot.n_joints), dtype=np.float32)
         for i, (row, action) in enumerate(zip(batch, actions, strict=True)):
             commands[i] = joint_command(
                 self.robot, row[layout.q], action, self.config, self.max_speed

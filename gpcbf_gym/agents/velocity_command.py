@@ -54,7 +54,7 @@ Two ways to use it, with the same arithmetic:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -66,10 +66,11 @@ from gpcbf_gym.agents.planner import CBFVelocityPlanner, PlannerConfig
 from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.robot._validate import as_vector, nonnegative, positive
-from gpcbf_gym.robot.limits import N_JOINTS, VELOCITY_LIMITS
+from gpcbf_gym.robot.arms import robot_spec
 from gpcbf_gym.robot.model import RobotModel, ToolKinematics
 from gpcbf_gym.robot.points import ControlPoint
-from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
+from gpcbf_gym.robot.scaling import TorqueScaling
+from gpcbf_gym.robot.spec import RobotSpec
 from gpcbf_gym.types import PolicyPredictor
 
 ESCAPE_DISTANCE = 0.03
@@ -89,29 +90,28 @@ class VelocityCommandConfig:
     """How a normalised velocity command becomes a joint reference.
 
     Attributes:
-        max_speed: joint speed of a command of 1, rad/s (> 0, at most the UR3's joint speed
-            limits).
+        max_speed: joint speed of a command of 1, rad/s (> 0, at most the arm's joint speed
+            limits: checked by the tracker, which knows the arm).
         action_repeat: control steps each command is held for (>= 1): at the env's 500 Hz, 10
             gives a 50 Hz agent.
         max_lag: bound on ``|q_ref - q|`` per joint, rad (> 0).
         shield_escape: the velocity shield's escape gain ``kappa`` (module docstring), >= 0;
             0: no escape (the shield's QP on the command itself).
         escape_distance: gap to a sphere's surface within which the escape acts, m (> 0).
+        gains: the PID's (None: the arm's defaults, :meth:`PIDGains.for_robot`).
     """
 
     max_speed: float = 1.0
     action_repeat: int = 10
     max_lag: float = 0.05
-    gains: PIDGains = field(default_factory=PIDGains)
+    gains: PIDGains | None = None
     shield_escape: float = 0.0
     escape_distance: float = ESCAPE_DISTANCE
 
     def __post_init__(self) -> None:
         speed = float(self.max_speed)
-        if not (np.isfinite(speed) and 0.0 < speed <= float(VELOCITY_LIMITS.min())):
-            raise ValueError(
-                f"max_speed must be in (0, {VELOCITY_LIMITS.min():.3f}] rad/s, got {speed}"
-            )
+        if not (np.isfinite(speed) and speed > 0.0):
+            raise ValueError(f"max_speed must be a finite speed > 0 rad/s, got {speed}")
         if not (isinstance(self.action_repeat, int | np.integer) and self.action_repeat >= 1):
             raise ValueError(f"action_repeat must be an integer >= 1, got {self.action_repeat}")
         positive("max_lag", self.max_lag)
@@ -153,7 +153,7 @@ class VelocityShield:
         escape: float = 0.0,
         escape_distance: float = ESCAPE_DISTANCE,
     ) -> None:
-        config = PlannerConfig(alpha=alpha, velocity_limits=(float(max_speed),) * N_JOINTS)
+        config = PlannerConfig(alpha=alpha, velocity_limits=(float(max_speed),) * robot.n_joints)
         self.planner = CBFVelocityPlanner(robot, obstacles, config, points)
         self.escape = nonnegative("escape", escape)
         self.escape_distance = positive("escape_distance", escape_distance)
@@ -193,7 +193,7 @@ class VelocityShield:
         Raises:
             ValueError: if ``q_ref`` or ``qd_command`` is not 6 finite numbers.
         """
-        qd_command = as_vector("qd_command", qd_command, N_JOINTS)
+        qd_command = as_vector("qd_command", qd_command, self.planner.n_joints)
         kinematics = self.planner.robot.tool_kinematics_at_rest(q_ref)
         return self._escaped(kinematics, qd_command)
 
@@ -250,6 +250,12 @@ class VelocityCommandTracker:
         config: command scaling, hold and lag bound.
         control_dt: control period, s.
         shield: the upper-level velocity CBF (None: the command goes to the PID as is).
+        robot: the arm (a spec or a shipped arm's name; default the UR3): its joints, speed
+            limits, default PID gains and torque scaling.
+
+    Raises:
+        ValueError: if ``config.max_speed`` exceeds the arm's slowest joint's speed limit, or
+            the gains are for another number of joints.
 
     Attributes:
         last_correction: ``max |qd_ref - c max_speed|`` of the last step, rad/s (0 unshielded).
@@ -264,28 +270,43 @@ class VelocityCommandTracker:
         config: VelocityCommandConfig,
         control_dt: float,
         shield: VelocityShield | None = None,
+        robot: RobotSpec | str = "ur3",
     ) -> None:
+        arm = robot_spec(robot)
+        slowest = float(arm.velocity_limit_array.min())
+        if config.max_speed > slowest:
+            raise ValueError(
+                f"max_speed must be at most {slowest:.3f} rad/s (the {arm.name}'s slowest "
+                f"joint), got {config.max_speed}"
+            )
+        gains = config.gains if config.gains is not None else PIDGains.for_robot(arm)
+        if gains.n_joints != arm.n_joints:
+            raise ValueError(f"gains have {gains.n_joints} joints, {arm.name} {arm.n_joints}")
         self.config = config
-        self.pid = PIDTracker(config.gains, control_dt)
-        self.q_ref = np.zeros(N_JOINTS)
+        self.arm = arm
+        self.n_joints = arm.n_joints
+        self.pid = PIDTracker(gains, control_dt)
+        self.layout = ObservationLayout(robot=arm)
+        self.torque_scaling = TorqueScaling.of(arm)
+        self.q_ref = np.zeros(self.n_joints)
         self.shield = shield
         self.last_correction = 0.0
         self.last_correction_norm = 0.0
-        self.last_reference = np.zeros(N_JOINTS)
+        self.last_reference = np.zeros(self.n_joints)
         self.last_feasible = True
 
     def reset(self, q: ArrayLike) -> None:
-        """Start an episode at configuration ``q`` (6,) rad: the reference starts there."""
-        self.q_ref = as_vector("q", q, N_JOINTS).copy()
+        """Start an episode at configuration ``q`` (n,) rad: the reference starts there."""
+        self.q_ref = as_vector("q", q, self.n_joints).copy()
         self.pid.reset()
 
     def torque(self, q: ArrayLike, qd: ArrayLike, command: ArrayLike) -> NDArray[np.float64]:
-        """PID torque (6,) Nm for state ``(q, qd)`` under normalised ``command`` (6,).
+        """PID torque (n,) Nm for state ``(q, qd)`` under normalised ``command`` (n,).
 
         The command is clipped to ``[-1, 1]``; a non-finite one raises ``ValueError``.
         """
-        q = as_vector("q", q, N_JOINTS)
-        c = np.clip(as_vector("command", command, N_JOINTS), -1.0, 1.0)
+        q = as_vector("q", q, self.n_joints)
+        c = np.clip(as_vector("command", command, self.n_joints), -1.0, 1.0)
         qd_ref = c * self.config.max_speed
         if self.shield is not None:
             commanded = qd_ref
@@ -299,10 +320,10 @@ class VelocityCommandTracker:
         return self.pid.torque(q, qd, self.q_ref, qd_ref)
 
     def action(self, observation: ArrayLike, command: ArrayLike) -> NDArray[np.float32]:
-        """The env's normalised torque action (6,) for an observation starting ``[q, qd]``."""
+        """The env's normalised torque action (n,) for an observation starting ``[q, qd]``."""
         obs = np.asarray(observation, dtype=np.float64)
-        u = self.torque(obs[ObservationLayout.q], obs[ObservationLayout.qd], command)
-        return UR3_TORQUE_SCALING.action(u)
+        u = self.torque(obs[self.layout.q], obs[self.layout.qd], command)
+        return self.torque_scaling.action(u)
 
 
 @dataclass
@@ -331,6 +352,7 @@ class VelocityCommandPolicy:
         layout: the observation's slots (default: the commander's ``observation_space``
             length, else one obstacle slot).
         points: control points the shield keeps out of the obstacles (None: the tool point).
+        robot: the arm (a spec or a shipped arm's name; default the UR3).
     """
 
     def __init__(
@@ -341,7 +363,9 @@ class VelocityCommandPolicy:
         shield: bool = False,
         layout: ObservationLayout | None = None,
         points: Sequence[ControlPoint] | None = None,
+        robot: RobotSpec | str = "ur3",
     ) -> None:
+        self.arm = robot_spec(robot)
         self.commander = commander
         self.points = None if points is None else tuple(points)
         self.config = config
@@ -354,9 +378,12 @@ class VelocityCommandPolicy:
         if layout is None:
             space = getattr(commander, "observation_space", None)
             shape = getattr(space, "shape", None)
-            layout = ObservationLayout.for_size(shape[0]) if shape else ObservationLayout()
+            arm = self.arm
+            layout = (
+                ObservationLayout.for_size(shape[0], arm) if shape else ObservationLayout(robot=arm)
+            )
         self.layout = layout
-        self._robot = RobotModel() if self.shield else None
+        self._robot = RobotModel(self.arm) if self.shield else None
         self._slots = EpisodeSlots(self._start_episode, layout.size)
 
     def reset(self) -> None:
@@ -375,9 +402,9 @@ class VelocityCommandPolicy:
                 escape=self.config.shield_escape,
                 escape_distance=self.config.escape_distance,
             )
-        tracker = VelocityCommandTracker(self.config, self.control_dt, shield)
-        tracker.reset(observation[ObservationLayout.q])
-        return _Slot(tracker, np.zeros(N_JOINTS))
+        tracker = VelocityCommandTracker(self.config, self.control_dt, shield, self.arm)
+        tracker.reset(observation[self.layout.q])
+        return _Slot(tracker, np.zeros(self.arm.n_joints))
 
     def predict(
         self,
@@ -389,13 +416,14 @@ class VelocityCommandPolicy:
         """Normalised torque action(s) for one observation (22,) or a batch (n, 22)."""
         batch, batched = self._slots.batch(observation)
         slots = self._slots.slots(batch, episode_start)
-        actions = np.empty((len(batch), N_JOINTS), dtype=np.float32)
+        n = self.arm.n_joints
+        actions = np.empty((len(batch), n), dtype=np.float32)
         for i, (slot, row) in enumerate(zip(slots, batch, strict=True)):
             if slot.step % self.config.action_repeat == 0:
                 command, _ = self.commander.predict(
                     row.astype(np.float32), deterministic=deterministic
                 )
-                slot.command = np.asarray(command, dtype=np.float64).reshape(N_JOINTS)
+                slot.command = np.asarray(command, dtype=np.float64).reshape(n)
             actions[i] = slot.tracker.action(row, slot.command)
             slot.step += 1
         return (actions if batched else actions[0]), state

@@ -1,6 +1,7 @@
 """The environments' observation: one flat ``Box`` with named slots, defined here only.
 
-Layout (float32, length ``18 + 4 * obstacle_slots``):
+Layout (float32, length ``2 n + 6 + 4 * obstacle_slots`` for an arm of ``n`` joints; the
+entries below are the UR3's, ``n = 6``):
 
 ==========================  ============  ==================================================
 slot                        entries       meaning
@@ -11,6 +12,10 @@ slot                        entries       meaning
 ``target``                  15-17         tool target, m
 obstacle ``i``              18+4i..21+4i  centre (3) m and radius (1) m of obstacle ``i``
 ==========================  ============  ==================================================
+
+The length alone does not tell the arm (a 5-joint arm's 1-slot observation is as long as a
+7-joint arm's with no slot ... and 16 + 4 k = 20 + 4 (k - 1)): readers that infer a layout from a
+length (:meth:`ObservationLayout.for_size`) are told the arm.
 
 An environment with fewer obstacles than slots fills the rest with zeros: **a slot whose radius
 is 0 is empty** (the mask is ``radius > 0``, :meth:`ObservationLayout.mask`). With one slot (the
@@ -27,7 +32,7 @@ never literal indices.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -35,7 +40,8 @@ from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.barrier import MAX_OBSTACLES, Sphere
-from gpcbf_gym.robot.limits import N_JOINTS, POSITION_LIMITS
+from gpcbf_gym.robot.arms import UR3
+from gpcbf_gym.robot.spec import RobotSpec
 
 MAX_JOINT_SPEED = 100.0
 """PyBullet's default joint speed cap, rad/s; the observation bound on ``qd``."""
@@ -49,22 +55,18 @@ OBSTACLE_SLOT = 4
 
 @dataclass(frozen=True)
 class ObservationLayout:
-    """Where everything is in an observation with ``obstacle_slots`` obstacle slots.
+    """Where everything is in an observation of ``robot`` with ``obstacle_slots`` slots.
 
     Attributes:
         obstacle_slots: number of obstacle slots, 1 to :data:`MAX_OBSTACLES`.
+        robot: the arm (its joint count and position limits; default the UR3).
 
     Raises:
         ValueError: for a slot count out of range.
     """
 
     obstacle_slots: int = 1
-
-    q = slice(0, N_JOINTS)
-    qd = slice(N_JOINTS, 2 * N_JOINTS)
-    tool = slice(2 * N_JOINTS, 2 * N_JOINTS + 3)
-    target = slice(2 * N_JOINTS + 3, 2 * N_JOINTS + 6)
-    obstacles_start = 2 * N_JOINTS + 6
+    robot: RobotSpec = UR3
 
     def __post_init__(self) -> None:
         slots = self.obstacle_slots
@@ -72,7 +74,29 @@ class ObservationLayout:
             raise ValueError(
                 f"obstacle_slots must be an integer in [1, {MAX_OBSTACLES}], got {slots}"
             )
+        if not isinstance(self.robot, RobotSpec):
+            raise ValueError(f"robot must be a RobotSpec, got {self.robot!r}")
         object.__setattr__(self, "obstacle_slots", int(slots))
+        n = self.robot.n_joints
+        for name, where in (
+            ("q", slice(0, n)),
+            ("qd", slice(n, 2 * n)),
+            ("tool", slice(2 * n, 2 * n + 3)),
+            ("target", slice(2 * n + 3, 2 * n + 6)),
+        ):
+            object.__setattr__(self, name, where)
+        object.__setattr__(self, "obstacles_start", 2 * n + 6)
+
+    q: slice = field(init=False, repr=False, compare=False)
+    """Joint positions ``q`` (n,), rad."""
+    qd: slice = field(init=False, repr=False, compare=False)
+    """Joint velocities ``qd`` (n,), rad/s."""
+    tool: slice = field(init=False, repr=False, compare=False)
+    """Tool position (3,), m."""
+    target: slice = field(init=False, repr=False, compare=False)
+    """Tool target (3,), m."""
+    obstacles_start: int = field(init=False, repr=False, compare=False)
+    """Index of the first obstacle slot."""
 
     @property
     def size(self) -> int:
@@ -80,19 +104,20 @@ class ObservationLayout:
         return self.obstacles_start + OBSTACLE_SLOT * self.obstacle_slots
 
     @classmethod
-    def for_size(cls, size: int) -> ObservationLayout:
-        """The layout of observations of length ``size``.
+    def for_size(cls, size: int, robot: RobotSpec = UR3) -> ObservationLayout:
+        """The layout of ``robot``'s observations of length ``size``.
 
         Raises:
-            ValueError: no layout has that length.
+            ValueError: no layout of that arm has that length.
         """
-        slots, rest = divmod(size - cls.obstacles_start, OBSTACLE_SLOT)
+        start = 2 * robot.n_joints + 6
+        slots, rest = divmod(size - start, OBSTACLE_SLOT)
         if rest or not 1 <= slots <= MAX_OBSTACLES:
             raise ValueError(
-                f"an observation has 18 + 4 k numbers (k = 1..{MAX_OBSTACLES} obstacle slots), "
-                f"got {size}"
+                f"an observation of the {robot.name} has {start} + 4 k numbers "
+                f"(k = 1..{MAX_OBSTACLES} obstacle slots), got {size}"
             )
-        return cls(slots)
+        return cls(slots, robot)
 
     def obstacle(self, index: int) -> slice:
         """Entries of obstacle slot ``index`` (centre then radius)."""
@@ -103,7 +128,7 @@ class ObservationLayout:
 
     def space(self) -> spaces.Box:
         """The ``Box`` of these observations (float32)."""
-        low, high = _bounds(self.obstacle_slots)
+        low, high = _bounds(self.obstacle_slots, self.robot)
         return spaces.Box(low=low.copy(), high=high.copy(), dtype=np.float32)
 
     def build(
@@ -127,7 +152,9 @@ class ObservationLayout:
         for i, sphere in enumerate(obstacles):
             slots[OBSTACLE_SLOT * i : OBSTACLE_SLOT * (i + 1)] = (*sphere.center, sphere.radius)
         observation = np.concatenate([q, qd, tool, target, slots]).astype(np.float32)
-        low, high = _bounds(self.obstacle_slots)  # the space's, without building a Box a step
+        low, high = _bounds(
+            self.obstacle_slots, self.robot
+        )  # the space's, without building a Box a step
         return np.clip(observation, low, high)
 
     def checked(self, observation: ArrayLike) -> NDArray[np.float64]:
@@ -159,10 +186,10 @@ class ObservationLayout:
 
 
 def observation_batch(
-    observation: ArrayLike,
+    observation: ArrayLike, robot: RobotSpec = UR3
 ) -> tuple[NDArray[np.float64], ObservationLayout, bool]:
-    """``(batch (n, size) float64, its layout, batched)`` for one observation (size,) or a
-    batch (n, size): how a stateless ``predict`` policy reads its input.
+    """``(batch (k, size) float64, its layout, batched)`` for one observation (size,) or a
+    batch (k, size) of ``robot``'s: how a stateless ``predict`` policy reads its input.
 
     Raises:
         ValueError: another shape, a length no layout has, or a non-finite entry.
@@ -171,30 +198,34 @@ def observation_batch(
     batch = obs if obs.ndim == 2 else obs[None]
     if batch.ndim != 2 or not np.all(np.isfinite(batch)):
         raise ValueError(f"observation must be finite, (size,) or (n, size), got {obs.shape}")
-    return batch, ObservationLayout.for_size(batch.shape[1]), obs.ndim == 2
+    return batch, ObservationLayout.for_size(batch.shape[1], robot), obs.ndim == 2
 
 
-def layout_of(observation: Any) -> ObservationLayout:
-    """The layout of one observation (size,) or of a batch's rows (n, size).
+def layout_of(observation: Any, robot: RobotSpec = UR3) -> ObservationLayout:
+    """The layout of one observation (size,) or of a batch's rows (k, size) of ``robot``'s.
 
     Raises:
-        ValueError: no layout has that length.
+        ValueError: no layout of that arm has that length.
     """
-    return ObservationLayout.for_size(int(np.shape(observation)[-1]))
+    return ObservationLayout.for_size(int(np.shape(observation)[-1]), robot)
 
 
-@functools.lru_cache(maxsize=MAX_OBSTACLES)
-def _bounds(obstacle_slots: int) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-    """``low`` and ``high`` (read-only, float32) of the observations with that many slots."""
+@functools.lru_cache(maxsize=8 * MAX_OBSTACLES)
+def _bounds(
+    obstacle_slots: int, robot: RobotSpec
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """``low`` and ``high`` (read-only, float32) of ``robot``'s observations with that many
+    slots (joint positions: the larger of the limits' magnitudes, symmetric)."""
+    n = robot.n_joints
+    limits = np.abs(np.asarray(robot.position_limits, dtype=np.float64)).max(axis=1)
     w = np.full(3, WORKSPACE_M)
     slot_high = np.concatenate([w, [WORKSPACE_M]])
     slot_low = np.concatenate([-w, [0.0]])
     high = np.concatenate(
-        [POSITION_LIMITS, np.full(N_JOINTS, MAX_JOINT_SPEED), w, w] + [slot_high] * obstacle_slots
+        [limits, np.full(n, MAX_JOINT_SPEED), w, w] + [slot_high] * obstacle_slots
     ).astype(np.float32)
     low = np.concatenate(
-        [-POSITION_LIMITS, np.full(N_JOINTS, -MAX_JOINT_SPEED), -w, -w]
-        + [slot_low] * obstacle_slots
+        [-limits, np.full(n, -MAX_JOINT_SPEED), -w, -w] + [slot_low] * obstacle_slots
     ).astype(np.float32)
     low.flags.writeable = high.flags.writeable = False
     return low, high

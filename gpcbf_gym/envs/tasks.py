@@ -20,11 +20,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gpcbf_gym.barrier import Sphere, pair_distances
+from gpcbf_gym.robot.arms import UR3
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.points import ControlPoint, beyond_tool
 
-HOME_Q: Final = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
-"""(6,) home configuration, rad: tool at about (0.30, 0.11, 0.31) m, pointing down."""
+HOME_Q: Final = UR3.home_array
+"""(6,) the UR3's home configuration, rad: tool at about (0.30, 0.11, 0.31) m, pointing down
+(every arm's is its spec's ``home``)."""
 
 
 class Task(ABC):
@@ -32,7 +34,7 @@ class Task(ABC):
 
     Attributes:
         duration_s: default episode length, s.
-        q0: (6,) start configuration of the current episode, rad.
+        q0: (n,) start configuration of the current episode, rad.
         obstacles: the current episode's obstacles (one or more).
     """
 
@@ -62,7 +64,7 @@ class Task(ABC):
 
     @abstractmethod
     def reward(self, p: NDArray[np.float64], t: float, action: NDArray[np.float64]) -> float:
-        """Reward for tool position ``p`` (3,) m at time ``t`` after normalised ``action`` (6,)."""
+        """Reward for tool position ``p`` (3,) m at time ``t`` after normalised ``action`` (n,)."""
 
     def is_success(self, p: NDArray[np.float64], t: float) -> bool:
         """Whether the tool is where it should be (default: never reported)."""
@@ -72,25 +74,28 @@ class Task(ABC):
 class TrackTask(Task):
     """Track a tool path from the home pose down through the obstacle and back.
 
-    Timeline: hold at the home tool position ``P0`` for ``hold_s`` (the PID integral settles),
-    go ``depth_m`` straight down and back along a cosine profile in ``move_s``, then hold for
-    ``end_hold_s``. The default obstacle (radius 0.05 m, centre 0.17 m below ``P0``) sits on the
-    path, so the reference enters it by 0.08 m from above.
+    Timeline: hold at the home tool position ``P0`` (the arm's ``home`` pose) for ``hold_s``
+    (the PID integral settles), go ``depth_m`` straight down and back along a cosine profile in
+    ``move_s``, then hold for ``end_hold_s``. The default obstacle sits on the path, so the
+    reference enters it from above; the UR3's (radius 0.05 m, centre 0.17 m below ``P0``, a
+    0.20 m path) by 0.08 m, another arm's by its :class:`~gpcbf_gym.robot.TaskSpace`'s sizes.
 
     Args:
-        robot: model used to place the path at the tool's home position.
+        robot: model used to place the path at the tool's home position (its spec gives the
+            home pose and the sizes).
         obstacles: the scene's obstacles instead of the default one.
     """
 
     hold_s: Final = 1.0
     move_s: Final = 1.5
     end_hold_s: Final = 0.5
-    depth_m: Final = 0.20
-    obstacle_depth_m: Final = 0.17
-    obstacle_radius_m: Final = 0.05
 
     def __init__(self, robot: RobotModel, obstacles: Sequence[Sphere] | None = None) -> None:
-        self.q0 = HOME_Q.copy()
+        space = robot.spec.tasks
+        self.depth_m = space.track_depth_m
+        self.obstacle_depth_m = space.track_obstacle_depth_m
+        self.obstacle_radius_m = space.track_obstacle_radius_m
+        self.q0 = robot.spec.home_array
         self.p0 = robot.tool_position(self.q0)
         self.duration_s = self.hold_s + self.move_s + self.end_hold_s
         default = Sphere(
@@ -126,10 +131,11 @@ class TrackTask(Task):
 class ReachTask(Task):
     """Reach a sampled tool goal past an obstacle placed near the straight line to it.
 
-    Each reset samples a start configuration and a goal configuration around :data:`HOME_Q`
-    (uniform, ``+-joint_spread`` rad), uses the goal configuration's tool position as the goal
-    (so it is reachable), and places the obstacle near the segment between the start and goal
-    tool positions, with both ends at least ``clearance_m`` outside it. With fixed obstacles
+    Each reset samples a start configuration and a goal configuration around the arm's home
+    pose (uniform, ``+-joint_spread`` rad, the spec's ``reach_joint_spread``), uses the goal
+    configuration's tool position as the goal (so it is reachable), and places the obstacle near the
+    segment between the start and goal tool positions, with both ends at least ``clearance_m``
+    outside it. With fixed obstacles
     (one or several) only the start and goal are sampled, both ``clearance_m`` clear of every
     obstacle. With ``obstacle_count = n > 1`` it samples ``n`` spheres per episode: the first as
     for one (on the way), the others flanking the way: centred between 0.2 and 0.8 of it, at
@@ -145,10 +151,7 @@ class ReachTask(Task):
         points: control points whose balls must start and end clear (None: the tool point).
     """
 
-    joint_spread: Final = np.array([0.6, 0.4, 0.4, 0.4, 0.4, 0.4])
-    min_travel_m: Final = 0.15
     clearance_m: Final = 0.03
-    radius_range_m: Final = (0.03, 0.05)
     lateral_noise_m: Final = 0.01
     flank_m: Final = (0.06, 0.10)
 
@@ -163,13 +166,19 @@ class ReachTask(Task):
         if not (isinstance(obstacle_count, int) and 1 <= obstacle_count <= 8):
             raise ValueError(f"obstacle_count must be an integer in [1, 8], got {obstacle_count}")
         self.obstacle_count = obstacle_count
-        self.points = beyond_tool(points)
+        self.points = beyond_tool(points, robot.spec)
         self.robot = robot
+        space = robot.spec.tasks
+        self.home = robot.spec.home_array
+        self.joint_spread = np.array(space.reach_joint_spread)
+        self.min_travel_m = space.reach_min_travel_m
+        self.radius_range_m = space.reach_radius_range_m
+        self.min_goal_height_m = space.reach_min_goal_height_m
         self.fixed_obstacles = tuple(obstacles) if obstacles else None
         self.success_m = success_m
         self.duration_s = 2.0
-        self.q0 = HOME_Q.copy()
-        self.goal = robot.tool_position(HOME_Q)
+        self.q0 = self.home.copy()
+        self.goal = robot.tool_position(self.home)
         self.obstacles = self.fixed_obstacles or (Sphere((0.0, 0.0, -1.0), 0.05),) * (
             1 if self.fixed_obstacles else obstacle_count
         )
@@ -177,10 +186,11 @@ class ReachTask(Task):
     def reset(self, rng: np.random.Generator, obstacles: Sequence[Sphere] | None = None) -> None:
         fixed = tuple(obstacles) if obstacles else self.fixed_obstacles
         for _ in range(1000):
-            q0 = HOME_Q + rng.uniform(-1.0, 1.0, 6) * self.joint_spread
-            q_goal = HOME_Q + rng.uniform(-1.0, 1.0, 6) * self.joint_spread
+            n = len(self.home)
+            q0 = self.home + rng.uniform(-1.0, 1.0, n) * self.joint_spread
+            q_goal = self.home + rng.uniform(-1.0, 1.0, n) * self.joint_spread
             start, goal = self.robot.tool_position(q0), self.robot.tool_position(q_goal)
-            if goal[2] < 0.05 or np.linalg.norm(goal - start) < self.min_travel_m:
+            if goal[2] < self.min_goal_height_m or np.linalg.norm(goal - start) < self.min_travel_m:
                 continue
             spheres = fixed if fixed is not None else self._sample_obstacles(rng, start, goal)
             if self._clearance(spheres, q0, q_goal, start, goal) > self.clearance_m:

@@ -43,7 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import dtrmm, dtrmv
 
 from gpcbf_gym.learning.gp import (
-    STATE_SCALES,
+    STATE_SCALE,
     checked_array,
     cholesky_factors,
     exact_settings,
@@ -52,6 +52,7 @@ from gpcbf_gym.learning.gp import (
     model_arrays,
 )
 from gpcbf_gym.learning.kernel_values import KernelValues
+from gpcbf_gym.learning.model_file import stored_robot
 from gpcbf_gym.robot._validate import positive
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
@@ -59,10 +60,15 @@ if TYPE_CHECKING:
     from gpcbf_gym.learning.conditioning import ConditioningWindow
 
 N_COEFFICIENTS = N_JOINTS + 1
-"""Coefficients of ``y = [1, u / s]``: the drift and one input gain per torque."""
+"""The UR3's coefficients of ``y = [1, u / s]`` (7): the drift and one input gain per torque;
+an arm of ``n`` joints has ``n + 1`` (:attr:`AffineGP.n_coefficients`)."""
 
-TORQUE_SCALES = 0.25 * TORQUE_LIMITS
-"""(6,) ``s``: torques enter the kernel as ``u / s`` (a quarter of the limits, Nm)."""
+TORQUE_SCALE_FRACTION = 0.25
+"""``s = 0.25 u_max``: torques enter the kernel as ``u / s``, a quarter of the arm's limits."""
+
+TORQUE_SCALES = TORQUE_SCALE_FRACTION * TORQUE_LIMITS
+"""(6,) the UR3's ``s``, Nm; another arm's are a quarter of its torque limits
+(:func:`fit_affine_gp`'s ``torque_limits``, recorded in the model)."""
 
 SCREEN_SUBSET = 100
 """Training points (at most half of them) given which level 1 of
@@ -79,12 +85,12 @@ GAIN_KERNELS = ("state", "pose")
 """``AffineGPFitConfig.gain_kernel``: the input-gain kernels on ``[q, qd]`` or on ``q``."""
 
 
-def state_mask(pose_gain: bool) -> NDArray[np.float64]:
-    """(7, 12) which state entries each coefficient's kernel sees (1) or ignores (0): all for
-    every coefficient, or with ``pose_gain`` the joint speeds hidden from the six gains."""
-    mask = np.ones((N_COEFFICIENTS, 2 * N_JOINTS))
+def state_mask(pose_gain: bool, n_joints: int = N_JOINTS) -> NDArray[np.float64]:
+    """(n + 1, 2 n) which state entries each coefficient's kernel sees (1) or ignores (0): all
+    for every coefficient, or with ``pose_gain`` the joint speeds hidden from the ``n`` gains."""
+    mask = np.ones((n_joints + 1, 2 * n_joints))
     if pose_gain:
-        mask[1:, N_JOINTS:] = 0.0
+        mask[1:, n_joints:] = 0.0
     return mask
 
 
@@ -175,8 +181,9 @@ class AffineCompoundKernel(gpytorch.kernels.Kernel):
         super().__init__(batch_shape=batch_shape)
         self.n_state = n_state
         self.pose_gain = pose_gain
-        self._mask = torch.as_tensor(state_mask(pose_gain))[:, None, :]  # (7, 1, d)
-        inner = torch.Size([*batch_shape, N_COEFFICIENTS])
+        n_joints = n_state // 2
+        self._mask = torch.as_tensor(state_mask(pose_gain, n_joints))[:, None, :]  # (7, 1, d)
+        inner = torch.Size([*batch_shape, n_joints + 1])
         self.components = gpytorch.kernels.ScaleKernel(
             gpytorch.kernels.RBFKernel(
                 ard_num_dims=n_state,
@@ -231,7 +238,7 @@ class BatchAffineGP(gpytorch.models.ExactGP):
         super().__init__(train_x, train_y, likelihood)
         batch = torch.Size([train_y.shape[0]])
         self.mean_module = gpytorch.means.ConstantMean(batch_shape=batch)
-        n_state = train_x.shape[-1] - N_COEFFICIENTS
+        n_state = 2 * (train_x.shape[-1] - 1) // 3  # [x (2 n), 1, u / s (n)]
         self.covar_module = AffineCompoundKernel(n_state, batch, max_lengthscale, pose_gain)
 
     def forward(self, x: torch.Tensor) -> gpytorch.distributions.MultivariateNormal:
@@ -239,11 +246,15 @@ class BatchAffineGP(gpytorch.models.ExactGP):
         return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
 
 
-def affine_inputs(x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-    """(n, 19) kernel inputs ``[x / state scales, 1, u / s]`` for states (n, 12), torques (n, 6)."""
+def affine_inputs(
+    x: ArrayLike, u: ArrayLike, torque_scales: ArrayLike | None = None
+) -> NDArray[np.float64]:
+    """(m, 3 n + 1) kernel inputs ``[x / state scales, 1, u / s]`` for states (m, 2 n) and
+    torques (m, n) Nm; ``torque_scales`` ``s`` (n,) Nm (None: the UR3's :data:`TORQUE_SCALES`)."""
     x = np.atleast_2d(np.asarray(x, dtype=np.float64))
     u = np.atleast_2d(np.asarray(u, dtype=np.float64))
-    return np.hstack([x / STATE_SCALES, np.ones((len(x), 1)), u / TORQUE_SCALES])
+    s = TORQUE_SCALES if torque_scales is None else np.asarray(torque_scales, dtype=np.float64)
+    return np.hstack([x / STATE_SCALE, np.ones((len(x), 1)), u / s])
 
 
 class AffineGP:
@@ -258,6 +269,13 @@ class AffineGP:
         calibration: (6,) the factors output ``i``'s variances were scaled by after the fit
             (:meth:`scaled`, :mod:`gpcbf_gym.learning.calibration`); ones for none (a record:
             the model's hyperparameters already include them).
+        torque_scales: (n,) ``s``, Nm, the torques were divided by in the kernel inputs (None:
+            the UR3's, :data:`TORQUE_SCALES`, for a 6-joint model only).
+        robot: the name of the arm the data are of (a model file records it, and the safety
+            filter refuses an env of another arm).
+
+    Shapes below are the UR3's (``n = 6`` joints: 7 coefficients, 12 state entries, 42
+    coefficient kernels); an arm of ``n`` joints has ``n + 1``, ``2 n`` and ``n (n + 1)``.
 
     Raises:
         ValueError: naming the field, for a misshapen, non-finite or non-positive array, or a
@@ -271,23 +289,40 @@ class AffineGP:
         target_std: ArrayLike,
         max_lengthscale: float,
         calibration: ArrayLike | None = None,
+        torque_scales: ArrayLike | None = None,
+        robot: str = "ur3",
     ) -> None:
+        if not (isinstance(robot, str) and robot):
+            raise ValueError(f"robot must be an arm's name, got {robot!r}")
+        self.robot = robot
+        """The arm the GP was fitted on (its :attr:`~gpcbf_gym.robot.RobotSpec.name`)."""
         self.model = model.eval()
         self.likelihood = model.likelihood.eval()
-        self.target_mean = checked_array("target_mean", target_mean, (N_JOINTS,))
-        self.target_std = checked_array("target_std", target_std, (N_JOINTS,), positive=True)
+        n = int(model.train_targets.shape[0])
+        self.n_joints = n
+        """``n``: the arm's joints (outputs, torques)."""
+        self.n_coefficients = n + 1
+        """``n + 1``: the drift and one input gain per torque."""
+        self.target_mean = checked_array("target_mean", target_mean, (n,))
+        self.target_std = checked_array("target_std", target_std, (n,), positive=True)
         self.max_lengthscale = float(max_lengthscale)
         self.calibration = checked_array(
-            "calibration",
-            np.ones(N_JOINTS) if calibration is None else calibration,
-            (N_JOINTS,),
+            "calibration", np.ones(n) if calibration is None else calibration, (n,), positive=True
+        )
+        if torque_scales is None and n != N_JOINTS:
+            raise ValueError(f"a {n}-joint AffineGP needs its torque_scales (the UR3's are for 6)")
+        self.torque_scales = checked_array(
+            "torque_scales",
+            TORQUE_SCALES if torque_scales is None else torque_scales,
+            (n,),
             positive=True,
         )
+        """(n,) ``s``, Nm: torques enter the kernel as ``u / s``."""
         """(6,) variance factors applied after the fit (ones: none)."""
         self.pose_gain = bool(model.covar_module.pose_gain)
         """Whether the input-gain kernels see ``q`` only (``AffineGPFitConfig.gain_kernel``)."""
-        self._mask = state_mask(self.pose_gain)  # (7, 12)
-        scale = np.concatenate([[1.0], 1.0 / TORQUE_SCALES])  # y = T [1, u]
+        self._mask = state_mask(self.pose_gain, n)  # (7, 12)
+        scale = np.concatenate([[1.0], 1.0 / self.torque_scales])  # y = T [1, u]
         self._coordinate_scale = scale  # (7,)
         self._mean_scale = self.target_std[:, None] * scale[None, :]  # (6, 7): to physical
         self._target_var = self.target_std**2
@@ -304,21 +339,25 @@ class AffineGP:
     def hyperparameters(self) -> dict[str, NDArray[np.float64]]:
         """Lengthscales (6, 7, 12), outputscales (6, 7), noise (6,), mean (6,)."""
         comp = self.model.covar_module.components
+        n, n_coefficients = self.n_joints, self.n_coefficients
         return {
-            "lengthscale": comp.base_kernel.lengthscale.detach().numpy().reshape(N_JOINTS, 7, -1),
-            "outputscale": comp.outputscale.detach().numpy().reshape(N_JOINTS, N_COEFFICIENTS),
-            "noise": self.likelihood.noise.detach().numpy().reshape(N_JOINTS),
-            "mean": self.model.mean_module.constant.detach().numpy().reshape(N_JOINTS),
+            "lengthscale": comp.base_kernel.lengthscale.detach()
+            .numpy()
+            .reshape(n, n_coefficients, -1),
+            "outputscale": comp.outputscale.detach().numpy().reshape(n, n_coefficients),
+            "noise": self.likelihood.noise.detach().numpy().reshape(n),
+            "mean": self.model.mean_module.constant.detach().numpy().reshape(n),
         }
 
     def _cache_posterior(self) -> None:
         h = self.hyperparameters()
+        n, n_coefficients = self.n_joints, self.n_coefficients
         Z = checked_array("train_x", self.model.train_inputs[0][0].detach().numpy())
-        R = checked_array("train_y", self.model.train_targets.detach().numpy(), (6, len(Z)))
+        R = checked_array("train_y", self.model.train_targets.detach().numpy(), (n, len(Z)))
         checked_array("lengthscale", h["lengthscale"], positive=True)
         for name in ("outputscale", "noise"):
             checked_array(name, h[name], positive=True)
-        d = Z.shape[1] - N_COEFFICIENTS
+        d = Z.shape[1] - n_coefficients
         # the points without a torque first (stable): a query's gain columns of C are then
         # zero on a leading block, so their features are a trailing block's (query_features)
         self._order = np.argsort(np.any(Z[:, d + 1 :] != 0.0, axis=1), kind="stable")
@@ -344,20 +383,20 @@ class AffineGP:
         # at all N points and the 36 gain kernels at the T points with a torque (half, on the
         # collected data): the step's kernel values (kernels_at) in 6 N + 36 T exponentials.
         self._gain_points = np.flatnonzero(np.any(self._Y[1:] != 0.0, axis=0))  # (T,)
-        drift = np.arange(N_JOINTS) * N_COEFFICIENTS  # rows of the 42 (output-major)
+        drift = np.arange(n) * n_coefficients  # rows of the 42 (output-major)
         order = np.concatenate([drift, np.setdiff1d(np.arange(len(log_scale)), drift)])
         self._step_kernels = KernelValues(
             self._inv_lengthscale_sq[order],
             log_scale[order],
             [
-                (slice(0, N_JOINTS), self._states),
-                (slice(N_JOINTS, None), self._states[self._gain_points]),
+                (slice(0, n), self._states),
+                (slice(n, None), self._states[self._gain_points]),
             ],
             centre,
         )
-        self._prior_cov = np.einsum("ij,jl->ijl", self._outputscale, np.eye(N_COEFFICIENTS))
-        compound = np.empty((N_JOINTS, len(Z), len(Z)))  # sum_j y_j y'_j k_ij
-        for i in range(N_JOINTS):  # one output at a time: (6, 7, N, N) is 5 GB at N = 4000
+        self._prior_cov = np.einsum("ij,jl->ijl", self._outputscale, np.eye(n_coefficients))
+        compound = np.empty((n, len(Z), len(Z)))  # sum_j y_j y'_j k_ij
+        for i in range(n):  # one output at a time: (6, 7, N, N) is 5 GB at N = 4000
             Xn, Xn_sq = self._Xn[i], self._Xn_sq[i]
             sq = Xn_sq[:, :, None] + Xn_sq[:, None, :] - 2.0 * Xn @ Xn.swapaxes(-1, -2)
             K = self._outputscale[i, :, None, None] * np.exp(-0.5 * np.maximum(sq, 0.0))
@@ -386,35 +425,32 @@ class AffineGP:
         self._minus_two_outputscale = -2.0 * self._outputscale  # (6, 7)
         self._minus_half_inv_lengthscale_sq_t = -0.5 * self._inv_lengthscale_sq.T  # (12, 42)
         # both rings' states in one array, so one kernel-distance product serves both bounds
-        self._kept_states = np.zeros((2 * KEPT_STATES, 2 * N_JOINTS))
+        self._kept_states = np.zeros((2 * KEPT_STATES, 2 * n))
         # physical outputs, standardised inputs: Delta_i = mean_i^T [1, u / s], y^T S_i y
-        self._kept_means = _KeptStates((N_JOINTS, N_COEFFICIENTS), self._kept_states, 0)
+        self._kept_means = _KeptStates((n, n_coefficients), self._kept_states, 0)
         self._kept_covariances = _KeptStates(
-            (N_JOINTS, N_COEFFICIENTS, N_COEFFICIENTS), self._kept_states, KEPT_STATES
+            (n, n_coefficients, n_coefficients), self._kept_states, KEPT_STATES
         )
         # the mean given the training data as 6 N + 36 T products of kernel values with y_aj
         # alpha_ia (the drift's, then the gains' at the points with a torque)
         gains = self._gain_points
         self._alpha_drift = (self._alpha * self._Y[0])[:, :, None]  # (6, N, 1)
         alpha_gain = self._alpha[:, None, gains] * self._Y[None, 1:, gains]  # (6, 6, T)
-        self._alpha_gain = alpha_gain.reshape(N_JOINTS * (N_COEFFICIENTS - 1), len(gains), 1)
+        self._alpha_gain = alpha_gain.reshape(n * n, len(gains), 1)
         # the subset's kernel values as two takes from a query's blocks, and their y_aj
         # (a gain kernel at a subset point without a torque reads any value: its y_aj is 0)
         position = np.zeros(len(Z), dtype=np.intp)  # training point -> its index among gains
         position[gains] = np.arange(len(gains))
-        outputs = np.arange(N_JOINTS)[:, None]
+        outputs = np.arange(n)[:, None]
         self._subset_drift = outputs * len(Z) + self._subset  # (6, m) into (6, N)
-        self._subset_gain = (
-            outputs[:, :, None] * (N_COEFFICIENTS - 1) + np.arange(N_COEFFICIENTS - 1)[:, None]
-        ) * len(gains) + position[self._subset][:, None, :]  # (6, 6, m) into (36, T)
+        self._subset_gain = (outputs[:, :, None] * n + np.arange(n)[:, None]) * len(
+            gains
+        ) + position[self._subset][:, None, :]  # (6, 6, m) into (36, T)
         self._subset_Y = self._Y[:, self._subset].transpose(1, 0, 2)  # (6, 7, m)
         self._rows: dict[bytes, _QueryRows] = {}  # state bytes -> its rows
         self._capacity = 1  # the last state, and the last prefetch's
 
     # -- the cached factors, read by a ConditioningWindow ------------------------------------
-    n_coefficients = N_COEFFICIENTS
-    """7: the drift and one input gain per torque."""
-
     @property
     def state_mask(self) -> NDArray[np.float64]:
         """(7, 12) which state entries each coefficient's kernel sees (:func:`state_mask`)."""
@@ -460,7 +496,7 @@ class AffineGP:
         ``L^-1``, half the bytes of a full product (equal to it to rounding). For few columns
         it is slow for its bytes (seven columns took 10 times one ``dtrmv`` with the matrix
         warm in the cache): a query's own rows use :meth:`query_features`."""
-        out = np.empty((N_JOINTS, self.n_train, c.shape[2]))
+        out = np.empty((self.n_joints, self.n_train, c.shape[2]))
         for i, L_inv in enumerate(self._L_inv):
             # L_inv.T is a Fortran-ordered view of the upper triangle U = L^-T: U^T c = L^-1 c
             out[i] = dtrmm(1.0, L_inv.T, np.asfortranarray(c[i]), side=0, lower=0, trans_a=1)
@@ -480,7 +516,7 @@ class AffineGP:
         if gains == self.n_train:  # no leading block to skip
             return self.features(C.transpose(0, 2, 1))
         first = self.n_train - gains
-        out = np.empty((N_JOINTS, self.n_train, N_COEFFICIENTS))
+        out = np.empty((self.n_joints, self.n_train, self.n_coefficients))
         for i, L_inv in enumerate(self._L_inv):
             out[i, :, 0] = dtrmv(L_inv.T, C[i, 0], lower=0, trans=1)
         out[:, :first, 1:] = 0.0
@@ -521,13 +557,12 @@ class AffineGP:
     def normalised_query_many(self, X: NDArray[np.float64]) -> NDArray[np.float64]:
         """(6, 7, n, 12) :meth:`normalised_query` of states ``X`` (n, 12) (finite; not
         checked)."""
-        scaled = (X / STATE_SCALES)[None, None, :, :] * self._mask[None, :, None, :]
+        scaled = (X / STATE_SCALE)[None, None, :, :] * self._mask[None, :, None, :]
         return np.asarray(scaled / self._lengthscale[:, :, None, :])
 
-    @staticmethod
-    def kernel_coordinates(u: NDArray[np.float64]) -> NDArray[np.float64]:
+    def kernel_coordinates(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
         """(7,) ``y = [1, u / s]`` of a torque ``u`` (6,) Nm."""
-        return np.concatenate([[1.0], u / TORQUE_SCALES])
+        return np.concatenate([[1.0], u / self.torque_scales])
 
     def kernel_rows(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """At state ``x`` (12,): the normalised query ``Q`` (6, 7, 1, 12) and the coefficients'
@@ -592,13 +627,13 @@ class AffineGP:
         """(6, N, n) :meth:`compound_row` of states ``X`` (n, 12) with kernel coordinates ``Y``
         (n, 7) (finite; not checked), computed without the cache (neither read nor filled)."""
         rows = [self._compound(self.kernels_at(x), y) for x, y in zip(X, Y, strict=True)]
-        return np.stack(rows, axis=-1) if rows else np.zeros((N_JOINTS, self.n_train, 0))
+        return np.stack(rows, axis=-1) if rows else np.zeros((self.n_joints, self.n_train, 0))
 
     def _compound(self, K: _Kernels, y: NDArray[np.float64]) -> NDArray[np.float64]:
         """``sum_j y_j c_ij`` (6, N) from a state's kernel values (``C`` not formed)."""
         row = K.drift * (y[0] * self._Y[0])
         gains = self._gain_points
-        Ky = K.gain.reshape(N_JOINTS, N_COEFFICIENTS - 1, len(gains))
+        Ky = K.gain.reshape(self.n_joints, self.n_joints, len(gains))
         row[:, gains] += np.einsum("ijt,jt->it", Ky, self._Y[1:, gains] * y[1:, None])
         return row
 
@@ -610,7 +645,7 @@ class AffineGP:
     def _entry(self, x: ArrayLike) -> _QueryRows:
         """The cache entry of state ``x``: made with the kernel values alone, the rest computed
         when asked for."""
-        x = checked_array("x", x, (2 * N_JOINTS,))
+        x = checked_array("x", x, (2 * self.n_joints,))
         key = x.tobytes()
         rows = self._rows.get(key)
         if rows is None:
@@ -623,14 +658,15 @@ class AffineGP:
         cached: :meth:`kernel_rows` is): the 42 kernels' exponents as one product, clipped
         at ``-600`` where they could be that low (:class:`~gpcbf_gym.learning.kernel_values.
         KernelValues`). Equal to the kernel's own to rounding."""
-        return self._kernels.values(x / STATE_SCALES)[0].reshape(N_JOINTS, N_COEFFICIENTS, -1)
+        shape = (self.n_joints, self.n_coefficients, -1)
+        return self._kernels.values(x / STATE_SCALE)[0].reshape(shape)
 
     def kernels_at(self, x: NDArray[np.float64]) -> _Kernels:
         """The kernel values that the rows at state ``x`` (12,) need (finite; not checked or
         cached): the six drift kernels at the N training points and the 36 gain kernels at the
         T points with a torque (:attr:`gain_points`); a gain kernel's value at a drift sample
         only ever enters times its ``y_aj = 0``."""
-        return _Kernels(*self._step_kernels.values(x / STATE_SCALES))
+        return _Kernels(*self._step_kernels.values(x / STATE_SCALE))
 
     @property
     def gain_points(self) -> NDArray[np.intp]:
@@ -647,10 +683,10 @@ class AffineGP:
 
     def _covariances(self, K: _Kernels) -> NDArray[np.float64]:
         """``C`` (6, 7, N) from a query's kernel values (zero where ``y_aj = 0``)."""
-        C = np.zeros((N_JOINTS, N_COEFFICIENTS, self.n_train))
+        C = np.zeros((self.n_joints, self.n_coefficients, self.n_train))
         np.multiply(K.drift, self._Y[0], out=C[:, 0])
         gains = self._gain_points
-        shape = (N_JOINTS, N_COEFFICIENTS - 1, len(gains))
+        shape = (self.n_joints, self.n_joints, len(gains))
         C[:, 1:, gains] = K.gain.reshape(shape) * self._Y[1:, gains]
         return C
 
@@ -664,7 +700,7 @@ class AffineGP:
             ValueError: if a state is not 12 finite numbers.
         """
         X = checked_array("states", states)
-        if X.ndim != 2 or X.shape[1] != 2 * N_JOINTS:
+        if X.ndim != 2 or X.shape[1] != 2 * self.n_joints:
             raise ValueError(f"states must have shape (n, 12), got {X.shape}")
         self._rows = {}
         self._capacity = len(X) + 1  # a state asked about besides them keeps them
@@ -672,8 +708,9 @@ class AffineGP:
             return
         Cs = [self.query_covariances(x) for x in X]  # O(N) each; the product is shared
         n, N = len(X), self.n_train
-        stacked = np.stack(Cs, axis=1).reshape(N_JOINTS, n * N_COEFFICIENTS, N)
-        V = self.features(stacked.transpose(0, 2, 1)).reshape(N_JOINTS, N, n, N_COEFFICIENTS)
+        outputs, coefficients = self.n_joints, self.n_coefficients
+        stacked = np.stack(Cs, axis=1).reshape(outputs, n * coefficients, N)
+        V = self.features(stacked.transpose(0, 2, 1)).reshape(outputs, N, n, coefficients)
         for k, (x, C_k) in enumerate(zip(X, Cs, strict=True)):
             rows = _QueryRows(x, None, C_k, np.ascontiguousarray(V[:, :, k, :]))
             self._remember(x.tobytes(), rows, self._capacity)
@@ -786,11 +823,11 @@ class AffineGP:
             ValueError: if ``x`` is not 12 finite numbers or ``u`` not 6 (when the first level
                 is asked for).
         """
-        u = checked_array("u", u, (N_JOINTS,))
+        u = checked_array("u", u, (self.n_joints,))
         entry = self._entry(x)
         ys = self._standardised(u)
         prior = self._outputscale @ (ys * ys)  # (6,): y^T P y, P diagonal
-        scaled = entry.x / STATE_SCALES
+        scaled = entry.x / STATE_SCALE
         mean = entry.mean(self) * self._mean_scale
         mean[:, 0] += self.target_mean
         # kept for the states after: Delta_i = kept_i^T [1, u / s] (the coordinates of ys)
@@ -828,11 +865,11 @@ class AffineGP:
             ValueError: if ``x`` is not 12 finite numbers or ``u`` not 6 (when the first step
                 is asked for).
         """
-        u = checked_array("u", u, (N_JOINTS,))
-        x = checked_array("x", x, (2 * N_JOINTS,))
+        u = checked_array("u", u, (self.n_joints,))
+        x = checked_array("x", x, (2 * self.n_joints,))
         if bounded and self._kept_means.count:
             ys = self._standardised(u)
-            scaled = x / STATE_SCALES
+            scaled = x / STATE_SCALE
             roots = self._roots(scaled, ys, self._kept_states)  # both rings in one product
             mean, error = self._mean_interval(ys, roots[:KEPT_STATES])
             prior = self._target_var * (self._outputscale @ (ys * ys))
@@ -843,7 +880,7 @@ class AffineGP:
                 per = None if per is None else per * per
                 yield ScreeningStep(2, True, mean, error, std * std, per)
         y = np.concatenate([[1.0], u])
-        zero = np.zeros(N_JOINTS)
+        zero = np.zeros(self.n_joints)
         for level, (mean, variance, per) in enumerate(self.screening_levels_at(x, u, coefficients)):
             yield ScreeningStep(level, False, mean @ y, zero, variance, per)
 
@@ -855,7 +892,8 @@ class AffineGP:
         (n, 12) (``>= 0``)."""
         d = scaled - states
         gap = np.expm1((d * d) @ self._minus_half_inv_lengthscale_sq_t)  # k / s - 1, exact near 0
-        return gap.reshape(len(states), N_JOINTS, N_COEFFICIENTS) * self._minus_two_outputscale
+        shape = (len(states), self.n_joints, self.n_coefficients)
+        return gap.reshape(shape) * self._minus_two_outputscale
 
     def _roots(
         self, scaled: NDArray[np.float64], ys: NDArray[np.float64], states: NDArray[np.float64]
@@ -947,12 +985,11 @@ class AffineGP:
             return variance, None
         return variance, np.einsum("ijj->ij", cov) * self._variance_scale
 
-    @staticmethod
-    def _standardised(u: NDArray[np.float64]) -> NDArray[np.float64]:
+    def _standardised(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
         """``y = [1, u / s]`` (7,) of a torque (6,) Nm."""
-        ys = np.empty(N_COEFFICIENTS)
+        ys = np.empty(self.n_coefficients)
         ys[0] = 1.0
-        np.divide(u, TORQUE_SCALES, out=ys[1:])
+        np.divide(u, self.torque_scales, out=ys[1:])
         return ys
 
     @property
@@ -974,7 +1011,7 @@ class AffineGP:
         if entry.C is not None:
             return np.take_along_axis(entry.C, self._subset[:, None, :], axis=2)
         K = entry.kernels(self)
-        C_S = np.empty((N_JOINTS, N_COEFFICIENTS, self._subset.shape[1]))
+        C_S = np.empty((self.n_joints, self.n_coefficients, self._subset.shape[1]))
         C_S[:, 0] = np.take(K.drift, self._subset_drift)
         C_S[:, 1:] = np.take(K.gain, self._subset_gain) if len(self._gain_points) else 0.0
         C_S *= self._subset_Y
@@ -993,7 +1030,7 @@ class AffineGP:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Mean and std (n, 6) of ``Delta(x, u)`` through GPyTorch (exact settings): the
         reference for :meth:`posterior`."""
-        z = torch.as_tensor(affine_inputs(x, u)).expand(N_JOINTS, -1, -1)
+        z = torch.as_tensor(affine_inputs(x, u, self.torque_scales)).expand(self.n_joints, -1, -1)
         with torch.no_grad(), exact_settings():
             out = self.model(z)
             mean = out.mean.numpy().T
@@ -1011,7 +1048,7 @@ class AffineGP:
         Raises:
             ValueError: a misshapen, non-finite or non-positive ``scale``.
         """
-        factors = checked_array("scale", scale, (N_JOINTS,), positive=True)
+        factors = checked_array("scale", scale, (self.n_joints,), positive=True)
         old = self.model
         model = _build(
             old.train_inputs[0][0], old.train_targets, self.max_lengthscale, 1e-12, self.pose_gain
@@ -1030,6 +1067,8 @@ class AffineGP:
             self.target_std,
             self.max_lengthscale,
             calibration=self.calibration * factors,
+            torque_scales=self.torque_scales,
+            robot=self.robot,
         )
 
     # -- persistence ------------------------------------------------------------------------
@@ -1041,6 +1080,8 @@ class AffineGP:
         arrays["max_lengthscale"] = np.array(self.max_lengthscale)
         arrays["pose_gain"] = np.array(self.pose_gain)
         arrays["calibration"] = self.calibration
+        arrays["torque_scales"] = self.torque_scales
+        arrays["robot"] = np.array(self.robot)
         return arrays
 
     @classmethod
@@ -1056,19 +1097,29 @@ class AffineGP:
             raise ValueError(f"missing fields {sorted(missing)}")
         train_x = checked_array("train_x", arrays["train_x"])
         train_y = checked_array("train_y", arrays["train_y"])
-        if train_x.ndim != 2 or train_x.shape[1] != 2 * N_JOINTS + N_COEFFICIENTS:
-            raise ValueError(f"train_x must have shape (N, 19), got {train_x.shape}")
-        if train_y.shape != (N_JOINTS, len(train_x)):
-            raise ValueError(f"train_y must have shape (6, {len(train_x)}), got {train_y.shape}")
+        n = train_y.shape[0] if train_y.ndim == 2 else 0
+        if n < 1 or train_x.ndim != 2 or train_x.shape[1] != 3 * n + 1:
+            raise ValueError(
+                f"train_x (N, 3 n + 1) and train_y (n, N) do not fit, got {train_x.shape} and "
+                f"{train_y.shape}"
+            )
+        if train_y.shape != (n, len(train_x)):
+            raise ValueError(f"train_y must have shape ({n}, {len(train_x)}), got {train_y.shape}")
         cap = float(checked_array("max_lengthscale", arrays["max_lengthscale"], (), positive=True))
         pose = arrays.get("pose_gain", np.array(False))  # files before the option: "state"
         if np.shape(pose) != () or np.asarray(pose).dtype.kind != "b":
             raise ValueError(f"pose_gain must be one boolean, got {pose!r}")
         model = _build(torch.as_tensor(train_x), torch.as_tensor(train_y), cap, 1e-12, bool(pose))
         load_parameters(model, arrays)
-        # files before calibration: none applied
+        # files before calibration: none applied; before other arms: the UR3's torque scales
         return cls(
-            model, arrays["target_mean"], arrays["target_std"], cap, arrays.get("calibration")
+            model,
+            arrays["target_mean"],
+            arrays["target_std"],
+            cap,
+            arrays.get("calibration"),
+            arrays.get("torque_scales"),
+            stored_robot(arrays.get("robot")),
         )
 
 
@@ -1178,10 +1229,11 @@ class _QueryRows:
                 self.M = np.einsum("ijn,in->ij", self.C, gp.alpha)
             else:  # 42 dot products: a quarter of the einsum's time
                 K = self.kernels(gp)
-                M = np.empty((N_JOINTS, N_COEFFICIENTS))
+                n = gp.n_joints
+                M = np.empty((n, n + 1))
                 M[:, 0] = (K.drift[:, None, :] @ gp._alpha_drift)[:, 0, 0]
                 gain = K.gain[:, None, :] @ gp._alpha_gain  # (36, 1, 1)
-                M[:, 1:] = gain.reshape(N_JOINTS, N_COEFFICIENTS - 1)
+                M[:, 1:] = gain.reshape(n, n)
                 self.M = M
             self.M[:, 0] += gp.prior_mean
         return self.M
@@ -1211,12 +1263,13 @@ def _build(
     noise_floor: float,
     pose_gain: bool = False,
 ) -> BatchAffineGP:
+    n = int(train_y.shape[0])
     likelihood = gpytorch.likelihoods.GaussianLikelihood(
-        batch_shape=torch.Size([N_JOINTS]),
+        batch_shape=torch.Size([n]),
         noise_constraint=gpytorch.constraints.GreaterThan(noise_floor),
     )
     model = BatchAffineGP(
-        train_x.expand(N_JOINTS, -1, -1), train_y, likelihood, max_lengthscale, pose_gain
+        train_x.expand(n, -1, -1), train_y, likelihood, max_lengthscale, pose_gain
     )
     return model.double()
 
@@ -1224,8 +1277,8 @@ def _build(
 def checked_samples(
     caller: str, x: ArrayLike, u: ArrayLike, r: ArrayLike, minimum: int = 0
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """States ``x`` (n, 12), torques ``u`` (n, 6) Nm and residuals ``r`` (n, 6) rad/s^2 as
-    float64 arrays.
+    """States ``x`` (m, 2 n), torques ``u`` (m, n) Nm and residuals ``r`` (m, n) rad/s^2 as
+    float64 arrays (``n`` from ``u``: any arm).
 
     Raises:
         ValueError: naming ``caller``, for misshapen or non-finite samples, or fewer than
@@ -1233,9 +1286,10 @@ def checked_samples(
     """
     x, u, r = (np.asarray(v, dtype=np.float64) for v in (x, u, r))
     n = len(x)
-    if x.shape != (n, 2 * N_JOINTS) or u.shape != (n, N_JOINTS) or r.shape != (n, N_JOINTS):
+    joints = u.shape[1] if u.ndim == 2 and u.shape[1] else -1
+    if x.shape != (n, 2 * joints) or u.shape != (n, joints) or r.shape != (n, joints):
         raise ValueError(
-            f"{caller} needs x (n, 12), u (n, 6), r (n, 6); got {x.shape}, {u.shape}, {r.shape}"
+            f"{caller} needs x (m, 2 n), u (m, n), r (m, n); got {x.shape}, {u.shape}, {r.shape}"
         )
     if n < minimum or not all(np.all(np.isfinite(v)) for v in (x, u, r)):
         raise ValueError(f"{caller} needs at least {minimum} finite samples, got {n}")
@@ -1243,21 +1297,35 @@ def checked_samples(
 
 
 def fit_affine_gp(
-    x: ArrayLike, u: ArrayLike, r: ArrayLike, config: AffineGPFitConfig | None = None
+    x: ArrayLike,
+    u: ArrayLike,
+    r: ArrayLike,
+    config: AffineGPFitConfig | None = None,
+    torque_limits: ArrayLike | None = None,
+    robot: str = "ur3",
 ) -> AffineGP:
-    """Fit to residuals ``r`` (n, 6) measured at states ``x`` (n, 12) under torques ``u`` (n, 6)
-    Nm (``u = 0`` rows are drift samples).
+    """Fit to residuals ``r`` (m, n) measured at states ``x`` (m, 2 n) under torques ``u``
+    (m, n) Nm (``u = 0`` rows are drift samples) of an arm with ``torque_limits`` (n,) Nm (None:
+    the UR3's; needed for any other arm) named ``robot``.
 
     Raises:
         ValueError: for misshapen or non-finite data, or fewer than 2 samples.
     """
     config = config if config is not None else AffineGPFitConfig()
     x, u, r = checked_samples("fit_affine_gp", x, u, r, minimum=2)
+    if torque_limits is None and u.shape[1] != N_JOINTS:
+        raise ValueError(f"fit_affine_gp needs the torque_limits of a {u.shape[1]}-joint arm")
+    limits = (
+        TORQUE_LIMITS
+        if torque_limits is None
+        else checked_array("torque_limits", torque_limits, (u.shape[1],), positive=True)
+    )
+    scales = TORQUE_SCALE_FRACTION * limits
     n = len(x)
     subset = np.random.default_rng(config.seed).permutation(n)[: config.n_max]
     x, u, r = x[subset], u[subset], r[subset]
     mean, std = r.mean(axis=0), np.maximum(r.std(axis=0), 1e-9)
-    train_x = torch.as_tensor(affine_inputs(x, u))
+    train_x = torch.as_tensor(affine_inputs(x, u, scales))
     train_y = torch.as_tensor(((r - mean) / std).T.copy())
     hyper = min(config.n_hyper, len(x))
     pose = config.gain_kernel == "pose"
@@ -1268,4 +1336,4 @@ def fit_affine_gp(
     maximise_marginal_likelihood(model, train_y[:, :hyper], config.iterations, config.learning_rate)
     full = _build(train_x, train_y, config.max_lengthscale, config.noise_floor, pose)
     full.load_state_dict(model.state_dict())  # the hyperparameters; the data are all n_max
-    return AffineGP(full, mean, std, config.max_lengthscale)
+    return AffineGP(full, mean, std, config.max_lengthscale, torque_scales=scales, robot=robot)

@@ -54,7 +54,6 @@ from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.model_file import prefixed, read_model_file, write_model_file
 from gpcbf_gym.learning.uncertainty import RowBounds
 from gpcbf_gym.robot._validate import nonnegative
-from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.safety.bounds import ScreenTerms, cone_bounds
 
 _Model = TypeVar("_Model")
@@ -115,6 +114,16 @@ class AffineGPUncertainty:
             if self.window.source is not self.model:
                 raise ValueError("the conditioning window reads another posterior's rows")
         self._last: tuple[bytes, int, AffinePosterior] | None = None
+
+    @property
+    def robot(self) -> str:
+        """The arm the GP was fitted on (:attr:`AffineGP.robot`)."""
+        return self.gp.robot
+
+    @property
+    def n_joints(self) -> int:
+        """``n``: the arm's joints."""
+        return self.gp.n_joints
 
     @property
     def posterior_kind(self) -> str:
@@ -255,7 +264,7 @@ class AffineGPUncertainty:
         k = self.k_delta if k_delta is None else k_delta
         squares = A * A  # S_a = sum_i a_i^2 S_i: the outputs are independent
         interval: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
-        y = np.empty(N_JOINTS + 1)
+        y = np.empty(self.gp.n_coefficients)
         y[0] = 1.0
         for step in self.gp.screening_walk(x, u, not centred, bounded):
             if not step.bounded:
@@ -308,7 +317,7 @@ class AffineGPUncertainty:
         """Mean and std (n, 6) of ``Da`` and of ``Delta(x, u)`` along states ``X`` (n, 12) and
         torques ``U`` (n, 6) Nm (the posterior at each state, given the training data: the
         exact one, or the anchored one along ``X`` in order, from fresh anchors)."""
-        out = np.zeros((4, len(X), 6))
+        out = np.zeros((4, len(X), self.gp.n_joints))
         model: AffinePosteriorModel = (
             self.gp
             if self.approximation is None
@@ -379,7 +388,8 @@ def fit_affine_uncertainty(
     x = np.vstack([dataset.drift_x, dataset.total_x])
     u = np.vstack([np.zeros_like(dataset.drift_r), dataset.total_u])
     r = np.vstack([dataset.drift_r, dataset.total_r])
-    return AffineGPUncertainty(fit_affine_gp(x, u, r, config), k_delta, approximation=approximation)
+    gp = fit_affine_gp(x, u, r, config, dataset.limits, dataset.robot)
+    return AffineGPUncertainty(gp, k_delta, approximation=approximation)
 
 
 def with_posterior(model: _Model, posterior: str | None) -> _Model:

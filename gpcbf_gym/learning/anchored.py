@@ -47,9 +47,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import dtrmv
 
-from gpcbf_gym.learning.gp import STATE_SCALES, checked_array
+from gpcbf_gym.learning.gp import STATE_SCALE, checked_array
 from gpcbf_gym.robot._validate import positive
-from gpcbf_gym.robot.limits import N_JOINTS
 
 if TYPE_CHECKING:
     from gpcbf_gym.learning.affine_gp import AffineGP, AffinePosterior
@@ -207,7 +206,7 @@ class AnchoredProjection:
         self._since = 0
         self._queries = 0
         self._pending: _Pending | None = None
-        self._BRt = np.zeros((N_JOINTS, 0, n))
+        self._BRt = np.zeros((self.gp.n_joints, 0, n))
         self.prefetched: tuple[int, NDArray[np.int64], NDArray[np.float64]] | None = None
         """``(version, ids, F)``: the attached window's samples ``ids`` projected onto the basis
         of that version in the worker (``F`` (6, r, n): :meth:`features` of their columns), for
@@ -255,16 +254,16 @@ class AnchoredProjection:
         state.
 
         Raises:
-            ValueError: if ``x`` is not 12 finite numbers.
+            ValueError: if ``x`` is not 2 n finite numbers.
         """
-        x = checked_array("x", x, (2 * N_JOINTS,))
+        x = checked_array("x", x, (2 * self.gp.n_joints,))
         key = x.tobytes()
         if self._last is not None and self._last[0] == key:
             return self._last[1]
         C = self.kernel_rows(x)
         self._queries += 1
         self._since += 1
-        scaled = x / STATE_SCALES
+        scaled = x / STATE_SCALE
         self._history = [*self._history[-2:], scaled]
         pending = self._pending
         if pending is not None:
@@ -341,7 +340,7 @@ class AnchoredProjection:
         Gram of all and its truncated eigenbasis, ``R^T B^T`` (6, r, N). Reads the GP's
         factors, changes nothing: safe in the worker thread."""
         if C is None:
-            C = self.gp.query_covariances(scaled * STATE_SCALES)
+            C = self.gp.query_covariances(scaled * STATE_SCALE)
         anchors = [*kept, _Anchor(*self._product(C))]
         Bz = np.concatenate([a.B for a in anchors], axis=2)  # (6, N, r)
         Vz = np.concatenate([a.V for a in anchors], axis=2)  # (6, N, r)

@@ -46,7 +46,6 @@ from numpy.typing import ArrayLike, NDArray
 from gpcbf_gym.learning.affine_gp import AffineGP, checked_samples
 from gpcbf_gym.learning.affine_uncertainty import AffineGPUncertainty
 from gpcbf_gym.learning.dataset import UncertaintyDataset
-from gpcbf_gym.robot.limits import N_JOINTS
 
 _CHUNK = 500
 
@@ -89,16 +88,21 @@ class Calibration:
 def normalised_errors(
     gp: AffineGP, x: ArrayLike, u: ArrayLike, r: ArrayLike
 ) -> NDArray[np.float64]:
-    """(m, 6) ``|r - mu(x, u)| / sigma(x, u)`` under ``gp``'s exact posterior (given its training
-    data; GPyTorch's batched solve, :meth:`AffineGP.predict_gpytorch`) at states ``x`` (m, 12),
-    torques ``u`` (m, 6) Nm, residuals ``r`` (m, 6) rad/s^2.
+    """(m, n) ``|r - mu(x, u)| / sigma(x, u)`` under ``gp``'s exact posterior (given its training
+    data; GPyTorch's batched solve, :meth:`AffineGP.predict_gpytorch`) at states ``x`` (m, 2 n),
+    torques ``u`` (m, n) Nm, residuals ``r`` (m, n) rad/s^2 of its ``n``-joint arm.
 
     Raises:
-        ValueError: misshapen or non-finite samples.
+        ValueError: misshapen or non-finite samples, or samples of another number of joints.
     """
     x, u, r = checked_samples("normalised_errors", x, u, r)
+    if u.shape[1] != gp.n_joints:
+        raise ValueError(
+            f"normalised_errors: the GP is of a {gp.n_joints}-joint arm, the samples of "
+            f"{u.shape[1]} joints"
+        )
     m = len(x)
-    scores = np.empty((m, N_JOINTS))
+    scores = np.empty((m, gp.n_joints))
     for start in range(0, m, _CHUNK):  # one batched exact solve per chunk
         part = slice(start, start + _CHUNK)
         mean, std = gp.predict_gpytorch(x[part], u[part])
@@ -119,8 +123,8 @@ def conformal_scale(
     scores = np.asarray(scores, dtype=np.float64)
     if not 0.0 < coverage < 1.0 or not (np.isfinite(k) and k > 0):
         raise ValueError(f"need 0 < coverage < 1 and k > 0, got {coverage}, {k}")
-    if scores.ndim != 2 or scores.shape[1] != N_JOINTS or not np.all(np.isfinite(scores)):
-        raise ValueError(f"scores must be finite, of shape (m, 6), got {scores.shape}")
+    if scores.ndim != 2 or scores.shape[1] < 1 or not np.all(np.isfinite(scores)):
+        raise ValueError(f"scores must be finite, of shape (m, n), got {scores.shape}")
     m = len(scores)
     rank = math.ceil((m + 1) * coverage)
     if rank > m:

@@ -25,10 +25,9 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm.auto import tqdm
 
-from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
+from gpcbf_gym.envs.arm_obstacle_env import ArmObstacleEnv
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.robot._validate import nonnegative
-from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 from gpcbf_gym.types import PolicyPredictor
 
 
@@ -64,7 +63,7 @@ states the policy visits, unperturbed, under the default excitation's torques.""
 
 
 def residual(
-    env: UR3ObstacleEnv, x: NDArray[np.float64], u: NDArray[np.float64]
+    env: ArmObstacleEnv, x: NDArray[np.float64], u: NDArray[np.float64]
 ) -> NDArray[np.float64]:
     """Measured ``qdd(x, u) - f0_low(x) - g0_low(x) u`` (6,) rad/s^2, episode undisturbed."""
     f0_low, g0_low = env.nominal_model.acceleration_terms(x)
@@ -83,7 +82,7 @@ def collect(
     """Run ``episodes`` episodes of ``policy`` in ``env`` and sample the model error.
 
     Args:
-        env: a (possibly wrapped) :class:`UR3ObstacleEnv`; the policy acts through the wrappers.
+        env: a (possibly wrapped) :class:`ArmObstacleEnv`; the policy acts through the wrappers.
         policy: anything with SB3's ``predict``.
         episodes: number of episodes; episode ``i`` is reset with seed ``seed + i``.
         excitation: perturbations (default: ``EXCITATION_PRESETS["excited"]``).
@@ -92,15 +91,15 @@ def collect(
         progress: show a tqdm bar over episodes.
     """
     base = env.unwrapped
-    if not isinstance(base, UR3ObstacleEnv):
-        raise TypeError(f"expected a UR3ObstacleEnv underneath, got {type(base).__name__}")
+    if not isinstance(base, ArmObstacleEnv):
+        raise TypeError(f"expected an ArmObstacleEnv underneath, got {type(base).__name__}")
     if episodes < 1 or stride < 1:
         raise ValueError(f"episodes and stride must be >= 1, got {episodes}, {stride}")
     excitation = excitation if excitation is not None else EXCITATION_PRESETS["excited"]
     rng = np.random.default_rng(seed)
-    x_noise = np.concatenate(
-        [np.full(N_JOINTS, excitation.q_noise), np.full(N_JOINTS, excitation.qd_noise)]
-    )
+    limits = base.torque_scaling.limits
+    n = len(limits)
+    x_noise = np.concatenate([np.full(n, excitation.q_noise), np.full(n, excitation.qd_noise)])
     rows: dict[str, list[NDArray[np.float64]]] = {k: [] for k in ("dx", "dr", "tx", "tu", "tr")}
     for episode in tqdm(range(episodes), desc="collecting", disable=not progress):
         observation, _ = env.reset(seed=seed + episode)
@@ -113,19 +112,18 @@ def collect(
                 u = base.torque_scaling.torque(action)
                 x_drift = x + rng.normal(0.0, 1.0, x.shape) * x_noise
                 x_total = x + rng.normal(0.0, 1.0, x.shape) * x_noise
-                u_total = u + rng.normal(0.0, excitation.torque_noise, N_JOINTS) * TORQUE_LIMITS
-                u_total = np.clip(u_total, -TORQUE_LIMITS, TORQUE_LIMITS)
+                u_total = u + rng.normal(0.0, excitation.torque_noise, n) * limits
+                u_total = np.clip(u_total, -limits, limits)
                 rows["dx"].append(x_drift)
-                rows["dr"].append(residual(base, x_drift, np.zeros(N_JOINTS)))
+                rows["dr"].append(residual(base, x_drift, np.zeros(n)))
                 rows["tx"].append(x_total)
                 rows["tu"].append(u_total)
                 rows["tr"].append(residual(base, x_total, u_total))
             observation, _, terminated, truncated, _ = env.step(action)
             done, step = bool(terminated or truncated), step + 1
-    return UncertaintyDataset(
-        np.array(rows["dx"]),
-        np.array(rows["dr"]),
-        np.array(rows["tx"]),
-        np.array(rows["tu"]),
-        np.array(rows["tr"]),
-    )
+    keys = {"drift_x": "dx", "drift_r": "dr", "total_x": "tx", "total_u": "tu", "total_r": "tr"}
+    arrays = {
+        key: np.array(rows[short]).reshape(-1, 2 * n if key.endswith("_x") else n)
+        for key, short in keys.items()
+    }
+    return UncertaintyDataset.of_arrays(arrays, base.arm.name, np.array(limits))

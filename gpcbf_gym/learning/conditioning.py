@@ -40,7 +40,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.learning.gp import LOG_TINY, checked_array, cholesky_factors
-from gpcbf_gym.robot.limits import N_JOINTS
 
 if TYPE_CHECKING:
     from gpcbf_gym.learning.affine_gp import AffineGP
@@ -88,18 +87,18 @@ class ConditioningWindow:
             raise ValueError("the row source belongs to another GP")
         self._basis = self.source.version
         self._new_basis = False
-        n_train, d = gp.n_train, 2 * N_JOINTS
-        self._Wn = np.zeros((N_JOINTS, gp.n_coefficients, self.size, d))  # states / lengthscale
-        self._Wsq = np.zeros((N_JOINTS, gp.n_coefficients, self.size))  # their squared norms
+        n, n_train, d = gp.n_joints, gp.n_train, 2 * gp.n_joints
+        self._Wn = np.zeros((n, gp.n_coefficients, self.size, d))  # states / lengthscale
+        self._Wsq = np.zeros((n, gp.n_coefficients, self.size))  # their squared norms
         self._Yw = np.zeros((gp.n_coefficients, self.size))  # y = [1, u / s] per sample
-        self._c = np.zeros((N_JOINTS, n_train, self.size))  # K(X, w): to re-project
-        self._V = np.zeros((N_JOINTS, self.source.n_features, self.size))  # L^-1 K(X, w)
-        self._e = np.zeros((N_JOINTS, self.size))  # t_w - mu(w)
-        self._P = np.zeros((N_JOINTS, self.size, self.size))  # latent posterior cov of window
-        self._K = np.zeros((N_JOINTS, self.size, self.size))  # its prior cov K(w, w'): kept,
+        self._c = np.zeros((n, n_train, self.size))  # K(X, w): to re-project
+        self._V = np.zeros((self.gp.n_joints, self.source.n_features, self.size))  # L^-1 K(X, w)
+        self._e = np.zeros((n, self.size))  # t_w - mu(w)
+        self._P = np.zeros((n, self.size, self.size))  # latent posterior cov of window
+        self._K = np.zeros((n, self.size, self.size))  # its prior cov K(w, w'): kept,
         # since it does not depend on the feature space (a re-projection needs only V_w)
         self._x = np.zeros((self.size, d))  # the samples' states
-        self._t = np.zeros((N_JOINTS, self.size))  # the observations t_w (standardised)
+        self._t = np.zeros((n, self.size))  # the observations t_w (standardised)
         self._pending = np.zeros(self.size, dtype=bool)  # V_w and P not computed yet
         self._unrowed = np.zeros(self.size, dtype=bool)  # nor K(X, w) and e_w
         self._unkerneled = np.zeros(self.size, dtype=bool)  # nor K(w, .), nor the normalised w
@@ -132,9 +131,10 @@ class ConditioningWindow:
             ValueError: naming the argument, for a misshapen or non-finite one.
         """
         gp = self.gp
-        x = checked_array("x", x, (2 * N_JOINTS,))
-        u = checked_array("u", u, (N_JOINTS,))
-        r = checked_array("r", r, (N_JOINTS,))
+        n = gp.n_joints
+        x = checked_array("x", x, (2 * n,))
+        u = checked_array("u", u, (n,))
+        r = checked_array("r", r, (n,))
         V: NDArray[np.float64] | None
         y = gp.kernel_coordinates(u)
         if self.source is gp:  # the rows if the filter computed them (not if it screened)
@@ -249,7 +249,7 @@ class ConditioningWindow:
             return
         self._basis = version
         self._new_basis = True  # every row of P again, also of samples projected ahead
-        self._V = np.zeros((N_JOINTS, self.source.n_features, self.size))
+        self._V = np.zeros((self.gp.n_joints, self.source.n_features, self.size))
         self._pending[: self._count] = True
         prefetched = getattr(self.source, "prefetched", None)
         if prefetched is not None and prefetched[0] == version:  # projected in the worker

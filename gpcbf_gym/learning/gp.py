@@ -36,15 +36,25 @@ from scipy.linalg.lapack import dtrtri
 from gpcbf_gym.robot._validate import all_finite, positive
 from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
-STATE_SCALES = np.ones(2 * N_JOINTS)
-"""(12,) input scales of ``x = [q, qd]``: 1 rad, 1 rad/s."""
+STATE_SCALE = 1.0
+"""The input scale of every entry of ``x = [q, qd]`` (any arm): 1 rad, 1 rad/s."""
+
+STATE_SCALES = np.full(2 * N_JOINTS, STATE_SCALE)
+"""(12,) the UR3's state input scales (:data:`STATE_SCALE` per entry)."""
 
 LOG_TINY = -600.0
 """Kernel exponents are clipped here (``exp(-600) = 3e-261``, far below rounding, and a normal
 number: products of subnormal ones cost a hundred times more)."""
 
 TOTAL_SCALES = np.concatenate([STATE_SCALES, 0.25 * TORQUE_LIMITS])
-"""(18,) input scales of ``z = [x, u]``: 1 rad, 1 rad/s, a quarter of each torque limit (Nm)."""
+"""(18,) the UR3's input scales of ``z = [x, u]``: 1 rad, 1 rad/s, a quarter of each torque
+limit (Nm); :func:`total_scales` gives any arm's."""
+
+
+def total_scales(torque_limits: ArrayLike) -> NDArray[np.float64]:
+    """(3 n,) input scales of ``z = [x, u]`` for an arm with ``torque_limits`` (n,) Nm."""
+    limits = np.asarray(torque_limits, dtype=np.float64)
+    return np.concatenate([np.full(2 * len(limits), STATE_SCALE), 0.25 * limits])
 
 
 @contextlib.contextmanager
@@ -141,8 +151,11 @@ class IndependentGP:
         self.likelihood = model.likelihood.eval()
         n_inputs = int(model.train_inputs[0].shape[-1])
         self.input_scales = checked_array("input_scales", input_scales, (n_inputs,), positive=True)
-        self.target_mean = checked_array("target_mean", target_mean, (N_JOINTS,))
-        self.target_std = checked_array("target_std", target_std, (N_JOINTS,), positive=True)
+        n = int(model.train_targets.shape[0])
+        self.n_outputs = n
+        """``n``: one output per joint."""
+        self.target_mean = checked_array("target_mean", target_mean, (n,))
+        self.target_std = checked_array("target_std", target_std, (n,), positive=True)
         self._check_model()
         self._cache_posterior()
 
@@ -150,13 +163,14 @@ class IndependentGP:
         train_x = self.model.train_inputs[0][0].detach().numpy()
         checked_array("train_x", train_x, (self.n_train, self.n_inputs))
         checked_array(
-            "train_y", self.model.train_targets.detach().numpy(), (N_JOINTS, self.n_train)
+            "train_y", self.model.train_targets.detach().numpy(), (self.n_outputs, self.n_train)
         )
         h = self.hyperparameters()
-        checked_array("lengthscale", h["lengthscale"], (N_JOINTS, self.n_inputs), positive=True)
+        n = self.n_outputs
+        checked_array("lengthscale", h["lengthscale"], (n, self.n_inputs), positive=True)
         for name in ("outputscale", "noise"):
-            checked_array(name, h[name], (N_JOINTS,), positive=True)
-        checked_array("mean", h["mean"], (N_JOINTS,))
+            checked_array(name, h[name], (n,), positive=True)
+        checked_array("mean", h["mean"], (n,))
 
     @property
     def n_inputs(self) -> int:
@@ -171,11 +185,12 @@ class IndependentGP:
     def hyperparameters(self) -> dict[str, NDArray[np.float64]]:
         """Lengthscales (6, d) in scaled units, outputscale (6,), noise (6,), mean (6,)."""
         covar = self.model.covar_module
+        n = self.n_outputs
         return {
-            "lengthscale": covar.base_kernel.lengthscale.detach().numpy().reshape(N_JOINTS, -1),
-            "outputscale": covar.outputscale.detach().numpy().reshape(N_JOINTS),
-            "noise": self.likelihood.noise.detach().numpy().reshape(N_JOINTS),
-            "mean": self.model.mean_module.constant.detach().numpy().reshape(N_JOINTS),
+            "lengthscale": covar.base_kernel.lengthscale.detach().numpy().reshape(n, -1),
+            "outputscale": covar.outputscale.detach().numpy().reshape(n),
+            "noise": self.likelihood.noise.detach().numpy().reshape(n),
+            "mean": self.model.mean_module.constant.detach().numpy().reshape(n),
         }
 
     def _cache_posterior(self) -> None:
@@ -234,7 +249,7 @@ class IndependentGP:
         self, inputs: ArrayLike
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Same as :meth:`predict`, computed by GPyTorch with exact settings (the reference)."""
-        x = torch.as_tensor(self._scaled(inputs)).expand(N_JOINTS, -1, -1)
+        x = torch.as_tensor(self._scaled(inputs)).expand(self.n_outputs, -1, -1)
         with torch.no_grad(), exact_settings():
             posterior = self.model(x)
             mean = posterior.mean.numpy().T
@@ -268,9 +283,15 @@ class IndependentGP:
             raise ValueError(f"missing fields {sorted(missing)}")
         train_x = checked_array("train_x", arrays["train_x"])
         train_y = checked_array("train_y", arrays["train_y"])
-        if train_x.ndim != 2 or train_y.shape != (N_JOINTS, len(train_x)) or len(train_x) < 1:
+        n_ok = train_y.ndim == 2 and train_y.shape[0] >= 1
+        if (
+            train_x.ndim != 2
+            or not n_ok
+            or train_y.shape[1:] != (len(train_x),)
+            or not train_x.size
+        ):
             raise ValueError(
-                f"train_x must be (N, d) and train_y (6, N), got {train_x.shape} and "
+                f"train_x must be (N, d) and train_y (n, N), got {train_x.shape} and "
                 f"{train_y.shape}"
             )
         model = _build(torch.as_tensor(train_x), torch.as_tensor(train_y))
@@ -409,11 +430,12 @@ def _checked_parameter(key: str, value: Any) -> NDArray[np.float64]:
 
 
 def _build(train_x: torch.Tensor, train_y: torch.Tensor) -> BatchIndependentGP:
+    n = int(train_y.shape[0])
     likelihood = gpytorch.likelihoods.GaussianLikelihood(
-        batch_shape=torch.Size([N_JOINTS]),
+        batch_shape=torch.Size([n]),
         noise_constraint=gpytorch.constraints.GreaterThan(1e-6),
     )
-    model = BatchIndependentGP(train_x.expand(N_JOINTS, -1, -1), train_y, likelihood)
+    model = BatchIndependentGP(train_x.expand(n, -1, -1), train_y, likelihood)
     return model.double()
 
 
@@ -423,7 +445,7 @@ def fit_gp(
     input_scales: ArrayLike,
     config: GPFitConfig | None = None,
 ) -> IndependentGP:
-    """Fit a 6-output exact GP to ``targets`` (n, 6) at ``inputs`` (n, d).
+    """Fit an exact GP with one output per joint to ``targets`` (m, n) at ``inputs`` (m, d).
 
     A random subset of at most ``config.n_max`` points is used for the hyperparameters and
     for prediction. Hyperparameters start at lengthscale 1 (scaled units), outputscale 1 and
@@ -433,9 +455,9 @@ def fit_gp(
     x = np.asarray(inputs, dtype=np.float64)
     y = np.asarray(targets, dtype=np.float64)
     scales = np.asarray(input_scales, dtype=np.float64)
-    if x.ndim != 2 or y.shape != (len(x), N_JOINTS) or scales.shape != (x.shape[1],):
+    if x.ndim != 2 or y.ndim != 2 or y.shape[0] != len(x) or scales.shape != (x.shape[1],):
         raise ValueError(
-            f"fit_gp needs inputs (n, d), targets (n, 6), scales (d,); got {x.shape}, "
+            f"fit_gp needs inputs (m, d), targets (m, n), scales (d,); got {x.shape}, "
             f"{y.shape}, {scales.shape}"
         )
     if len(x) < 2 or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):

@@ -89,6 +89,20 @@ def _text(value: Any) -> str | None:
     return None
 
 
+def stored_robot(value: Any) -> str:
+    """The arm's name stored in a model file (none: the UR3's, the files before other arms).
+
+    Raises:
+        ValueError: if the stored value is not one string.
+    """
+    if value is None:
+        return "ur3"
+    array = np.asarray(value)
+    if array.shape != () or array.dtype.kind != "U":
+        raise ValueError(f"robot must be one string, got {value!r}")
+    return str(array)
+
+
 def prefixed(arrays: dict[str, NDArray[Any]], prefix: str) -> dict[str, NDArray[Any]]:
     """The arrays under ``prefix/``, with the prefix removed."""
     return {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(prefix + "/")}

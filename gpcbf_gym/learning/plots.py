@@ -7,6 +7,8 @@ has one panel per acceleration dimension with the GP mean, its 95 % band
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
@@ -24,16 +26,22 @@ def plot_estimates(
     truth: NDArray[np.float64],
     title: str,
     symbol: str,
+    joint_names: Sequence[str] = JOINT_NAMES,
 ) -> Figure:
-    """Six panels (3 x 2) of an estimate with its 95 % band against the truth.
+    """One panel per joint (two columns) of an estimate with its 95 % band against the truth.
 
     Args:
-        t: (n,) time, s. mean, std, truth: (n, 6) rad/s^2.
+        t: (m,) time, s. mean, std, truth: (m, n) rad/s^2.
         title: figure title. symbol: the quantity's name for the axis labels, e.g. ``"D_a"``.
+        joint_names: (n,) the panels' titles (default the UR3's joints).
     """
-    figure = Figure(figsize=(10, 8), layout="constrained")
-    axes = figure.subplots(3, 2, sharex=True)
-    for i, axis in enumerate(axes.flat):
+    n = mean.shape[1]
+    rows = (n + 1) // 2
+    figure = Figure(figsize=(10, 8 * rows / 3), layout="constrained")
+    axes = figure.subplots(rows, 2, sharex=True, squeeze=False)
+    for axis in axes.flat[n:]:
+        axis.set_visible(False)
+    for i, axis in enumerate(axes.flat[:n]):
         axis.fill_between(
             t,
             mean[:, i] - Z95 * std[:, i],
@@ -44,7 +52,7 @@ def plot_estimates(
         axis.plot(t, mean[:, i], color="tab:blue", lw=1.2, label="GP mean")
         axis.plot(t, truth[:, i], color="tab:red", lw=1.0, ls="--", label="true")
         axis.set_ylabel(f"$[{symbol}]_{i + 1}$ [rad/s$^2$]")
-        axis.set_title(JOINT_NAMES[i], fontsize=9)
+        axis.set_title(joint_names[i] if i < len(joint_names) else f"joint {i + 1}", fontsize=9)
         axis.grid(alpha=0.3)
     for axis in axes[-1]:
         axis.set_xlabel("time [s]")

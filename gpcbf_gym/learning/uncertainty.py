@@ -33,16 +33,20 @@ from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.gp import (
-    STATE_SCALES,
-    TOTAL_SCALES,
+    STATE_SCALE,
     GPFitConfig,
     IndependentGP,
     checked_array,
     fit_gp,
+    total_scales,
 )
-from gpcbf_gym.learning.model_file import prefixed, read_model_file, write_model_file
+from gpcbf_gym.learning.model_file import (
+    prefixed,
+    read_model_file,
+    stored_robot,
+    write_model_file,
+)
 from gpcbf_gym.robot._validate import nonnegative
-from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.nominal import NominalModel, model_uncertainty
 from gpcbf_gym.safety.bounds import RowBounds, UncertaintySource
@@ -76,8 +80,7 @@ class NominalUncertainty:
     def row_bounds(
         self, x: NDArray[np.float64], A: NDArray[np.float64], k_delta: float | None = None
     ) -> RowBounds:
-        k = len(A)
-        return RowBounds(np.zeros(k), np.zeros((k, N_JOINTS)), np.zeros((k, N_JOINTS)))
+        return RowBounds(np.zeros(len(A)), np.zeros_like(A), np.zeros_like(A))
 
 
 class OracleUncertainty:
@@ -104,36 +107,41 @@ class GPUncertainty:
         drift_gp: GP on ``x`` (12,) for ``Da`` (6,).
         total_gp: GP on ``z = [x, u]`` (18,) for ``Delta = Da + Dm u`` (6,).
         k_delta: number of standard deviations in the bounds (paper: ``k_delta``; default 2).
-        query_torques: (6,) ``c_j != 0``, Nm; must lie inside the total GP's training torques.
+        query_torques: (n,) ``c_j != 0``, Nm; must lie inside the total GP's training torques.
         reference: predict through GPyTorch (the reference path, slow) instead of the cached
             exact posterior (the same numbers to 1e-8).
+        robot: the name of the arm the GPs were fitted on (recorded in the model file).
     """
 
     drift_gp: IndependentGP
     total_gp: IndependentGP
     k_delta: float = 2.0
-    query_torques: NDArray[np.float64] = field(
-        default_factory=lambda: QUERY_TORQUE_FRACTION * TORQUE_LIMITS
-    )
+    query_torques: NDArray[np.float64] | None = None
     reference: bool = False
+    robot: str = "ur3"
     mode: str = field(default="gp", init=False)
 
     def __post_init__(self) -> None:
         nonnegative("k_delta", self.k_delta)
-        if self.drift_gp.n_inputs != 2 * N_JOINTS or self.total_gp.n_inputs != 3 * N_JOINTS:
+        n = self.drift_gp.n_outputs
+        self.n_joints = n
+        if self.drift_gp.n_inputs != 2 * n or self.total_gp.n_inputs != 3 * n:
             raise ValueError(
-                "drift_gp must take 12 inputs and total_gp 18, got "
+                f"drift_gp must take {2 * n} inputs and total_gp {3 * n} (n = {n} joints), got "
                 f"{self.drift_gp.n_inputs} and {self.total_gp.n_inputs}"
             )
+        if self.query_torques is None:
+            self.query_torques = QUERY_TORQUE_FRACTION * torque_limits_of(self.total_gp)
         c = np.asarray(self.query_torques, dtype=np.float64)
-        if c.shape != (N_JOINTS,) or not np.all(np.isfinite(c)) or np.any(c == 0.0):
-            raise ValueError(f"query_torques must be 6 finite, non-zero numbers, got {c}")
+        if c.shape != (n,) or not np.all(np.isfinite(c)) or np.any(c == 0.0):
+            raise ValueError(f"query_torques must be {n} finite, non-zero numbers, got {c}")
         low, high = self.training_torque_range()
         if np.any(c < low) or np.any(c > high):
             raise ValueError(
                 f"query torques {c} Nm must lie inside the sampled torque range [{low}, {high}] Nm"
             )
         self.query_torques = c
+        self._c = c
         self._queries = np.diag(c)
 
     def training_torque_range(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -144,7 +152,7 @@ class GPUncertainty:
         self, x: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """GP outputs at ``x``: ``mu_a, sig_a`` (6,) and ``mu_d, sig_d`` (6, 6), row j at z_j."""
-        z = np.hstack([np.repeat(x[None, :], N_JOINTS, axis=0), self._queries])
+        z = np.hstack([np.repeat(x[None, :], self.n_joints, axis=0), self._queries])
         if self.reference:
             mu_a, sig_a = self.drift_gp.predict_gpytorch(x[None, :])
             mu_d, sig_d = self.total_gp.predict_gpytorch(z)
@@ -162,8 +170,9 @@ class GPUncertainty:
         abs_A = np.abs(A)
         spread = k * abs_A @ sig_a
         drift_lower = A @ mu_a - spread
-        m = A @ (mu_d - mu_a).T / self.query_torques  # (k, 6): column j from z_j
-        rho = k * abs_A @ (sig_d + sig_a).T / np.abs(self.query_torques)
+        c = self._c
+        m = A @ (mu_d - mu_a).T / c  # (k, n): column j from z_j
+        rho = k * abs_A @ (sig_d + sig_a).T / np.abs(c)
         return RowBounds(drift_lower, m, rho, sig_a=sig_a, sig_d=sig_d, drift_spread=spread)
 
     def predict_error(
@@ -185,7 +194,10 @@ class GPUncertainty:
     def save(self, path: str | Path) -> None:
         """Write weights, standardisation, hyperparameters and training subsets to one file
         (kind ``"interval"``, atomically; see :mod:`~gpcbf_gym.learning.model_file`)."""
-        arrays: dict[str, Any] = {"query_torques": self.query_torques}
+        arrays: dict[str, Any] = {
+            "query_torques": self.query_torques,
+            "robot": np.array(self.robot),
+        }
         for name, gp in (("drift", self.drift_gp), ("total", self.total_gp)):
             arrays.update({f"{name}/{key}": value for key, value in gp.state().items()})
         write_model_file(path, "interval", self.k_delta, arrays)
@@ -209,8 +221,10 @@ class GPUncertainty:
                     gps[name] = IndependentGP.from_state(prefixed(arrays, name))
                 except ValueError as error:
                     raise ValueError(f"{name} GP: {error}") from error
-            query = checked_array("query_torques", arrays["query_torques"], (N_JOINTS,))
-            return cls(gps["drift"], gps["total"], k_delta, query)
+            n = gps["drift"].n_outputs
+            query = checked_array("query_torques", arrays["query_torques"], (n,))
+            robot = stored_robot(arrays.get("robot"))
+            return cls(gps["drift"], gps["total"], k_delta, query, robot=robot)
         except (KeyError, RuntimeError, ValueError) as error:
             raise ValueError(f"{path} is incomplete or invalid: {error}") from error
 
@@ -224,17 +238,27 @@ def fit_uncertainty(
     """Fit the drift GP and the total GP on ``dataset`` and combine them."""
     if len(dataset) < 2 or len(dataset.total_x) < 2:
         raise ValueError(f"need at least 2 samples to fit, got {len(dataset)}")
-    drift = fit_gp(dataset.drift_x, dataset.drift_r, STATE_SCALES, config)
-    total = fit_gp(dataset.total_z, dataset.total_r, TOTAL_SCALES, config)
+    n = dataset.n_joints
+    drift = fit_gp(dataset.drift_x, dataset.drift_r, np.full(2 * n, STATE_SCALE), config)
+    total = fit_gp(dataset.total_z, dataset.total_r, total_scales(dataset.limits), config)
     c = default_query_torques(total) if query_torques is None else query_torques
-    return GPUncertainty(drift, total, k_delta, np.asarray(c, dtype=np.float64))
+    return GPUncertainty(
+        drift, total, k_delta, np.asarray(c, dtype=np.float64), robot=dataset.robot
+    )
 
 
 def torque_range(total_gp: IndependentGP) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Smallest and largest training torque (6,) per joint of a total GP, Nm."""
-    u = total_gp.model.train_inputs[0][0].detach().numpy()[:, 2 * N_JOINTS :]
-    u = u * total_gp.input_scales[2 * N_JOINTS :]
+    n = total_gp.n_outputs
+    u = total_gp.model.train_inputs[0][0].detach().numpy()[:, 2 * n :]
+    u = u * total_gp.input_scales[2 * n :]
     return u.min(axis=0), u.max(axis=0)
+
+
+def torque_limits_of(total_gp: IndependentGP) -> NDArray[np.float64]:
+    """(n,) the torque limits, Nm, a total GP was fitted for: its torque input scales are a
+    quarter of them (:func:`~gpcbf_gym.learning.gp.total_scales`)."""
+    return np.asarray(4.0 * total_gp.input_scales[2 * total_gp.n_outputs :])
 
 
 def default_query_torques(total_gp: IndependentGP) -> NDArray[np.float64]:
@@ -245,7 +269,7 @@ def default_query_torques(total_gp: IndependentGP) -> NDArray[np.float64]:
     zero torque (its input gain cannot be learned).
     """
     low, high = torque_range(total_gp)
-    cap = QUERY_TORQUE_FRACTION * TORQUE_LIMITS
+    cap = QUERY_TORQUE_FRACTION * torque_limits_of(total_gp)
     positive, negative = np.minimum(high, cap), np.maximum(low, -cap)
     c = np.where(positive >= -negative, positive, negative)
     if np.any(np.abs(c) < 1e-9):

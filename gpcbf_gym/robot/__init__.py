@@ -1,5 +1,7 @@
-"""The UR3's rigid-body model (Pinocchio), its limits and the controller's nominal model."""
+"""The arm as a value (:class:`RobotSpec`), its rigid-body model (Pinocchio) and the
+controller's nominal model."""
 
+from gpcbf_gym.robot.arms import ROBOTS, robot_spec
 from gpcbf_gym.robot.limits import (
     JOINT_NAMES,
     N_JOINTS,
@@ -22,12 +24,14 @@ from gpcbf_gym.robot.points import (
     control_points_from,
 )
 from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING, TorqueScaling
-from gpcbf_gym.robot.urdf import resolved_ur3_urdf, ur3_urdf_path
+from gpcbf_gym.robot.spec import RobotSpec, TaskSpace
+from gpcbf_gym.robot.urdf import resolved_urdf, robot_data_dir, urdf_xml
 
 __all__ = [
     "JOINT_NAMES",
     "N_JOINTS",
     "POSITION_LIMITS",
+    "ROBOTS",
     "TOOL_POINT",
     "TORQUE_LIMITS",
     "UR3_CONTROL_POINTS",
@@ -38,12 +42,16 @@ __all__ = [
     "NominalModel",
     "PointsKinematics",
     "RobotModel",
+    "RobotSpec",
+    "TaskSpace",
     "ToolKinematics",
     "TorqueScaling",
     "control_points_from",
     "model_uncertainty",
     "model_uncertainty_along",
-    "resolved_ur3_urdf",
+    "resolved_urdf",
+    "robot_data_dir",
+    "robot_spec",
     "split_state",
-    "ur3_urdf_path",
+    "urdf_xml",
 ]

@@ -1,4 +1,5 @@
-"""UR3 joint, velocity and torque limits, in one place.
+"""The UR3's joint, velocity and torque limits as arrays (the default arm's; every other arm's
+are in its :class:`~gpcbf_gym.robot.spec.RobotSpec`).
 
 The torque limits are the UR3's rated joint torques (base and shoulder size 3, elbow size 2,
 wrists size 1). The URDF shipped by example-robot-data carries effort limits of a different arm;
@@ -12,35 +13,20 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
-N_JOINTS: Final[int] = 6
-"""Number of actuated joints."""
+from gpcbf_gym.robot.arms import UR3
 
-JOINT_NAMES: Final[tuple[str, ...]] = (
-    "shoulder_pan_joint",
-    "shoulder_lift_joint",
-    "elbow_joint",
-    "wrist_1_joint",
-    "wrist_2_joint",
-    "wrist_3_joint",
-)
-"""Actuated joints, in the order of every ``q``, ``qd`` and ``u`` vector in this package."""
+N_JOINTS: Final[int] = UR3.n_joints
+"""Number of the UR3's actuated joints."""
 
+JOINT_NAMES: Final[tuple[str, ...]] = UR3.joints
+"""The UR3's actuated joints, in the order of its ``q``, ``qd`` and ``u`` vectors."""
 
-def _frozen(values: list[float]) -> NDArray[np.float64]:
-    array = np.asarray(values, dtype=np.float64)
-    array.setflags(write=False)
-    return array
-
-
-TORQUE_LIMITS: Final[NDArray[np.float64]] = _frozen([56.0, 56.0, 28.0, 12.0, 12.0, 12.0])
+TORQUE_LIMITS: Final[NDArray[np.float64]] = UR3.torque_limit_array
 """(6,) symmetric joint torque limits, Nm: ``|u_i| <= TORQUE_LIMITS[i]``."""
 
-VELOCITY_LIMITS: Final[NDArray[np.float64]] = _frozen(
-    [np.pi, np.pi, np.pi, 2 * np.pi, 2 * np.pi, 2 * np.pi]
-)
+VELOCITY_LIMITS: Final[NDArray[np.float64]] = UR3.velocity_limit_array
 """(6,) symmetric joint speed limits of the UR3, rad/s (180 deg/s base joints, 360 deg/s wrists)."""
 
-POSITION_LIMITS: Final[NDArray[np.float64]] = _frozen(
-    [2 * np.pi, 2 * np.pi, np.pi] + [2 * np.pi] * 3
-)
+POSITION_LIMITS: Final[NDArray[np.float64]] = np.array([high for _, high in UR3.position_limits])
 """(6,) symmetric joint position limits, rad, as in the URDF (the elbow is limited to +-pi)."""
+POSITION_LIMITS.setflags(write=False)

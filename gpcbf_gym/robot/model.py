@@ -1,9 +1,9 @@
-"""Rigid-body model of the UR3, computed with Pinocchio from the example-robot-data URDF.
+"""Rigid-body model of an arm, computed with Pinocchio from its URDF (a :class:`RobotSpec`).
 
 The model is a value: it is built once from a URDF and answers questions about a state
 ``(q, qd)``; it knows nothing of any simulator, so the same code can run next to a real arm.
 
-Conventions: joint order as in :data:`gpcbf_gym.robot.limits.JOINT_NAMES`; ``q`` in rad, ``qd`` in
+Conventions: ``n`` joints in the order of the spec's ``joints``; ``q`` in rad, ``qd`` in
 rad/s, torques in Nm; positions in m in the world frame (the URDF's ``world`` link, z up);
 Jacobians are world-aligned (Pinocchio's ``LOCAL_WORLD_ALIGNED``) and map ``qd`` to the tool point's
 linear velocity in m/s. Gravity is ``(0, 0, -9.81)`` m/s^2.
@@ -13,21 +13,21 @@ The equation of motion is ``M(q) qdd + C(q, qd) qd + G(q) = u``.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.robot._validate import as_vector
-from gpcbf_gym.robot.limits import JOINT_NAMES, N_JOINTS
+from gpcbf_gym.robot.arms import robot_spec
 from gpcbf_gym.robot.points import ControlPoint
-from gpcbf_gym.robot.urdf import ur3_urdf_xml
-
-TOOL_FRAME = "tool0"
-"""Default tool frame: the UR flange frame ``tool0``."""
+from gpcbf_gym.robot.spec import RobotSpec
+from gpcbf_gym.robot.urdf import urdf_xml
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 """(3,) gravitational acceleration in the world frame, m/s^2."""
@@ -39,7 +39,7 @@ class ToolKinematics:
 
     Attributes:
         p: (3,) tool position, world frame, m.
-        J: (3, 6) world-aligned position Jacobian, m/rad.
+        J: (3, n) world-aligned position Jacobian, m/rad.
         jdot_qd: (3,) ``Jdot(q, qd) qd``, the tool acceleration at ``qdd = 0``, m/s^2.
     """
 
@@ -82,75 +82,87 @@ class PointsKinematics:
 
 
 class RobotModel:
-    """Pinocchio model of the UR3 (optionally carrying a payload at the tool).
+    """Pinocchio model of an arm (optionally carrying a payload at the tool).
 
     Args:
-        payload_kg: mass rigidly attached at ``tool0``, kg. It changes the dynamics, not the
-            kinematics of the tool frame.
-        tool_frame: name of the frame whose origin is the tool point.
-        urdf_xml: URDF text to build from instead of example-robot-data's UR3 (for other arms
-            with the same 6 joint names).
+        robot: the arm, a :class:`RobotSpec` or the name of one (:data:`~gpcbf_gym.robot.ROBOTS`;
+            default the UR3).
+        payload_kg: mass rigidly attached at the tool frame, kg. It changes the dynamics, not
+            the kinematics of the tool frame.
+
+    Raises:
+        ValueError: an unknown arm name, a URDF that cannot be read or parsed, or one whose
+            movable joints are not the spec's ``joints`` (in that order) or that has no tool
+            frame.
     """
 
-    def __init__(
-        self,
-        payload_kg: float = 0.0,
-        tool_frame: str = TOOL_FRAME,
-        urdf_xml: str | None = None,
-    ) -> None:
-        xml = ur3_urdf_xml(payload_kg) if urdf_xml is None else urdf_xml
+    def __init__(self, robot: RobotSpec | str = "ur3", payload_kg: float = 0.0) -> None:
+        spec = robot_spec(robot)
+        xml = urdf_xml(spec, payload_kg)
         try:
             self.model = pin.buildModelFromXML(xml)
         except (RuntimeError, ValueError) as error:
             raise ValueError(f"could not build a Pinocchio model from the URDF: {error}") from error
         names = tuple(self.model.names[1:])
-        if names != JOINT_NAMES:
-            raise ValueError(f"URDF joints must be {JOINT_NAMES}, got {names}")
-        if not self.model.existFrame(tool_frame):
-            raise ValueError(f"URDF has no frame named {tool_frame!r}")
+        if names != spec.joints:
+            raise ValueError(f"URDF movable joints must be {spec.joints}, got {names}")
+        if self.model.nq != self.model.nv:
+            raise ValueError(
+                f"{spec.name}: continuous joints (nq {self.model.nq} != nv {self.model.nv}) "
+                "are not supported"
+            )
+        if not self.model.existFrame(spec.tool_frame):
+            raise ValueError(f"URDF has no frame named {spec.tool_frame!r}")
         self.model.gravity.linear = GRAVITY.copy()
         self.data = self.model.createData()
+        self.spec = spec
+        """The arm this models."""
+        self.n_joints = spec.n_joints
+        """``n``, the actuated joints (the length of ``q``, ``qd`` and ``u``)."""
         self.payload_kg = float(payload_kg)
-        self.tool_frame = tool_frame
-        self._tool_id = self.model.getFrameId(tool_frame)
-        self._zero = np.zeros(N_JOINTS)
+        self.tool_frame = spec.tool_frame
+        self._tool_id = self.model.getFrameId(spec.tool_frame)
+        self._zero = np.zeros(self.n_joints)
         self._point_ids: dict[ControlPoint, int] = {}
 
     @classmethod
-    def from_urdf(cls, path: str | Path, tool_frame: str = TOOL_FRAME) -> RobotModel:
-        """Build from a URDF file; raise ``ValueError`` if it cannot be read or parsed."""
-        try:
-            xml = Path(path).read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as error:
-            raise ValueError(f"cannot read URDF {path}: {error}") from error
-        return cls(tool_frame=tool_frame, urdf_xml=xml)
+    def from_urdf(cls, path: str | Path, tool_frame: str, **spec: Any) -> RobotModel:
+        """Build from a URDF file (:meth:`RobotSpec.from_urdf`, whose keywords ``spec`` takes);
+        raise ``ValueError`` if it cannot be read, parsed or used."""
+        return cls(RobotSpec.from_urdf(path, tool_frame, **spec))
+
+    def joint_origin(self, index: int) -> NDArray[np.float64]:
+        """(3,) world position of joint ``index``'s origin at the zero pose, m."""
+        q = np.zeros(self.n_joints)
+        pin.forwardKinematics(self.model, self.data, q)
+        return np.array(self.data.oMi[index + 1].translation)
 
     # -- dynamics ---------------------------------------------------------------------------
     def mass_matrix(self, q: ArrayLike) -> NDArray[np.float64]:
-        """(6, 6) joint-space inertia matrix ``M(q)``, kg m^2."""
-        q = as_vector("q", q, N_JOINTS)
+        """(n, n) joint-space inertia matrix ``M(q)``, kg m^2."""
+        q = as_vector("q", q, self.n_joints)
         return _symmetric_from_upper(pin.crba(self.model, self.data, q))
 
     def inverse_mass_matrix(self, q: ArrayLike) -> NDArray[np.float64]:
-        """(6, 6) ``M(q)^-1``, 1/(kg m^2), by Pinocchio's ``computeMinverse`` (the articulated-
+        """(n, n) ``M(q)^-1``, 1/(kg m^2), by Pinocchio's ``computeMinverse`` (the articulated-
         body recursion: no factorisation of ``M``; equal to ``inv(M)`` to rounding)."""
-        return self._inverse_mass(as_vector("q", q, N_JOINTS))
+        return self._inverse_mass(as_vector("q", q, self.n_joints))
 
     def dynamics_terms(
         self, q: ArrayLike, qd: ArrayLike
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """``M(q)^-1`` (6, 6), the bias forces ``C(q, qd) qd + G(q)`` (6,) Nm and ``G(q)`` (6,)
+        """``M(q)^-1`` (n, n), the bias forces ``C(q, qd) qd + G(q)`` (n,) Nm and ``G(q)`` (n,)
         Nm with the inputs checked once: what a controller's model needs at every control step
         (the numbers of :meth:`inverse_mass_matrix`, :meth:`bias_forces` and
         :meth:`gravity`)."""
         return self.checked_dynamics_terms(
-            as_vector("q", q, N_JOINTS), as_vector("qd", qd, N_JOINTS)
+            as_vector("q", q, self.n_joints), as_vector("qd", qd, self.n_joints)
         )
 
     def checked_dynamics_terms(
         self, q: NDArray[np.float64], qd: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """:meth:`dynamics_terms` of ``q``, ``qd`` already checked (6 finite float64 each: the
+        """:meth:`dynamics_terms` of ``q``, ``qd`` already checked (n finite float64 each: the
         caller's promise; a controller that has checked its state once per step)."""
         model, data = self.model, self.data
         bias = np.array(pin.rnea(model, data, q, qd, self._zero))
@@ -162,37 +174,37 @@ class RobotModel:
         return _symmetric_from_upper(pin.computeMinverse(self.model, self.data, q))
 
     def bias_forces(self, q: ArrayLike, qd: ArrayLike) -> NDArray[np.float64]:
-        """(6,) ``C(q, qd) qd + G(q)``, Nm (inverse dynamics at ``qdd = 0``)."""
-        q = as_vector("q", q, N_JOINTS)
-        qd = as_vector("qd", qd, N_JOINTS)
+        """(n,) ``C(q, qd) qd + G(q)``, Nm (inverse dynamics at ``qdd = 0``)."""
+        q = as_vector("q", q, self.n_joints)
+        qd = as_vector("qd", qd, self.n_joints)
         return np.array(pin.rnea(self.model, self.data, q, qd, self._zero))
 
     def gravity(self, q: ArrayLike) -> NDArray[np.float64]:
-        """(6,) generalized gravity torque ``G(q)``, Nm."""
-        q = as_vector("q", q, N_JOINTS)
+        """(n,) generalized gravity torque ``G(q)``, Nm."""
+        q = as_vector("q", q, self.n_joints)
         return np.array(pin.computeGeneralizedGravity(self.model, self.data, q))
 
     def coriolis(self, q: ArrayLike, qd: ArrayLike) -> NDArray[np.float64]:
-        """(6,) Coriolis and centrifugal torque ``C(q, qd) qd``, Nm."""
+        """(n,) Coriolis and centrifugal torque ``C(q, qd) qd``, Nm."""
         return self.bias_forces(q, qd) - self.gravity(q)
 
     def forward_dynamics(self, q: ArrayLike, qd: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-        """(6,) joint acceleration ``M^-1 (u - C qd - G)``, rad/s^2 (Pinocchio's ABA)."""
-        q = as_vector("q", q, N_JOINTS)
-        qd = as_vector("qd", qd, N_JOINTS)
-        u = as_vector("u", u, N_JOINTS)
+        """(n,) joint acceleration ``M^-1 (u - C qd - G)``, rad/s^2 (Pinocchio's ABA)."""
+        q = as_vector("q", q, self.n_joints)
+        qd = as_vector("qd", qd, self.n_joints)
+        u = as_vector("u", u, self.n_joints)
         return np.array(pin.aba(self.model, self.data, q, qd, u))
 
     # -- kinematics -------------------------------------------------------------------------
     def tool_position(self, q: ArrayLike) -> NDArray[np.float64]:
         """(3,) tool position ``p(q)``, world frame, m."""
-        q = as_vector("q", q, N_JOINTS)
+        q = as_vector("q", q, self.n_joints)
         pin.framesForwardKinematics(self.model, self.data, q)
         return self.data.oMf[self._tool_id].translation.copy()
 
     def tool_jacobian(self, q: ArrayLike) -> NDArray[np.float64]:
-        """(3, 6) world-aligned position Jacobian of the tool point, m/rad."""
-        q = as_vector("q", q, N_JOINTS)
+        """(3, n) world-aligned position Jacobian of the tool point, m/rad."""
+        q = as_vector("q", q, self.n_joints)
         J = pin.computeFrameJacobian(
             self.model, self.data, q, self._tool_id, pin.LOCAL_WORLD_ALIGNED
         )
@@ -201,13 +213,13 @@ class RobotModel:
     def tool_kinematics(self, q: ArrayLike, qd: ArrayLike) -> ToolKinematics:
         """Tool position, Jacobian and ``Jdot qd`` at ``(q, qd)`` in one pass."""
         return self.checked_tool_kinematics(
-            as_vector("q", q, N_JOINTS), as_vector("qd", qd, N_JOINTS)
+            as_vector("q", q, self.n_joints), as_vector("qd", qd, self.n_joints)
         )
 
     def checked_tool_kinematics(
         self, q: NDArray[np.float64], qd: NDArray[np.float64]
     ) -> ToolKinematics:
-        """:meth:`tool_kinematics` of ``q``, ``qd`` already checked (6 finite float64 each)."""
+        """:meth:`tool_kinematics` of ``q``, ``qd`` already checked (n finite float64 each)."""
         model, data, tool = self.model, self.data, self._tool_id
         pin.forwardKinematics(model, data, q, qd, self._zero)
         p = pin.updateFramePlacement(model, data, tool).translation.copy()
@@ -222,7 +234,7 @@ class RobotModel:
         """:meth:`tool_kinematics` at ``(q, 0)``: the same position and Jacobian (bitwise:
         the same placements), ``jdot_qd`` zero, without the velocity pass (what a
         velocity-level CBF reads at every control step)."""
-        q = as_vector("q", q, N_JOINTS)
+        q = as_vector("q", q, self.n_joints)
         model, data, tool = self.model, self.data, self._tool_id
         pin.forwardKinematics(model, data, q)
         p = pin.updateFramePlacement(model, data, tool).translation.copy()
@@ -264,7 +276,7 @@ class RobotModel:
 
     def point_positions(self, q: ArrayLike, points: Sequence[ControlPoint]) -> NDArray[np.float64]:
         """(n, 3) world positions of ``points`` at ``q``, m."""
-        q = as_vector("q", q, N_JOINTS)
+        q = as_vector("q", q, self.n_joints)
         ids = [self.point_frame_id(point) for point in points]
         pin.framesForwardKinematics(self.model, self.data, q)
         return np.array([self.data.oMf[i].translation for i in ids]).reshape(len(ids), 3)
@@ -282,8 +294,8 @@ class RobotModel:
     ) -> PointsKinematics:
         """:meth:`points_kinematics` as stacked arrays (one kinematics pass, one Jacobian pass,
         no per-point objects): what the filter's and the planner's rows read."""
-        q = as_vector("q", q, N_JOINTS)
-        qd = as_vector("qd", qd, N_JOINTS)
+        q = as_vector("q", q, self.n_joints)
+        qd = as_vector("qd", qd, self.n_joints)
         ids = [self.point_frame_id(point) for point in points]
         model, data = self.model, self.data
         n = len(ids)
@@ -302,12 +314,14 @@ class RobotModel:
         return PointsKinematics(p=positions, J=jacobians, jdot_qd=accelerations)
 
 
-_UPPER = np.triu(np.ones((N_JOINTS, N_JOINTS), dtype=bool))
-
-
 def _symmetric_from_upper(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
-    """A copy of the (6, 6) ``matrix`` with its strict lower triangle mirrored from the upper
+    """A copy of the (n, n) ``matrix`` with its strict lower triangle mirrored from the upper
     one (Pinocchio's ``crba`` and ``computeMinverse`` fill the upper triangle), by one
-    ``np.where`` on a fixed upper-triangle mask."""
+    ``np.where`` on an upper-triangle mask."""
     matrix = np.asarray(matrix, dtype=np.float64)
-    return np.where(_UPPER, matrix, matrix.T)
+    return np.where(_upper_mask(len(matrix)), matrix, matrix.T)
+
+
+@functools.cache
+def _upper_mask(n: int) -> NDArray[np.bool_]:
+    return np.triu(np.ones((n, n), dtype=bool))

@@ -4,11 +4,11 @@ Paper eq. 43: the nominal model scales the true terms,
 
     Mh = s_m M,    Ch qd = s_c C qd,    Gh = s_g G        (defaults 0.8, 0.9, 0.0)
 
-and gives the control-affine form of the state equation, ``x = [q, qd]`` (12,):
+and gives the control-affine form of the state equation, ``x = [q, qd]`` (2n,):
 
     f0(x) = [qd; -Mh^-1 (Ch qd + Gh)]        g0(x) = [0; Mh^-1]
 
-The true acceleration is ``qdd = f0_low(x) + g0_low(x) u + Da(x) + Dm(x) u`` with (lower 6 rows)
+The true acceleration is ``qdd = f0_low(x) + g0_low(x) u + Da(x) + Dm(x) u`` with (lower n rows)
 
     Da(x) = -M^-1 (C qd + G) + Mh^-1 (Ch qd + Gh)        Dm(x) = M^-1 - Mh^-1
 
@@ -26,7 +26,6 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.robot._validate import as_vector
-from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.model import (
     PointsKinematics,
     RobotModel,
@@ -64,10 +63,14 @@ class ModelScales:
             )
 
 
-def split_state(x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Split a state ``x = [q, qd]`` (12,) into ``q`` (6,) rad and ``qd`` (6,) rad/s."""
-    x = as_vector("x", x, 2 * N_JOINTS)
-    return x[:N_JOINTS], x[N_JOINTS:]
+def split_state(x: ArrayLike, n_joints: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Split a state ``x = [q, qd]`` (2n,) into ``q`` (n,) rad and ``qd`` (n,) rad/s.
+
+    Raises:
+        ValueError: if ``x`` is not ``2 n_joints`` finite real numbers.
+    """
+    x = as_vector("x", x, 2 * n_joints)
+    return x[:n_joints], x[n_joints:]
 
 
 class NominalModel:
@@ -82,7 +85,7 @@ class NominalModel:
         self.robot = robot
         self.scales = scales if scales is not None else ModelScales()
         self._bias: _BiasModel | None = None
-        self._zero = np.zeros(N_JOINTS)
+        self._zero = np.zeros(robot.n_joints)
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
@@ -90,39 +93,39 @@ class NominalModel:
         return state
 
     def mass_matrix(self, q: ArrayLike) -> NDArray[np.float64]:
-        """(6, 6) nominal inertia ``Mh(q)``, kg m^2."""
+        """(n, n) nominal inertia ``Mh(q)``, kg m^2."""
         return self.scales.mass * self.robot.mass_matrix(q)
 
     def bias_forces(self, q: ArrayLike, qd: ArrayLike) -> NDArray[np.float64]:
-        """(6,) nominal ``Ch(q, qd) qd + Gh(q)``, Nm."""
+        """(n,) nominal ``Ch(q, qd) qd + Gh(q)``, Nm."""
         return self._scaled_bias(self.robot.bias_forces(q, qd), self.robot.gravity(q))
 
     def _scaled_bias(
         self, bias: NDArray[np.float64], gravity: NDArray[np.float64]
     ) -> NDArray[np.float64]:
-        """``s_c C qd + s_g G`` (6,) Nm from the true ``C qd + G`` and ``G``."""
+        """``s_c C qd + s_g G`` (n,) Nm from the true ``C qd + G`` and ``G``."""
         return self.scales.coriolis * (bias - gravity) + self.scales.gravity * gravity
 
     def control_terms(
         self, x: ArrayLike
     ) -> tuple[ToolKinematics, NDArray[np.float64], NDArray[np.float64]]:
-        """:meth:`tool_kinematics` and :meth:`acceleration_terms` at state ``x`` (12,), the
+        """:meth:`tool_kinematics` and :meth:`acceleration_terms` at state ``x`` (2n,), the
         state checked once: what the safety filter reads of the model at every step.
 
         Raises:
-            ValueError: if ``x`` is not 12 finite numbers.
+            ValueError: if ``x`` is not 2n finite numbers.
         """
-        q, qd = split_state(x)
+        q, qd = split_state(x, self.robot.n_joints)
         return self.robot.checked_tool_kinematics(q, qd), *self._acceleration_terms(q, qd)
 
     def acceleration_terms(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Lower (acceleration) rows of ``f0`` and ``g0``.
 
         Returns:
-            f0_low: (6,) ``-Mh^-1 (Ch qd + Gh)``, rad/s^2.
-            g0_low: (6, 6) ``Mh^-1``, rad/s^2 per Nm.
+            f0_low: (n,) ``-Mh^-1 (Ch qd + Gh)``, rad/s^2.
+            g0_low: (n, n) ``Mh^-1``, rad/s^2 per Nm.
         """
-        return self._acceleration_terms(*split_state(x))
+        return self._acceleration_terms(*split_state(x, self.robot.n_joints))
 
     def _acceleration_terms(
         self, q: NDArray[np.float64], qd: NDArray[np.float64]
@@ -143,15 +146,15 @@ class NominalModel:
         return bias
 
     def f0(self, x: ArrayLike) -> NDArray[np.float64]:
-        """(12,) nominal drift ``[qd; -Mh^-1 (Ch qd + Gh)]``."""
-        _, qd = split_state(x)
+        """(2n,) nominal drift ``[qd; -Mh^-1 (Ch qd + Gh)]``."""
+        _, qd = split_state(x, self.robot.n_joints)
         f0_low, _ = self.acceleration_terms(x)
         return np.concatenate([qd, f0_low])
 
     def g0(self, x: ArrayLike) -> NDArray[np.float64]:
-        """(12, 6) nominal input gain ``[0; Mh^-1]``."""
+        """(2n, n) nominal input gain ``[0; Mh^-1]``."""
         _, g0_low = self.acceleration_terms(x)
-        return np.vstack([np.zeros((N_JOINTS, N_JOINTS)), g0_low])
+        return np.vstack([np.zeros((self.robot.n_joints, self.robot.n_joints)), g0_low])
 
     def tool_kinematics(self, q: ArrayLike, qd: ArrayLike) -> ToolKinematics:
         """Exact tool kinematics (the scales touch only the dynamics)."""
@@ -200,10 +203,10 @@ def model_uncertainty(
     """Ground-truth model error at ``x``, for tests, plots and the oracle filter.
 
     Returns:
-        Da: (6,) drift uncertainty ``-M^-1 (C qd + G) + Mh^-1 (Ch qd + Gh)``, rad/s^2.
-        Dm: (6, 6) input-gain uncertainty ``M^-1 - Mh^-1``, rad/s^2 per Nm.
+        Da: (n,) drift uncertainty ``-M^-1 (C qd + G) + Mh^-1 (Ch qd + Gh)``, rad/s^2.
+        Dm: (n, n) input-gain uncertainty ``M^-1 - Mh^-1``, rad/s^2 per Nm.
     """
-    q, qd = split_state(x)
+    q, qd = split_state(x, true_robot.n_joints)
     M_inv = true_robot.inverse_mass_matrix(q)
     f0_low, g0_low = nominal.acceleration_terms(x)
     Da = -M_inv @ true_robot.bias_forces(q, qd) - f0_low
@@ -213,12 +216,13 @@ def model_uncertainty(
 def model_uncertainty_along(
     true_robot: RobotModel, nominal: NominalModel, X: ArrayLike, U: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """True ``Da`` (n, 6) and ``Delta = Da + Dm u`` (n, 6) at states ``X`` (n, 12) and torques
-    ``U`` (n, 6) Nm: the ground truth that GP estimates are compared with."""
+    """True ``Da`` (k, n) and ``Delta = Da + Dm u`` (k, n) at states ``X`` (k, 2n) and torques
+    ``U`` (k, n) Nm: the ground truth that GP estimates are compared with."""
     X, U = np.asarray(X, dtype=np.float64), np.asarray(U, dtype=np.float64)
-    if X.ndim != 2 or U.shape != (len(X), N_JOINTS):
-        raise ValueError(f"X must be (n, 12) and U (n, 6), got {X.shape}, {U.shape}")
+    n = true_robot.n_joints
+    if X.ndim != 2 or X.shape[1] != 2 * n or U.shape != (len(X), n):
+        raise ValueError(f"X must be (k, {2 * n}) and U (k, {n}), got {X.shape}, {U.shape}")
     pairs = [model_uncertainty(true_robot, nominal, x) for x in X]
-    Da = np.array([da for da, _ in pairs]).reshape(len(X), N_JOINTS)
-    Delta = Da + np.einsum("nij,nj->ni", np.array([dm for _, dm in pairs]).reshape(-1, 6, 6), U)
+    Da = np.array([da for da, _ in pairs]).reshape(len(X), n)
+    Delta = Da + np.einsum("kij,kj->ki", np.array([dm for _, dm in pairs]).reshape(-1, n, n), U)
     return Da, Delta

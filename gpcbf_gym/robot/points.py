@@ -6,11 +6,13 @@ frame's coordinates) and carries a radius ``rho``: the pair barrier with a spher
     b(q) = ||p(q) - p_o||^2 - (r + rho)^2,
 
 the tool's barrier with the obstacle inflated by ``rho`` (``gpcbf_gym.barrier``), so each (point,
-obstacle) pair is one row in the filter and in the planner. ``rho = 0`` at the flange is the tool
-point of the paper. The UR3's points (:data:`UR3_CONTROL_POINTS`) are placed on the links of the
-example-robot-data URDF; their radii cover the link's tube (UR3 datasheet: 64 mm wrists, 90 mm
-elbow housing). Several points on one link sample it: between two points a link can come closer
-than ``rho`` to an obstacle, by at most the sagitta of the gap.
+obstacle) pair is one row in the filter and in the planner. ``rho = 0`` at the tool frame's
+origin is the tool point of the paper. Each arm names its points in its
+:class:`~gpcbf_gym.robot.RobotSpec` (``control_points``); the UR3's points
+(:data:`UR3_CONTROL_POINTS`) are placed on the links of the example-robot-data URDF; their radii
+cover the link's tube (UR3 datasheet: 64 mm wrists, 90 mm elbow housing). Several points on one link
+sample it: between two points a link can come closer than ``rho`` to an obstacle, by at most the
+sagitta of the gap.
 """
 
 from __future__ import annotations
@@ -73,17 +75,23 @@ UR3_CONTROL_POINTS: dict[str, ControlPoint] = {
 the elbow housing and the upper arm's middle."""
 
 
-def control_points_from(spec: Any) -> tuple[ControlPoint, ...]:
-    """Control points from names of :data:`UR3_CONTROL_POINTS`, ``ControlPoint`` objects or
-    mappings of its fields (``{"name": ..., "frame": ..., "offset": [...], "radius": ...}``);
-    ``None`` is the tool alone.
+def control_points_from(spec: Any, robot: Any = None) -> tuple[ControlPoint, ...]:
+    """Control points from names of ``robot``'s points (a :class:`~gpcbf_gym.robot.RobotSpec`;
+    default the UR3's, :data:`UR3_CONTROL_POINTS`), ``ControlPoint`` objects or mappings of its
+    fields (``{"name": ..., "frame": ..., "offset": [...], "radius": ...}``); ``None`` is the
+    tool alone.
 
     Raises:
         ValueError: naming the item, for an unknown name, a bad mapping, a repeated name or an
             empty list.
     """
+    if robot is None:
+        named, tool = UR3_CONTROL_POINTS, TOOL_POINT
+    else:
+        named = {point.name: point for point in robot.control_points}
+        tool = robot.tool_point
     if spec is None:
-        return (TOOL_POINT,)
+        return (tool,)
     if isinstance(spec, str | ControlPoint | Mapping) or not isinstance(spec, Sequence):
         raise ValueError(f"control_points must be a list, got {spec!r}")
     points = []
@@ -91,12 +99,11 @@ def control_points_from(spec: Any) -> tuple[ControlPoint, ...]:
         if isinstance(item, ControlPoint):
             points.append(item)
         elif isinstance(item, str):
-            if item not in UR3_CONTROL_POINTS:
+            if item not in named:
                 raise ValueError(
-                    f"control_points[{i}]: unknown point {item!r}; named points: "
-                    f"{sorted(UR3_CONTROL_POINTS)}"
+                    f"control_points[{i}]: unknown point {item!r}; named points: {sorted(named)}"
                 )
-            points.append(UR3_CONTROL_POINTS[item])
+            points.append(named[item])
         elif isinstance(item, Mapping):
             try:
                 points.append(ControlPoint(**dict(item)))
@@ -110,9 +117,13 @@ def control_points_from(spec: Any) -> tuple[ControlPoint, ...]:
     return tuple(points)
 
 
-def beyond_tool(points: Sequence[ControlPoint] | None) -> tuple[ControlPoint, ...] | None:
-    """``points`` as a tuple, or None when they are the tool point alone (or None): the form the
-    filter, the planner and the tasks take, None meaning the model's own ``tool_kinematics``."""
-    if points is None or tuple(points) == (TOOL_POINT,):
+def beyond_tool(
+    points: Sequence[ControlPoint] | None, robot: Any = None
+) -> tuple[ControlPoint, ...] | None:
+    """``points`` as a tuple, or None when they are ``robot``'s tool point alone (default the
+    UR3's; or None): the form the filter, the planner and the tasks take, None meaning the
+    model's own ``tool_kinematics``."""
+    tool = TOOL_POINT if robot is None else robot.tool_point
+    if points is None or tuple(points) == (tool,):
         return None
     return tuple(points)

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 
 from gpcbf_gym.robot._validate import nonnegative, positive
-from gpcbf_gym.robot.limits import N_JOINTS, TORQUE_LIMITS
 
 QP_SOLVERS = ("daqp", "cvxpy")
 """QP backends: DAQP on the epigraph form (fast), cvxpy (the reference formulation)."""
@@ -39,12 +38,13 @@ class FilterConfig:
         k2: gain of ``a2(s) = k2 s`` in ``psi2 = psi1_dot + k2 psi1``, 1/s (paper: 30).
         k_delta: confidence multiplier of the GP bounds (paper: ``k_delta``; default 2).
         cost: ``"plain"`` or ``"inverse_inertia"`` (see :data:`COST_METRICS`).
-        torque_limits: (6,) box ``|u| <= torque_limits``, Nm.
+        torque_limits: (n,) box ``|u| <= torque_limits``, Nm; None (default): the arm's (the
+            model's :class:`~gpcbf_gym.robot.RobotSpec`, or the env's under the wrapper).
         slack_weight: weight ``w_s`` of the slack penalty ``w_s (sum(s) + ||s||^2)`` in the
             relaxed QP (exact: no slack while the hard QP is feasible).
         tolerance: row margin accepted as satisfied, m^2/s^2 (solver accuracy).
         qp_solver: ``"daqp"`` (fast, default) or ``"cvxpy"`` (the reference formulation).
-        joint_speed_limits: (6,) rad/s: add two sampled-data rows per joint keeping
+        joint_speed_limits: (n,) rad/s: add two sampled-data rows per joint keeping
             ``|qd_j| <= joint_speed_limits[j]`` (see ``hocbf.py``; the filter then needs the
             control period); ``None`` (default, the paper's filter): no speed rows.
             :data:`~gpcbf_gym.robot.VELOCITY_LIMITS` are the UR3's.
@@ -93,7 +93,7 @@ class FilterConfig:
     k2: float = 30.0
     k_delta: float = 2.0
     cost: str = "inverse_inertia"
-    torque_limits: tuple[float, ...] = field(default=tuple(float(v) for v in TORQUE_LIMITS))
+    torque_limits: tuple[float, ...] | None = None
     slack_weight: float = 1e6
     tolerance: float = 1e-7
     qp_solver: str = "daqp"
@@ -176,30 +176,33 @@ class FilterConfig:
             object.__setattr__(self, name, bool(value))
         if self.cost not in COST_METRICS:
             raise ValueError(f"FilterConfig.cost must be one of {COST_METRICS}, got {self.cost!r}")
-        limits = np.asarray(self.torque_limits, dtype=np.float64)
-        if limits.shape != (N_JOINTS,) or not np.all(np.isfinite(limits)) or np.any(limits <= 0):
-            raise ValueError(
-                f"FilterConfig.torque_limits must be 6 finite numbers > 0, got {self.torque_limits}"
-            )
-        object.__setattr__(self, "torque_limits", tuple(float(v) for v in limits))
+        for name in ("torque_limits", "joint_speed_limits"):
+            object.__setattr__(self, name, _per_joint(name, getattr(self, name)))
         if not isinstance(self.sampled_data, bool | np.bool_):
             raise ValueError(f"FilterConfig.sampled_data must be a bool, got {self.sampled_data!r}")
         if not (np.isfinite(self.speed_decay) and 0.0 < self.speed_decay <= 1.0):
             raise ValueError(f"FilterConfig.speed_decay must be in (0, 1], got {self.speed_decay}")
-        if self.joint_speed_limits is not None:
-            speeds = np.asarray(self.joint_speed_limits, dtype=np.float64)
-            valid = speeds.shape == (N_JOINTS,) and np.all(np.isfinite(speeds))
-            if not valid or np.any(speeds <= 0):
-                raise ValueError(
-                    "FilterConfig.joint_speed_limits must be None or 6 finite numbers > 0, "
-                    f"got {self.joint_speed_limits}"
-                )
-            object.__setattr__(self, "joint_speed_limits", tuple(float(v) for v in speeds))
+
+
+def _per_joint(name: str, values: Any) -> tuple[float, ...] | None:
+    """``values`` (one number per joint, each finite and > 0) as a tuple; None stays None.
+
+    Raises:
+        ValueError: naming ``FilterConfig.<name>``, for anything else.
+    """
+    if values is None:
+        return None
+    array = np.asarray(values, dtype=np.float64)
+    if not (array.ndim == 1 and array.size and np.all(np.isfinite(array)) and np.all(array > 0)):
+        raise ValueError(
+            f"FilterConfig.{name} must be None or finite numbers > 0 (one per joint), got {values}"
+        )
+    return tuple(float(v) for v in array)
 
 
 def _plain(key: str, value: Any, default: Any) -> Any:
     """``value`` converted to the kind of the field's default (:meth:`FilterConfig.from_dict`)."""
-    nullable = key in ("joint_speed_limits", "time_budget_s")
+    nullable = key in ("joint_speed_limits", "time_budget_s", "torque_limits")
     if nullable and (value is None or str(value).lower() in ("none", "null")):
         return None
     if isinstance(default, bool):
@@ -215,7 +218,7 @@ def _plain(key: str, value: Any, default: Any) -> Any:
         if number != int(number):
             raise ValueError(f"expected an integer, got {value!r}")
         return int(number)
-    if isinstance(default, tuple) or key == "joint_speed_limits":
+    if isinstance(default, tuple) or key in ("joint_speed_limits", "torque_limits"):
         if isinstance(value, str | bytes) or not isinstance(value, list | tuple | np.ndarray):
             raise ValueError(f"expected a list of numbers, got {value!r}")
         return tuple(_number(v) for v in value)

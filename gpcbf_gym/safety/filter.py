@@ -94,7 +94,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.robot._validate import as_vector, positive
-from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.safety.bounds import ScreenTerms, UncertaintySource
 from gpcbf_gym.safety.certificate import FeasibilityCertificate, certify
@@ -115,7 +114,7 @@ class SafetyReport:
 
     Attributes:
         mode: the uncertainty source's mode (``nominal``, ``gp``, ``oracle``).
-        u_nominal, u_safe: (6,) torques.
+        u_nominal, u_safe: (n,) torques, Nm.
         intervened: whether ``u_safe`` differs from ``u_nominal``.
         b: (k,) barrier values of the ``k`` obstacles, m^2. psi1: (k,) ``bd + k1 b``, m^2/s.
         margin: (r,) row values at ``u_safe`` (>= 0 when the row holds; with the exact cone
@@ -132,9 +131,9 @@ class SafetyReport:
             posterior and the error bounds of every row form built), ``assembly_s`` (the rows'
             arithmetic), ``qp_s`` (solves, polish, certificate and checks, without the row
             forms built meanwhile), ``other_s`` (input checks, the final margins).
-        sig_a: (6,) drift GP std at ``x`` (gp mode), else None.
-        sig_d: (6, 6) total GP std at the query points (interval GP), else None.
-        sig_dm: (6, 6) posterior std of ``Dm`` (affine GP), rad/s^2 per Nm, else None.
+        sig_a: (n,) drift GP std at ``x`` (gp mode), else None.
+        sig_d: (n, n) total GP std at the query points (interval GP), else None.
+        sig_dm: (n, n) posterior std of ``Dm`` (affine GP), rad/s^2 per Nm, else None.
         certificate: when the first hard QP was not accepted, the feasibility certificate
             (:meth:`FeasibilityCertificate.as_dict`: ``lower``/``upper`` bounds on the best
             worst scaled row in the box, ``infeasible``, ``method``, ``point``, ``weights``);
@@ -238,7 +237,9 @@ class GPHOCBFFilter:
         )
         self._observed = 0
         self._after_qp = False  # the last call's QP changed the torque
-        self.limits = np.asarray(self.config.torque_limits)
+        self.limits = _torque_limits(self.config, model)
+        """(n,) the torque box, Nm (``config.torque_limits``, else the model's arm's)."""
+        self.n_joints = len(self.limits)
         weight = self.config.slack_weight
         self.qp: QPBackend = QP_BACKENDS[self.config.qp_solver](weight)
         other = next(name for name in QP_BACKENDS if name != self.config.qp_solver)
@@ -246,6 +247,11 @@ class GPHOCBFFilter:
         self.obstacles = tuple(obstacles)
         speeds = self.config.joint_speed_limits
         self._speed_limits = None if speeds is None else np.asarray(speeds)
+        if speeds is not None and len(speeds) != self.n_joints:
+            raise ValueError(
+                f"FilterConfig.joint_speed_limits has {len(speeds)} numbers for {self.n_joints} "
+                "joints"
+            )
         if speeds is not None and control_dt is None:
             raise ValueError("joint_speed_limits need the control period: pass control_dt")
         self.control_dt = 0.0 if control_dt is None else positive("control_dt", control_dt)
@@ -296,8 +302,8 @@ class GPHOCBFFilter:
         return bool(getattr(self.uncertainty, "learns_online", False))
 
     def observe(self, x: ArrayLike, u: ArrayLike, qdd: ArrayLike) -> None:
-        """Learn from one control period: at state ``x`` (12,) the torque ``u`` (6,) Nm was
-        held and the joints accelerated by ``qdd`` (6,) rad/s^2 (measured: the change of the
+        """Learn from one control period: at state ``x`` (2n,) the torque ``u`` (n,) Nm was
+        held and the joints accelerated by ``qdd`` (n,) rad/s^2 (measured: the change of the
         joint speeds over the period divided by it, as encoders give it). Every
         ``online_stride``-th call adds the model error ``qdd - f0_low(x) - g0_low(x) u`` to the
         source's window (``gpcbf_gym/learning/conditioning.py``); a no-op if the filter does not
@@ -306,9 +312,10 @@ class GPHOCBFFilter:
         Raises:
             ValueError: naming the argument, for a misshapen or non-finite one.
         """
-        x = as_vector("x", x, 2 * N_JOINTS)
-        u = as_vector("u", u, N_JOINTS)
-        qdd = as_vector("qdd", qdd, N_JOINTS)
+        n = self.n_joints
+        x = as_vector("x", x, 2 * n)
+        u = as_vector("u", u, n)
+        qdd = as_vector("qdd", qdd, n)
         if not self.learns_online:
             return
         self._observed += 1
@@ -341,7 +348,7 @@ class GPHOCBFFilter:
         centre: NDArray[np.float64] | None = None,
         gradient: bool = False,
     ) -> HOCBFRows:
-        """The constraint rows at ``x`` (12,), the input-gain bound centred at ``centre`` (6,)
+        """The constraint rows at ``x`` (2n,), the input-gain bound centred at ``centre`` (n,)
         Nm (``gradient``: on the exact cone's tangent there) if the uncertainty source can, else
         at zero."""
         can = getattr(self.uncertainty, "centres", False)
@@ -443,7 +450,7 @@ class GPHOCBFFilter:
         return u, report
 
     def filter(self, x: ArrayLike, u_nom: ArrayLike) -> tuple[NDArray[np.float64], SafetyReport]:
-        """Safe torque (6,) Nm for state ``x`` (12,) and nominal torque ``u_nom`` (6,) Nm.
+        """Safe torque (n,) Nm for state ``x`` (2n,) and nominal torque ``u_nom`` (n,) Nm.
 
         Raises:
             ValueError: if ``x`` or ``u_nom`` has the wrong shape or is not finite.
@@ -452,8 +459,8 @@ class GPHOCBFFilter:
         spent = self._spent
         for name in spent:
             spent[name] = 0.0
-        x = as_vector("x", x, 2 * N_JOINTS)
-        u_nom = as_vector("u_nom", u_nom, N_JOINTS)
+        x = as_vector("x", x, 2 * self.n_joints)
+        u_nom = as_vector("u_nom", u_nom, self.n_joints)
         centred = self.config.bound_centre == "nominal" and bool(
             getattr(self.uncertainty, "centres", False)
         )
@@ -590,9 +597,9 @@ class GPHOCBFFilter:
         )
 
     def _cost_weight(self, rows: HOCBFRows) -> NDArray[np.float64]:
-        """``W`` (6, 6): identity, or the symmetrised ``Mh^-1`` normalised to unit norm."""
+        """``W`` (n, n): identity, or the symmetrised ``Mh^-1`` normalised to unit norm."""
         if self.config.cost == "plain":
-            return np.eye(N_JOINTS)
+            return np.eye(self.n_joints)
         W = rows.g0_low / np.linalg.norm(rows.g0_low)
         return np.asarray(0.5 * (W + W.T))
 
@@ -654,15 +661,15 @@ class GPHOCBFFilter:
         return np.clip(np.asarray(u, dtype=np.float64), -self.limits, self.limits)
 
     def fallback(self, rows: HOCBFRows) -> NDArray[np.float64]:
-        """Torque (6,) Nm that maximises the worst scaled row inside the box (the
+        """Torque (n,) Nm that maximises the worst scaled row inside the box (the
         certificate's point); for one row ``c + g^T u - rho^T |u|``, separable in ``u``, it is
         ``u_j = u_max,j sign(g_j)`` where ``|g_j| > rho_j`` and ``u_j = 0`` elsewhere."""
         problem = RobustQP(
             rows.c,
             rows.G,
             rows.rho,
-            np.eye(N_JOINTS),
-            np.zeros(N_JOINTS),
+            np.eye(self.n_joints),
+            np.zeros(self.n_joints),
             self.limits,
             rows.centre,
         )
@@ -705,3 +712,29 @@ def _closest_feasible_on_segment(
 
 def _finite(u: Any) -> bool:
     return u is not None and bool(np.all(np.isfinite(u)))
+
+
+def _torque_limits(config: FilterConfig, model: ControlModel) -> NDArray[np.float64]:
+    """(n,) the filter's torque box, Nm: ``config.torque_limits``, else the torque limits of the
+    model's arm (``model.robot.spec``, a :class:`~gpcbf_gym.robot.NominalModel`'s).
+
+    Raises:
+        ValueError: if neither gives limits, or they do not match the model's joint count.
+    """
+    robot = getattr(model, "robot", None)
+    spec = getattr(robot, "spec", None)
+    if config.torque_limits is not None:
+        limits = np.asarray(config.torque_limits, dtype=np.float64)
+    elif spec is not None:
+        limits = spec.torque_limit_array
+    else:
+        raise ValueError(
+            f"FilterConfig.torque_limits is None and the model ({type(model).__name__}) has no "
+            "robot spec to take them from: give the torque limits"
+        )
+    if spec is not None and len(limits) != spec.n_joints:
+        raise ValueError(
+            f"FilterConfig.torque_limits has {len(limits)} numbers for the {spec.n_joints} "
+            f"joints of {spec.name}"
+        )
+    return limits

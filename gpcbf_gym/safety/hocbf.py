@@ -197,7 +197,8 @@ def model_rows(
         TypeError: ``points`` with a model that has no ``points_kinematics``.
     """
     start = time.perf_counter()
-    q, qd = x[:6], x[6:]
+    n = len(x) // 2
+    q, qd = x[:n], x[n:]
     combined = getattr(model, "control_terms", None)  # one call, the state checked once
     if points is None and combined is not None:
         kinematics, f0_low, g0_low = combined(x)
@@ -227,7 +228,7 @@ def model_rows(
     else:
         c_model = h + A @ f0_low + (k1 + k2) * bd + k1 * k2 * b
     if speed_limits is not None:
-        step = control_dt * np.eye(6)
+        step = control_dt * np.eye(len(qd))
         A_speed = np.vstack([-step, step])
         headroom = np.concatenate([speed_limits - qd, speed_limits + qd])
         c_speed = speed_decay * headroom + A_speed @ f0_low

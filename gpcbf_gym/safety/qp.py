@@ -1,7 +1,7 @@
 """The filter's QP, its well-scaled form, and two solvers for it: cvxpy (the readable reference)
 and DAQP (the hot path).
 
-For ``k`` rows and a positive definite cost weight ``W`` (6, 6), :class:`RobustQP` is
+For ``k`` rows and a positive definite cost weight ``W`` (n, n), :class:`RobustQP` is
 
     hard:     min (u - u_nom)^T W (u - u_nom)
               s.t. c + G u - rho |u - u_c| >= 0,  |u| <= u_max
@@ -34,15 +34,13 @@ exact afterwards by :func:`~gpcbf_gym.safety.kkt.polish`, for both backends.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol
 
 import cvxpy as cp
 import daqp
 import numpy as np
 from numpy.typing import NDArray
-
-from gpcbf_gym.robot.limits import N_JOINTS
 
 _INF = 1e30
 _CLARABEL_TOLERANCES = {"tol_gap_abs": 1e-11, "tol_gap_rel": 1e-11, "tol_feas": 1e-11}
@@ -57,11 +55,11 @@ class RobustQP:
     """One filter QP (see the module docstring), in the rows' own units.
 
     Attributes:
-        c: (k,) constant part of the rows. G: (k, 6) linear part, per Nm. rho: (k, 6) robust part
+        c: (k,) constant part of the rows. G: (k, n) linear part, per Nm. rho: (k, n) robust part
             (>= 0), per Nm.
-        W: (6, 6) positive definite cost weight. u_nom: (6,) nominal torque, Nm.
-        limits: (6,) box ``|u| <= limits``, Nm.
-        centre: (6,) ``u_c``, Nm, inside the box; None: zero.
+        W: (n, n) positive definite cost weight. u_nom: (n,) nominal torque, Nm.
+        limits: (n,) box ``|u| <= limits``, Nm.
+        centre: (n,) ``u_c``, Nm, inside the box; None: zero.
     """
 
     c: NDArray[np.float64]
@@ -73,12 +71,12 @@ class RobustQP:
     centre: NDArray[np.float64] | None = None
 
     def margin(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(k,) row values ``c + G u - rho |u - u_c|`` at torque ``u`` (6,) Nm."""
+        """(k,) row values ``c + G u - rho |u - u_c|`` at torque ``u`` (n,) Nm."""
         return self.c + self.G @ u - self.rho @ np.abs(u - self.u_c)
 
     @property
     def u_c(self) -> NDArray[np.float64]:
-        """(6,) the centre of the robust part, Nm."""
+        """(n,) the centre of the robust part, Nm."""
         return np.zeros(len(self.limits)) if self.centre is None else self.centre
 
     @property
@@ -94,11 +92,11 @@ class ScaledQP:
     """:class:`RobustQP` in box units (see :func:`scale`); ``|v| <= 1``.
 
     Attributes:
-        c: (k,) ``c_i / r_i``. G: (k, 6) ``G_ij u_max_j / r_i``. rho: (k, 6) likewise.
-        H: (6, 6) cost Hessian ``2 D W D / (||D W D|| sigma)``. f: (6,) linear term
-            ``-H v_nom``. v_nom: (6,) ``u_nom / u_max``.
-        row_scales: (k,) ``r``. limits: (6,) ``u_max``, Nm.
-        v_c: (6,) the robust part's centre ``u_c / u_max`` (``|v_c| <= 1``).
+        c: (k,) ``c_i / r_i``. G: (k, n) ``G_ij u_max_j / r_i``. rho: (k, n) likewise.
+        H: (n, n) cost Hessian ``2 D W D / (||D W D|| sigma)``. f: (n,) linear term
+            ``-H v_nom``. v_nom: (n,) ``u_nom / u_max``.
+        row_scales: (k,) ``r``. limits: (n,) ``u_max``, Nm.
+        v_c: (n,) the robust part's centre ``u_c / u_max`` (``|v_c| <= 1``).
     """
 
     c: NDArray[np.float64]
@@ -109,10 +107,10 @@ class ScaledQP:
     v_nom: NDArray[np.float64]
     row_scales: NDArray[np.float64]
     limits: NDArray[np.float64]
-    v_c: NDArray[np.float64] = field(default_factory=lambda: np.zeros(N_JOINTS))
+    v_c: NDArray[np.float64]
 
     def margin(self, v: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(k,) scaled row values at ``v`` (6,)."""
+        """(k,) scaled row values at ``v`` (n,)."""
         return self.c + self.G @ v - self.rho @ np.abs(v - self.v_c)
 
 
@@ -138,7 +136,7 @@ def scale(problem: RobustQP) -> ScaledQP:
 
 @dataclass(frozen=True)
 class QPResult:
-    """A backend's answer: ``u`` (6,) Nm, None when the solver found none; ``status`` its own
+    """A backend's answer: ``u`` (n,) Nm, None when the solver found none; ``status`` its own
     word; ``slack`` (k,) in the rows' units (relaxed QP only)."""
 
     u: NDArray[np.float64] | None
@@ -163,13 +161,13 @@ class CvxpyQP:
 
     def __init__(self, slack_weight: float) -> None:
         self.slack_weight = slack_weight
-        self._problems: dict[int, _CvxpyProblems] = {}
+        self._problems: dict[tuple[int, int], _CvxpyProblems] = {}
 
     def solve(self, problem: ScaledQP, relaxed: bool) -> QPResult:
-        k = len(problem.c)
-        if k not in self._problems:
-            self._problems[k] = _CvxpyProblems(k, self.slack_weight)
-        problems = self._problems[k]
+        shape = problem.G.shape  # (rows, joints): one problem per shape
+        if shape not in self._problems:
+            self._problems[shape] = _CvxpyProblems(shape[0], shape[1], self.slack_weight)
+        problems = self._problems[shape]
         L = np.linalg.cholesky(0.5 * problem.H).T  # H / 2 = L^T L (DPP: no quad_form of a
         # Parameter); no constant term, so a large v_nom adds no large number to the cost
         problems.L.value, problems.f.value = L, problem.f
@@ -195,15 +193,16 @@ class CvxpyQP:
 
 
 class _CvxpyProblems:
-    def __init__(self, n_rows: int, slack_weight: float) -> None:
-        self.v = cp.Variable(N_JOINTS)
+    def __init__(self, n_rows: int, n_joints: int, slack_weight: float) -> None:
+        n = n_joints
+        self.v = cp.Variable(n)
         self.slack = cp.Variable(n_rows, nonneg=True)
-        self.L = cp.Parameter((N_JOINTS, N_JOINTS))  # cost factor: H / 2 = L^T L
-        self.f = cp.Parameter(N_JOINTS)  # linear term
+        self.L = cp.Parameter((n, n))  # cost factor: H / 2 = L^T L
+        self.f = cp.Parameter(n)  # linear term
         self.c = cp.Parameter(n_rows)
-        self.G = cp.Parameter((n_rows, N_JOINTS))
-        self.rho = cp.Parameter((n_rows, N_JOINTS), nonneg=True)
-        self.v_c = cp.Parameter(N_JOINTS)  # centre of the robust part
+        self.G = cp.Parameter((n_rows, n))
+        self.rho = cp.Parameter((n_rows, n), nonneg=True)
+        self.v_c = cp.Parameter(n)  # centre of the robust part
         cost = cp.sum_squares(self.L @ self.v) + self.f @ self.v  # 0.5 v^T H v + f^T v
         row = self.c + self.G @ self.v - self.rho @ cp.abs(self.v - self.v_c)
         box = [self.v <= 1.0, self.v >= -1.0]
@@ -223,7 +222,7 @@ class DaqpQP:
         self.slack_weight = slack_weight
 
     def solve(self, problem: ScaledQP, relaxed: bool) -> QPResult:
-        k, n = len(problem.c), N_JOINTS
+        k, n = problem.G.shape
         robust = np.flatnonzero(np.any(problem.rho > 0.0, axis=0))  # joints that need t_j
         n_t, n_slack = len(robust), (k if relaxed else 0)
         n_var = n + n_t + n_slack
@@ -238,7 +237,7 @@ class DaqpQP:
         A[:k, :n], A[:k, n : n + n_t] = problem.G, -problem.rho[:, robust]
         if relaxed:
             A[:k, n + n_t :] = np.eye(k)
-        picks = np.eye(n)[robust]  # (n_t, 6): v_j for the robust joints
+        picks = np.eye(n)[robust]  # (n_t, n): v_j for the robust joints
         A[k : k + n_t, :n], A[k : k + n_t, n : n + n_t] = -picks, np.eye(n_t)
         A[k + n_t :, :n], A[k + n_t :, n : n + n_t] = picks, np.eye(n_t)
         v_c = problem.v_c[robust]  # t >= |v - v_c|: t - v >= -v_c, t + v >= v_c

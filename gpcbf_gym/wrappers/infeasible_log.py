@@ -52,7 +52,8 @@ class RecordInfeasible(gym.Wrapper[Any, Any, Any, Any]):
         return self.env.reset(**kwargs)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        x = np.array(getattr(self.env.unwrapped, "state", np.full(12, np.nan)), dtype=np.float64)
+        n = int(np.prod(self.env.unwrapped.action_space.shape or (0,)))
+        x = np.array(getattr(self.env.unwrapped, "state", np.full(2 * n, np.nan)), dtype=np.float64)
         observation, reward, terminated, truncated, info = self.env.step(action)
         safety = info.get("safety")
         if isinstance(safety, dict) and not safety.get("feasible", True):

@@ -47,9 +47,8 @@ from gpcbf_gym.agents.velocity_command import (
     VelocityCommandTracker,
     VelocityShield,
 )
-from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.robot._validate import nonnegative
-from gpcbf_gym.robot.limits import N_JOINTS
+from gpcbf_gym.robot.arms import UR3
 from gpcbf_gym.wrappers.safety_filter import (
     find_safety_filter,
     scene_obstacles,
@@ -94,7 +93,7 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         control_dt = getattr(base, "control_dt", None)
         if control_dt is None:
             raise TypeError(
-                "JointVelocityAction needs an env with a control_dt (a UR3 obstacle env)"
+                "JointVelocityAction needs an env with a control_dt (an arm obstacle env)"
             )
         self.velocity_shield = (
             has_safety_filter(env) if velocity_shield is None else velocity_shield
@@ -103,7 +102,7 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         if self.velocity_shield:
             if not (hasattr(base, "nominal_model") and hasattr(base, "obstacle")):
                 raise TypeError(
-                    "velocity_shield needs a UR3 obstacle env (nominal_model, obstacle)"
+                    "velocity_shield needs an arm obstacle env (nominal_model, obstacle)"
                 )
             robot = base.nominal_model.robot
             shield = VelocityShield(
@@ -120,14 +119,16 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
             raise ValueError(
                 "shield_escape > 0 needs the velocity shield (the escape is the shield's)"
             )
-        self.tracker = VelocityCommandTracker(self.config, float(control_dt), shield)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(N_JOINTS,), dtype=np.float32)
+        arm = getattr(base, "arm", UR3)
+        self.tracker = VelocityCommandTracker(self.config, float(control_dt), shield, arm)
+        self.n_joints = arm.n_joints
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.n_joints,), dtype=np.float32)
         self._observation: NDArray[np.float64] | None = None
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         observation, info = self.env.reset(**kwargs)
         self._observation = np.asarray(observation, dtype=np.float64)
-        self.tracker.reset(self._observation[ObservationLayout.q])
+        self.tracker.reset(self._observation[self.tracker.layout.q])
         if self.tracker.shield is not None:  # Reach draws its obstacle per episode
             self.tracker.shield.obstacles = scene_obstacles(self.env.unwrapped)
         return observation, info
@@ -136,14 +137,14 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         if self._observation is None:
             raise RuntimeError("call reset() before step()")
         command = np.asarray(action, dtype=np.float64)
-        if command.shape != (N_JOINTS,) or not np.all(np.isfinite(command)):
-            raise ValueError(f"action must be 6 finite numbers, got {action!r}")
+        if command.shape != (self.n_joints,) or not np.all(np.isfinite(command)):
+            raise ValueError(f"action must be {self.n_joints} finite numbers, got {action!r}")
         total = 0.0
         cost = 0.0
         cost_steps = 0
         count = 0
         shielded, infeasible, escapes, largest = 0, 0, 0, 0.0
-        executed = np.zeros(N_JOINTS)
+        executed = np.zeros(self.n_joints)
         while count < self.config.action_repeat:
             count += 1
             torque = self.tracker.action(self._observation, command)

@@ -24,7 +24,6 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from gpcbf_gym.agents.residual import ResidualConfig
-from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.types import PolicyPredictor
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
 from gpcbf_gym.wrappers.safety_filter import find_wrapper
@@ -49,11 +48,14 @@ class ResidualAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         base: PolicyPredictor | None = None,
     ) -> None:
         super().__init__(env)
-        if find_wrapper(env, JointVelocityAction) is None:
+        inner = find_wrapper(env, JointVelocityAction)
+        if inner is None:
             raise TypeError("ResidualAction goes outside a JointVelocityAction")
         self.config = config if config is not None else ResidualConfig()
-        self.base = base if base is not None else self.config.base()
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(N_JOINTS,), dtype=np.float32)
+        self.arm = inner.tracker.arm
+        self.n_joints = self.arm.n_joints
+        self.base = base if base is not None else self.config.base(self.arm)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.n_joints,), dtype=np.float32)
         self._observation: NDArray[np.float32] | None = None
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
@@ -65,12 +67,12 @@ class ResidualAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         if self._observation is None:
             raise RuntimeError("call reset() before step()")
         residual = np.asarray(action, dtype=np.float64)
-        if residual.shape != (N_JOINTS,) or not np.all(np.isfinite(residual)):
-            raise ValueError(f"action must be 6 finite numbers, got {action!r}")
+        if residual.shape != (self.n_joints,) or not np.all(np.isfinite(residual)):
+            raise ValueError(f"action must be {self.n_joints} finite numbers, got {action!r}")
         # the base sees the observation as the agent does (float32, as the env returns it)
         base, _ = self.base.predict(self._observation)
-        base = np.asarray(base, dtype=np.float32).reshape(N_JOINTS)
-        command, weight = self.config.command(self._observation, base, residual)
+        base = np.asarray(base, dtype=np.float32).reshape(self.n_joints)
+        command, weight = self.config.command(self._observation, base, residual, self.arm)
         observation, reward, terminated, truncated, info = self.env.step(command)
         self._observation = np.asarray(observation, dtype=np.float32)
         extra = {"base_command": base, "joint_command": command, "residual_weight": float(weight)}

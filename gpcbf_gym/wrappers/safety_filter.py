@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, SupportsFloat, TypeVar
 
@@ -38,7 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.barrier import Sphere
-from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
+from gpcbf_gym.envs.arm_obstacle_env import ArmObstacleEnv
 from gpcbf_gym.learning.model_file import load_uncertainty
 from gpcbf_gym.learning.uncertainty import (
     NominalUncertainty,
@@ -46,7 +47,6 @@ from gpcbf_gym.learning.uncertainty import (
     UncertaintySource,
 )
 from gpcbf_gym.robot._validate import as_vector
-from gpcbf_gym.robot.limits import N_JOINTS
 from gpcbf_gym.robot.points import ControlPoint, beyond_tool
 from gpcbf_gym.robot.scaling import TorqueScaling
 from gpcbf_gym.safety.config import FilterConfig
@@ -79,7 +79,7 @@ def _base(env: gym.Env[Any, Any]) -> FilterableEnv:
     missing = [name for name in _NEEDED if not hasattr(base, name)]
     if missing:
         raise TypeError(
-            f"SafetyFilter needs an env exposing {_NEEDED} (e.g. UR3ObstacleEnv); "
+            f"SafetyFilter needs an env exposing {_NEEDED} (e.g. ArmObstacleEnv); "
             f"{type(base).__name__} lacks {missing}"
         )
     return base  # type: ignore[return-value]
@@ -103,7 +103,7 @@ def uncertainty_for(
         if mode != "gp":
             raise ValueError(f"mode={mode!r} takes no uncertainty model, got {uncertainty!r}")
         loaded: UncertaintySource = load_uncertainty(Path(uncertainty))
-        return loaded
+        return _same_arm(loaded, base, f"the model in {uncertainty}")
     if mode == "gp":
         if uncertainty is None:
             raise ValueError("mode='gp' needs an uncertainty model (see make_gp_filter)")
@@ -112,21 +112,34 @@ def uncertainty_for(
                 "uncertainty must be an uncertainty source, or a path to a model file, got "
                 f"{type(uncertainty).__name__}"
             )
-        return uncertainty
+        return _same_arm(uncertainty, base, "the uncertainty model")
     if uncertainty is not None:
         raise ValueError(f"mode={mode!r} takes no uncertainty model")
     if mode == "oracle":
-        if not isinstance(base, UR3ObstacleEnv):
-            raise TypeError("mode='oracle' reads the true model of a UR3ObstacleEnv")
+        if not isinstance(base, ArmObstacleEnv):
+            raise TypeError("mode='oracle' reads the true model of an ArmObstacleEnv")
         return OracleUncertainty(base.true_model, base.nominal_model)
     return NominalUncertainty()
 
 
+def _same_arm(source: UncertaintySource, base: Any, what: str) -> UncertaintySource:
+    """``source`` if it was fitted on the env's arm (its ``robot`` name), else a ValueError: a
+    GP of one arm's model error says nothing about another's."""
+    fitted = getattr(source, "robot", None)
+    arm = getattr(base, "arm", None)
+    if fitted is not None and arm is not None and fitted != arm.name:
+        raise ValueError(
+            f"{what} was fitted on the {fitted!r} arm; this env is the {arm.name!r}: fit one "
+            f"on it (gpcbf-train --robot {arm.name})"
+        )
+    return source
+
+
 class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
-    """Filter the upstream action of a UR3 obstacle environment through the GP-HOCBF QP.
+    """Filter the upstream action of an arm obstacle environment (any arm) through the GP-HOCBF QP.
 
     Args:
-        env: a (possibly wrapped) :class:`UR3ObstacleEnv`.
+        env: a (possibly wrapped) :class:`ArmObstacleEnv`.
         mode: ``"nominal"``, ``"gp"`` or ``"oracle"``.
         uncertainty: the GP model for ``mode="gp"``, or the path of its file.
         config: filter gains and options, or a mapping of them (module docstring).
@@ -153,6 +166,11 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         base = _base(env)
         self._plant = base  # what the filter reads; the unwrapped env does not change
         self.mode = mode
+        scaling = getattr(base, "torque_scaling", None)
+        self._scaling = scaling if scaling is not None else TorqueScaling(base.torque_limits)
+        config = config if config is not None else FilterConfig()
+        if config.torque_limits is None:  # the env's box: the one its actions are scaled by
+            config = replace(config, torque_limits=tuple(float(v) for v in self._scaling.limits))
         self.filter = GPHOCBFFilter(
             base.nominal_model,
             scene_obstacles(base),
@@ -161,14 +179,12 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
             control_dt=getattr(base, "control_dt", None),
             points=scene_points(base),
         )
-        scaling = getattr(base, "torque_scaling", None)
-        self._scaling = scaling if scaling is not None else TorqueScaling(base.torque_limits)
         dt = getattr(base, "control_dt", None)
         self._dt = None if dt is None else float(dt)
 
     @property
     def plant_state(self) -> NDArray[np.float64]:
-        """(12,) the state ``[q, qd]`` the filter will read at the next step."""
+        """(2n,) the state ``[q, qd]`` the filter will read at the next step."""
         return self._plant.state
 
     def reset(
@@ -180,7 +196,7 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         return observation, info
 
     def step(self, action: ArrayLike) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        normalised = as_vector("action", action, len(self._scaling.limits))  # real, (6,), finite
+        normalised = as_vector("action", action, len(self._scaling.limits))  # real, (n,), finite
         u_nom = self._scaling.torque(normalised)
         x = self._plant.state
         u_safe, report = self.filter.filter(x, u_nom)
@@ -198,7 +214,7 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
     def _acceleration(
         self, x: NDArray[np.float64], info: dict[str, Any]
     ) -> NDArray[np.float64] | None:
-        """The joint acceleration (6,) rad/s^2 over the step just taken: the env's measurement
+        """The joint acceleration (n,) rad/s^2 over the step just taken: the env's measurement
         (``info["measured_acceleration"]``, with its sensor noise) or, for an env that reports
         none, the change of the joint speeds over its ``control_dt`` (None without one)."""
         measured = info.get("measured_acceleration")
@@ -206,13 +222,14 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
             return np.asarray(measured, dtype=np.float64)
         if self._dt is None:
             return None
-        return np.asarray((self._plant.state[N_JOINTS:] - x[N_JOINTS:]) / self._dt)
+        n = self._scaling.n_joints
+        return np.asarray((self._plant.state[n:] - x[n:]) / self._dt)
 
     def safe_action(self, action: ArrayLike) -> NDArray[np.float64]:
-        """The normalised action (6,) the filter would apply now, without stepping.
+        """The normalised action (n,) the filter would apply now, without stepping.
 
         Raises:
-            ValueError: for an action that is not 6 finite real numbers.
+            ValueError: for an action that is not n finite real numbers (n: the arm's joints).
         """
         u_nom = self._scaling.torque(as_vector("action", action, len(self._scaling.limits)))
         u_safe, _ = self.filter.filter(self._plant.state, u_nom)

@@ -23,7 +23,6 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from gpcbf_gym.agents.tool_velocity import TOOL_DIM, ToolVelocityConfig, joint_command
-from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.wrappers.joint_velocity import JointVelocityAction
 from gpcbf_gym.wrappers.safety_filter import find_wrapper
 
@@ -47,12 +46,13 @@ class ToolVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
         self.config = config if config is not None else ToolVelocityConfig()
         self.max_speed = inner.config.max_speed
         self.robot = env.unwrapped.nominal_model.robot  # type: ignore[attr-defined]
+        self._layout = inner.tracker.layout
         self.action_space = spaces.Box(-1.0, 1.0, shape=(TOOL_DIM,), dtype=np.float32)
         self._q: NDArray[np.float64] | None = None
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         observation, info = self.env.reset(**kwargs)
-        self._q = np.asarray(observation, dtype=np.float64)[ObservationLayout.q]
+        self._q = np.asarray(observation, dtype=np.float64)[self._layout.q]
         return observation, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -66,5 +66,5 @@ class ToolVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
             np.float32
         )
         observation, reward, terminated, truncated, info = self.env.step(command)
-        self._q = np.asarray(observation, dtype=np.float64)[ObservationLayout.q]
+        self._q = np.asarray(observation, dtype=np.float64)[self._layout.q]
         return observation, reward, terminated, truncated, {**info, "joint_command": command}

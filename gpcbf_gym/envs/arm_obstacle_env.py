@@ -1,6 +1,9 @@
-"""Gymnasium environment: a torque-controlled UR3 in PyBullet with spherical obstacles.
+"""Gymnasium environment: a torque-controlled arm in PyBullet with spherical obstacles.
 
-The environment composes a :class:`PyBulletSim` (physics), a :class:`UR3Sim` (the true plant),
+The arm is a value, ``robot=`` (a :class:`~gpcbf_gym.robot.RobotSpec` or a shipped arm's name,
+:data:`~gpcbf_gym.robot.ROBOTS`; default ``"ur3"``): it sizes the action and observation, places
+the tasks and gives the torque limits. The environment composes a :class:`PyBulletSim`
+(physics), an :class:`ArmSim` (the true plant),
 a :class:`Task` (start, obstacles, target, reward) and the Pinocchio models (the true one and
 the controller's nominal one). Obstacles are visual only: the simulator does not stop the tool,
 so a violation is measured (``info["cost"] = 1.0`` when ``b(q) < 0`` for any obstacle), not
@@ -11,16 +14,17 @@ one-sphere shorthand, ``obstacles=[((x, y, z), r), ...]`` gives 1 to
 :data:`~gpcbf_gym.envs.observation.MAX_OBSTACLES` spheres (``Sphere`` objects, ``(centre,
 radius)`` pairs or ``{"center": ..., "radius": ...}`` mappings).
 
-Action: normalised joint torque in ``[-1, 1]^6``, scaled by
-:data:`~gpcbf_gym.robot.TORQUE_LIMITS` (Nm). Observation: float32 ``[q (6) rad, qd (6) rad/s,
+Action: normalised joint torque in ``[-1, 1]^n`` (``n`` the arm's joints), scaled by the arm's
+torque limits (Nm; the UR3's :data:`~gpcbf_gym.robot.TORQUE_LIMITS`). Observation: float32
+``[q (n) rad, qd (n) rad/s,
 tool position (3) m, target (3) m, then per obstacle slot centre (3) m and radius (1) m]``,
 ``obstacle_slots`` slots (default: as many as obstacles; empty slots are zeros, radius 0 means
-empty), so a one-obstacle env has the 22 numbers of the first release
+empty), so a one-obstacle UR3 env has the 22 numbers of the first release
 (:class:`~gpcbf_gym.envs.observation.ObservationLayout`, ``env.layout``).
 
-Control points: ``control_points=["tool", "forearm", ...]`` (names of
-:data:`~gpcbf_gym.robot.UR3_CONTROL_POINTS` or :class:`~gpcbf_gym.robot.ControlPoint` objects;
-default the tool alone) are the balls on the arm that must stay out of every obstacle.
+Control points: ``control_points=["tool", "forearm", ...]`` (names of the arm's points, the
+UR3's :data:`~gpcbf_gym.robot.UR3_CONTROL_POINTS`, or :class:`~gpcbf_gym.robot.ControlPoint`
+objects; default the tool alone) are the balls on the arm that must stay out of every obstacle.
 ``info["b"]`` and ``info["distance_m"]`` are the minimum over every (point, obstacle) pair (the
 ball's surface to the sphere's), ``info["closest_pair"]`` names that pair as ``(point name,
 obstacle index)``, and ``info["cost"]`` is 1 when any pair overlaps.
@@ -53,29 +57,20 @@ from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.barrier import Sphere, pair_barriers, pair_distances, spheres_from
+from gpcbf_gym.envs.arm_sim import ArmSim
 from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.envs.sim import PyBulletSim
 from gpcbf_gym.envs.tasks import TASKS, ReachTask, Task, TrackTask
-from gpcbf_gym.envs.ur3_sim import UR3Sim
 from gpcbf_gym.robot._validate import nonnegative, positive, real_array
-from gpcbf_gym.robot.limits import N_JOINTS
+from gpcbf_gym.robot.arms import robot_spec
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.nominal import ModelScales, NominalModel
 from gpcbf_gym.robot.points import beyond_tool, control_points_from
-from gpcbf_gym.robot.scaling import UR3_TORQUE_SCALING
+from gpcbf_gym.robot.scaling import TorqueScaling
+from gpcbf_gym.robot.spec import RobotSpec
 
 RESET_OPTIONS = ("obstacles", "obstacle_center", "obstacle_radius")
-"""The keys :meth:`UR3ObstacleEnv.reset` accepts in ``options``."""
-
-
-def obstacle_from_observation(observation: NDArray[np.floating[Any]]) -> Sphere:
-    """The first obstacle in an observation (any slot count)."""
-    from gpcbf_gym.envs.observation import layout_of
-
-    spheres = layout_of(observation).obstacles(observation)
-    if not spheres:
-        raise ValueError("the observation holds no obstacle (every slot's radius is 0)")
-    return spheres[0]
+"""The keys :meth:`ArmObstacleEnv.reset` accepts in ``options``."""
 
 
 def _real_array(name: str, value: ArrayLike) -> NDArray[np.float64]:
@@ -90,8 +85,8 @@ def _real_scalar(name: str, value: Any) -> float:
     return float(array)
 
 
-class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
-    """UR3 under torque control that must reach or track a target past a spherical obstacle.
+class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
+    """An arm under torque control that must reach or track a target past spherical obstacles.
 
     Args:
         task: ``"track"`` (the paper's path) or ``"reach"`` (sampled start and goal).
@@ -112,6 +107,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         control_points: the points on the arm kept out of the obstacles (module docstring).
         obstacle_count: Reach only: spheres drawn per episode (1 to 8,
             :class:`~gpcbf_gym.envs.tasks.ReachTask`), unless ``obstacles`` fixes them.
+        robot: the arm (a :class:`~gpcbf_gym.robot.RobotSpec` or a shipped arm's name).
     """
 
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 25}  # noqa: RUF012
@@ -134,7 +130,10 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         obstacle_slots: int | None = None,
         control_points: Sequence[Any] | None = None,
         obstacle_count: int = 1,
+        robot: RobotSpec | str = "ur3",
     ) -> None:
+        self.arm = robot_spec(robot)
+        """The arm (:class:`~gpcbf_gym.robot.RobotSpec`)."""
         if task not in TASKS:
             raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -149,31 +148,37 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.physics_substeps = int(physics_substeps)
         self.render_mode = render_mode
 
-        self.control_points = control_points_from(control_points)
+        self.control_points = control_points_from(control_points, self.arm)
         """The balls on the arm kept out of every obstacle (:mod:`gpcbf_gym.robot.points`)."""
-        self.true_model = RobotModel(payload_kg=payload_kg)
+        self.true_model = RobotModel(self.arm, payload_kg=payload_kg)
         self.nominal_model = NominalModel(
-            RobotModel(), ModelScales(mass_scale, coriolis_scale, gravity_scale)
+            RobotModel(self.arm), ModelScales(mass_scale, coriolis_scale, gravity_scale)
         )
+        self.n_joints = self.arm.n_joints
+        """``n``, the arm's actuated joints (the action's length)."""
         self.task_name = task
         if obstacles is not None:
             if obstacle_center is not None or obstacle_radius is not None:
                 raise ValueError("give obstacles or obstacle_center/obstacle_radius, not both")
             scene: tuple[Sphere, ...] | None = spheres_from("obstacles", obstacles)
         else:
-            one = self._obstacle_option(task, obstacle_center, obstacle_radius)
+            one = self._obstacle_option(task, obstacle_center, obstacle_radius, self.arm)
             scene = None if one is None else (one,)
-        robot = self.nominal_model.robot
+        kinematics = self.nominal_model.robot
         if task == "reach":
             points = self.control_points
-            self.task: Task = ReachTask(robot, scene, obstacle_count=obstacle_count, points=points)
+            self.task: Task = ReachTask(
+                kinematics, scene, obstacle_count=obstacle_count, points=points
+            )
         elif obstacle_count != 1:
             raise ValueError(f"obstacle_count is for the reach task, got task={task!r}")
         else:
-            self.task = TASKS[task](robot, scene)
+            self.task = TASKS[task](kinematics, scene)
         self._check_clear_of_start(self.task.obstacles, "obstacles")
         count = len(self.task.obstacles)
-        self.layout = ObservationLayout(count if obstacle_slots is None else obstacle_slots)
+        self.layout = ObservationLayout(
+            count if obstacle_slots is None else obstacle_slots, self.arm
+        )
         """Where everything is in the observation (:mod:`gpcbf_gym.envs.observation`)."""
         if count > self.layout.obstacle_slots:
             raise ValueError(
@@ -183,13 +188,13 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.max_steps = max(1, round(duration / self.control_dt))
 
         self.sim = PyBulletSim(self.control_dt / self.physics_substeps, gui=render_mode == "human")
-        self.robot = UR3Sim(self.sim, payload_kg=payload_kg)
+        self.robot = ArmSim(self.sim, self.arm, payload_kg=payload_kg)
         self._obstacle_markers: list[tuple[int, float]] = []  # (body, radius drawn)
         self._target_marker = self.sim.add_marker(0.01, (0.1, 0.8, 0.2, 1.0))
 
-        self.torque_scaling = UR3_TORQUE_SCALING
+        self.torque_scaling = TorqueScaling.of(self.arm)
         """Normalised action <-> Nm (:class:`~gpcbf_gym.robot.TorqueScaling`)."""
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(N_JOINTS,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.n_joints,), dtype=np.float32)
         self.observation_space = self.layout.space()  # type: ignore[assignment]
         self._step_count = 0
         self._noise_rng = np.random.default_rng()
@@ -197,7 +202,11 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     @staticmethod
     def _obstacle_option(
-        task: str, center: ArrayLike | None, radius: float | None, default: Sphere | None = None
+        task: str,
+        center: ArrayLike | None,
+        radius: float | None,
+        spec: RobotSpec,
+        default: Sphere | None = None,
     ) -> Sphere | None:
         """The sphere from a centre and a radius, either taken from ``default`` (or the task's
         default) when not given; None when neither is given."""
@@ -212,7 +221,9 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if center is None or radius is None:
             if task == "reach":
                 raise ValueError("the reach task needs both obstacle_center and obstacle_radius")
-            defaults = default if default is not None else TASKS[task](RobotModel(), None).obstacle
+            defaults = (
+                default if default is not None else TASKS[task](RobotModel(spec), None).obstacle
+            )
             center = defaults.center_array if center is None else center
             radius = defaults.radius if radius is None else radius
         x, y, z = (float(v) for v in np.asarray(center))
@@ -221,7 +232,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     # -- what a filter reads --------------------------------------------------------------
     @property
     def state(self) -> NDArray[np.float64]:
-        """(12,) current state ``x = [q rad, qd rad/s]`` (a copy)."""
+        """(2n,) current state ``x = [q rad, qd rad/s]`` (a copy)."""
         q, qd = self.robot.state()
         return np.concatenate([q, qd])
 
@@ -242,7 +253,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     @property
     def torque_limits(self) -> NDArray[np.float64]:
-        """(6,) torque limits, Nm; an action of 1 is the limit."""
+        """(n,) torque limits, Nm; an action of 1 is the limit."""
         return self.torque_scaling.limits.copy()
 
     def reference(self, t: float | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -252,8 +263,8 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def measure_acceleration(
         self, u: ArrayLike, state: ArrayLike | None = None
     ) -> NDArray[np.float64]:
-        """Measured ``qdd`` (6,) rad/s^2 under torque ``u`` (6,) Nm, at the current state or at
-        ``state`` (12,) ``[q, qd]`` if given.
+        """Measured ``qdd`` (n,) rad/s^2 under torque ``u`` (n,) Nm, at the current state or at
+        ``state`` (2n,) ``[q, qd]`` if given.
 
         Applies ``u`` for one physics step, reads the velocity, and restores the state exactly,
         so the episode is unchanged. Adds Gaussian noise of ``noise_std`` (its own generator,
@@ -263,9 +274,10 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         q, qd = self.robot.state()
         if state is not None:
             x = np.asarray(state, dtype=np.float64)
-            if x.shape != (2 * N_JOINTS,) or not np.all(np.isfinite(x)):
-                raise ValueError(f"state must be 12 finite numbers [q, qd], got {x!r}")
-            self.robot.set_state(x[:N_JOINTS], x[N_JOINTS:])
+            n = self.n_joints
+            if x.shape != (2 * n,) or not np.all(np.isfinite(x)):
+                raise ValueError(f"state must be {2 * n} finite numbers [q, qd], got {x!r}")
+            self.robot.set_state(x[:n], x[n:])
         _, qd_at = self.robot.state()
         self.robot.apply_torque(u)
         self.sim.step()
@@ -273,14 +285,13 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.robot.set_state(q, qd)
         qdd = (qd_next - qd_at) / self.sim.physics_dt
         if self.noise_std > 0.0:
-            qdd = qdd + self._noise_rng.normal(0.0, self.noise_std, N_JOINTS)
+            qdd = qdd + self._noise_rng.normal(0.0, self.noise_std, self.n_joints)
         return qdd
 
-    @staticmethod
-    def _checked_torque(u: ArrayLike) -> NDArray[np.float64]:
+    def _checked_torque(self, u: ArrayLike) -> NDArray[np.float64]:
         u = _real_array("torque", u)
-        if u.shape != (N_JOINTS,) or not np.all(np.isfinite(u)):
-            raise ValueError(f"torque must be 6 finite numbers in Nm, got {u!r}")
+        if u.shape != (self.n_joints,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"torque must be {self.n_joints} finite numbers in Nm, got {u!r}")
         return u
 
     # -- Gymnasium API --------------------------------------------------------------------
@@ -296,9 +307,9 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._sensor_rng = np.random.default_rng([noise_seed, 1])  # the episode's own stream
         self.task.reset(self.np_random, obstacles)
         self._step_count = 0
-        self.robot.set_state(self.task.q0, np.zeros(N_JOINTS))
+        self.robot.set_state(self.task.q0, np.zeros(self.n_joints))
         self._sync_markers()
-        observation, info = self._observe(np.zeros(N_JOINTS))
+        observation, info = self._observe(np.zeros(self.n_joints))
         return observation, info
 
     def _check_clear_of_start(self, spheres: Sequence[Sphere], where: str) -> None:
@@ -355,6 +366,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self.task_name,
             options.get("obstacle_center"),
             options.get("obstacle_radius"),
+            self.arm,
             own[0] if own else None,
         )
         return None if one is None else (one,)
@@ -363,8 +375,8 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self, action: ArrayLike
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
         normalised = _real_array("action", action)
-        if normalised.shape != (N_JOINTS,):
-            raise ValueError(f"action must have shape ({N_JOINTS},), got {normalised.shape}")
+        if normalised.shape != (self.n_joints,):
+            raise ValueError(f"action must have shape ({self.n_joints},), got {normalised.shape}")
         if not np.all(np.isfinite(normalised)):
             raise ValueError(f"action must be finite, got {normalised}")
         clipped = np.clip(normalised, -1.0, 1.0)
@@ -379,7 +391,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         info["action_clipped"] = bool(np.any(clipped != normalised))
         qdd = (self.robot.state()[1] - qd_before) / self.control_dt
         if self.noise_std > 0.0:
-            qdd = qdd + self._sensor_rng.normal(0.0, self.noise_std, N_JOINTS)
+            qdd = qdd + self._sensor_rng.normal(0.0, self.noise_std, self.n_joints)
         info["measured_acceleration"] = qdd
         reward = self.task.reward(info["tool_position"], self.time, clipped)
         truncated = self._step_count >= self.max_steps
@@ -391,7 +403,7 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         target, _ = self.task.target(self.time)
         obstacles = self.task.obstacles
         points = self.control_points
-        tool_only = beyond_tool(points) is None
+        tool_only = beyond_tool(points, self.arm) is None
         positions = p[None] if tool_only else self.true_model.point_positions(q, points)
         barriers = pair_barriers(obstacles, points, positions)  # (points, obstacles)
         point_index, obstacle_index = np.unravel_index(int(np.argmin(barriers)), barriers.shape)
@@ -432,7 +444,9 @@ class UR3ObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def render(self) -> NDArray[np.uint8] | None:
         """``rgb_array``: an (H, W, 3) uint8 frame; ``human``: the GUI is live, returns None."""
         if self.render_mode == "rgb_array":
-            return self.sim.render()
+            size = self.arm.tasks.track_depth_m / 0.20  # the camera frames the UR3 at 1
+            target = (0.15 * size, 0.05 * size, 0.25 * size)
+            return self.sim.render(target=target, distance=0.9 * size)
         return None
 
     def close(self) -> None:
@@ -443,7 +457,7 @@ def make_env(
     task: str = "track",
     scenario: str | os.PathLike[str] | Mapping[str, Any] | None = None,
     **kwargs: Any,
-) -> UR3ObstacleEnv:
+) -> ArmObstacleEnv:
     """The registered entry point: ``gym.make(id, scenario=PATH, **kwargs)``.
 
     ``scenario`` (a scenario file or mapping, :mod:`gpcbf_gym.scenarios`) gives the model
@@ -462,4 +476,4 @@ def make_env(
                 f"the scenario is a {fields['task']!r} scenario; this environment runs {task!r}"
             )
         kwargs = {**env_kwargs(fields), **kwargs}
-    return UR3ObstacleEnv(task=task, **kwargs)
+    return ArmObstacleEnv(task=task, **kwargs)

@@ -1,4 +1,4 @@
-"""The true UR3 inside PyBullet: a torque-controlled multibody with the URDF's own inertias.
+"""The true arm inside PyBullet: a torque-controlled multibody with the URDF's own inertias.
 
 Set-up that makes PyBullet integrate exactly ``M(q) qdd + C(q, qd) qd + G(q) = u``:
 inertias from the file (``URDF_USE_INERTIA_FROM_FILE``; otherwise PyBullet recomputes them from
@@ -11,24 +11,29 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.envs.sim import PyBulletSim, p
-from gpcbf_gym.robot.limits import JOINT_NAMES, N_JOINTS
-from gpcbf_gym.robot.model import TOOL_FRAME
-from gpcbf_gym.robot.urdf import resolved_ur3_urdf
+from gpcbf_gym.robot.arms import robot_spec
+from gpcbf_gym.robot.spec import RobotSpec
+from gpcbf_gym.robot.urdf import resolved_urdf
 
 
-class UR3Sim:
-    """The UR3 body in a :class:`PyBulletSim`.
+class ArmSim:
+    """An arm's body in a :class:`PyBulletSim`, loaded from the same resolved URDF as its
+    :class:`~gpcbf_gym.robot.RobotModel` (held joints fixed).
 
     Args:
         sim: the simulator to load into.
-        payload_kg: unknown payload at ``tool0``, kg (part of the true plant only).
+        robot: the arm (a spec or a shipped arm's name; default the UR3).
+        payload_kg: unknown payload at the tool frame, kg (part of the true plant only).
     """
 
-    def __init__(self, sim: PyBulletSim, payload_kg: float = 0.0) -> None:
+    def __init__(
+        self, sim: PyBulletSim, robot: RobotSpec | str = "ur3", payload_kg: float = 0.0
+    ) -> None:
         self.sim = sim
+        self.spec = robot_spec(robot)
         client = sim.client
         self.body = client.loadURDF(
-            str(resolved_ur3_urdf(payload_kg)),
+            str(resolved_urdf(self.spec, payload_kg)),
             useFixedBase=True,
             flags=p.URDF_USE_INERTIA_FROM_FILE,
         )
@@ -40,19 +45,22 @@ class UR3Sim:
             client.getJointInfo(self.body, j)[12].decode(): j
             for j in range(client.getNumJoints(self.body))
         }
-        self.joint_indices = [index_of[name] for name in JOINT_NAMES]
-        self.tool_link = link_of[TOOL_FRAME]
+        self.joint_indices = [index_of[name] for name in self.spec.joints]
+        self.tool_link = link_of[self.spec.tool_frame]
         for link in range(-1, client.getNumJoints(self.body)):
             client.changeDynamics(
                 self.body, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0
             )
         client.setJointMotorControlArray(
-            self.body, self.joint_indices, p.VELOCITY_CONTROL, forces=[0.0] * N_JOINTS
+            self.body,
+            self.joint_indices,
+            p.VELOCITY_CONTROL,
+            forces=[0.0] * len(self.joint_indices),
         )
         self._state: tuple[int, NDArray[np.float64], NDArray[np.float64]] | None = None
 
     def set_state(self, q: ArrayLike, qd: ArrayLike) -> None:
-        """Teleport the joints to ``q`` (6,) rad with velocity ``qd`` (6,) rad/s."""
+        """Teleport the joints to ``q`` (n,) rad with velocity ``qd`` (n,) rad/s."""
         for index, angle, rate in zip(
             self.joint_indices, np.asarray(q), np.asarray(qd), strict=True
         ):
@@ -60,7 +68,7 @@ class UR3Sim:
         self._state = None
 
     def state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Current ``q`` (6,) rad and ``qd`` (6,) rad/s (copies). Read from PyBullet once per
+        """Current ``q`` (n,) rad and ``qd`` (n,) rad/s (copies). Read from PyBullet once per
         physics step (an env step asks several times: before and after the step, for the
         observation and for a filter); :meth:`set_state` and every
         :meth:`PyBulletSim.step` make the next call read again."""
@@ -73,7 +81,7 @@ class UR3Sim:
         return cached[1].copy(), cached[2].copy()
 
     def apply_torque(self, u: ArrayLike) -> None:
-        """Command joint torques ``u`` (6,) Nm for the next physics step."""
+        """Command joint torques ``u`` (n,) Nm for the next physics step."""
         self.sim.client.setJointMotorControlArray(
             self.body, self.joint_indices, p.TORQUE_CONTROL, forces=list(np.asarray(u, float))
         )
