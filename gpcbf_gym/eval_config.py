@@ -26,6 +26,7 @@ from gpcbf_gym.learning.affine_gp import GAIN_KERNELS, AffineGPFitConfig
 from gpcbf_gym.learning.anchored import POSTERIORS
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS
 from gpcbf_gym.learning.gp import GPFitConfig
+from gpcbf_gym.robot.arms import ROBOTS
 from gpcbf_gym.robot.points import control_points_from
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.scenarios import spheres_text
@@ -88,6 +89,7 @@ class EvalConfig:
 
     Attributes:
         env: environment id (``gpcbf_gym.ENV_IDS``).
+        robot: the arm, a name of :data:`gpcbf_gym.robot.ROBOTS` (default ``"ur3"``).
         scenario: the scenario file the fields came from, if any (recorded, not read again).
         obstacle_center: obstacle centre in the base frame, m (None: the task's).
         obstacle_radius: obstacle radius, m, > 0 (None: the task's).
@@ -138,6 +140,7 @@ class EvalConfig:
     """
 
     env: str = "gpcbf_gym/UR3ObstacleTrack-v0"
+    robot: str = "ur3"
     scenario: Path | None = None
     obstacle_center: tuple[float, float, float] | None = None
     obstacle_radius: float | None = None
@@ -178,6 +181,8 @@ class EvalConfig:
         if self.env not in gpcbf_gym.ENV_IDS:
             raise ValueError(f"env must be one of {sorted(gpcbf_gym.ENV_IDS)}, got {self.env!r}")
         parse_controllers(self.controllers)
+        if self.robot not in ROBOTS:
+            raise ValueError(f"robot must be one of {sorted(ROBOTS)}, got {self.robot!r}")
         if not isinstance(self.screen, bool):
             raise ValueError(f"screen must be a bool, got {self.screen!r}")
         for name, low, strict in (
@@ -207,7 +212,7 @@ class EvalConfig:
                 self, "obstacles", tuple(tuple(float(v) for v in s) for s in self.obstacles)
             )
         if self.control_points is not None:
-            control_points_from(list(self.control_points))
+            control_points_from(list(self.control_points), ROBOTS[self.robot])
             object.__setattr__(self, "control_points", tuple(self.control_points))
         if not (isinstance(self.obstacle_count, int) and 1 <= self.obstacle_count <= 8):
             raise ValueError(
@@ -287,6 +292,8 @@ class EvalConfig:
             kwargs["control_points"] = list(self.control_points)
         if self.obstacle_count != 1:
             kwargs["obstacle_count"] = self.obstacle_count
+        if self.robot != "ur3":
+            kwargs["robot"] = self.robot
         if self.smoke:
             kwargs["episode_s"] = 1.6
         return kwargs

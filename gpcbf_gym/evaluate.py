@@ -36,7 +36,7 @@ from gpcbf_gym.agents.baseline import PlannerPIDPolicy
 from gpcbf_gym.agents.sb3 import load_controller
 from gpcbf_gym.algorithm import iterate_uncertainty
 from gpcbf_gym.cli_errors import USER_ERRORS, report_user_error
-from gpcbf_gym.envs.ur3_obstacle_env import UR3ObstacleEnv
+from gpcbf_gym.envs.arm_obstacle_env import ArmObstacleEnv
 from gpcbf_gym.episode_metrics import aggregate, table_columns
 from gpcbf_gym.eval_config import (
     GP_MODELS,
@@ -58,6 +58,7 @@ from gpcbf_gym.learning.gp import GPFitConfig
 from gpcbf_gym.learning.model_file import load_uncertainty
 from gpcbf_gym.learning.plots import plot_estimates
 from gpcbf_gym.learning.uncertainty import LearnedUncertainty, fit_uncertainty
+from gpcbf_gym.robot.arms import ROBOTS
 from gpcbf_gym.robot.nominal import model_uncertainty_along
 from gpcbf_gym.rollout import Trajectory, rollout, summarise
 from gpcbf_gym.safety.config import (
@@ -140,6 +141,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="obstacle radius, m (None: the task's)",
     )
     p.add_argument(
+        "--robot",
+        default="ur3",
+        choices=sorted(ROBOTS),
+        help="the arm (gpcbf_gym.robot.ROBOTS; its default scene, limits and control points)",
+    )
+    p.add_argument(
         "--obstacles",
         type=_spheres,
         default=None,
@@ -157,8 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=_names,
         default=None,
         metavar="NAME,...",
-        help="points on the arm kept out of every obstacle (tool, wrist, forearm, elbow, "
-        "upper_arm; None: the tool alone)",
+        help="points on the arm kept out of every obstacle (the arm's RobotSpec.control_points; "
+        "the UR3's: tool, wrist, forearm, elbow, upper_arm; None: the tool alone)",
     )
     p.add_argument(
         "--mass-scale",
@@ -452,11 +459,11 @@ def _policy(spec: ControllerSpec, env: gym.Env[Any, Any]) -> PolicyPredictor:
     if spec.policy == "baseline":
         return PlannerPIDPolicy.from_env(env)
     base: Any = env.unwrapped
-    return load_controller(spec.policy, base.control_dt, points=scene_points(base))
+    return load_controller(spec.policy, base.control_dt, points=scene_points(base), robot=base.arm)
 
 
 def _coverage(
-    model: LearnedUncertainty, env: UR3ObstacleEnv, tr: Trajectory, config: FilterConfig
+    model: LearnedUncertainty, env: ArmObstacleEnv, tr: Trajectory, config: FilterConfig
 ) -> dict[str, float]:
     """Two-sided 2-sigma coverage of ``Da`` and ``Delta`` per output, and what decides safety:
     how often the obstacle row's lower bound on ``grad_b Delta(x, u)`` holds (the unsafe
@@ -469,7 +476,7 @@ def _coverage(
     }
 
 
-def _row_coverage(env: UR3ObstacleEnv, tr: Trajectory, config: FilterConfig) -> float:
+def _row_coverage(env: ArmObstacleEnv, tr: Trajectory, config: FilterConfig) -> float:
     """How often the bound the filter used on the obstacle row's error term (recorded per step,
     so a GP conditioned online is judged by the posterior it had then) held for the true model
     error at the state before the step and the torque applied."""
@@ -493,7 +500,7 @@ def _row_coverage(env: UR3ObstacleEnv, tr: Trajectory, config: FilterConfig) -> 
     return float(np.mean(held))
 
 
-def _estimates(model: LearnedUncertainty, env: UR3ObstacleEnv, tr: Trajectory) -> tuple[Any, ...]:
+def _estimates(model: LearnedUncertainty, env: ArmObstacleEnv, tr: Trajectory) -> tuple[Any, ...]:
     truth_da, truth_delta = model_uncertainty_along(
         env.true_model, env.nominal_model, tr.x, tr.u_safe
     )
@@ -617,7 +624,7 @@ def evaluate(config: EvalConfig) -> EvalResult:
     if model is not None:
         name = "gp" if "gp" in runs else next(iter(runs))
         env = config.make_env().unwrapped
-        assert isinstance(env, UR3ObstacleEnv)
+        assert isinstance(env, ArmObstacleEnv)
         env.reset(seed=config.episode_seed)  # the first episode's scene (Reach draws it)
         coverage = _coverage(model, env, runs[name][0], filter_config)
         log.setdefault("uncertainty", {})["coverage_on_" + name] = coverage
@@ -689,7 +696,7 @@ def _cpu_count() -> int:
 
 def _write_figures(result: EvalResult, out: Path) -> list[str]:
     env = result.config.make_env().unwrapped
-    assert isinstance(env, UR3ObstacleEnv)
+    assert isinstance(env, ArmObstacleEnv)
     observation, _ = env.reset(seed=result.config.episode_seed)
     first = {name: trs[0] for name, trs in result.runs.items()}
     plan = PlannerPIDPolicy.from_env(env).plan_for(observation)
@@ -710,8 +717,15 @@ def _write_figures(result: EvalResult, out: Path) -> list[str]:
         name = "gp" if "gp" in first else next(iter(first))
         tr = first[name]
         truth_da, truth_delta, mu_a, sd_a, mu_d, sd_d = _estimates(result.model, env, tr)
+        joints = env.arm.joints
         plot_estimates(
-            tr.t, mu_a, sd_a, truth_da, f"GP estimate of $D_a$ along the {name} run", "D_a"
+            tr.t,
+            mu_a,
+            sd_a,
+            truth_da,
+            f"GP estimate of $D_a$ along the {name} run",
+            "D_a",
+            joints,
         ).savefig(out / "fig6_drift_estimates.png", dpi=110)
         plot_estimates(
             tr.t,
@@ -720,6 +734,7 @@ def _write_figures(result: EvalResult, out: Path) -> list[str]:
             truth_delta,
             rf"GP estimate of $\Delta(x, u)$ along the {name} run",
             r"\Delta",
+            joints,
         ).savefig(out / "fig7_total_estimates.png", dpi=110)
         written += ["fig6_drift_estimates.png", "fig7_total_estimates.png"]
     env.close()

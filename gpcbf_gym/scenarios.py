@@ -4,8 +4,11 @@ A scenario is a mapping of these fields (all optional but ``task``; defaults are
 ``gpcbf-eval``'s):
 
 =================  ======================================================================
-``name``           its folder in the sweep's output (default: ``<task><index:03d>``)
+``name``           its folder in the sweep's output (default: ``<task><index:03d>``, with
+                   ``<robot>-`` first for any arm but the UR3)
 ``task``           ``"track"`` or ``"reach"``
+``robot``          the arm: a name of ``gpcbf_gym.robot.ROBOTS`` (``ur3``, the default,
+                   ``ur5``, ``ur10``, ``panda``, ``z1``, ``so101``)
 ``mass_scale``     nominal inertia / true inertia (> 0)
 ``coriolis_scale`` nominal Coriolis scale (>= 0)
 ``gravity_scale``  fraction of gravity the nominal model knows (>= 0)
@@ -21,8 +24,8 @@ A scenario is a mapping of these fields (all optional but ``task``; defaults are
                    (Reach keeps them fixed and draws start and goal clear of all)
 ``obstacle_count``  Reach: spheres drawn per episode (1-8; one on the way, the rest flanking)
 ``control_points`` names of points on the arm kept out of every obstacle
-                   (``gpcbf_gym.robot.UR3_CONTROL_POINTS``: tool, wrist, forearm, elbow,
-                   upper_arm; default: the tool alone)
+                   (the arm's ``RobotSpec.control_points``; the UR3's: tool, wrist,
+                   forearm, elbow, upper_arm; default: the tool alone)
 =================  ======================================================================
 
 One scenario file (a JSON object) is what ``gym.make(id, scenario=PATH)`` and
@@ -30,7 +33,8 @@ One scenario file (a JSON object) is what ``gym.make(id, scenario=PATH)`` and
 override its fields.
 
 Sources (:func:`scenarios_from`): ``random:N:TASK`` draws ``N`` scenarios from
-:data:`RANDOM_RANGES` (seeded: scenario ``i`` of a draw seed is always the same), a JSON file
+:data:`RANDOM_RANGES` (seeded: scenario ``i`` of a draw seed is always the same; of the UR3, or
+with ``random:N:TASK:ROBOT`` of that arm, ``ROBOT = any`` drawing one per scenario), a JSON file
 holds a list of scenarios, or a grid ``{"base": {...}, "grid": {field: [values, ...]}}`` (every
 combination, in the order the fields are listed).
 """
@@ -60,7 +64,7 @@ FIELDS: dict[str, tuple[str, float | None]] = {
 """Numeric fields: their ``gpcbf-eval`` option and an exclusive lower bound (None: >= 0)."""
 
 KNOWN = {"name", "task", "seed", "episodes", "obstacle_center", "obstacles", "control_points"}
-KNOWN |= {"obstacle_count", "episode_seed"}
+KNOWN |= {"obstacle_count", "episode_seed", "robot"}
 KNOWN |= set(FIELDS)
 
 RANDOM_RANGES: dict[str, Any] = {
@@ -78,10 +82,20 @@ obstacle centre shifted uniformly within the box (m) and its radius scaled unifo
 draws its own goals and obstacles per episode. 1 evaluation episode on Track, 2 on Reach."""
 
 
-def draw(index: int, task: str, seed: int) -> dict[str, Any]:
-    """Random scenario ``index`` of ``task`` for draw seed ``seed`` (:data:`RANDOM_RANGES`)."""
+def draw(index: int, task: str, seed: int, robot: str = "ur3") -> dict[str, Any]:
+    """Random scenario ``index`` of ``task`` for draw seed ``seed`` (:data:`RANDOM_RANGES`) of
+    the arm ``robot`` (``"any"``: one of ``ROBOTS`` drawn from its own seeded stream, so the
+    other fields are those of the same index on any arm). The UR3's draws are the first
+    release's, without a ``robot`` field."""
+    from gpcbf_gym.robot.arms import ROBOTS
+
     if task not in TASKS:
         raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
+    if robot == "any":
+        names = sorted(ROBOTS)
+        robot = names[int(np.random.default_rng([seed, index, 2]).integers(len(names)))]
+    if robot not in ROBOTS:
+        raise ValueError(f"robot must be 'any' or one of {sorted(ROBOTS)}, got {robot!r}")
     rng = np.random.default_rng([seed, index, 0 if task == "track" else 1])
     r = RANDOM_RANGES
     scenario: dict[str, Any] = {
@@ -100,11 +114,14 @@ def draw(index: int, task: str, seed: int) -> dict[str, Any]:
         from gpcbf_gym.envs.tasks import TrackTask  # the task's own obstacle, lazily
         from gpcbf_gym.robot import RobotModel
 
-        default = TrackTask(RobotModel()).obstacle
+        default = TrackTask(RobotModel(robot)).obstacle
         shift = rng.uniform(*r["track_obstacle_shift"])
         scenario["obstacle_center"] = [round(float(v), 4) for v in default.center_array + shift]
         scale = rng.uniform(*r["track_obstacle_radius_scale"])
         scenario["obstacle_radius"] = round(float(default.radius * scale), 4)
+    if robot != "ur3":
+        scenario["robot"] = robot
+        scenario["name"] = f"{robot}-{task}{index:03d}"
     return scenario
 
 
@@ -134,7 +151,13 @@ def validated(scenario: Mapping[str, Any], index: int) -> dict[str, Any]:
     task = out.get("task")
     if task not in TASKS:
         raise ValueError(f"{where}: task must be one of {sorted(TASKS)}, got {task!r}")
-    name = out.setdefault("name", f"{task}{index:03d}")
+    from gpcbf_gym.robot.arms import ROBOTS
+
+    robot = out.get("robot", "ur3")
+    if robot not in ROBOTS:
+        raise ValueError(f"{where}: robot must be one of {sorted(ROBOTS)}, got {robot!r}")
+    prefix = "" if robot == "ur3" else f"{robot}-"
+    name = out.setdefault("name", f"{prefix}{task}{index:03d}")
     if not (isinstance(name, str) and name and all(c.isalnum() or c in "-_." for c in name)):
         raise ValueError(f"{where}: name must be letters, digits, '-', '_', '.'; got {name!r}")
     for key, (_, above) in FIELDS.items():
@@ -180,7 +203,7 @@ def validated(scenario: Mapping[str, Any], index: int) -> dict[str, Any]:
         if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
             raise ValueError(f"{where}: control_points must be a list of names, got {names!r}")
         try:
-            control_points_from(names)
+            control_points_from(names, ROBOTS[robot])
         except ValueError as error:
             raise ValueError(f"{where}: {error}") from error
     return out
@@ -222,8 +245,10 @@ def read_scenarios(path: str | Path) -> list[dict[str, Any]]:
     return [validated(s, i) for i, s in enumerate(raw)]
 
 
-def scenarios_from(sources: str, seed: int = 0) -> list[dict[str, Any]]:
-    """Scenarios of comma-separated sources: ``random:N:TASK`` and JSON file paths.
+def scenarios_from(sources: str, seed: int = 0, robot: str = "ur3") -> list[dict[str, Any]]:
+    """Scenarios of comma-separated sources: ``random:N:TASK[:ROBOT]`` and JSON file paths;
+    ``robot`` is the arm of the random sources that name none (a name, ``any``, or ``all``:
+    the ``N`` draws once for every arm of ``ROBOTS``).
 
     Raises:
         ValueError: a malformed source, an invalid scenario, or two scenarios of one name.
@@ -233,13 +258,18 @@ def scenarios_from(sources: str, seed: int = 0) -> list[dict[str, Any]]:
     for source in (s.strip() for s in sources.split(",") if s.strip()):
         if source.startswith("random:"):
             parts = source.split(":")
-            if len(parts) != 3 or not parts[1].isdigit() or parts[2] not in TASKS:
+            if len(parts) not in (3, 4) or not parts[1].isdigit() or parts[2] not in TASKS:
                 raise ValueError(
-                    f"expected random:N:TASK with TASK in {sorted(TASKS)}, got {source!r}"
+                    f"expected random:N:TASK[:ROBOT] with TASK in {sorted(TASKS)}, got {source!r}"
                 )
-            scenarios += [
-                validated(_own_layouts(draw(i, parts[2], seed), i), i) for i in range(int(parts[1]))
-            ]
+            from gpcbf_gym.robot.arms import ROBOTS
+
+            arm = parts[3] if len(parts) == 4 else robot
+            for name in ROBOTS if arm == "all" else (arm,):
+                scenarios += [
+                    validated(_own_layouts(draw(i, parts[2], seed, name), i), i)
+                    for i in range(int(parts[1]))
+                ]
         else:
             scenarios += read_scenarios(source)
     if not scenarios:
@@ -254,6 +284,8 @@ def scenarios_from(sources: str, seed: int = 0) -> list[dict[str, Any]]:
 def scenario_options(scenario: Mapping[str, Any]) -> list[str]:
     """The ``gpcbf-eval`` options of a validated scenario (``--env`` and its fields)."""
     argv = ["--env", TASKS[scenario["task"]]]
+    if "robot" in scenario:
+        argv += ["--robot", scenario["robot"]]
     for key, (option, _) in FIELDS.items():
         if key in scenario:
             argv += [option, repr(scenario[key])]
@@ -310,8 +342,9 @@ ENV_KWARGS = {
     "obstacles": "obstacles",
     "control_points": "control_points",
     "obstacle_count": "obstacle_count",
+    "robot": "robot",
 }
-"""Scenario field -> :class:`~gpcbf_gym.envs.UR3ObstacleEnv` keyword (the env's part of a
+"""Scenario field -> :class:`~gpcbf_gym.envs.ArmObstacleEnv` keyword (the env's part of a
 scenario; ``seed``, ``episodes`` and ``name`` belong to the evaluation)."""
 
 
@@ -338,5 +371,5 @@ def read_scenario(source: str | os.PathLike[str] | Mapping[str, Any]) -> dict[st
 
 
 def env_kwargs(scenario: Mapping[str, Any]) -> dict[str, Any]:
-    """The :class:`~gpcbf_gym.envs.UR3ObstacleEnv` keywords of a validated scenario."""
+    """The :class:`~gpcbf_gym.envs.ArmObstacleEnv` keywords of a validated scenario."""
     return {ENV_KWARGS[k]: scenario[k] for k in ENV_KWARGS if k in scenario}

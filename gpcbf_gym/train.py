@@ -61,6 +61,8 @@ from gpcbf_gym.learning.affine_uncertainty import with_posterior
 from gpcbf_gym.learning.anchored import POSTERIORS
 from gpcbf_gym.learning.model_file import load_uncertainty
 from gpcbf_gym.learning.uncertainty import LearnedUncertainty
+from gpcbf_gym.robot.arms import ROBOTS
+from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.train_config import DEFAULT_ENV, FILTERS, VEC_ENVS, TrainConfig
 from gpcbf_gym.wrappers.cost_penalty import CostPenalty
@@ -124,7 +126,7 @@ def _fitted_or_loaded(args: TrainConfig, path: Path | None) -> LearnedUncertaint
         return loaded
     fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if args.smoke else {}
     filtered = make_gp_filter(
-        gym.make(args.env, **args.env_kwargs),  # the scenario the filter will guard
+        gym.make(args.env, **_robot_kwargs(args)),  # the scenario the filter will guard
         save_path=args.out / FITTED_UNCERTAINTY,
         episodes=1 if args.smoke else 3,
         calibration_episodes=args.calibration_episodes,
@@ -181,9 +183,14 @@ def make_env_fn(
     return make
 
 
+def _robot_kwargs(args: TrainConfig) -> dict[str, Any]:
+    """``args.env_kwargs`` with the arm (``robot``, for any but the UR3)."""
+    return {**args.env_kwargs, **({"robot": args.robot} if args.robot != "ur3" else {})}
+
+
 def _env_kwargs(args: TrainConfig) -> dict[str, Any]:
     """``gym.make`` keywords of the run's envs (0.2 s episodes with ``smoke``)."""
-    return {**args.env_kwargs, **({"episode_s": 0.2} if args.smoke else {})}
+    return {**_robot_kwargs(args), **({"episode_s": 0.2} if args.smoke else {})}
 
 
 def training_env_fn(
@@ -212,13 +219,15 @@ def training_env_fn(
     )
 
 
-def _algorithm_kwargs(algo: str, smoke: bool) -> dict[str, Any]:
+def _algorithm_kwargs(algo: str, smoke: bool, action_dim: int) -> dict[str, Any]:
     kwargs = {**HYPERPARAMS[algo], **(SMOKE_OVERRIDES[algo] if smoke else {})}
     noise_std = kwargs.pop("action_noise_std", None)
     if noise_std is not None:
         from stable_baselines3.common.noise import NormalActionNoise
 
-        kwargs["action_noise"] = NormalActionNoise(np.zeros(6), noise_std * np.ones(6))
+        kwargs["action_noise"] = NormalActionNoise(
+            np.zeros(action_dim), noise_std * np.ones(action_dim)
+        )
     return kwargs
 
 
@@ -299,10 +308,11 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
             verbose=0,
             device="cpu",
             tensorboard_log=tensorboard,
-            **_algorithm_kwargs(args.algo, args.smoke),
+            **_algorithm_kwargs(args.algo, args.smoke, int(np.prod(vec_env.action_space.shape))),
         )
         if args.guide_steps > 0:
-            model.set_guide(ResolvedRateCommander(), args.guide_steps, args.guide_horizon)
+            guide = ResolvedRateCommander(robot=RobotModel(args.robot))
+            model.set_guide(guide, args.guide_steps, args.guide_horizon)
         continued = None
     else:
         model, continued = _continued_agent(args, vec_env, tensorboard)
@@ -564,6 +574,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--env", default=DEFAULT_ENV, choices=sorted(gpcbf_gym.ENV_IDS), help="the environment"
+    )
+    p.add_argument(
+        "--robot",
+        default="ur3",
+        choices=sorted(ROBOTS),
+        help="the arm (gpcbf_gym.robot.ROBOTS), passed to every env",
     )
     p.add_argument(
         "--action",

@@ -22,7 +22,7 @@ from gpcbf_gym.agents.tool_velocity import ToolVelocityConfig
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
 from gpcbf_gym.learning.anchored import POSTERIORS
 from gpcbf_gym.robot._validate import nonnegative
-from gpcbf_gym.robot.limits import VELOCITY_LIMITS
+from gpcbf_gym.robot.arms import ROBOTS
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.wrappers.safety_filter import MODES
 
@@ -114,6 +114,8 @@ class TrainConfig:
             GP's variances are calibrated on (:mod:`gpcbf_gym.learning.calibration`), >= 0;
             0: none.
         env_kwargs: ``gym.make`` keywords (a JSON object's values).
+        robot: the arm (:data:`gpcbf_gym.robot.ROBOTS`), passed to every env as ``robot``
+            (default ``"ur3"``; ``env_kwargs`` may not name another).
         record_infeasible: write every infeasible filter step to ``infeasible_<env>.jsonl``.
         torch_threads: ``torch.set_num_threads``, >= 1.
         blas_threads: numpy BLAS threads, >= 1.
@@ -155,6 +157,7 @@ class TrainConfig:
     posterior: str | None = None
     calibration_episodes: int = 0
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    robot: str = "ur3"
     record_infeasible: bool = False
     torch_threads: int = 1
     blas_threads: int = 1
@@ -243,8 +246,21 @@ class TrainConfig:
             json.dumps(dict(self.env_kwargs))
         except TypeError as error:
             raise ValueError(f"env_kwargs must hold plain values: {error}") from error
+        if self.robot not in ROBOTS:
+            raise ValueError(f"robot must be one of {sorted(ROBOTS)}, got {self.robot!r}")
+        if self.env_kwargs.get("robot", self.robot) != self.robot:
+            raise ValueError(
+                f"env_kwargs names robot {self.env_kwargs['robot']!r} and robot is "
+                f"{self.robot!r}: give one"
+            )
         self.filter_config()
         self.command_config()
+        slowest = float(min(ROBOTS[self.robot].velocity_limits))
+        if self.action != "torque" and self.max_speed > slowest:
+            raise ValueError(
+                f"max_speed must be at most {slowest:.3f} rad/s (the {self.robot}'s slowest "
+                f"joint), got {self.max_speed}"
+            )
         ToolVelocityConfig(max_tool_speed=self.tool_speed)  # checked for every action
 
     @property
@@ -257,7 +273,8 @@ class TrainConfig:
 
     def filter_config(self) -> FilterConfig:
         """The filter around the learner (joint-speed rows if asked)."""
-        speeds = tuple(float(v) for v in VELOCITY_LIMITS) if self.joint_speed_limits else None
+        limits = ROBOTS[self.robot].velocity_limits
+        speeds = tuple(float(v) for v in limits) if self.joint_speed_limits else None
         return FilterConfig(
             joint_speed_limits=speeds,
             online_window=self.online_window,

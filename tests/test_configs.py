@@ -184,13 +184,13 @@ def test_evaluate_computes_without_writing_and_write_results_records_it(
 
 
 def test_episode_seed_shifts_the_evaluation_episodes() -> None:
-    from gpcbf_gym.envs import UR3ObstacleEnv
+    from gpcbf_gym.envs import ArmObstacleEnv
 
     config = EvalConfig(
         env="gpcbf_gym/UR3ObstacleReach-v0", controllers="pid", smoke=True, episode_seed=3
     )
     after_one_step = evaluate(config).runs["pid"][0].x[0, :6]
-    env = UR3ObstacleEnv(task="reach", episode_s=1.6)
+    env = ArmObstacleEnv(task="reach", episode_s=1.6)
     env.reset(seed=3)
     assert np.abs(after_one_step - env.state[:6]).max() < 1e-3  # one 2 ms step from seed 3's
     env.reset(seed=0)

@@ -13,7 +13,8 @@ import pytest
 import gpcbf_gym  # noqa: F401
 from gpcbf_gym.eval_config import EvalConfig
 from gpcbf_gym.evaluate import main, parse_args
-from gpcbf_gym.scenarios import read_scenario, read_scenarios
+from gpcbf_gym.robot import ROBOTS
+from gpcbf_gym.scenarios import read_scenario, read_scenarios, scenarios_from
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "scenarios"
 
@@ -21,6 +22,7 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "scenarios"
 def test_examples_in_the_repository_are_valid() -> None:
     names = sorted(p.name for p in EXAMPLES.glob("*.json"))
     assert names == [
+        "arms_default_grid.json",
         "forearm_track.json",
         "heavy_payload_reach.json",
         "payload_grid.json",
@@ -97,6 +99,8 @@ def test_gpcbf_eval_reads_a_scenario_and_options_override_it(
         ({"control_points": "tool"}, "list of names"),
         ({"obstacle_count": 3}, "reach scenarios"),
         ({"task": "reach", "obstacle_count": 9}, "obstacle_count"),
+        ({"robot": "xarm7"}, "robot must be one of"),
+        ({"robot": "panda", "control_points": ["tool", "forearm"]}, "unknown point"),
     ],
 )
 def test_scene_fields_are_validated(fields: dict[str, object], match: str) -> None:
@@ -121,3 +125,34 @@ def test_scene_fields_reach_the_env_and_the_command_line(tmp_path: Path) -> None
     assert config.obstacles == ((0.3, 0.1, 0.15, 0.05), (0.2, 0.2, 0.3, 0.03))
     assert config.control_points == ("tool", "forearm")
     assert EvalConfig.from_argv(config.to_argv()) == replace(config, scenario=None)
+
+
+def test_the_arm_is_a_scenario_field_a_grid_axis_and_a_random_draw(tmp_path: Path) -> None:
+    grid = read_scenarios(EXAMPLES / "arms_default_grid.json")
+    assert len(grid) == 12 and {s.get("robot", "ur3") for s in grid} == {
+        "ur3",
+        "ur5",
+        "ur10",
+        "panda",
+        "z1",
+        "so101",
+    }
+    assert grid[6]["name"] == "panda-track006"
+    env = gym.make("gpcbf_gym/UR3ObstacleTrack-v0", scenario=grid[6])
+    assert env.unwrapped.arm.name == "panda" and env.action_space.shape == (7,)
+    env.close()
+    path = tmp_path / "panda.json"
+    path.write_text(json.dumps({"task": "reach", "robot": "panda"}))
+    config = EvalConfig.from_argv(["--scenario", str(path)])
+    assert config.robot == "panda" and config.env_kwargs()["robot"] == "panda"
+    assert EvalConfig.from_argv(config.to_argv()).robot == "panda"
+    assert "robot" not in EvalConfig().env_kwargs()  # the UR3's runs are the first release's
+    ur3 = scenarios_from("random:2:track", 0)
+    every = scenarios_from("random:2:track", 0, "all")
+    assert every[:2] == ur3  # the UR3's draws do not change
+    assert [s.get("robot", "ur3") for s in every[::2]] == list(ROBOTS)
+    assert every[2]["mass_scale"] == ur3[0]["mass_scale"]  # the same errors on every arm
+    assert every[2]["obstacle_center"] != ur3[0]["obstacle_center"]  # on its own track
+    drawn = scenarios_from("random:6:reach:any", 0)
+    assert len({s.get("robot", "ur3") for s in drawn}) > 1
+    assert drawn == scenarios_from("random:6:reach:any", 0)

@@ -89,6 +89,17 @@ def test_cli_reports_a_bad_source_in_one_line(capsys: pytest.CaptureFixture[str]
     assert len(err) == 1 and err[0].startswith("gpcbf-sweep: error: expected random:N:TASK")
     assert main(["--scenarios", "random:1:track", "--eval-args=--out=x --k-delta 3"]) == 2
     assert "may not set ['--out']" in capsys.readouterr().err
+    assert main(["--scenarios", "random:1:track", "--robot", "xarm7", "--no-progress"]) == 2
+    assert "robot must be 'any' or one of" in capsys.readouterr().err
+    assert main(["--scenarios", "random:1:track", "--eval-args=--robot panda"]) == 2
+    assert "may not set ['--robot']" in capsys.readouterr().err
+
+
+def test_the_summary_has_a_row_per_arm_and_task() -> None:
+    from gpcbf_gym.sweep.report import group
+
+    assert group({"task": "track"}) == "track"  # the UR3's rows keep their names
+    assert group({"task": "reach", "robot": "panda"}) == "panda reach"
 
 
 _RESULT = {

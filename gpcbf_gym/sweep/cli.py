@@ -22,7 +22,16 @@ from gpcbf_gym.sweep.report import scenario_rows, write_outputs
 from gpcbf_gym.sweep.runner import run_sweep, scenario_argv
 
 DEFAULT_SCENARIOS = "random:100:track,random:50:reach"
-SWEEP_OWNED = ("--out", "--controllers", "--scenario", "--smoke", "--env", "--seed", "--episodes")
+SWEEP_OWNED = (
+    "--out",
+    "--controllers",
+    "--scenario",
+    "--smoke",
+    "--env",
+    "--seed",
+    "--episodes",
+    "--robot",
+)
 """gpcbf-eval options the sweep sets itself (per scenario or from its own options)."""
 SMOKE_SCENARIOS = "random:1:track,random:1:reach"
 
@@ -42,6 +51,12 @@ def build_parser() -> argparse.ArgumentParser:
         "in gpcbf_gym/scenarios.py)",
     )
     p.add_argument("--seed", type=int, default=0, help="draw seed of the random: sources")
+    p.add_argument(
+        "--robot",
+        default="ur3",
+        help="the arm of the random: sources that name none (random:N:TASK:ROBOT does): a name "
+        "of gpcbf_gym.robot.ROBOTS, any (one drawn per scenario) or all (every arm)",
+    )
     p.add_argument(
         "--controllers",
         default="nominal,gp,oracle",
@@ -80,7 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _sweep(args: argparse.Namespace, command: str) -> int:
     started = time.perf_counter()
     sources = SMOKE_SCENARIOS if args.smoke else args.scenarios
-    scenarios = scenarios_from(sources, args.seed)
+    scenarios = scenarios_from(sources, args.seed, args.robot)
     extra = shlex.split(args.eval_args)
     owned = sorted({w.split("=")[0] for w in extra} & set(SWEEP_OWNED))
     if owned:
@@ -101,6 +116,7 @@ def _sweep(args: argparse.Namespace, command: str) -> int:
         "command": command,
         "scenarios": sources,
         "seed": args.seed,
+        "robot": args.robot,
         "controllers": args.controllers,
         "eval_args": extra,
         "resumed": sum(1 for r in results if r.get("resumed")),

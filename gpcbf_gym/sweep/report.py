@@ -38,12 +38,19 @@ def scenario_rows(
     return rows
 
 
+def group(scenario: Mapping[str, Any]) -> str:
+    """A scenario's row of the summary: its task, with its arm first for any but the UR3
+    (``"panda reach"``)."""
+    robot = scenario.get("robot", "ur3")
+    return scenario["task"] if robot == "ur3" else f"{robot} {scenario['task']}"
+
+
 def summaries(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
-    """Task -> controller -> summary row (:data:`~gpcbf_gym.sweep.metrics.METRICS`), over the
-    scenarios that ran."""
+    """Group (:func:`group`: task, or arm and task) -> controller -> summary row
+    (:data:`~gpcbf_gym.sweep.metrics.METRICS`), over the scenarios that ran."""
     out: dict[str, dict[str, dict[str, float]]] = {}
-    for task in dict.fromkeys(r["scenario"]["task"] for r in rows):
-        done = [r for r in rows if r["scenario"]["task"] == task and "controllers" in r]
+    for task in dict.fromkeys(group(r["scenario"]) for r in rows):
+        done = [r for r in rows if group(r["scenario"]) == task and "controllers" in r]
         if not done:
             continue
         names = list(done[0]["controllers"])
@@ -137,13 +144,13 @@ def write_outputs(
     (out / "summary.json").write_text(json.dumps(report, indent=2, default=_plain) + "\n")
     (out / "summary.md").write_text(summary_markdown(tables))
     (out / "scenarios.json").write_text(json.dumps(list(rows), indent=2, default=_plain) + "\n")
-    fields = ["name", "task", *FIELDS, "seed", "episodes", "obstacle_center"]
+    fields = ["name", "task", "robot", *FIELDS, "seed", "episodes", "obstacle_center"]
     with (out / "scenarios.csv").open("w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow([*fields, "controller", "error", *SCENARIO_COLUMNS])
         for r in rows:
             s = r["scenario"]
-            cells = [s.get(k, "") for k in fields]
+            cells = [s.get(k, "ur3" if k == "robot" else "") for k in fields]
             for controller, v in r.get("controllers", {"": {}}).items():
                 writer.writerow(
                     [
@@ -171,12 +178,12 @@ def _figure(rows: Sequence[Mapping[str, Any]]) -> Any:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    tasks = list(dict.fromkeys(r["scenario"]["task"] for r in rows if "controllers" in r))
+    tasks = list(dict.fromkeys(group(r["scenario"]) for r in rows if "controllers" in r))
     fig, axes = plt.subplots(
         len(tasks) or 1, 2, figsize=(11, 3.2 * max(len(tasks), 1)), squeeze=False
     )
     for row_axes, task in zip(axes, tasks, strict=False):
-        done = [r for r in rows if r["scenario"]["task"] == task and "controllers" in r]
+        done = [r for r in rows if group(r["scenario"]) == task and "controllers" in r]
         names = list(done[0]["controllers"])
         for ax, key, scale, label in (
             (row_axes[0], "min_distance_m", 1e3, "min distance to the surface (mm)"),
