@@ -19,7 +19,9 @@ filter's at that state.
 
 Scenes: ``tool`` (the default Track scene, the tool point: 1 row), ``forearm`` (Track, the
 default sphere and the forearm scenario's, 4 control points: 8 rows) and ``stress`` (Reach with
-8 spheres drawn per episode, all 5 UR3 control points: 40 rows).
+8 spheres drawn per episode, all 5 UR3 control points: 40 rows). ``--robot`` runs them on
+another arm (``tool`` and ``stress``, with all of that arm's control points; ``forearm`` is the
+UR3's scene).
 
 Per (scene, N, filter): median, p90, p99 and max per-step time after 20 warm-up steps, the same
 over the steps where the filter changed the torque (and their mean split by
@@ -31,6 +33,7 @@ markdown table and writes JSON.
     python benchmarks/bench_realtime.py --sizes 1000         # about 6 min here
     python benchmarks/bench_realtime.py --smoke              # N = 200, 300 steps, ~1 min
     python benchmarks/bench_realtime.py --posterior anchored --sizes 1000
+    python benchmarks/bench_realtime.py --robot panda --sizes 1000 --scenes tool,stress
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ from gpcbf_gym.agents import PlannerPIDPolicy
 from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.learning import AffineGPFitConfig, AffineGPUncertainty, collect
 from gpcbf_gym.learning.affine_uncertainty import fit_affine_uncertainty, with_posterior
-from gpcbf_gym.robot.points import UR3_CONTROL_POINTS
+from gpcbf_gym.robot import ROBOTS
 from gpcbf_gym.safety import FilterConfig, GPHOCBFFilter
 from gpcbf_gym.wrappers.safety_filter import scene_obstacles, scene_points, uncertainty_for
 
@@ -65,15 +68,20 @@ SCENES: dict[str, dict[str, Any]] = {
         "obstacles": ["track", FOREARM_SPHERE],  # "track": the Track task's default sphere
         "control_points": ["tool", "wrist", "forearm", "elbow"],
     },
-    "stress": {"task": "reach", "obstacle_count": 8, "control_points": list(UR3_CONTROL_POINTS)},
+    "stress": {"task": "reach", "obstacle_count": 8, "control_points": "all"},
 }
 WARM_UP = 20
 DATA_SEED, EPISODE_SEED = 10_000, 100
 
 
-def _scene(name: str) -> dict[str, Any]:
-    """The env keywords of scene ``name`` (the Track task's default sphere filled in)."""
+def _scene(name: str, robot: str = "ur3") -> dict[str, Any]:
+    """The env keywords of scene ``name`` on ``robot`` (the Track task's default sphere and the
+    arm's control points filled in)."""
     scene = dict(SCENES[name])
+    if scene.get("control_points") == "all":
+        scene["control_points"] = [p.name for p in ROBOTS[robot].control_points]
+    if robot != "ur3":
+        scene["robot"] = robot
     if "obstacles" in scene:
         default = ArmObstacleEnv(task="track").obstacle
         track = [*default.center, default.radius]
@@ -258,6 +266,7 @@ def main() -> None:
         "--time-budget", type=float, default=None, help="FilterConfig.time_budget_s, s"
     )
     parser.add_argument("--steps", type=int, default=None, help="control steps per episode")
+    parser.add_argument("--robot", default="ur3", choices=sorted(ROBOTS), help="the arm")
     parser.add_argument("--smoke", action="store_true", help="N = 200, 300 steps, tool scene")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/bench_realtime.json"))
     args = parser.parse_args()
@@ -266,6 +275,8 @@ def main() -> None:
     unknown = set(scenes) - set(SCENES)
     if unknown:
         parser.error(f"unknown scenes {sorted(unknown)}, expected some of {list(SCENES)}")
+    if args.robot != "ur3" and "forearm" in scenes:
+        parser.error("the forearm scene is the UR3's: give --scenes tool,stress with --robot")
     steps = 300 if args.smoke else args.steps
     options: dict[str, Any] = {"time_budget_s": args.time_budget}
     if args.screen is not None:
@@ -277,7 +288,7 @@ def main() -> None:
     jobs = [(scene, n) for scene in scenes for n in sizes]
     with threadpool_limits(1):  # one BLAS thread on the control path, as in gpcbf-train
         for scene_name, n in tqdm(jobs, desc="scenes x N"):
-            scene = _scene(scene_name)
+            scene = _scene(scene_name, args.robot)
             model = with_posterior(_fit(scene, n), args.posterior)
             if args.lag is not None and model.approximation is not None:
                 lagged = replace(model.approximation, lag=args.lag)
@@ -285,7 +296,9 @@ def main() -> None:
             modes = ("gp", "oracle") if n == sizes[0] else ("gp",)  # the oracle has no N
             for mode in modes:
                 result = _episode(scene, mode, model if mode == "gp" else None, config, steps)
-                rows.append({"scene": scene_name, "N": n, "filter": mode, **result})
+                rows.append(
+                    {"scene": scene_name, "robot": args.robot, "N": n, "filter": mode, **result}
+                )
     print(_table(rows))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     payload = {

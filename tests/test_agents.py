@@ -346,3 +346,32 @@ def test_rollout_records_success_where_the_task_reports_it(env_id: str, reported
     else:
         assert np.all(np.isnan(trajectory.success)) and np.isnan(summary["success"])
     env.close()
+
+
+def test_the_posture_term_moves_in_the_null_space_only() -> None:
+    """``posture_gain > 0`` changes the joint velocity but not the tool velocity it makes."""
+    panda = RobotModel("panda")
+    q = panda.spec.home_array + np.array([0.3, -0.2, 0.1, 0.2, -0.3, 0.1, 0.2])
+    P, Pdot = panda.tool_position(q) + np.array([0.02, 0.0, -0.01]), np.array([0.0, 0.1, 0.0])
+    plain = CBFVelocityPlanner(panda, []).desired_velocity(q, P, Pdot)
+    pulled = CBFVelocityPlanner(panda, [], PlannerConfig(posture_gain=2.0)).desired_velocity(
+        q, P, Pdot
+    )
+    J = panda.tool_jacobian(q)
+    np.testing.assert_allclose(J @ pulled, J @ plain, atol=1e-10)
+    assert np.linalg.norm(pulled - plain) > 0.05
+    home = panda.spec.home_array
+    assert np.dot(pulled - plain, home - q) > 0.0  # toward home
+
+
+def test_every_arm_gets_its_own_pid_gains() -> None:
+    assert PIDGains.for_robot("ur3") == PIDGains()  # the first release's
+    for name in ("ur5", "panda", "so101"):
+        gains = PIDGains.for_robot(name)
+        spec = RobotModel(name).spec
+        assert gains.n_joints == spec.n_joints
+        np.testing.assert_array_equal(gains.torque_limits, spec.torque_limits)
+        kp = np.asarray(gains.kp)
+        assert kp.min() >= 0.015 * kp.max() - 1e-12  # the light wrists are floored
+    with pytest.raises(ValueError, match="one per joint"):
+        PIDGains(kp=(1.0,) * 7)  # the other fields are the UR3's 6

@@ -326,3 +326,49 @@ def test_invalid_model_fields_are_rejected_by_name(
     np.savez(bad, **_corrupt(arrays, key, make(arrays[key])))  # type: ignore[operator]
     with pytest.raises(ValueError, match=field):
         GPUncertainty.load(bad)
+
+
+def test_a_dataset_knows_its_arm(tmp_path: Path) -> None:
+    """Samples of a 7-joint arm need its torque limits, keep its name through a file, and do
+    not merge with another arm's."""
+    limits = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
+    x, a = np.zeros((3, 14)), np.ones((3, 7))
+    with pytest.raises(ValueError, match="7-joint arm needs its torque_limits"):
+        UncertaintyDataset(x, a, x, a, a, robot="panda")
+    panda = UncertaintyDataset(x, a, x, a, a, robot="panda", torque_limits=limits)
+    assert panda.n_joints == 7 and panda.total_z.shape == (3, 21)
+    path = tmp_path / "panda.npz"
+    panda.save(path)
+    loaded = UncertaintyDataset.load(path)
+    assert loaded.robot == "panda"
+    np.testing.assert_array_equal(loaded.limits, limits)
+    with pytest.raises(ValueError, match="cannot merge samples of 'ur3' into 'panda'"):
+        loaded.merge(UncertaintyDataset.empty())
+    with pytest.raises(ValueError, match="torque_limits must be 7"):
+        UncertaintyDataset(x, a, x, a, a, robot="panda", torque_limits=limits[:6])
+
+
+def test_both_gp_models_fit_any_number_of_joints(tmp_path: Path) -> None:
+    """A 5-joint arm's samples (synthetic: Da = 0.1 q, Dm = 0.01 I) fit the interval and the
+    affine model; rows have 5 torque columns; the files keep the arm's name."""
+    from gpcbf_gym.learning import AffineGPFitConfig, fit_affine_uncertainty, load_uncertainty
+
+    rng = np.random.default_rng(0)
+    limits = np.full(5, 10.0)
+    x = rng.uniform(-1.0, 1.0, (60, 10))
+    u = rng.uniform(-2.0, 2.0, (60, 5))
+    data = UncertaintyDataset(
+        x, 0.1 * x[:, :5], x, u, 0.1 * x[:, :5] + 0.01 * u, robot="so101", torque_limits=limits
+    )
+    A = rng.normal(size=(3, 5))
+    interval = fit_uncertainty(data, GPFitConfig(n_max=40, iterations=3))
+    assert interval.query_torques.shape == (5,) and np.all(np.abs(interval.query_torques) <= 1.0)
+    affine = fit_affine_uncertainty(data, AffineGPFitConfig(n_max=60, iterations=3))
+    assert affine.n_joints == 5
+    np.testing.assert_allclose(affine.gp.torque_scales, 0.25 * limits)
+    for model in (interval, affine):
+        bounds = model.row_bounds(x[0], A)
+        assert bounds.m.shape == (3, 5) and bounds.rho.shape == (3, 5)
+        path = tmp_path / f"{type(model).__name__}.npz"
+        model.save(path)
+        assert load_uncertainty(path).robot == "so101"

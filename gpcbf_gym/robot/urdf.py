@@ -184,7 +184,7 @@ def _massless_links(root: ET.Element) -> None:
             ET.SubElement(inertial, "origin", xyz="0 0 0", rpy="0 0 0")
             ET.SubElement(inertial, "mass", value="0")
             zeros = dict.fromkeys(("ixx", "ixy", "ixz", "iyy", "iyz", "izz"), "0")
-            ET.SubElement(inertial, "inertia", **zeros)
+            ET.SubElement(inertial, "inertia", zeros)
 
 
 def resolved_urdf(spec: RobotSpec, payload_kg: float = 0.0) -> Path:
