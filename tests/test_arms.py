@@ -18,11 +18,12 @@ from gymnasium.utils.env_checker import check_env
 
 import gpcbf_gym  # noqa: F401  (registers the environments)
 from gpcbf_gym.agents import PIDGains, PlannerPIDPolicy
+from gpcbf_gym.agents.velocity_command import VelocityCommandConfig
 from gpcbf_gym.envs.arm_sim import ArmSim
 from gpcbf_gym.envs.sim import PyBulletSim
 from gpcbf_gym.learning import AffineGPFitConfig, collect, fit_affine_uncertainty
 from gpcbf_gym.robot import ROBOTS, RobotModel, RobotSpec, robot_data_dir
-from gpcbf_gym.wrappers import SafetyFilter
+from gpcbf_gym.wrappers import JointVelocityAction, ResidualAction, SafetyFilter, ToolVelocityAction
 
 ARMS = sorted(ROBOTS)
 
@@ -94,6 +95,29 @@ def test_every_env_id_takes_the_arm(name: str) -> None:
     layout = env.unwrapped.layout
     np.testing.assert_allclose(observation[layout.q], ROBOTS[name].home_array, atol=1e-6)
     env.close()
+
+
+@pytest.mark.parametrize(
+    ("name", "interface"), [("panda", "joint"), ("so101", "residual"), ("z1", "tool")]
+)
+def test_the_agent_interfaces_take_the_arm(name: str, interface: str) -> None:
+    """The velocity, residual and tool-velocity action wrappers are sized to the arm and step."""
+    env: gym.Env = JointVelocityAction(
+        SafetyFilter(gym.make("gpcbf_gym/ArmObstacleReach-v0", robot=name), "oracle"),
+        VelocityCommandConfig(action_repeat=2),
+    )
+    if interface == "residual":
+        env = ResidualAction(env)
+    elif interface == "tool":
+        env = ToolVelocityAction(env)
+    n = 3 if interface == "tool" else ROBOTS[name].n_joints
+    assert env.action_space.shape == (n,)
+    env.reset(seed=0)
+    for _ in range(3):
+        _, _, _, _, info = env.step(env.action_space.sample())
+    assert info["safety"]["feasible"]
+    with pytest.raises(ValueError, match="finite numbers"):
+        env.step(np.zeros(n + 1))
 
 
 @pytest.mark.slow
