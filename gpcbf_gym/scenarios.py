@@ -41,6 +41,7 @@ combination, in the order the fields are listed).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import os
@@ -79,7 +80,34 @@ RANDOM_RANGES: dict[str, Any] = {
 """The ranges of ``random:N`` (the useful-safety issue's): uniform nominal mass and Coriolis
 scales; no payload with probability 0.5, else uniform 0.1-0.8 kg; uniform noise; on Track the
 obstacle centre shifted uniformly within the box (m) and its radius scaled uniformly; Reach
-draws its own goals and obstacles per episode. 1 evaluation episode on Track, 2 on Reach."""
+draws its own goals and obstacles per episode. 1 evaluation episode on Track, 2 on Reach.
+
+The payload and the obstacle shift are the UR3's; another arm's are scaled to it
+(:func:`arm_scales`): the payload by the arm's moving mass over the UR3's (8.6 kg; the SO-101's
+0.49 kg carries at most 45 g), the shift by its task size (``TaskSpace.track_depth_m``), so that
+a draw asks as much of every arm. The UR3's draws are the first release's."""
+
+
+def arm_scales(robot: str) -> tuple[float, float]:
+    """``(mass, size)``: the arm's moving mass (every link after the base, kg) and its Track
+    depth, each over the UR3's; ``(1.0, 1.0)`` for the UR3."""
+    if robot == "ur3":
+        return 1.0, 1.0
+    return _moving_mass(robot) / _moving_mass("ur3"), _track_depth(robot) / _track_depth("ur3")
+
+
+@functools.cache
+def _moving_mass(robot: str) -> float:
+    from gpcbf_gym.robot import RobotModel
+
+    model = RobotModel(robot).model
+    return float(sum(model.inertias[i].mass for i in range(1, model.njoints)))
+
+
+def _track_depth(robot: str) -> float:
+    from gpcbf_gym.robot.arms import ROBOTS
+
+    return ROBOTS[robot].tasks.track_depth_m
 
 
 def draw(index: int, task: str, seed: int, robot: str = "ur3") -> dict[str, Any]:
@@ -98,6 +126,7 @@ def draw(index: int, task: str, seed: int, robot: str = "ur3") -> dict[str, Any]
         raise ValueError(f"robot must be 'any' or one of {sorted(ROBOTS)}, got {robot!r}")
     rng = np.random.default_rng([seed, index, 0 if task == "track" else 1])
     r = RANDOM_RANGES
+    mass, size = arm_scales(robot)
     scenario: dict[str, Any] = {
         "name": f"{task}{index:03d}",
         "task": task,
@@ -105,7 +134,7 @@ def draw(index: int, task: str, seed: int, robot: str = "ur3") -> dict[str, Any]
         "coriolis_scale": round(float(rng.uniform(*r["coriolis_scale"])), 3),
         "payload": 0.0
         if rng.random() < r["payload"][0]
-        else round(float(rng.uniform(*r["payload"][1])), 3),
+        else round(float(rng.uniform(*r["payload"][1])) * mass, 3),
         "noise": round(float(rng.uniform(*r["noise"])), 4),
         "seed": int(index),
         "episodes": r["episodes"][task],
@@ -115,7 +144,7 @@ def draw(index: int, task: str, seed: int, robot: str = "ur3") -> dict[str, Any]
         from gpcbf_gym.robot import RobotModel
 
         default = TrackTask(RobotModel(robot)).obstacle
-        shift = rng.uniform(*r["track_obstacle_shift"])
+        shift = rng.uniform(*r["track_obstacle_shift"]) * size
         scenario["obstacle_center"] = [round(float(v), 4) for v in default.center_array + shift]
         scale = rng.uniform(*r["track_obstacle_radius_scale"])
         scenario["obstacle_radius"] = round(float(default.radius * scale), 4)

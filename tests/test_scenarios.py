@@ -14,7 +14,7 @@ import gpcbf_gym  # noqa: F401
 from gpcbf_gym.eval_config import EvalConfig
 from gpcbf_gym.evaluate import main, parse_args
 from gpcbf_gym.robot import ROBOTS
-from gpcbf_gym.scenarios import read_scenario, read_scenarios, scenarios_from
+from gpcbf_gym.scenarios import arm_scales, read_scenario, read_scenarios, scenarios_from
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "scenarios"
 
@@ -153,6 +153,10 @@ def test_the_arm_is_a_scenario_field_a_grid_axis_and_a_random_draw(tmp_path: Pat
     assert [s.get("robot", "ur3") for s in every[::2]] == list(ROBOTS)
     assert every[2]["mass_scale"] == ur3[0]["mass_scale"]  # the same errors on every arm
     assert every[2]["obstacle_center"] != ur3[0]["obstacle_center"]  # on its own track
+    for scenario in every:  # the payload scaled to the arm: at most 45 g on the SO-101
+        mass, _ = arm_scales(scenario.get("robot", "ur3"))
+        assert scenario["payload"] <= 0.8 * mass + 1e-9
+    assert arm_scales("ur3") == (1.0, 1.0) and arm_scales("so101")[0] < 0.06
     drawn = scenarios_from("random:6:reach:any", 0)
     assert len({s.get("robot", "ur3") for s in drawn}) > 1
     assert drawn == scenarios_from("random:6:reach:any", 0)
