@@ -24,6 +24,7 @@ from gpcbf_gym.envs.sim import PyBulletSim
 from gpcbf_gym.learning import AffineGPFitConfig, collect, fit_affine_uncertainty
 from gpcbf_gym.robot import ROBOTS, RobotModel, RobotSpec, robot_data_dir
 from gpcbf_gym.wrappers import JointVelocityAction, ResidualAction, SafetyFilter, ToolVelocityAction
+from gpcbf_gym.wrappers.safety_filter import scene_points
 
 ARMS = sorted(ROBOTS)
 
@@ -94,6 +95,8 @@ def test_every_env_id_takes_the_arm(name: str) -> None:
     observation, _ = env.reset(seed=0)
     layout = env.unwrapped.layout
     np.testing.assert_allclose(observation[layout.q], ROBOTS[name].home_array, atol=1e-6)
+    # the arm's tool point alone: the filter takes the model's tool_kinematics, not the points
+    assert scene_points(env.unwrapped) is None
     env.close()
 
 
@@ -204,6 +207,22 @@ def test_a_link_without_inertial_is_massless_in_the_plant_too(sim: PyBulletSim) 
         bias = sim.client.calculateInverseDynamics(plant.body, list(q), list(qd), [0.0] * 7)
         np.testing.assert_allclose(model.mass_matrix(q), M, rtol=0, atol=1e-9)
         np.testing.assert_allclose(model.bias_forces(q, qd), bias, rtol=0, atol=1e-8)
+
+
+def test_a_continuous_joint_is_one_angle(tmp_path: Path, sim: PyBulletSim) -> None:
+    """A ``continuous`` actuated joint (here the UR5's first, rewritten) is one angle in
+    ``[-2 pi, 2 pi]`` for the model and the plant alike."""
+    text = ROBOTS["ur5"].urdf_path().read_text()
+    start = text.index('<joint name="shoulder_pan_joint" type="revolute">')
+    path = tmp_path / "ur5_continuous.urdf"
+    path.write_text(text[:start] + text[start:].replace('type="revolute"', 'type="continuous"', 1))
+    spec = RobotSpec.from_urdf(path, "tool0", name="ur5_continuous")
+    assert spec.position_limits[0] == pytest.approx((-2 * np.pi, 2 * np.pi))
+    model, plant = RobotModel(spec), ArmSim(sim, spec)
+    q = np.array([2.5, -1.0, 1.2, -0.5, 0.4, 0.1])
+    M = np.array(sim.client.calculateMassMatrix(plant.body, list(q)))
+    np.testing.assert_allclose(model.mass_matrix(q), M, atol=1e-8 * np.abs(M).max())
+    np.testing.assert_allclose(model.mass_matrix(q), RobotModel("ur5").mass_matrix(q), atol=1e-12)
 
 
 _FLOATING = """<robot name="drone">

@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 from gpcbf_gym.barrier import Sphere, pair_arrays, pair_barriers, point_radii, sphere_arrays
 from gpcbf_gym.robot._validate import as_vector, positive
 from gpcbf_gym.robot.model import RobotModel, ToolKinematics
-from gpcbf_gym.robot.points import TOOL_POINT, ControlPoint
+from gpcbf_gym.robot.points import ControlPoint
 
 Reference = Callable[[float], tuple[NDArray[np.float64], NDArray[np.float64]]]
 """A tool reference: time (s) -> ``P(t)`` (3,) m and ``Pdot(t)`` (3,) m/s."""
@@ -201,7 +201,8 @@ class CBFVelocityPlanner:
         """Every row's ``b`` at ``q`` (``tool``: the tool position there), m^2, point-major
         (:func:`~gpcbf_gym.barrier.pair_barriers`)."""
         if self.points is None:
-            return pair_barriers(self._obstacles, (TOOL_POINT,), tool[None]).ravel().tolist()
+            point = self.robot.spec.tool_point
+            return pair_barriers(self._obstacles, (point,), tool[None]).ravel().tolist()
         positions = self.robot.point_positions(q, self.points)
         return pair_barriers(self._obstacles, self.points, positions).ravel().tolist()
 

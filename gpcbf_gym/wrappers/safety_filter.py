@@ -63,7 +63,7 @@ _NEEDED = ("state", "nominal_model", "obstacle", "torque_limits")
 def scene_points(base: Any) -> tuple[ControlPoint, ...] | None:
     """The control points of an unwrapped env (None: it has none, or the tool point alone, which
     the filter guards through the model's ``tool_kinematics``)."""
-    return beyond_tool(getattr(base, "control_points", None))
+    return beyond_tool(getattr(base, "control_points", None), getattr(base, "arm", None))
 
 
 def scene_obstacles(base: Any) -> list[Sphere]:
