@@ -10,6 +10,8 @@ example-robot-data installs its files under
   position: the joint's origin is composed with its motion at that position (a rotation about
   the axis, or a translation along it), and its ``limit``, ``axis``, ``dynamics`` and ``mimic``
   elements dropped;
+* its actuated ``continuous`` joints made ``revolute`` within the spec's position limits
+  (one angle per joint for Pinocchio, whose continuous joint takes ``(cos, sin)``);
 * an explicit zero ``<inertial>`` in every link of the chain that has none (a frame such as
   xArm7's ``link_eef``): URDF reads a link without one as massless, as Pinocchio does, but
   PyBullet gives it 1 kg and a unit inertia (1 kg m^2), which added 1 to every diagonal entry of
@@ -166,10 +168,26 @@ def urdf_xml(spec: RobotSpec, payload_kg: float = 0.0) -> str:
         raise ValueError(f"the URDF of {spec.name!r} ({path}) has no joints named {missing}")
     for name, position in spec.fixed_joints.items():
         _hold(joints[name], position)
+    for name, (lower, upper) in zip(spec.joints, spec.position_limits, strict=True):
+        _bounded(joints[name], lower, upper)
     _massless_links(root)
     if payload_kg > 0.0:
         _payload_link(root, spec.tool_frame, float(payload_kg))
     return ET.tostring(root, encoding="unicode")
+
+
+def _bounded(joint: ET.Element, lower: float, upper: float) -> None:
+    """A ``continuous`` joint as a ``revolute`` one within the spec's ``[lower, upper]`` rad:
+    Pinocchio parametrises a continuous joint by ``(cos, sin)`` (two configuration numbers for
+    one speed), every ``q`` here is one angle per joint, and PyBullet reads both the same."""
+    if joint.get("type") != "continuous":
+        return
+    joint.set("type", "revolute")
+    limit = joint.find("limit")
+    if limit is None:
+        limit = ET.SubElement(joint, "limit", effort="0", velocity="0")
+    limit.set("lower", repr(float(lower)))
+    limit.set("upper", repr(float(upper)))
 
 
 def _massless_links(root: ET.Element) -> None:
