@@ -96,7 +96,7 @@ class EvalConfig:
         obstacles: 1 to 8 spheres ``(x, y, z, r)`` m instead of the one-sphere fields.
         obstacle_count: Reach: spheres drawn per episode, 1 to 8.
         control_points: names of the points on the arm kept out of every obstacle
-            (``gpcbf_gym.robot.UR3_CONTROL_POINTS``; None: the tool alone).
+            (the arm's ``RobotSpec.control_points``; None: the tool alone).
         mass_scale: nominal inertia / true inertia, > 0.
         coriolis_scale: nominal Coriolis scale, >= 0.
         gravity_scale: fraction of gravity the nominal model knows, >= 0.

@@ -73,6 +73,11 @@ def _finite(values: np.ndarray, reduce: Callable[[np.ndarray], Any]) -> float:
     return float(reduce(values)) if len(values) else float("nan")
 
 
+def _over_runs(key: str, title: str, column: str, reduce: Callable[[np.ndarray], Any]) -> Metric:
+    """The metric ``reduce`` of the runs' finite ``column`` values (NaN if none), as ``0.00``."""
+    return Metric(key, title, lambda rs: _finite(_column(rs, column), reduce), "{:.2f}")
+
+
 METRICS: tuple[Metric, ...] = (
     Metric("scenarios", "scenarios", lambda rs: float(len(rs)), "{:.0f}"),
     Metric(
@@ -117,51 +122,20 @@ METRICS: tuple[Metric, ...] = (
         lambda rs: float(_column(rs, "solver_failure_steps").sum() / _column(rs, "steps").sum()),
         "{:.2e}",
     ),
-    Metric(
-        "success", "success (Reach)", lambda rs: _finite(_column(rs, "success"), np.mean), "{:.2f}"
+    _over_runs("success", "success (Reach)", "success", np.mean),
+    _over_runs("rmse_ratio_median", "RMSE / nominal (median)", "rmse_ratio", np.median),
+    _over_runs("rmse_ratio_worst", "RMSE / nominal (worst)", "rmse_ratio", np.max),
+    _over_runs(
+        "intervention_ratio_median", "correction / oracle (median)", "intervention_ratio", np.median
     ),
-    Metric(
-        "rmse_ratio_median",
-        "RMSE / nominal (median)",
-        lambda rs: _finite(_column(rs, "rmse_ratio"), np.median),
-        "{:.2f}",
+    _over_runs(
+        "intervention_ratio_worst", "correction / oracle (worst)", "intervention_ratio", np.max
     ),
-    Metric(
-        "rmse_ratio_worst",
-        "RMSE / nominal (worst)",
-        lambda rs: _finite(_column(rs, "rmse_ratio"), np.max),
-        "{:.2f}",
+    _over_runs("filter_ms_median", "filter step (ms, median)", "filter_ms_median", np.median),
+    _over_runs(
+        "filter_ms_p99", "filter step (ms, p99: median over scenarios)", "filter_ms_p99", np.median
     ),
-    Metric(
-        "intervention_ratio_median",
-        "correction / oracle (median)",
-        lambda rs: _finite(_column(rs, "intervention_ratio"), np.median),
-        "{:.2f}",
-    ),
-    Metric(
-        "intervention_ratio_worst",
-        "correction / oracle (worst)",
-        lambda rs: _finite(_column(rs, "intervention_ratio"), np.max),
-        "{:.2f}",
-    ),
-    Metric(
-        "filter_ms_median",
-        "filter step (ms, median)",
-        lambda rs: _finite(_column(rs, "filter_ms_median"), np.median),
-        "{:.2f}",
-    ),
-    Metric(
-        "filter_ms_p99",
-        "filter step (ms, p99: median over scenarios)",
-        lambda rs: _finite(_column(rs, "filter_ms_p99"), np.median),
-        "{:.2f}",
-    ),
-    Metric(
-        "filter_ms_max",
-        "filter step (ms, max: worst scenario)",
-        lambda rs: _finite(_column(rs, "filter_ms_max"), np.max),
-        "{:.2f}",
-    ),
+    _over_runs("filter_ms_max", "filter step (ms, max: worst scenario)", "filter_ms_max", np.max),
 )
 """The summary's columns, in order."""
 
