@@ -19,7 +19,9 @@ filter's at that state.
 
 Scenes: ``tool`` (the default Track scene, the tool point: 1 row), ``forearm`` (Track, the
 default sphere and the forearm scenario's, 4 control points: 8 rows) and ``stress`` (Reach with
-8 spheres drawn per episode, all 5 UR3 control points: 40 rows). ``--robot`` runs them on
+8 spheres drawn per episode, all 5 UR3 control points: 40 rows), ``stress_shapes`` (the stress
+scene with a table and two boxes too, and the joint limits: 55 obstacle rows and 12 joint-limit
+rows on the UR3). ``--robot`` runs them on
 another arm (``tool`` and ``stress``, with all of that arm's control points; ``forearm`` is the
 UR3's scene).
 
@@ -69,7 +71,21 @@ SCENES: dict[str, dict[str, Any]] = {
         "control_points": ["tool", "wrist", "forearm", "elbow"],
     },
     "stress": {"task": "reach", "obstacle_count": 8, "control_points": "all"},
+    "stress_shapes": {
+        "task": "reach",
+        "obstacle_count": 8,
+        "control_points": "all",
+        "static": "tabletop",
+        "joint_limits": True,
+    },
 }
+"""``static: "tabletop"``: the planes and boxes of ``scenarios/tabletop.json`` (lowered to the
+Reach scene: the table 3 cm above the base, the boxes on it)."""
+TABLETOP_SHAPES = [
+    {"type": "plane", "point": [0.0, 0.0, 0.03], "normal": [0.0, 0.0, 1.0]},
+    {"type": "box", "center": [0.245, 0.112, 0.06], "half_extents": [0.03, 0.04, 0.03]},
+    {"type": "box", "center": [0.3, 0.19, 0.06], "half_extents": [0.04, 0.025, 0.03]},
+]
 WARM_UP = 20
 DATA_SEED, EPISODE_SEED = 10_000, 100
 
@@ -78,6 +94,8 @@ def _scene(name: str, robot: str = "ur3") -> dict[str, Any]:
     """The env keywords of scene ``name`` on ``robot`` (the Track task's default sphere and the
     arm's control points filled in)."""
     scene = dict(SCENES[name])
+    if scene.pop("static", None) == "tabletop":
+        scene["obstacles"] = TABLETOP_SHAPES
     if scene.get("control_points") == "all":
         scene["control_points"] = [p.name for p in ROBOTS[robot].control_points]
     if robot != "ur3":
@@ -131,6 +149,7 @@ def _core(env: ArmObstacleEnv, source: Any, config: FilterConfig) -> GPHOCBFFilt
         config,
         control_dt=env.control_dt,
         points=scene_points(env),
+        constraints=env.constraints,
     )
 
 

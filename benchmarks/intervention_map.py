@@ -66,7 +66,7 @@ def main() -> None:
     core = find_safety_filter(env)
     assert core is not None
     flt = core.filter
-    radius = flt.obstacles[0].radius
+    radius = float(getattr(flt.obstacles[0], "radius", 0.0))
     call = flt.filter
     log: list[tuple[float, bool, float, int]] = []
 

@@ -229,27 +229,9 @@ def pair_distances(
     return np.linalg.norm(offsets, axis=2) - reach
 
 
-def spheres_from(name: str, value: Any) -> tuple[Sphere, ...]:
-    """1 to :data:`MAX_OBSTACLES` spheres from ``Sphere`` objects, ``(centre, radius)`` pairs,
-    ``[x, y, z, r]`` lists or ``{"center": [x, y, z], "radius": r}`` mappings (m).
-
-    Raises:
-        ValueError: naming ``name`` and the item, for anything else or a count out of range.
-    """
-    if isinstance(value, Sphere | Mapping | str) or not isinstance(value, Sequence):
-        raise ValueError(f"{name} must be a list of spheres, got {value!r}")
-    spheres = []
-    for i, item in enumerate(value):
-        try:
-            spheres.append(_sphere(item))
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"{name}[{i}] is not a sphere ((x, y, z), r): {error}") from error
-    if not 1 <= len(spheres) <= MAX_OBSTACLES:
-        raise ValueError(f"{name} must hold 1 to {MAX_OBSTACLES} spheres, got {len(spheres)}")
-    return tuple(spheres)
-
-
 def _sphere(item: Any) -> Sphere:
+    """A sphere from a ``Sphere``, a ``(centre, radius)`` pair, ``[x, y, z, r]`` or a
+    ``{"center", "radius"}`` mapping (m); ``ValueError`` for anything else."""
     if isinstance(item, Sphere):
         return item
     if isinstance(item, Mapping):

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gpcbf_gym.constraints import VIOLATION_KINDS
 from gpcbf_gym.safety.diagnosis import CAUSES
 
 if TYPE_CHECKING:
@@ -72,6 +73,10 @@ def _filter_ms(statistic: Callable[[Any], Any]) -> Callable[[Trajectory], float]
     return of
 
 
+def _violations(column: int) -> Callable[[Trajectory], float]:
+    return lambda tr: int(np.sum(tr.violations[:, column] > 0.0))
+
+
 def _cause(cause: str) -> Callable[[Trajectory], float]:
     return lambda tr: int(np.sum(tr.infeasible_cause == cause))
 
@@ -87,7 +92,11 @@ EPISODE_METRICS: tuple[EpisodeMetric, ...] = (
         2,
     ),
     EpisodeMetric(
-        "violation_steps", lambda tr: int(np.sum(tr.b < 0)), "sum", "steps with b < 0", "{}", 1
+        "violation_steps", lambda tr: int(np.sum(tr.cost > 0)), "sum", "steps violating", "{}", 1
+    ),
+    *(
+        EpisodeMetric(f"violation_steps_{kind}", _violations(i), "sum")
+        for i, kind in enumerate(VIOLATION_KINDS)
     ),
     EpisodeMetric("tracking_rmse_m", _rmse, "mean", "tracking RMSE (m)", "{:.4f}", 3),
     EpisodeMetric(

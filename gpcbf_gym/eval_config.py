@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,7 +21,8 @@ from typing import Any
 import gymnasium as gym
 
 import gpcbf_gym
-from gpcbf_gym.barrier import spheres_from
+from gpcbf_gym.barrier import Sphere
+from gpcbf_gym.constraints import ArmConstraints
 from gpcbf_gym.learning.affine_gp import GAIN_KERNELS, AffineGPFitConfig
 from gpcbf_gym.learning.anchored import POSTERIORS
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS
@@ -29,7 +30,8 @@ from gpcbf_gym.learning.gp import GPFitConfig
 from gpcbf_gym.robot.arms import ROBOTS
 from gpcbf_gym.robot.points import control_points_from
 from gpcbf_gym.safety.config import FilterConfig
-from gpcbf_gym.scenarios import spheres_text
+from gpcbf_gym.scenarios import obstacle_entry, obstacles_text
+from gpcbf_gym.shapes import Obstacle, obstacles_from
 from gpcbf_gym.wrappers.safety_filter import MODES
 
 BASELINE_CONTROLLERS = {"pid": None, "nominal": "nominal", "gp": "gp", "oracle": "oracle"}
@@ -93,7 +95,13 @@ class EvalConfig:
         scenario: the scenario file the fields came from, if any (recorded, not read again).
         obstacle_center: obstacle centre in the base frame, m (None: the task's).
         obstacle_radius: obstacle radius, m, > 0 (None: the task's).
-        obstacles: 1 to 8 spheres ``(x, y, z, r)`` m instead of the one-sphere fields.
+        obstacles: 1 to 16 obstacles: spheres ``(x, y, z, r)`` m (instead of the one-sphere
+            fields) and shapes (:mod:`gpcbf_gym.shapes` objects or ``{"type": ...}``
+            mappings, stored as objects).
+        joint_limits: True: the arm's position limits as rows; ``((low, high), ...)`` rad:
+            these; False: none.
+        workspace: ``((x, y, z) low, (x, y, z) high)`` m the tool stays inside, or None.
+        self_collision: keep the control points on non-neighbouring links apart.
         obstacle_count: Reach: spheres drawn per episode, 1 to 8.
         control_points: names of the points on the arm kept out of every obstacle
             (the arm's ``RobotSpec.control_points``; None: the tool alone).
@@ -144,9 +152,12 @@ class EvalConfig:
     scenario: Path | None = None
     obstacle_center: tuple[float, float, float] | None = None
     obstacle_radius: float | None = None
-    obstacles: tuple[tuple[float, float, float, float], ...] | None = None
+    obstacles: tuple[Any, ...] | None = None
     obstacle_count: int = 1
     control_points: tuple[str, ...] | None = None
+    joint_limits: bool | tuple[tuple[float, float], ...] = False
+    workspace: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    self_collision: bool = False
     mass_scale: float = 0.8
     coriolis_scale: float = 0.9
     gravity_scale: float = 0.0
@@ -205,12 +216,33 @@ class EvalConfig:
                     f"obstacle_center must be 3 finite numbers, got {self.obstacle_center}"
                 )
         if self.obstacles is not None:
-            if self.obstacle_center is not None or self.obstacle_radius is not None:
-                raise ValueError("give obstacles or obstacle_center/obstacle_radius, not both")
-            spheres_from("obstacles", [list(s) for s in self.obstacles])
-            object.__setattr__(
-                self, "obstacles", tuple(tuple(float(v) for v in s) for s in self.obstacles)
+            shapes = obstacles_from(
+                "obstacles",
+                [s if isinstance(s, Mapping | Obstacle) else list(s) for s in self.obstacles],
             )
+            spheres = any(isinstance(s, Sphere) for s in shapes)
+            if spheres and (self.obstacle_center is not None or self.obstacle_radius is not None):
+                raise ValueError("give obstacles or obstacle_center/obstacle_radius, not both")
+            object.__setattr__(
+                self,
+                "obstacles",
+                tuple((*s.center, s.radius) if isinstance(s, Sphere) else s for s in shapes),
+            )
+        if not isinstance(self.self_collision, bool):
+            raise ValueError(f"self_collision must be a bool, got {self.self_collision!r}")
+        if not isinstance(self.joint_limits, bool):
+            limits = tuple((float(lo), float(hi)) for lo, hi in self.joint_limits)
+            ArmConstraints(joint_limits=limits)
+            if len(limits) != ROBOTS[self.robot].n_joints:
+                raise ValueError(
+                    f"joint_limits has {len(limits)} pairs for the "
+                    f"{ROBOTS[self.robot].n_joints} joints of {self.robot}"
+                )
+            object.__setattr__(self, "joint_limits", limits)
+        if self.workspace is not None:
+            corners = tuple(tuple(float(v) for v in corner) for corner in self.workspace)
+            box = ArmConstraints(workspace=corners).workspace  # type: ignore[arg-type]
+            object.__setattr__(self, "workspace", box)
         if self.control_points is not None:
             control_points_from(list(self.control_points), ROBOTS[self.robot])
             object.__setattr__(self, "control_points", tuple(self.control_points))
@@ -218,8 +250,10 @@ class EvalConfig:
             raise ValueError(
                 f"obstacle_count must be an integer in [1, 8], got {self.obstacle_count}"
             )
-        if self.obstacle_count > 1 and (self.task != "reach" or self.obstacles is not None):
-            raise ValueError("obstacle_count is for the reach task without obstacles")
+        if self.obstacle_count > 1 and (
+            self.task != "reach" or any(not isinstance(s, Obstacle) for s in self.obstacles or ())
+        ):
+            raise ValueError("obstacle_count is for the reach task without spheres")
         for name, low in (("episodes", 1), ("n_train", 2), ("iterations", 0), ("episode_seed", 0)):
             if int(getattr(self, name)) < low:
                 raise ValueError(f"{name} must be >= {low}, got {getattr(self, name)}")
@@ -287,9 +321,19 @@ class EvalConfig:
         if self.obstacle_radius is not None:
             kwargs["obstacle_radius"] = self.obstacle_radius
         if self.obstacles is not None:
-            kwargs["obstacles"] = [list(s) for s in self.obstacles]
+            kwargs["obstacles"] = [
+                s if isinstance(s, Obstacle) else list(s) for s in self.obstacles
+            ]
         if self.control_points is not None:
             kwargs["control_points"] = list(self.control_points)
+        if self.joint_limits is not False:
+            kwargs["joint_limits"] = (
+                True if self.joint_limits is True else [list(p) for p in self.joint_limits]
+            )
+        if self.workspace is not None:
+            kwargs["workspace"] = {"low": list(self.workspace[0]), "high": list(self.workspace[1])}
+        if self.self_collision:
+            kwargs["self_collision"] = True
         if self.obstacle_count != 1:
             kwargs["obstacle_count"] = self.obstacle_count
         if self.robot != "ur3":
@@ -352,7 +396,13 @@ class EvalConfig:
             elif f.name == "obstacle_center":
                 words += ["--obstacle-center", ",".join(repr(float(v)) for v in value)]
             elif f.name == "obstacles":
-                words += ["--obstacles", spheres_text(value)]
+                words += ["--obstacles", obstacles_text([obstacle_entry_of(s) for s in value])]
+            elif f.name == "joint_limits":
+                words += ["--joint-limits"]
+                if value is not True:
+                    words.append(";".join(f"{lo!r},{hi!r}" for lo, hi in value))
+            elif f.name == "workspace":
+                words += ["--workspace", ";".join(",".join(repr(v) for v in c) for c in value)]
             elif f.name == "control_points":
                 words += ["--control-points", ",".join(value)]
             else:
@@ -367,9 +417,19 @@ class EvalConfig:
         for key in ("obstacle_center", "control_points"):
             if out[key] is not None:
                 out[key] = list(out[key])
-        if out["obstacles"] is not None:
-            out["obstacles"] = [list(s) for s in out["obstacles"]]
+        if self.obstacles is not None:
+            out["obstacles"] = [obstacle_entry_of(s) for s in self.obstacles]
+        if not isinstance(self.joint_limits, bool):
+            out["joint_limits"] = [list(p) for p in self.joint_limits]
+        if self.workspace is not None:
+            out["workspace"] = {"low": list(self.workspace[0]), "high": list(self.workspace[1])}
         return out
+
+
+def obstacle_entry_of(stored: Any) -> Any:
+    """The scenario entry of an :attr:`EvalConfig.obstacles` item (a sphere's ``(x, y, z, r)``
+    or a shape object)."""
+    return obstacle_entry(stored) if isinstance(stored, Obstacle) else [float(v) for v in stored]
 
 
 def _check_number(name: str, value: Any, low: float, strict: bool) -> None:

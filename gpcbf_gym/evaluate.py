@@ -68,7 +68,8 @@ from gpcbf_gym.safety.config import (
     FilterConfig,
 )
 from gpcbf_gym.safety.hocbf import model_rows
-from gpcbf_gym.scenarios import parse_spheres, read_scenario, scenario_options
+from gpcbf_gym.scenarios import parse_obstacles, read_scenario, scenario_options
+from gpcbf_gym.shapes import Obstacle, shape_dict
 from gpcbf_gym.types import PolicyPredictor
 from gpcbf_gym.wrappers.safety_filter import SafetyFilter, scene_points
 
@@ -94,11 +95,30 @@ def _vector3(text: str) -> tuple[float, float, float]:
     return values[0], values[1], values[2]
 
 
-def _spheres(text: str) -> tuple[tuple[float, float, float, float], ...]:
+def _obstacles(text: str) -> tuple[Any, ...]:
     try:
-        return tuple((a, b, c, d) for a, b, c, d in parse_spheres(text))
+        return tuple(
+            entry if isinstance(entry, dict) else tuple(entry) for entry in parse_obstacles(text)
+        )
     except ValueError as error:
         raise argparse.ArgumentTypeError(str(error)) from error
+
+
+def _joint_limits(text: str) -> tuple[tuple[float, float], ...]:
+    pairs = []
+    for part in (p for p in text.split(";") if p.strip()):
+        values = part.split(",")
+        if len(values) != 2:
+            raise argparse.ArgumentTypeError(f"each joint limit is LOW,HIGH (rad), got {part!r}")
+        pairs.append((float(values[0]), float(values[1])))
+    return tuple(pairs)
+
+
+def _workspace(text: str) -> tuple[tuple[float, float, float], ...]:
+    corners = [c for c in text.split(";") if c.strip()]
+    if len(corners) != 2:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z;X,Y,Z (low;high, m), got {text!r}")
+    return tuple(_vector3(c) for c in corners)
 
 
 def _names(text: str) -> tuple[str, ...]:
@@ -148,10 +168,34 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--obstacles",
-        type=_spheres,
+        type=_obstacles,
         default=None,
-        metavar="X,Y,Z,R;...",
-        help="1 to 8 spheres (m), ';' between them, instead of --obstacle-center/--obstacle-radius",
+        metavar="X,Y,Z,R;...|JSON",
+        help="1 to 8 spheres (m), ';' between them, instead of --obstacle-center/--obstacle-radius"
+        '; or a JSON list of up to 16 entries, shapes as {"type": "plane"|"box"|'
+        '"capsule", ...} (gpcbf_gym/shapes.py)',
+    )
+    p.add_argument(
+        "--joint-limits",
+        type=_joint_limits,
+        nargs="?",
+        const=True,
+        default=False,
+        metavar="LOW,HIGH;...",
+        help="joint position limits as barrier rows: the arm's (no value) or one LOW,HIGH "
+        "(rad) per joint",
+    )
+    p.add_argument(
+        "--workspace",
+        type=_workspace,
+        default=None,
+        metavar="X,Y,Z;X,Y,Z",
+        help="a world box (low corner; high corner, m) the tool stays inside",
+    )
+    p.add_argument(
+        "--self-collision",
+        action="store_true",
+        help="keep the control points on non-neighbouring links apart",
     )
     p.add_argument(
         "--obstacle-count",
@@ -701,12 +745,13 @@ def _write_figures(result: EvalResult, out: Path) -> list[str]:
     first = {name: trs[0] for name, trs in result.runs.items()}
     plan = PlannerPIDPolicy.from_env(env).plan_for(observation)
     written = []
-    figure = plot_trajectories(first, env.obstacles, plan.tool, plan.reference)
+    spheres = env.task.obstacles  # the figures draw the spheres (the tasks' obstacles)
+    figure = plot_trajectories(first, spheres, plan.tool, plan.reference)
     figure.savefig(out / "fig4_trajectories.png", dpi=110)
     written.append("fig4_trajectories.png")
     points = scene_points(env)
     k1 = FilterConfig().k1
-    figure = plot_barriers(first, env.nominal_model, env.obstacles, k1, points)
+    figure = plot_barriers(first, env.nominal_model, spheres, k1, points)
     figure.savefig(out / "fig5_barrier.png", dpi=110)
     written.append("fig5_barrier.png")
     pairs = len(env.obstacles) * len(env.control_points)
@@ -773,6 +818,8 @@ def _json_default(value: Any) -> Any:
         return value.tolist()
     if isinstance(value, Path):
         return str(value)
+    if isinstance(value, Obstacle):
+        return shape_dict(value)
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 

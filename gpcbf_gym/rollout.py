@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
+from gpcbf_gym.constraints import VIOLATION_KINDS
 from gpcbf_gym.types import PolicyPredictor
 
 
@@ -35,6 +36,9 @@ class Trajectory:
         filter's lower bound on the first obstacle row's model-error term at the state before
         the step and the torque applied (``info["safety"]["error_lower"][0]``; NaN unfiltered).
         solver_status: (n,) the filter's ``solver_status`` (``""`` unfiltered).
+        violations: (n, 4) the worst violation of each kind of
+        :data:`~gpcbf_gym.constraints.VIOLATION_KINDS` after the step (``info["violations"]``:
+        m, or rad for joint limits; 0 when satisfied or not on).
     """
 
     t: NDArray[np.float64]
@@ -54,6 +58,7 @@ class Trajectory:
     infeasible_cause: NDArray[np.str_]
     error_lower: NDArray[np.float64]
     solver_status: NDArray[np.str_]
+    violations: NDArray[np.float64]
 
     def as_arrays(self) -> dict[str, NDArray[Any]]:
         """Field name -> array (for ``np.savez``)."""
@@ -93,6 +98,8 @@ def rollout(env: gym.Env[Any, Any], policy: PolicyPredictor, seed: int = 0) -> T
         rec["error_lower"].append(np.nan if lower is None else float(np.asarray(lower)[0]))
         why = safety.get("infeasibility") if safety else None
         rec["infeasible_cause"].append(str(why["cause"]) if why else "")
+        found = info.get("violations", {})
+        rec["violations"].append([float(found.get(kind, 0.0)) for kind in VIOLATION_KINDS])
     return Trajectory(**{k: np.asarray(v) for k, v in rec.items()})
 
 

@@ -19,9 +19,15 @@ A scenario is a mapping of these fields (all optional but ``task``; defaults are
 ``episode_seed``   S, the first evaluation episode's seed (>= 0; default 0)
 ``obstacle_center``  [x, y, z] m (Track; Reach draws its own per episode)
 ``obstacle_radius``  m (> 0)
-``obstacles``      1 to 8 spheres, each ``[x, y, z, r]`` or ``{"center": [x, y, z],
-                   "radius": r}`` m, instead of ``obstacle_center`` / ``obstacle_radius``
-                   (Reach keeps them fixed and draws start and goal clear of all)
+``obstacles``      1 to 16 obstacles (at most 8 spheres): spheres ``[x, y, z, r]`` or
+                   ``{"center": [x, y, z], "radius": r}`` m, and any shape as
+                   ``{"type": "plane" | "box" | "capsule" | "sphere", ...}``
+                   (:mod:`gpcbf_gym.shapes`); spheres given replace the task's (instead of
+                   ``obstacle_center`` / ``obstacle_radius``; Reach keeps them fixed and draws
+                   start and goal clear of all), the other shapes are added to the scene
+``joint_limits``   ``true`` (the arm's position limits) or ``[[low, high], ...]`` rad per joint
+``workspace``      ``{"low": [x, y, z], "high": [x, y, z]}`` m: the tool stays inside
+``self_collision`` ``true``: the control points on non-neighbouring links stay apart
 ``obstacle_count``  Reach: spheres drawn per episode (1-8; one on the way, the rest flanking)
 ``control_points`` names of points on the arm kept out of every obstacle
                    (the arm's ``RobotSpec.control_points``; the UR3's: tool, wrist,
@@ -34,7 +40,9 @@ override its fields.
 
 Sources (:func:`scenarios_from`): ``random:N:TASK`` draws ``N`` scenarios from
 :data:`RANDOM_RANGES` (seeded: scenario ``i`` of a draw seed is always the same; of the UR3, or
-with ``random:N:TASK:ROBOT`` of that arm, ``ROBOT = any`` drawing one per scenario), a JSON file
+with ``random:N:TASK:ROBOT`` of that arm, ``ROBOT = any`` drawing one per scenario;
+``random:N:TASK[:ROBOT]:tabletop`` adds a table, boxes and joint limits,
+:data:`TABLETOP_RANGES`), a JSON file
 holds a list of scenarios, or a grid ``{"base": {...}, "grid": {field: [values, ...]}}`` (every
 combination, in the order the fields are listed).
 """
@@ -65,7 +73,8 @@ FIELDS: dict[str, tuple[str, float | None]] = {
 """Numeric fields: their ``gpcbf-eval`` option and an exclusive lower bound (None: >= 0)."""
 
 KNOWN = {"name", "task", "seed", "episodes", "obstacle_center", "obstacles", "control_points"}
-KNOWN |= {"obstacle_count", "episode_seed", "robot"}
+KNOWN |= {"obstacle_count", "episode_seed", "robot", "joint_limits", "workspace"}
+KNOWN |= {"self_collision"}
 KNOWN |= set(FIELDS)
 
 RANDOM_RANGES: dict[str, Any] = {
@@ -110,11 +119,33 @@ def _track_depth(robot: str) -> float:
     return ROBOTS[robot].tasks.track_depth_m
 
 
-def draw(index: int, task: str, seed: int, robot: str = "ur3") -> dict[str, Any]:
+TABLETOP_RANGES: dict[str, Any] = {
+    "track_table_above_bottom_m": (0.005, 0.025),
+    "reach_table_height_m": (0.0, 0.03),
+    "boxes": 2,
+    "track_box_offset_m": (0.06, 0.10),
+    "reach_box_offset_m": (0.08, 0.18),
+    "box_half_extent_m": (0.02, 0.04),
+}
+"""The shapes of ``random:N:TASK:tabletop`` (UR3 sizes, scaled by :func:`arm_scales`' size): a
+table plane (Track: above the path's lowest point by the first range, so the path goes through
+it; Reach: at the height of the second range, under the draws' starts and goals), and
+``boxes`` boxes resting on it, yawed at random, with uniform half-extents, centred at a uniform
+distance from the path's vertical (Track) or from the home tool position (Reach) in a uniform
+direction; joint limits on. Drawn from their own stream: the other fields are the sphere
+draw's."""
+
+
+def draw(
+    index: int, task: str, seed: int, robot: str = "ur3", scene: str = "spheres"
+) -> dict[str, Any]:
     """Random scenario ``index`` of ``task`` for draw seed ``seed`` (:data:`RANDOM_RANGES`) of
     the arm ``robot`` (``"any"``: one of ``ROBOTS`` drawn from its own seeded stream, so the
-    other fields are those of the same index on any arm). The UR3's draws are the first
+    other fields are those of the same index on any arm); ``scene="tabletop"`` adds a table,
+    boxes and the joint limits (:data:`TABLETOP_RANGES`). The UR3's sphere draws are the first
     release's, without a ``robot`` field."""
+    if scene not in SCENES:
+        raise ValueError(f"scene must be one of {SCENES}, got {scene!r}")
     from gpcbf_gym.robot.arms import ROBOTS
 
     if task not in TASKS:
@@ -151,7 +182,54 @@ def draw(index: int, task: str, seed: int, robot: str = "ur3") -> dict[str, Any]
     if robot != "ur3":
         scenario["robot"] = robot
         scenario["name"] = f"{robot}-{task}{index:03d}"
+    if scene == "tabletop":
+        scenario["obstacles"] = _tabletop(index, task, seed, robot, size)
+        scenario["joint_limits"] = True
+        scenario["name"] = scenario["name"].replace(task, f"tabletop-{task}", 1)
+        if task == "track":  # the sphere joins the shapes (one list of obstacles)
+            centre, radius = scenario.pop("obstacle_center"), scenario.pop("obstacle_radius")
+            scenario["obstacles"].insert(0, [*centre, radius])
     return scenario
+
+
+SCENES = ("spheres", "tabletop")
+"""The scenes of a random draw: the spheres alone, or with a table and boxes."""
+
+
+def _tabletop(index: int, task: str, seed: int, robot: str, size: float) -> list[dict[str, Any]]:
+    """The table and boxes of a tabletop draw (:data:`TABLETOP_RANGES`), as scenario entries."""
+    from gpcbf_gym.robot import RobotModel
+    from gpcbf_gym.robot.arms import ROBOTS
+
+    spec = ROBOTS[robot]
+    rng = np.random.default_rng([seed, index, 3 if task == "track" else 4])
+    r = TABLETOP_RANGES
+    home = RobotModel(spec).tool_position(spec.home_array)
+    if task == "track":
+        bottom = home[2] - spec.tasks.track_depth_m
+        table = bottom + rng.uniform(*r["track_table_above_bottom_m"]) * size
+        offsets = r["track_box_offset_m"]
+    else:
+        table = rng.uniform(*r["reach_table_height_m"]) * size
+        offsets = r["reach_box_offset_m"]
+    entries: list[dict[str, Any]] = [
+        {"type": "plane", "point": [0.0, 0.0, round(float(table), 4)], "normal": [0.0, 0.0, 1.0]}
+    ]
+    for _ in range(r["boxes"]):
+        low, high = r["box_half_extent_m"]
+        half = rng.uniform(low, high, 3) * size
+        angle = rng.uniform(0.0, 2.0 * np.pi)
+        distance = rng.uniform(*offsets) * size
+        centre = home[:2] + distance * np.array([np.cos(angle), np.sin(angle)])
+        entries.append(
+            {
+                "type": "box",
+                "center": [round(float(v), 4) for v in (*centre, table + half[2])],
+                "half_extents": [round(float(v), 4) for v in half],
+                "rpy": [0.0, 0.0, round(float(rng.uniform(-np.pi, np.pi)), 4)],
+            }
+        )
+    return entries
 
 
 def _own_layouts(scenario: dict[str, Any], index: int) -> dict[str, Any]:
@@ -208,23 +286,28 @@ def validated(scenario: Mapping[str, Any], index: int) -> dict[str, Any]:
         count = out["obstacle_count"]
         if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= 8:
             raise ValueError(f"{where}: obstacle_count must be an integer in [1, 8], got {count!r}")
-        if task != "reach" or "obstacles" in out:
-            raise ValueError(f"{where}: obstacle_count is for reach scenarios without obstacles")
+        if task != "reach" or _has_spheres(out.get("obstacles", [])):
+            raise ValueError(f"{where}: obstacle_count is for reach scenarios without spheres")
     if "obstacle_center" in out:
         centre = out["obstacle_center"]
         if not (isinstance(centre, Sequence) and not isinstance(centre, str) and len(centre) == 3):
             raise ValueError(f"{where}: obstacle_center must be [x, y, z] in m, got {centre!r}")
         out["obstacle_center"] = [_number(where, "obstacle_center", v) for v in centre]
     if "obstacles" in out:
-        if "obstacle_center" in out or "obstacle_radius" in out:
-            raise ValueError(f"{where}: give obstacles or obstacle_center/obstacle_radius")
-        from gpcbf_gym.barrier import spheres_from
+        from gpcbf_gym.shapes import obstacles_from
 
         try:
-            spheres = spheres_from("obstacles", out["obstacles"])
+            shapes = obstacles_from("obstacles", out["obstacles"])
         except ValueError as error:
             raise ValueError(f"{where}: {error}") from error
-        out["obstacles"] = [[*s.center, s.radius] for s in spheres]
+        out["obstacles"] = [obstacle_entry(s) for s in shapes]
+        if _has_spheres(out["obstacles"]) and (
+            "obstacle_center" in out or "obstacle_radius" in out
+        ):
+            raise ValueError(
+                f"{where}: give spheres in obstacles or obstacle_center/obstacle_radius"
+            )
+    _constraint_fields(out, where, ROBOTS[robot].n_joints)
     if "control_points" in out:
         from gpcbf_gym.robot.points import control_points_from
 
@@ -236,6 +319,67 @@ def validated(scenario: Mapping[str, Any], index: int) -> dict[str, Any]:
         except ValueError as error:
             raise ValueError(f"{where}: {error}") from error
     return out
+
+
+def obstacle_entry(shape: Any) -> Any:
+    """A scenario file's entry of an obstacle: ``[x, y, z, r]`` for a sphere (the first
+    release's form), the shape's ``{"type": ...}`` mapping for any other."""
+    from gpcbf_gym.barrier import Sphere
+    from gpcbf_gym.shapes import shape_dict
+
+    if isinstance(shape, Sphere):
+        return [*shape.center, shape.radius]
+    return shape_dict(shape)
+
+
+def _has_spheres(entries: Sequence[Any]) -> bool:
+    """Whether validated obstacle entries hold a sphere (a list, or a ``sphere`` mapping)."""
+    return any(not isinstance(e, Mapping) or e.get("type", "sphere") == "sphere" for e in entries)
+
+
+def _constraint_fields(out: dict[str, Any], where: str, n_joints: int) -> None:
+    """Check and normalise ``joint_limits``, ``workspace`` and ``self_collision`` in place."""
+    if "joint_limits" in out:
+        limits = out["joint_limits"]
+        if not isinstance(limits, bool):
+            if not (isinstance(limits, list) and len(limits) == n_joints):
+                raise ValueError(
+                    f"{where}: joint_limits must be true or {n_joints} [low, high] pairs, got "
+                    f"{limits!r}"
+                )
+            pairs = []
+            for pair in limits:
+                if not (isinstance(pair, list) and len(pair) == 2):
+                    raise ValueError(f"{where}: each joint limit is [low, high], got {pair!r}")
+                pairs.append([_number(where, "joint_limits", v) for v in pair])
+            out["joint_limits"] = pairs
+    if "workspace" in out:
+        box = out["workspace"]
+        if not (isinstance(box, Mapping) and set(box) == {"low", "high"}):
+            raise ValueError(f"{where}: workspace must be {{'low': [x, y, z], 'high': [x, y, z]}}")
+        corners = {}
+        for key in ("low", "high"):
+            corner = box[key]
+            if not (isinstance(corner, list) and len(corner) == 3):
+                raise ValueError(f"{where}: workspace {key} must be [x, y, z], got {corner!r}")
+            corners[key] = [_number(where, "workspace", v) for v in corner]
+        out["workspace"] = corners
+    if "self_collision" in out and not isinstance(out["self_collision"], bool):
+        raise ValueError(f"{where}: self_collision must be true or false")
+    if any(key in out for key in ("joint_limits", "workspace")):
+        from gpcbf_gym.constraints import ArmConstraints
+
+        try:
+            ArmConstraints(
+                joint_limits=None
+                if out.get("joint_limits") in (None, True, False)
+                else out["joint_limits"],
+                workspace=None
+                if "workspace" not in out
+                else (out["workspace"]["low"], out["workspace"]["high"]),
+            )
+        except ValueError as error:
+            raise ValueError(f"{where}: {error}") from error
 
 
 def _number(where: str, key: str, value: Any) -> float:
@@ -277,6 +421,7 @@ def read_scenarios(path: str | Path) -> list[dict[str, Any]]:
 def scenarios_from(sources: str, seed: int = 0, robot: str = "ur3") -> list[dict[str, Any]]:
     """Scenarios of comma-separated sources: ``random:N:TASK[:ROBOT]`` and JSON file paths;
     ``robot`` is the arm of the random sources that name none (a name, ``any``, or ``all``:
+    ``random:N:TASK[:ROBOT]:tabletop`` draws the tabletop scene;
     the ``N`` draws once for every arm of ``ROBOTS``).
 
     Raises:
@@ -287,16 +432,20 @@ def scenarios_from(sources: str, seed: int = 0, robot: str = "ur3") -> list[dict
     for source in (s.strip() for s in sources.split(",") if s.strip()):
         if source.startswith("random:"):
             parts = source.split(":")
+            scene = "spheres"
+            if len(parts) > 3 and parts[-1] in SCENES:
+                scene = parts.pop()
             if len(parts) not in (3, 4) or not parts[1].isdigit() or parts[2] not in TASKS:
                 raise ValueError(
-                    f"expected random:N:TASK[:ROBOT] with TASK in {sorted(TASKS)}, got {source!r}"
+                    f"expected random:N:TASK[:ROBOT][:SCENE] with TASK in {sorted(TASKS)} and "
+                    f"SCENE in {SCENES}, got {source!r}"
                 )
             from gpcbf_gym.robot.arms import ROBOTS
 
             arm = parts[3] if len(parts) == 4 else robot
             for name in ROBOTS if arm == "all" else (arm,):
                 scenarios += [
-                    validated(_own_layouts(draw(i, parts[2], seed, name), i), i)
+                    validated(_own_layouts(draw(i, parts[2], seed, name, scene), i), i)
                     for i in range(int(parts[1]))
                 ]
         else:
@@ -322,7 +471,20 @@ def scenario_options(scenario: Mapping[str, Any]) -> list[str]:
     if "obstacle_center" in scenario:
         argv += ["--obstacle-center", ",".join(repr(v) for v in scenario["obstacle_center"])]
     if "obstacles" in scenario:
-        argv += ["--obstacles", spheres_text(scenario["obstacles"])]
+        argv += ["--obstacles", obstacles_text(scenario["obstacles"])]
+    limits = scenario.get("joint_limits", False)
+    if limits is True:
+        argv += ["--joint-limits"]
+    elif limits:
+        argv += ["--joint-limits", ";".join(f"{lo!r},{hi!r}" for lo, hi in limits)]
+    if "workspace" in scenario:
+        box = scenario["workspace"]
+        argv += [
+            "--workspace",
+            ";".join(",".join(repr(v) for v in box[k]) for k in ("low", "high")),
+        ]
+    if scenario.get("self_collision", False):
+        argv += ["--self-collision"]
     if "control_points" in scenario:
         argv += ["--control-points", ",".join(scenario["control_points"])]
     if "obstacle_count" in scenario:
@@ -330,6 +492,31 @@ def scenario_options(scenario: Mapping[str, Any]) -> list[str]:
     if scenario.get("episode_seed", 0):
         argv += ["--episode-seed", str(scenario["episode_seed"])]
     return argv
+
+
+def obstacles_text(entries: Sequence[Any]) -> str:
+    """``gpcbf-eval --obstacles`` text of scenario entries: :func:`spheres_text` when all are
+    spheres' ``[x, y, z, r]``, else the entries as JSON."""
+    if all(not isinstance(e, Mapping) for e in entries):
+        return spheres_text(entries)
+    return json.dumps([e if isinstance(e, Mapping) else [float(v) for v in e] for e in entries])
+
+
+def parse_obstacles(text: str) -> list[Any]:
+    """Inverse of :func:`obstacles_text`: a JSON list, or ``X,Y,Z,R;...`` spheres.
+
+    Raises:
+        ValueError: text that is neither.
+    """
+    if text.strip().startswith("["):
+        try:
+            entries = json.loads(text)
+        except json.JSONDecodeError as error:
+            raise ValueError(f"--obstacles is not valid JSON: {error}") from error
+        if not isinstance(entries, list):
+            raise ValueError(f"--obstacles JSON must be a list of entries, got {entries!r}")
+        return entries
+    return parse_spheres(text)
 
 
 def spheres_text(spheres: Sequence[Sequence[float]]) -> str:
@@ -372,6 +559,9 @@ ENV_KWARGS = {
     "control_points": "control_points",
     "obstacle_count": "obstacle_count",
     "robot": "robot",
+    "joint_limits": "joint_limits",
+    "workspace": "workspace",
+    "self_collision": "self_collision",
 }
 """Scenario field -> :class:`~gpcbf_gym.envs.ArmObstacleEnv` keyword (the env's part of a
 scenario; ``seed``, ``episodes`` and ``name`` belong to the evaluation)."""

@@ -88,8 +88,8 @@ def test_reset_options_replace_the_spheres_for_one_episode() -> None:
     ("kwargs", "match"),
     [
         ({"obstacles": THREE, "obstacle_radius": 0.05}, "not both"),
-        ({"obstacles": []}, "1 to 8"),
-        ({"obstacles": THREE * 3}, "1 to 8"),
+        ({"obstacles": []}, "1 to 16"),
+        ({"obstacles": THREE * 3}, "at most 8"),
         ({"obstacles": [((0.3, 0.1), 0.05)]}, "obstacles\\[0\\]"),
         ({"obstacles": [((0.3, 0.1, 0.2), -0.05)]}, "obstacles\\[0\\]"),
         ({"obstacles": [{"center": [0.3, 0.1, 0.2]}]}, "obstacles\\[0\\]"),

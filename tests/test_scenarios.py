@@ -27,6 +27,7 @@ def test_examples_in_the_repository_are_valid() -> None:
         "heavy_payload_reach.json",
         "payload_grid.json",
         "small_low_obstacle_track.json",
+        "tabletop.json",
         "three_obstacle_reach.json",
         "three_obstacle_reach_grid.json",
     ]
@@ -35,6 +36,9 @@ def test_examples_in_the_repository_are_valid() -> None:
     assert forearm["obstacles"] == [[0.205, 0.025, 0.24, 0.04]]
     assert "forearm" in forearm["control_points"]
     assert read_scenario(EXAMPLES / "three_obstacle_reach.json")["obstacle_count"] == 3
+    tabletop = read_scenario(EXAMPLES / "tabletop.json")
+    kinds = [e["type"] if isinstance(e, dict) else "sphere" for e in tabletop["obstacles"]]
+    assert kinds == ["sphere", "plane", "box", "box"] and tabletop["joint_limits"] is True
     grid3 = read_scenarios(EXAMPLES / "three_obstacle_reach_grid.json")
     assert len(grid3) == 12 and {s["episode_seed"] for s in grid3} == {0, 5, 10}
     grid = read_scenarios(EXAMPLES / "payload_grid.json")

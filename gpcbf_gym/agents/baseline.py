@@ -27,12 +27,14 @@ from gpcbf_gym.agents.episodes import EpisodeSlots
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.agents.planner import CBFVelocityPlanner, Plan, PlannerConfig, Reference
 from gpcbf_gym.agents.references import minimum_jerk
+from gpcbf_gym.constraints import ArmConstraints
 from gpcbf_gym.envs.arm_obstacle_env import ArmObstacleEnv
 from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.envs.tasks import TrackTask
 from gpcbf_gym.robot.model import RobotModel
 from gpcbf_gym.robot.points import ControlPoint, beyond_tool
 from gpcbf_gym.robot.scaling import TorqueScaling
+from gpcbf_gym.shapes import Obstacle
 
 
 @dataclass
@@ -59,6 +61,10 @@ class PlannerPIDPolicy:
             the env's).
         points: control points the plan keeps out of every obstacle (default: the tool point;
             ``from_env``: the env's).
+        static_obstacles: obstacles the observation does not hold (planes, boxes, capsules),
+            planned around as the observed spheres (``from_env``: the env's).
+        constraints: joint limits, workspace and self-collision rows for the plan
+            (``from_env``: the env's; indices into ``points``).
     """
 
     def __init__(
@@ -72,8 +78,12 @@ class PlannerPIDPolicy:
         gains: PIDGains | None = None,
         layout: ObservationLayout | None = None,
         points: Sequence[ControlPoint] | None = None,
+        static_obstacles: Sequence[Obstacle] = (),
+        constraints: ArmConstraints | None = None,
     ) -> None:
         self.robot = robot
+        self.static_obstacles = tuple(static_obstacles)
+        self.constraints = constraints
         arm = robot.spec
         self.layout = layout if layout is not None else ObservationLayout(robot=arm)
         """The observation's slots (the env's ``layout``; default: one obstacle slot)."""
@@ -115,7 +125,13 @@ class PlannerPIDPolicy:
             control_dt=base.control_dt,
             horizon_s=base.max_steps * base.control_dt,
             reference=reference,
-            **{"layout": base.layout, "points": base.control_points, **kwargs},
+            **{
+                "layout": base.layout,
+                "points": base.control_points,
+                "static_obstacles": base.static_obstacles,
+                "constraints": base.constraints,
+                **kwargs,
+            },
         )
 
     def plan_for(self, observation: NDArray[np.floating[Any]]) -> Plan:
@@ -126,7 +142,11 @@ class PlannerPIDPolicy:
             obs[layout.tool], obs[layout.target], self.reach_move_s
         )
         planner = CBFVelocityPlanner(
-            self.robot, layout.obstacles(obs), self.planner_config, self.points
+            self.robot,
+            (*layout.obstacles(obs), *self.static_obstacles),
+            self.planner_config,
+            self.points,
+            self.constraints,
         )
         return planner.plan(obs[layout.q], reference, self.horizon_s, self.control_dt)
 

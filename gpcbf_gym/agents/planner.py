@@ -5,7 +5,8 @@ At every planning step, with tool error ``e = p(q) - P(t)``:
     qd_des  = J^+ (Pdot(t) - gamma e)                      J^+: damped pseudo-inverse
               + k_posture (I - J^+ J) (q_home - q)         optional, off by default
     qd_safe = argmin_qd ||qd - qd_des||^2
-              s.t.  grad_b_i(q) qd + alpha b_i(q) >= 0      one row per spherical obstacle i
+              s.t.  grad_b_i(q) qd + alpha b_i(q) >= 0      one row per obstacle i (any shape)
+                                                           [and per arm constraint]
                     -qd_max <= qd <= qd_max
     q      <- q + qd_safe dt                               (the paper omits the dt)
 
@@ -35,6 +36,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import cvxpy as cp
 import daqp
@@ -42,9 +44,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gpcbf_gym.barrier import Sphere, pair_arrays, pair_barriers, point_radii, sphere_arrays
+from gpcbf_gym.constraints import ArmConstraints
 from gpcbf_gym.robot._validate import as_vector, positive
 from gpcbf_gym.robot.model import RobotModel, ToolKinematics
 from gpcbf_gym.robot.points import ControlPoint
+from gpcbf_gym.shapes import Obstacle, all_spheres, obstacle_arrays, obstacle_barriers
 
 Reference = Callable[[float], tuple[NDArray[np.float64], NDArray[np.float64]]]
 """A tool reference: time (s) -> ``P(t)`` (3,) m and ``Pdot(t)`` (3,) m/s."""
@@ -129,14 +133,17 @@ class Plan:
 
 
 class CBFVelocityPlanner:
-    """Plans ``q_safe(t)``, ``qd_safe(t)`` for a tool reference past spherical obstacles.
+    """Plans ``q_safe(t)``, ``qd_safe(t)`` for a tool reference past obstacles of any shape.
 
     Args:
         robot: kinematics provider (tool position, Jacobian); only kinematics are used.
-        obstacles: the spheres to avoid (one CBF row each; may be empty).
+        obstacles: the obstacles to avoid (one CBF row each; may be empty).
         config: gains and limits.
-        points: control points kept out of every sphere (one row per (point, obstacle) pair,
+        points: control points kept out of every obstacle (one row per (point, obstacle) pair,
             :mod:`gpcbf_gym.robot.points`); None: the tool point alone.
+        constraints: joint limits, a workspace and self-collision pairs
+            (:class:`~gpcbf_gym.constraints.ArmConstraints`; their indices into ``points``), one
+            row each after the obstacles'.
 
     Raises:
         ValueError: if ``config.velocity_limits`` is not one number per joint of ``robot``.
@@ -145,12 +152,14 @@ class CBFVelocityPlanner:
     def __init__(
         self,
         robot: RobotModel,
-        obstacles: Sequence[Sphere],
+        obstacles: Sequence[Obstacle],
         config: PlannerConfig | None = None,
         points: Sequence[ControlPoint] | None = None,
+        constraints: ArmConstraints | None = None,
     ) -> None:
         self.robot = robot
         self.points = None if points is None else tuple(points)
+        self.constraints = constraints
         self.config = config if config is not None else PlannerConfig()
         self.n_joints = robot.n_joints
         limits = self.config.velocity_limits
@@ -165,15 +174,17 @@ class CBFVelocityPlanner:
         self.obstacles = tuple(obstacles)
 
     @property
-    def obstacles(self) -> tuple[Sphere, ...]:
-        """The spheres avoided; may be replaced between plans (the QP is rebuilt if the number
-        of rows changes)."""
+    def obstacles(self) -> tuple[Obstacle, ...]:
+        """The obstacles avoided; may be replaced between plans (the QP is rebuilt if the
+        number of rows changes)."""
         return self._obstacles
 
     @obstacles.setter
-    def obstacles(self, spheres: Sequence[Sphere]) -> None:
-        self._obstacles = tuple(spheres)
-        rows = max(1, len(self._obstacles) * (1 if self.points is None else len(self.points)))
+    def obstacles(self, shapes: Sequence[Obstacle]) -> None:
+        self._obstacles = tuple(shapes)
+        pairs = len(self._obstacles) * (1 if self.points is None else len(self.points))
+        extra = 0 if self.constraints is None else self.constraints.n_rows
+        rows = max(1, pairs + extra)
         if rows != self._n_rows:
             self._n_rows = rows
             self._build_problems()
@@ -186,7 +197,10 @@ class CBFVelocityPlanner:
         zero (:func:`~gpcbf_gym.barrier.pair_arrays`; for the tool point alone only its
         position and Jacobian are read, ``kinematics`` if the caller has them at ``q``: the
         velocity shield asks at every control step)."""
-        centres, radii = sphere_arrays(self._obstacles)
+        if self.constraints is not None or not all_spheres(self._obstacles):
+            return self._general_rows(q)
+        spheres = cast(tuple[Sphere, ...], self._obstacles)
+        centres, radii = sphere_arrays(spheres)
         if self.points is not None:
             at_rest = np.zeros_like(q)  # the planner's rows are position-level
             stacked = self.robot.points_arrays(q, at_rest, self.points)
@@ -197,14 +211,31 @@ class CBFVelocityPlanner:
         offsets = kinematics.p - centres  # (k, 3)
         return 2.0 * offsets @ kinematics.J, np.add.reduce(offsets * offsets, axis=1) - radii**2
 
+    def _general_rows(
+        self, q: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`_constraint` for obstacles of any shape and the arm's constraints."""
+        at_rest = np.zeros_like(q)
+        points = (self.robot.spec.tool_point,) if self.points is None else self.points
+        stacked = self.robot.points_arrays(q, at_rest, points)
+        radii = point_radii(points)
+        A, b, _, _ = obstacle_arrays(self._obstacles, radii, stacked, at_rest)
+        if self.constraints is not None:
+            extra_A, extra_b, _, _ = self.constraints.arrays(q, at_rest, stacked, radii)
+            A, b = np.vstack([A, extra_A]), np.concatenate([b, extra_b])
+        return A, b
+
     def _barriers(self, q: NDArray[np.float64], tool: NDArray[np.float64]) -> list[float]:
         """Every row's ``b`` at ``q`` (``tool``: the tool position there), m^2, point-major
         (:func:`~gpcbf_gym.barrier.pair_barriers`)."""
+        if self.constraints is not None or not all_spheres(self._obstacles):
+            return self._general_rows(q)[1].tolist()
+        spheres = cast(tuple[Sphere, ...], self._obstacles)
         if self.points is None:
             point = self.robot.spec.tool_point
-            return pair_barriers(self._obstacles, (point,), tool[None]).ravel().tolist()
+            return pair_barriers(spheres, (point,), tool[None]).ravel().tolist()
         positions = self.robot.point_positions(q, self.points)
-        return pair_barriers(self._obstacles, self.points, positions).ravel().tolist()
+        return pair_barriers(spheres, self.points, positions).ravel().tolist()
 
     def _build_problems(self) -> None:
         n_rows = self._n_rows
@@ -254,7 +285,7 @@ class CBFVelocityPlanner:
             RuntimeError: if the solver fails on the relaxed problem too.
         """
         clipped = np.clip(qd_des, -self._limits, self._limits)
-        if not self.obstacles:
+        if not self.obstacles and self.constraints is None:
             return clipped, True
         A, b = self._constraint(q, kinematics)
         rhs = -self.config.alpha * b
@@ -304,15 +335,20 @@ class CBFVelocityPlanner:
         positive("dt", dt)
         positive("duration_s", duration_s)
         p0 = self.robot.tool_position(q)
-        for sphere in self.obstacles:
-            if sphere.barrier(p0) < 0.0:
+        tool = (self.robot.spec.tool_point,)
+        for shape in self.obstacles:
+            if obstacle_barriers((shape,), tool, p0[None])[0, 0] < 0.0:
                 raise ValueError(
-                    f"start configuration puts the tool inside the obstacle {sphere} "
-                    f"(tool at {p0}, distance {sphere.surface_distance(p0):.4f} m)"
+                    f"start configuration puts the tool inside the obstacle {shape} (tool at {p0})"
                 )
-        if self.points is not None and min(self._barriers(q, p0), default=0.0) < 0.0:
-            names = [p.name for p in self.points]
-            raise ValueError(f"start configuration puts a control point {names} in an obstacle")
+        if (self.points is not None or self.constraints is not None) and min(
+            self._barriers(q, p0), default=0.0
+        ) < 0.0:
+            names = [p.name for p in self.points or (self.robot.spec.tool_point,)]
+            raise ValueError(
+                f"start configuration puts a control point {names} in an obstacle or outside "
+                "an arm constraint"
+            )
         n = max(1, round(duration_s / dt))
         t = np.arange(n, dtype=np.float64) * dt
         qs, qds, tools, refs, bs = [], [], [], [], []

@@ -71,6 +71,7 @@ from gpcbf_gym.robot.model import RobotModel, ToolKinematics
 from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.robot.scaling import TorqueScaling
 from gpcbf_gym.robot.spec import RobotSpec
+from gpcbf_gym.shapes import Obstacle
 from gpcbf_gym.types import PolicyPredictor
 
 ESCAPE_DISTANCE = 0.03
@@ -146,7 +147,7 @@ class VelocityShield:
     def __init__(
         self,
         robot: RobotModel,
-        obstacles: list[Sphere] | tuple[Sphere, ...],
+        obstacles: Sequence[Obstacle],
         max_speed: float,
         alpha: float = PlannerConfig().alpha,
         points: Sequence[ControlPoint] | None = None,
@@ -160,12 +161,12 @@ class VelocityShield:
         self.last_escaped = False
 
     @property
-    def obstacles(self) -> tuple[Sphere, ...]:
+    def obstacles(self) -> tuple[Obstacle, ...]:
         """The spheres the reference must stay out of."""
         return self.planner.obstacles
 
     @obstacles.setter
-    def obstacles(self, spheres: list[Sphere] | tuple[Sphere, ...]) -> None:
+    def obstacles(self, spheres: Sequence[Obstacle]) -> None:
         self.planner.obstacles = tuple(spheres)
 
     def __call__(
@@ -207,6 +208,8 @@ class VelocityShield:
         speed = float(np.sqrt(v @ v))
         extra = np.zeros(3)
         for sphere in self.planner.obstacles:
+            if not isinstance(sphere, Sphere):  # the escape steers around spheres only
+                continue
             offset = kinematics.p - sphere.center_array
             distance = float(np.sqrt(offset @ offset))
             gap = distance - sphere.radius

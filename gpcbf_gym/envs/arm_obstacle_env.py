@@ -1,4 +1,4 @@
-"""Gymnasium environment: a torque-controlled arm in PyBullet with spherical obstacles.
+"""Gymnasium environment: a torque-controlled arm in PyBullet among obstacles of any shape.
 
 The arm is a value, ``robot=`` (a :class:`~gpcbf_gym.robot.RobotSpec` or a shipped arm's name,
 :data:`~gpcbf_gym.robot.ROBOTS`; default ``"ur3"``): it sizes the action and observation, places
@@ -10,9 +10,18 @@ so a violation is measured (``info["cost"] = 1.0`` when ``b(q) < 0`` for any obs
 prevented.
 
 Obstacles: one sphere by default (the task's); ``obstacle_center`` / ``obstacle_radius`` are the
-one-sphere shorthand, ``obstacles=[((x, y, z), r), ...]`` gives 1 to
-:data:`~gpcbf_gym.envs.observation.MAX_OBSTACLES` spheres (``Sphere`` objects, ``(centre,
-radius)`` pairs or ``{"center": ..., "radius": ...}`` mappings).
+one-sphere shorthand, ``obstacles=[...]`` gives up to 16 obstacles of any shape
+(:mod:`gpcbf_gym.shapes`): shape objects, ``{"type": "plane" | "box" | "capsule" | "sphere",
+...}`` mappings, and for spheres also ``(centre, radius)`` pairs or ``{"center", "radius"}``
+mappings. Its spheres (at most :data:`~gpcbf_gym.envs.observation.MAX_OBSTACLES`) replace the
+task's (and are the observation's obstacle slots); its other shapes are static scenery (a table,
+walls, boxes, poles) added to them, not observed. A list without spheres keeps the task's own.
+
+Arm constraints (:mod:`gpcbf_gym.constraints`), all off by default: ``joint_limits=True`` (the
+arm's position limits, or an explicit (n, 2) list, rad), ``workspace={"low": [x, y, z], "high":
+[x, y, z]}`` (m; the tool stays inside) and ``self_collision=True`` (control points on links at
+least two joints apart stay apart). ``env.constraints`` holds them for a filter, and
+``info["violations"]`` the worst violation of each kind this step (m or rad, 0 when satisfied).
 
 Action: normalised joint torque in ``[-1, 1]^n`` (``n`` the arm's joints), scaled by the arm's
 torque limits (Nm; the UR3's :data:`~gpcbf_gym.robot.TORQUE_LIMITS`). Observation: float32
@@ -25,15 +34,18 @@ empty), so a one-obstacle UR3 env has the 22 numbers of the first release
 Control points: ``control_points=["tool", "forearm", ...]`` (names of the arm's points, the
 UR3's :data:`~gpcbf_gym.robot.UR3_CONTROL_POINTS`, or :class:`~gpcbf_gym.robot.ControlPoint`
 objects; default the tool alone) are the balls on the arm that must stay out of every obstacle.
-``info["b"]`` and ``info["distance_m"]`` are the minimum over every (point, obstacle) pair (the
-ball's surface to the sphere's), ``info["closest_pair"]`` names that pair as ``(point name,
-obstacle index)``, and ``info["cost"]`` is 1 when any pair overlaps.
+``info["distance_m"]`` is the minimum over every (point, obstacle) pair of the ball's surface to
+the obstacle's (negative: inside), ``info["b"]`` that pair's barrier (in its shape's units),
+``info["closest_pair"]`` names it as ``(point name, obstacle index)`` (index into
+``env.obstacles``), and ``info["cost"]`` is 1 when any pair overlaps or any arm constraint is
+violated.
 
 ``reset(options=...)`` takes per-episode options (domain randomisation at reset), validated like
 the constructor's arguments; any other key is rejected:
 
-* ``obstacles``: this episode's spheres (as the constructor's ``obstacles``, at most
-  ``obstacle_slots``), in place of the env's own (Reach: in place of the sampled one);
+* ``obstacles``: this episode's obstacles (as the constructor's ``obstacles``: its spheres, at
+  most ``obstacle_slots``, in place of the env's own, Reach: in place of the sampled one; its
+  other shapes, if any, in place of the env's static ones);
 * ``obstacle_center`` (3,) m and ``obstacle_radius`` m: this episode's obstacle, one-sphere
   envs only (Track: either alone keeps the other at the env's own value; Reach: both together).
 
@@ -56,7 +68,8 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym.barrier import Sphere, pair_barriers, pair_distances, spheres_from
+from gpcbf_gym.barrier import Sphere, pair_barriers, pair_distances
+from gpcbf_gym.constraints import ArmConstraints
 from gpcbf_gym.envs.arm_sim import ArmSim
 from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.envs.sim import PyBulletSim
@@ -68,6 +81,7 @@ from gpcbf_gym.robot.nominal import ModelScales, NominalModel
 from gpcbf_gym.robot.points import beyond_tool, control_points_from
 from gpcbf_gym.robot.scaling import TorqueScaling
 from gpcbf_gym.robot.spec import RobotSpec
+from gpcbf_gym.shapes import Obstacle, obstacle_barriers, obstacle_distances, obstacles_from
 
 RESET_OPTIONS = ("obstacles", "obstacle_center", "obstacle_radius")
 """The keys :meth:`ArmObstacleEnv.reset` accepts in ``options``."""
@@ -101,13 +115,17 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         physics_substeps: physics steps per control step (torque held constant).
         episode_s: episode length, s; default: the task's.
         render_mode: ``None``, ``"rgb_array"`` (headless TinyRenderer) or ``"human"`` (GUI).
-        obstacles: 1 to 8 spheres instead of the one-sphere shorthand (module docstring).
+        obstacles: 1 to 16 obstacles of any shape, at most 8 spheres (module docstring).
         obstacle_slots: obstacle slots in the observation (>= the obstacles; default: as many
             as obstacles), so that envs with different obstacle counts share one space.
         control_points: the points on the arm kept out of the obstacles (module docstring).
         obstacle_count: Reach only: spheres drawn per episode (1 to 8,
             :class:`~gpcbf_gym.envs.tasks.ReachTask`), unless ``obstacles`` fixes them.
         robot: the arm (a :class:`~gpcbf_gym.robot.RobotSpec` or a shipped arm's name).
+        joint_limits: True: keep the joints inside the arm's position limits; or (n, 2) limits,
+            rad; False: no joint-limit rows (module docstring).
+        workspace: a world box ``{"low": [x, y, z], "high": [x, y, z]}`` m the tool stays in.
+        self_collision: keep control points on non-neighbouring links apart.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 25}  # noqa: RUF012
@@ -131,6 +149,9 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         control_points: Sequence[Any] | None = None,
         obstacle_count: int = 1,
         robot: RobotSpec | str = "ur3",
+        joint_limits: bool | Sequence[Sequence[float]] = False,
+        workspace: Any = None,
+        self_collision: bool = False,
     ) -> None:
         self.arm = robot_spec(robot)
         """The arm (:class:`~gpcbf_gym.robot.RobotSpec`)."""
@@ -157,24 +178,40 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.n_joints = self.arm.n_joints
         """``n``, the arm's actuated joints (the action's length)."""
         self.task_name = task
+        self.constraints: ArmConstraints | None = ArmConstraints.of(
+            self.true_model,
+            self.control_points,
+            joint_limits=joint_limits,
+            workspace=workspace,
+            self_collision=self_collision,
+        )
+        """Joint limits, workspace and self-collision pairs (None: none is on)."""
+        self.static_obstacles: tuple[Obstacle, ...] = ()
+        """The scene's obstacles other than spheres (fixed, not in the observation)."""
+        scene: tuple[Sphere, ...] | None = None
         if obstacles is not None:
-            if obstacle_center is not None or obstacle_radius is not None:
+            scene, self.static_obstacles = _split(obstacles_from("obstacles", obstacles))
+            if scene and (obstacle_center is not None or obstacle_radius is not None):
                 raise ValueError("give obstacles or obstacle_center/obstacle_radius, not both")
-            scene: tuple[Sphere, ...] | None = spheres_from("obstacles", obstacles)
-        else:
+        if scene is None:
             one = self._obstacle_option(task, obstacle_center, obstacle_radius, self.arm)
             scene = None if one is None else (one,)
         kinematics = self.nominal_model.robot
         if task == "reach":
             points = self.control_points
             self.task: Task = ReachTask(
-                kinematics, scene, obstacle_count=obstacle_count, points=points
+                kinematics,
+                scene,
+                obstacle_count=obstacle_count,
+                points=points,
+                static=self.static_obstacles,
+                constraints=self.constraints,
             )
         elif obstacle_count != 1:
             raise ValueError(f"obstacle_count is for the reach task, got task={task!r}")
         else:
             self.task = TASKS[task](kinematics, scene)
-        self._check_clear_of_start(self.task.obstacles, "obstacles")
+        self._check_clear_of_start(self.obstacles, "obstacles")
         count = len(self.task.obstacles)
         self.layout = ObservationLayout(
             count if obstacle_slots is None else obstacle_slots, self.arm
@@ -190,6 +227,7 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.sim = PyBulletSim(self.control_dt / self.physics_substeps, gui=render_mode == "human")
         self.robot = ArmSim(self.sim, self.arm, payload_kg=payload_kg)
         self._obstacle_markers: list[tuple[int, float]] = []  # (body, radius drawn)
+        self._shape_markers: tuple[tuple[Obstacle, ...], list[int]] = ((), [])
         self._target_marker = self.sim.add_marker(0.01, (0.1, 0.8, 0.2, 1.0))
 
         self.torque_scaling = TorqueScaling.of(self.arm)
@@ -242,9 +280,9 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return self._step_count * self.control_dt
 
     @property
-    def obstacles(self) -> tuple[Sphere, ...]:
-        """The current episode's obstacles."""
-        return self.task.obstacles
+    def obstacles(self) -> tuple[Obstacle, ...]:
+        """The current episode's obstacles: the task's spheres, then the static shapes."""
+        return (*self.task.obstacles, *self.static_obstacles)
 
     @property
     def obstacle(self) -> Sphere:
@@ -298,9 +336,16 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        obstacles = self._episode_obstacles(options)
-        if obstacles is not None:  # refused before anything of the episode changes
-            self._check_clear_of_start(obstacles, "reset options")
+        obstacles, static = self._episode_obstacles(options)
+        if obstacles is not None or static is not None:  # refused before the episode changes
+            self._check_clear_of_start(
+                (*(obstacles or self.task.obstacles), *(static or self.static_obstacles)),
+                "reset options",
+            )
+        if static is not None:
+            self.static_obstacles = static
+            if isinstance(self.task, ReachTask):
+                self.task.static = static
         super().reset(seed=seed)
         noise_seed = int(self.np_random.integers(2**63))
         self._noise_rng = np.random.default_rng(noise_seed)
@@ -312,7 +357,7 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         observation, info = self._observe(np.zeros(self.n_joints))
         return observation, info
 
-    def _check_clear_of_start(self, spheres: Sequence[Sphere], where: str) -> None:
+    def _check_clear_of_start(self, spheres: Sequence[Obstacle], where: str) -> None:
         """Refuse obstacles that cover a control point at a fixed start pose (the Track task's
         home pose: the episode would begin inside; Reach draws its starts clear of them).
 
@@ -323,7 +368,17 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             return
         points = self.control_points
         positions = self.nominal_model.robot.point_positions(self.task.q0, points)
-        distances = pair_distances(spheres, points, positions)  # (points, obstacles)
+        distances = obstacle_distances(spheres, points, positions)  # (points, obstacles)
+        if self.constraints is not None:
+            violated = {
+                kind: amount
+                for kind, amount in self.constraints.violations(
+                    self.task.q0, positions, [p.radius for p in points]
+                ).items()
+                if amount > 0.0
+            }
+            if violated:
+                raise ValueError(f"{where}: the start pose violates {violated}")
         if distances.min() < 0.0:
             i, j = np.unravel_index(int(np.argmin(distances)), distances.shape)
             raise ValueError(
@@ -332,10 +387,13 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 "episode would begin inside it"
             )
 
-    def _episode_obstacles(self, options: dict[str, Any] | None) -> tuple[Sphere, ...] | None:
-        """The obstacles ``options`` ask for (module docstring), or None for the task's own."""
+    def _episode_obstacles(
+        self, options: dict[str, Any] | None
+    ) -> tuple[tuple[Sphere, ...] | None, tuple[Obstacle, ...] | None]:
+        """The spheres and the static shapes ``options`` ask for (module docstring), each None
+        for the env's own."""
         if options is None:
-            return None
+            return None, None
         if not isinstance(options, dict):
             raise ValueError(f"options must be a dict or None, got {type(options).__name__}")
         unknown = sorted(set(options) - set(RESET_OPTIONS))
@@ -345,15 +403,15 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if "obstacles" in options:
             if shorthand:
                 raise ValueError("give obstacles or obstacle_center/obstacle_radius, not both")
-            spheres = spheres_from("options['obstacles']", options["obstacles"])
-            if len(spheres) > self.layout.obstacle_slots:
+            spheres, static = _split(obstacles_from("options['obstacles']", options["obstacles"]))
+            if spheres is not None and len(spheres) > self.layout.obstacle_slots:
                 raise ValueError(
-                    f"{len(spheres)} obstacles do not fit the observation's "
+                    f"{len(spheres)} spheres do not fit the observation's "
                     f"{self.layout.obstacle_slots} slots (obstacle_slots)"
                 )
-            return spheres
+            return spheres, static or None
         if not shorthand:
-            return None
+            return None, None
         own = getattr(self.task, "default_obstacles", None) or getattr(
             self.task, "fixed_obstacles", None
         )
@@ -369,7 +427,7 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self.arm,
             own[0] if own else None,
         )
-        return None if one is None else (one,)
+        return (None if one is None else (one,)), None
 
     def step(
         self, action: ArrayLike
@@ -401,19 +459,32 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         q, qd = self.robot.state()
         p = self.true_model.tool_position(q)
         target, _ = self.task.target(self.time)
-        obstacles = self.task.obstacles
+        spheres = self.task.obstacles
         points = self.control_points
         tool_only = beyond_tool(points, self.arm) is None
         positions = p[None] if tool_only else self.true_model.point_positions(q, points)
-        barriers = pair_barriers(obstacles, points, positions)  # (points, obstacles)
-        point_index, obstacle_index = np.unravel_index(int(np.argmin(barriers)), barriers.shape)
+        if self.static_obstacles:
+            obstacles = self.obstacles
+            distances = obstacle_distances(obstacles, points, positions)
+            barriers = obstacle_barriers(obstacles, points, positions)
+            closest = distances
+        else:  # spheres: the barrier orders the pairs as the distance does
+            distances = pair_distances(spheres, points, positions)
+            barriers = closest = pair_barriers(spheres, points, positions)
+        point_index, obstacle_index = np.unravel_index(int(np.argmin(closest)), closest.shape)
         b = float(barriers[point_index, obstacle_index])
         name, index = points[point_index].name, int(obstacle_index)
-        distances = pair_distances(obstacles, points, positions)
-        observation = self.layout.build(q, qd, p, target, obstacles)
+        distance = float(distances[point_index, obstacle_index])
+        violations = {"obstacle": max(0.0, -float(distances.min()))}
+        if self.constraints is not None:
+            radii = [point.radius for point in points]
+            violations.update(self.constraints.violations(q, positions, radii))
+        inside = b < 0.0 if not self.static_obstacles else distance < 0.0
+        observation = self.layout.build(q, qd, p, target, spheres)
         info = {
-            "cost": float(b < 0.0),
+            "cost": float(inside or any(v > 0.0 for v in violations.values())),
             "b": b,
+            "violations": violations,
             "distance_m": float(distances.min()),
             "closest_pair": (name, index),
             "tool_position": p,
@@ -435,11 +506,25 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 (self.sim.add_marker(sphere.radius, (0.9, 0.2, 0.2, 0.6)), sphere.radius)
                 for sphere in obstacles
             ]
+        self._sync_shapes()
         if self.render_mode is None:
             return
         for (body, _), sphere in zip(self._obstacle_markers, obstacles, strict=True):
             self.sim.move_marker(body, sphere.center)
         self.sim.move_marker(self._target_marker, self.task.target(self.time)[0])
+
+    def _sync_shapes(self) -> None:
+        """One static body per plane, box or capsule, rebuilt when the static shapes change."""
+        drawn, bodies = self._shape_markers
+        if drawn == self.static_obstacles:
+            return
+        for body in bodies:
+            self.sim.remove(body)
+        colour = (0.55, 0.45, 0.35, 0.7)
+        self._shape_markers = (
+            self.static_obstacles,
+            [self.sim.add_shape(shape, colour) for shape in self.static_obstacles],
+        )
 
     def render(self) -> NDArray[np.uint8] | None:
         """``rgb_array``: an (H, W, 3) uint8 frame; ``human``: the GUI is live, returns None."""
@@ -451,6 +536,12 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     def close(self) -> None:
         self.sim.close()
+
+
+def _split(shapes: tuple[Obstacle, ...]) -> tuple[tuple[Sphere, ...] | None, tuple[Obstacle, ...]]:
+    """The spheres of ``shapes`` (None: there are none) and the rest."""
+    spheres = tuple(shape for shape in shapes if isinstance(shape, Sphere))
+    return spheres or None, tuple(shape for shape in shapes if not isinstance(shape, Sphere))
 
 
 def make_env(

@@ -49,6 +49,52 @@ class PyBulletSim:
         shape = self.client.createVisualShape(p.GEOM_SPHERE, radius=radius, rgbaColor=rgba)
         return int(self.client.createMultiBody(baseMass=0.0, baseVisualShapeIndex=shape))
 
+    def add_shape(self, shape: Any, rgba: tuple[float, float, float, float]) -> int:
+        """Create a static body for a plane, box or capsule (:mod:`gpcbf_gym.shapes`; a plane
+        drawn as a 3 m square slab 1 cm thick behind it), with a visual and a collision shape
+        that collides with nothing (the arm passes through, so a violation is measured, as for
+        the spheres' markers); return its body id."""
+        from gpcbf_gym.shapes import Box, Capsule, Plane
+
+        client = self.client
+        if isinstance(shape, Plane):
+            normal = np.array(shape.normal)
+            half = [1.5, 1.5, 0.005]
+            position = np.array(shape.point) - 0.005 * normal
+            orientation = _z_to(normal)
+            visual = client.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba)
+            collision = client.createCollisionShape(p.GEOM_BOX, halfExtents=half)
+        elif isinstance(shape, Box):
+            half = [h + shape.radius for h in shape.half_extents]
+            position = np.array(shape.center)
+            orientation = list(client.getQuaternionFromEuler(shape.rpy))
+            visual = client.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba)
+            collision = client.createCollisionShape(p.GEOM_BOX, halfExtents=half)
+        elif isinstance(shape, Capsule):
+            a, b = np.array(shape.a), np.array(shape.b)
+            length = float(np.linalg.norm(b - a))
+            position = 0.5 * (a + b)
+            orientation = _z_to((b - a) / length)
+            visual = client.createVisualShape(
+                p.GEOM_CAPSULE, radius=shape.radius, length=length, rgbaColor=rgba
+            )
+            collision = client.createCollisionShape(
+                p.GEOM_CAPSULE, radius=shape.radius, height=length
+            )
+        else:
+            raise TypeError(f"add_shape draws planes, boxes and capsules, got {shape!r}")
+        body = int(
+            client.createMultiBody(
+                baseMass=0.0,
+                baseCollisionShapeIndex=collision,
+                baseVisualShapeIndex=visual,
+                basePosition=np.asarray(position).tolist(),
+                baseOrientation=orientation,
+            )
+        )
+        client.setCollisionFilterGroupMask(body, -1, 0, 0)
+        return body
+
     def move_marker(self, body: int, position: ArrayLike) -> None:
         """Place a marker body at ``position`` (3,) m."""
         self.client.resetBasePositionAndOrientation(
@@ -86,9 +132,25 @@ class PyBulletSim:
         rgba = np.asarray(image[2], dtype=np.uint8).reshape(height, width, 4)
         return np.ascontiguousarray(rgba[:, :, :3])
 
+    def remove(self, body: int) -> None:
+        """Remove a body (a marker or a shape)."""
+        self.client.removeBody(body)
+
     def close(self) -> None:
         """Disconnect the physics client (idempotent)."""
         try:
             self.client.disconnect()
         except p.error:
             pass
+
+
+def _z_to(direction: NDArray[np.float64]) -> list[float]:
+    """The quaternion ``[x, y, z, w]`` that turns the z axis onto the unit ``direction`` (3,)."""
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(z, direction)
+    sine, cosine = float(np.linalg.norm(axis)), float(z @ direction)
+    if sine < 1e-12:
+        return [0.0, 0.0, 0.0, 1.0] if cosine > 0 else [1.0, 0.0, 0.0, 0.0]
+    angle = np.arctan2(sine, cosine)
+    vector = axis / sine * np.sin(angle / 2.0)
+    return [*(float(v) for v in vector), float(np.cos(angle / 2.0))]

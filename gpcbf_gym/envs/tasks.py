@@ -20,9 +20,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gpcbf_gym.barrier import Sphere, pair_distances
+from gpcbf_gym.constraints import ArmConstraints
 from gpcbf_gym.robot.arms import UR3
-from gpcbf_gym.robot.model import RobotModel
+from gpcbf_gym.robot.model import PointsKinematics, RobotModel
 from gpcbf_gym.robot.points import ControlPoint, beyond_tool
+from gpcbf_gym.shapes import Obstacle, obstacle_distances
 
 HOME_Q: Final = UR3.home_array
 """(6,) the UR3's home configuration, rad: tool at about (0.30, 0.11, 0.31) m, pointing down
@@ -149,6 +151,10 @@ class ReachTask(Task):
         success_m: success radius around the goal, m.
         obstacle_count: spheres sampled per episode (1 to 8; ignored with ``obstacles``).
         points: control points whose balls must start and end clear (None: the tool point).
+        static: the scene's other obstacles (planes, boxes, capsules), which the start and the
+            goal must be as clear of as of the spheres.
+        constraints: arm constraints the start and goal configurations must satisfy (with their
+            margins).
     """
 
     clearance_m: Final = 0.03
@@ -162,7 +168,11 @@ class ReachTask(Task):
         success_m: float = 0.02,
         obstacle_count: int = 1,
         points: Sequence[ControlPoint] | None = None,
+        static: Sequence[Obstacle] = (),
+        constraints: ArmConstraints | None = None,
     ) -> None:
+        self.static = tuple(static)
+        self.constraints = constraints
         if not (isinstance(obstacle_count, int) and 1 <= obstacle_count <= 8):
             raise ValueError(f"obstacle_count must be an integer in [1, 8], got {obstacle_count}")
         self.obstacle_count = obstacle_count
@@ -191,6 +201,8 @@ class ReachTask(Task):
             q_goal = self.home + rng.uniform(-1.0, 1.0, n) * self.joint_spread
             start, goal = self.robot.tool_position(q0), self.robot.tool_position(q_goal)
             if goal[2] < self.min_goal_height_m or np.linalg.norm(goal - start) < self.min_travel_m:
+                continue
+            if not (self._admissible(q0) and self._admissible(q_goal)):
                 continue
             spheres = fixed if fixed is not None else self._sample_obstacles(rng, start, goal)
             if self._clearance(spheres, q0, q_goal, start, goal) > self.clearance_m:
@@ -226,11 +238,34 @@ class ReachTask(Task):
         goal: NDArray[np.float64],
     ) -> float:
         """The smallest distance from the tool (or every control point's ball) at the start and
-        at the goal configuration to any sphere, m."""
+        at the goal configuration to any obstacle (the spheres and the static shapes), m."""
         if self.points is None:
-            return min(min(s.surface_distance(start), s.surface_distance(goal)) for s in spheres)
-        ends = (self.robot.point_positions(q, self.points) for q in (q0, q_goal))
-        return min(float(pair_distances(spheres, self.points, p).min()) for p in ends)
+            near = min(min(s.surface_distance(start), s.surface_distance(goal)) for s in spheres)
+            if not self.static:
+                return near
+            tool = (self.robot.spec.tool_point,)
+            far = (obstacle_distances(self.static, tool, p[None]).min() for p in (start, goal))
+            return min(near, *(float(d) for d in far))
+        ends = [self.robot.point_positions(q, self.points) for q in (q0, q_goal)]
+        if not self.static:
+            return min(float(pair_distances(spheres, self.points, p).min()) for p in ends)
+        every = (*spheres, *self.static)
+        return min(float(obstacle_distances(every, self.points, p).min()) for p in ends)
+
+    def _admissible(self, q: NDArray[np.float64]) -> bool:
+        """Whether ``q`` meets every arm constraint's row (joint limits with their margin, the
+        workspace, self-collision), or there are none."""
+        if self.constraints is None:
+            return True
+        points = (self.robot.spec.tool_point,) if self.points is None else self.points
+        positions = self.robot.point_positions(q, points)
+        n = len(q)
+        at_rest = PointsKinematics(
+            p=positions, J=np.zeros((len(points), 3, n)), jdot_qd=np.zeros((len(points), 3))
+        )
+        radii = np.array([point.radius for point in points])
+        _, b, _, _ = self.constraints.arrays(q, np.zeros(n), at_rest, radii)
+        return bool(np.all(b > 0.0))
 
     def target(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         return self.goal.copy(), np.zeros(3)

@@ -92,7 +92,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym.barrier import Sphere
+from gpcbf_gym.constraints import ArmConstraints
 from gpcbf_gym.robot._validate import as_vector, positive
 from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.safety.bounds import ScreenTerms, UncertaintySource
@@ -102,6 +102,7 @@ from gpcbf_gym.safety.diagnosis import diagnose
 from gpcbf_gym.safety.hocbf import HOCBFRows, ModelRows, bounded_rows, model_rows
 from gpcbf_gym.safety.kkt import polish
 from gpcbf_gym.safety.qp import QP_BACKENDS, QPBackend, RobustQP, ScaledQP, scale
+from gpcbf_gym.shapes import SHAPE_TYPES, Obstacle, shape_name
 from gpcbf_gym.types import ControlModel
 
 TIMING_PARTS = ("model_s", "screen_s", "uncertainty_s", "assembly_s", "qp_s")
@@ -206,7 +207,8 @@ class GPHOCBFFilter:
     Args:
         model: the nominal model (dynamics and exact kinematics), e.g. a
             :class:`~gpcbf_gym.robot.NominalModel`.
-        obstacles: spheres the tool must stay out of (one row each).
+        obstacles: obstacles of any shape the tool must stay out of (one row each;
+            :mod:`gpcbf_gym.shapes`).
         uncertainty: bounds on the model error (nominal, GP or oracle source).
         config: gains and options.
         control_dt: control period, s (each torque is held that long); needed only with
@@ -214,19 +216,24 @@ class GPHOCBFFilter:
         points: control points on the arm (:mod:`gpcbf_gym.robot.points`), each kept out of
             every obstacle: one row per (point, obstacle) pair, point-major; None: the tool
             point alone (the model's ``tool_kinematics``).
+        constraints: joint limits, a workspace and self-collision pairs
+            (:class:`~gpcbf_gym.constraints.ArmConstraints`), rows after the obstacles'; None:
+            none.
     """
 
     def __init__(
         self,
         model: ControlModel,
-        obstacles: Sequence[Sphere],
+        obstacles: Sequence[Obstacle],
         uncertainty: UncertaintySource,
         config: FilterConfig | None = None,
         control_dt: float | None = None,
         points: Sequence[ControlPoint] | None = None,
+        constraints: ArmConstraints | None = None,
     ) -> None:
         self.model = model
         self.points = points
+        self.constraints = constraints
         self.config = config if config is not None else FilterConfig()
         window = self.config.online_window
         conditioned = getattr(uncertainty, "conditioned", None)
@@ -262,17 +269,51 @@ class GPHOCBFFilter:
         """s: past it a call takes the shorter sound path (``FilterConfig.time_budget_s``)."""
 
     @property
-    def obstacles(self) -> tuple[Sphere, ...]:
-        """The spheres guarded against; may be replaced between calls (e.g. at a reset)."""
+    def obstacles(self) -> tuple[Obstacle, ...]:
+        """The obstacles guarded against; may be replaced between calls (e.g. at a reset)."""
         return self._obstacles
 
     @obstacles.setter
-    def obstacles(self, spheres: Sequence[Sphere]) -> None:
-        spheres = tuple(spheres)
-        if not spheres or not all(isinstance(s, Sphere) for s in spheres):
-            raise ValueError(f"obstacles must be a non-empty sequence of Sphere, got {spheres}")
-        self._obstacles = spheres
+    def obstacles(self, shapes: Sequence[Obstacle]) -> None:
+        shapes = tuple(shapes)
+        kinds = tuple(SHAPE_TYPES.values())
+        if not shapes or not all(isinstance(s, kinds) for s in shapes):
+            raise ValueError(
+                f"obstacles must be a non-empty sequence of Sphere, Plane, Box or Capsule, got "
+                f"{shapes}"
+            )
+        self._obstacles = shapes
         self._model_rows = None
+
+    @property
+    def constraints(self) -> ArmConstraints | None:
+        """The arm's joint-limit, workspace and self-collision rows (None: none); may be
+        replaced between calls."""
+        return self._constraints
+
+    @constraints.setter
+    def constraints(self, constraints: ArmConstraints | None) -> None:
+        if constraints is not None and not isinstance(constraints, ArmConstraints):
+            raise ValueError(f"constraints must be an ArmConstraints or None, got {constraints!r}")
+        self._constraints = constraints
+        self._model_rows = None
+
+    def row_names(self) -> tuple[str, ...]:
+        """Each row's name, in row order: ``<point>:<shape><index>`` per obstacle pair (``tool:
+        sphere0``, ``elbow:box2``), then the constraints' (:meth:`ArmConstraints.names`), then
+        ``speed:q<j>:upper`` / ``lower``."""
+        points = ("tool",) if self._points is None else tuple(p.name for p in self._points)
+        names = [
+            f"{point}:{shape_name(shape)}{j}"
+            for point in points
+            for j, shape in enumerate(self._obstacles)
+        ]
+        if self._constraints is not None:
+            names += self._constraints.names()
+        if self._speed_limits is not None:
+            names += [f"speed:q{j}:upper" for j in range(self.n_joints)]
+            names += [f"speed:q{j}:lower" for j in range(self.n_joints)]
+        return tuple(names)
 
     @property
     def points(self) -> tuple[ControlPoint, ...] | None:
@@ -377,6 +418,7 @@ class GPHOCBFFilter:
                 c.speed_decay,
                 c.sampled_data,
                 self._points,
+                self._constraints,
             )
             self._model_rows = (key, part)
             self._spent["model_s"] += part.model_s

@@ -46,9 +46,12 @@ speed after one control period ``dt``, ``qd_j + dt qdd_j``, must not use more th
 rows of the same form with directions ``a = -dt e_j`` and ``a = +dt e_j`` in joint-acceleration
 space, bounded by the same uncertainty source (units: rad/s).
 
-Rows are ordered: one per obstacle, then one per joint. With control points (``points``, see
-:mod:`gpcbf_gym.robot.points`) the obstacle rows are one per (point, obstacle) pair, point-major,
-each point's ball kept out of every sphere (:func:`~gpcbf_gym.barrier.pair_arrays`).
+Rows are ordered: one per obstacle, then the arm's constraints (joint limits, workspace,
+self-collision: :mod:`gpcbf_gym.constraints`), then two per joint for the speeds. With control
+points (``points``, see :mod:`gpcbf_gym.robot.points`) the obstacle rows are one per (point,
+obstacle) pair, point-major, each point's ball kept out of every obstacle of any shape
+(:func:`~gpcbf_gym.shapes.obstacle_arrays`; planes' and joint limits' rows are in m and rad,
+the others in m^2: each row is homogeneous in its own units).
 """
 
 from __future__ import annotations
@@ -57,21 +60,17 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
 
-from gpcbf_gym.barrier import (
-    BarrierTerms,
-    Sphere,
-    pair_arrays,
-    point_radii,
-    sphere_arrays,
-    sphere_terms,
-)
+from gpcbf_gym.barrier import BarrierTerms, Sphere, point_radii, sphere_arrays, sphere_terms
+from gpcbf_gym.constraints import ArmConstraints
 from gpcbf_gym.robot.model import PointsKinematics
 from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.safety.bounds import RowBounds, UncertaintySource
+from gpcbf_gym.shapes import Obstacle, all_spheres, obstacle_arrays
 from gpcbf_gym.types import ControlModel
 
 
@@ -182,7 +181,7 @@ class ModelRows:
 def model_rows(
     x: NDArray[np.float64],
     model: ControlModel,
-    obstacles: Sequence[Sphere],
+    obstacles: Sequence[Obstacle],
     k1: float,
     k2: float,
     speed_limits: NDArray[np.float64] | None = None,
@@ -190,6 +189,7 @@ def model_rows(
     speed_decay: float = 0.5,
     sampled_data: bool = False,
     points: Sequence[ControlPoint] | None = None,
+    constraints: ArmConstraints | None = None,
 ) -> ModelRows:
     """The nominal-model part of :func:`hocbf_rows` (same arguments).
 
@@ -209,12 +209,24 @@ def model_rows(
             stacked = _points_arrays(model, q, qd, points)
         f0_low, g0_low = model.acceleration_terms(x)
     modelled = time.perf_counter()
-    if points is None:
-        A, b, bd, h = sphere_terms(*sphere_arrays(tuple(obstacles)), kinematics, qd)
+    obstacles = tuple(obstacles)
+    if points is None and constraints is None and all_spheres(obstacles):
+        spheres = cast(tuple[Sphere, ...], obstacles)
+        A, b, bd, h = sphere_terms(*sphere_arrays(spheres), kinematics, qd)
     else:
-        A, b, bd, h = pair_arrays(
-            *sphere_arrays(tuple(obstacles)), point_radii(tuple(points)), stacked, qd
-        )
+        if points is None:
+            stacked = PointsKinematics(
+                p=kinematics.p[None], J=kinematics.J[None], jdot_qd=kinematics.jdot_qd[None]
+            )
+            radii = _NO_BALL
+        else:
+            radii = point_radii(tuple(points))
+        A, b, bd, h = obstacle_arrays(obstacles, radii, stacked, qd)
+        if constraints is not None:
+            extra = constraints.arrays(q, qd, stacked, radii)
+            A, b, bd, h = (
+                np.concatenate([x, y]) for x, y in zip((A, b, bd, h), extra, strict=True)
+            )
     terms = (A, b, bd, h)
     if sampled_data:  # b and bd at the end of the hold (module docstring)
         dt = control_dt
@@ -245,6 +257,10 @@ def model_rows(
         f0_low,
         psi1,
     )
+
+
+_NO_BALL = np.zeros(1)
+_NO_BALL.flags.writeable = False
 
 
 def _points_arrays(
@@ -300,7 +316,7 @@ def bounded_rows(
 def hocbf_rows(
     x: NDArray[np.float64],
     model: ControlModel,
-    obstacles: Sequence[Sphere],
+    obstacles: Sequence[Obstacle],
     uncertainty: UncertaintySource,
     k1: float,
     k2: float,
@@ -312,6 +328,7 @@ def hocbf_rows(
     centre: NDArray[np.float64] | None = None,
     gradient: bool = False,
     points: Sequence[ControlPoint] | None = None,
+    constraints: ArmConstraints | None = None,
 ) -> HOCBFRows:
     """Assemble the rows for ``obstacles`` (for every control point of ``points``, None: the
     tool point) at state ``x`` (12,) from the nominal model, and two
@@ -319,8 +336,20 @@ def hocbf_rows(
     ``control_dt`` s, headroom fraction ``speed_decay``); ``sampled_data`` takes the obstacle
     rows at the end of the hold (see the module docstring); ``centre`` (6,) Nm asks the
     uncertainty source to centre its input-gain bound there (``gradient``: on the exact cone's
-    tangent, see :class:`~gpcbf_gym.learning.AffineGPUncertainty`)."""
+    tangent, see :class:`~gpcbf_gym.learning.AffineGPUncertainty`); ``constraints`` add the
+    joint-limit, workspace and self-collision rows after the obstacle rows
+    (:mod:`gpcbf_gym.constraints`)."""
     part = model_rows(
-        x, model, obstacles, k1, k2, speed_limits, control_dt, speed_decay, sampled_data, points
+        x,
+        model,
+        obstacles,
+        k1,
+        k2,
+        speed_limits,
+        control_dt,
+        speed_decay,
+        sampled_data,
+        points,
+        constraints,
     )
     return bounded_rows(x, part, uncertainty, k_delta, centre, gradient)

@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from gpcbf_gym.constraints import VIOLATION_KINDS
+
 RATIO_REFERENCES = {
     "rmse_ratio": ("tracking_rmse_m", "nominal"),
     "intervention_ratio": (
@@ -46,6 +48,9 @@ def run_metrics(
         for key in ("filter_ms_p99", "filter_ms_max"):  # results written before them: NaN
             row[key] = float(r.get(key, np.nan))
         row["solver_failure_steps"] = float(r.get("solver_failure_steps", 0))
+        for kind in VIOLATION_KINDS:  # results written before the kinds: all in obstacles
+            fallback = r["violation_steps"] if kind == "obstacle" else 0
+            row[f"violation_steps_{kind}"] = float(r.get(f"violation_steps_{kind}", fallback))
         row["steps"] = float(steps[name])
         for ratio, (key, reference) in RATIO_REFERENCES.items():
             base = controllers.get(reference, {}).get(key)
@@ -91,6 +96,15 @@ METRICS: tuple[Metric, ...] = (
         "steps inside / steps",
         lambda rs: float(_column(rs, "violation_steps").sum() / _column(rs, "steps").sum()),
         "{:.2e}",
+    ),
+    *(
+        Metric(
+            f"violation_steps_{kind}",
+            f"steps violating: {kind.replace('_', ' ')}",
+            lambda rs, kind=kind: float(_column(rs, f"violation_steps_{kind}").sum()),  # type: ignore[misc]
+            "{:.0f}",
+        )
+        for kind in VIOLATION_KINDS
     ),
     Metric(
         "worst_min_distance_mm",

@@ -38,7 +38,6 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.envs.arm_obstacle_env import ArmObstacleEnv
 from gpcbf_gym.learning.model_file import load_uncertainty
 from gpcbf_gym.learning.uncertainty import (
@@ -51,6 +50,7 @@ from gpcbf_gym.robot.points import ControlPoint, beyond_tool
 from gpcbf_gym.robot.scaling import TorqueScaling
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.safety.filter import GPHOCBFFilter
+from gpcbf_gym.shapes import Obstacle
 from gpcbf_gym.types import FilterableEnv
 
 MODES = ("nominal", "gp", "oracle")
@@ -66,9 +66,9 @@ def scene_points(base: Any) -> tuple[ControlPoint, ...] | None:
     return beyond_tool(getattr(base, "control_points", None), getattr(base, "arm", None))
 
 
-def scene_obstacles(base: Any) -> list[Sphere]:
-    """The current obstacles of an unwrapped env: its ``obstacles``, or ``[obstacle]`` for an
-    env that has one sphere only."""
+def scene_obstacles(base: Any) -> list[Obstacle]:
+    """The current obstacles of an unwrapped env (any shape): its ``obstacles``, or
+    ``[obstacle]`` for an env that has one sphere only."""
     spheres = getattr(base, "obstacles", None)
     return list(spheres) if spheres is not None else [base.obstacle]
 
@@ -178,7 +178,9 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
             config,
             control_dt=getattr(base, "control_dt", None),
             points=scene_points(base),
+            constraints=getattr(base, "constraints", None),
         )
+        self._row_names: tuple[str, ...] | None = None
         dt = getattr(base, "control_dt", None)
         self._dt = None if dt is None else float(dt)
 
@@ -192,6 +194,7 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
     ) -> tuple[Any, dict[str, Any]]:
         observation, info = self.env.reset(seed=seed, options=options)
         self.filter.obstacles = scene_obstacles(self._plant)
+        self._row_names = None
         self.filter.reset()  # the arm jumped: forget the last episode's samples
         return observation, info
 
@@ -209,6 +212,9 @@ class SafetyFilter(gym.Wrapper[Any, Any, Any, Any]):
         if qdd is not None:
             self.filter.observe(x, u_safe, qdd)
         info[INFO_KEY] = report.as_dict()
+        if self._row_names is None:
+            self._row_names = self.filter.row_names()
+        info[INFO_KEY]["rows"] = self._row_names
         return observation, reward, terminated, truncated, info
 
     def _acceleration(
