@@ -21,7 +21,10 @@ Scenes: ``tool`` (the default Track scene, the tool point: 1 row), ``forearm`` (
 default sphere and the forearm scenario's, 4 control points: 8 rows) and ``stress`` (Reach with
 8 spheres drawn per episode, all 5 UR3 control points: 40 rows), ``stress_shapes`` (the stress
 scene with a table and two boxes too, and the joint limits: 55 obstacle rows and 12 joint-limit
-rows on the UR3). ``--robot`` runs them on
+rows on the UR3; the shapes do not bind on its episode) and ``tabletop``
+(``scenarios/tabletop.json``: a sphere, a table, two boxes, 4 points, the joint limits and a
+workspace: 16 obstacle rows and 18 constraint rows, the table and a box binding). ``--robot``
+runs them on
 another arm (``tool`` and ``stress``, with all of that arm's control points; ``forearm`` is the
 UR3's scene).
 
@@ -78,6 +81,7 @@ SCENES: dict[str, dict[str, Any]] = {
         "static": "tabletop",
         "joint_limits": True,
     },
+    "tabletop": {"scenario": "scenarios/tabletop.json"},
 }
 """``static: "tabletop"``: the planes and boxes of ``scenarios/tabletop.json`` (lowered to the
 Reach scene: the table 3 cm above the base, the boxes on it)."""
@@ -94,6 +98,11 @@ def _scene(name: str, robot: str = "ur3") -> dict[str, Any]:
     """The env keywords of scene ``name`` on ``robot`` (the Track task's default sphere and the
     arm's control points filled in)."""
     scene = dict(SCENES[name])
+    if "scenario" in scene:  # a scenario file's scene (its model errors too)
+        from gpcbf_gym.scenarios import env_kwargs, read_scenario
+
+        fields = read_scenario(Path(__file__).parents[1] / scene.pop("scenario"))
+        scene = {"task": fields["task"], **env_kwargs(fields)}
     if scene.pop("static", None) == "tabletop":
         scene["obstacles"] = TABLETOP_SHAPES
     if scene.get("control_points") == "all":
@@ -267,7 +276,7 @@ def _table(rows: list[dict[str, Any]]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="1000,4000", help="training-set sizes N")
-    parser.add_argument("--scenes", default=",".join(SCENES), help=f"some of {list(SCENES)}")
+    parser.add_argument("--scenes", default="tool,forearm,stress", help=f"some of {list(SCENES)}")
     parser.add_argument(
         "--posterior", choices=("exact", "anchored"), default=None, help="the gp filter's"
     )
@@ -294,8 +303,8 @@ def main() -> None:
     unknown = set(scenes) - set(SCENES)
     if unknown:
         parser.error(f"unknown scenes {sorted(unknown)}, expected some of {list(SCENES)}")
-    if args.robot != "ur3" and "forearm" in scenes:
-        parser.error("the forearm scene is the UR3's: give --scenes tool,stress with --robot")
+    if args.robot != "ur3" and {"forearm", "tabletop"} & set(scenes):
+        parser.error("the forearm and tabletop scenes are the UR3's: give --scenes tool,stress")
     steps = 300 if args.smoke else args.steps
     options: dict[str, Any] = {"time_budget_s": args.time_budget}
     if args.screen is not None:

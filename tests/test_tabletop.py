@@ -156,3 +156,31 @@ def test_random_tabletop_draws_keep_the_sphere_draws_fields_and_add_shapes() -> 
         scenarios_from("random:2:track:tables")
     with pytest.raises(ValueError, match="SCENE"):
         scenarios_from("random:2:track:ur3:panda:tabletop")
+
+
+def test_self_collision_rows_stop_the_arm_folding_onto_itself() -> None:
+    """A PD torque folds the elbow and the first wrist until the wrist meets the upper arm
+    (2.9 cm of overlap unfiltered); the oracle filter with ``self_collision`` keeps them apart."""
+    goal = np.array([0.0, -1.57, 2.72, 0.28, -1.51, 0.0])
+    points = ["tool", "wrist", "forearm", "elbow", "upper_arm"]
+    worst = {}
+    for mode in (None, "oracle"):
+        env = gym.make(
+            "gpcbf_gym/UR3ObstacleTrack-v0",
+            control_points=points,
+            self_collision=True,
+            episode_s=1.5,
+        )
+        base = env.unwrapped
+        if mode is not None:
+            env = SafetyFilter(env, mode)
+        env.reset(seed=0)
+        worst[mode] = 0.0
+        truncated = False
+        while not truncated:
+            q, qd = base.state[:6], base.state[6:]
+            u = 80.0 * (goal - q) - 10.0 * qd + base.true_model.gravity(q)
+            _, _, _, truncated, info = env.step(np.clip(u / base.torque_limits, -1.0, 1.0))
+            worst[mode] = max(worst[mode], info["violations"]["self_collision"])
+    assert worst[None] > 0.01
+    assert worst["oracle"] == 0.0

@@ -4,7 +4,9 @@ At a state ``x`` with nominal torque ``u_nom`` the filter solves (paper eq. 41 w
 element-wise input-gain bound of NOTES section 3)
 
     min_u   (u - u_nom)^T W (u - u_nom)
-    s.t.    c_i + g_i^T u - rho_i^T |u - u_c| >= 0   for every obstacle i   (see ``hocbf.py``)
+    s.t.    c_i + g_i^T u - rho_i^T |u - u_c| >= 0   for every barrier row i (``hocbf.py``):
+                                                   each (point, obstacle of any shape) pair,
+                                                   [joint limits, workspace, self-collision]
                                                    [and every joint, with joint_speed_limits]
             -u_max <= u <= u_max
 
@@ -117,7 +119,10 @@ class SafetyReport:
         mode: the uncertainty source's mode (``nominal``, ``gp``, ``oracle``).
         u_nominal, u_safe: (n,) torques, Nm.
         intervened: whether ``u_safe`` differs from ``u_nominal``.
-        b: (k,) barrier values of the ``k`` obstacles, m^2. psi1: (k,) ``bd + k1 b``, m^2/s.
+        b: (k,) barrier values of the ``k`` barrier rows (obstacle pairs, then the arm's
+            constraints; :meth:`GPHOCBFFilter.row_names` names them), each in its row's units
+            (m^2 for spheres, boxes, capsules and self-collision pairs, m for planes and the
+            workspace, rad for joint limits). psi1: (k,) ``bd + k1 b``, per second.
         margin: (r,) row values at ``u_safe`` (>= 0 when the row holds; with the exact cone
             bound for a source that has one, which every inner approximation is below): the
             ``k`` obstacle rows, m^2/s^2, then the 12 joint-speed rows if configured (upper then
