@@ -14,7 +14,7 @@ import gpcbf_gym  # noqa: F401
 from gpcbf_gym.agents import PlannerPIDPolicy
 from gpcbf_gym.envs import ArmObstacleEnv
 from gpcbf_gym.eval_config import EvalConfig
-from gpcbf_gym.robot.arms import UR3
+from gpcbf_gym.robot.arms import ROBOTS, UR3
 from gpcbf_gym.rollout import rollout
 from gpcbf_gym.scenarios import read_scenario
 from gpcbf_gym.shapes import Box, Plane
@@ -184,3 +184,24 @@ def test_self_collision_rows_stop_the_arm_folding_onto_itself() -> None:
             worst[mode] = max(worst[mode], info["violations"]["self_collision"])
     assert worst[None] > 0.01
     assert worst["oracle"] == 0.0
+
+
+@pytest.mark.parametrize("robot", sorted(ROBOTS))
+def test_every_arm_has_joint_limit_and_self_collision_rows(robot: str) -> None:
+    from gpcbf_gym.barrier import point_radii
+    from gpcbf_gym.constraints import ArmConstraints
+    from gpcbf_gym.robot import RobotModel
+
+    model = RobotModel(robot)
+    spec = model.spec
+    constraints = ArmConstraints.of(
+        model, spec.control_points, joint_limits=True, self_collision=True
+    )
+    assert constraints is not None and constraints.self_pairs  # every arm has a pair
+    q = spec.home_array
+    stacked = model.points_arrays(q, np.zeros(spec.n_joints), spec.control_points)
+    a, b, _, _ = constraints.arrays(
+        q, np.zeros(spec.n_joints), stacked, point_radii(spec.control_points)
+    )
+    assert a.shape == (constraints.n_rows, spec.n_joints) and np.all(b > 0.0)  # home is inside
+    assert len(constraints.names()) == constraints.n_rows

@@ -342,20 +342,29 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 (*(obstacles or self.task.obstacles), *(static or self.static_obstacles)),
                 "reset options",
             )
+        before = self.static_obstacles
         if static is not None:
-            self.static_obstacles = static
-            if isinstance(self.task, ReachTask):
-                self.task.static = static
+            self._set_static(static)
         super().reset(seed=seed)
         noise_seed = int(self.np_random.integers(2**63))
         self._noise_rng = np.random.default_rng(noise_seed)
         self._sensor_rng = np.random.default_rng([noise_seed, 1])  # the episode's own stream
-        self.task.reset(self.np_random, obstacles)
+        try:
+            self.task.reset(self.np_random, obstacles)
+        except ValueError:  # Reach found no clear start: the env keeps its static shapes
+            self._set_static(before)
+            raise
         self._step_count = 0
         self.robot.set_state(self.task.q0, np.zeros(self.n_joints))
         self._sync_markers()
         observation, info = self._observe(np.zeros(self.n_joints))
         return observation, info
+
+    def _set_static(self, static: tuple[Obstacle, ...]) -> None:
+        """Make ``static`` the scene's static shapes (the Reach task draws clear of them)."""
+        self.static_obstacles = static
+        if isinstance(self.task, ReachTask):
+            self.task.static = static
 
     def _check_clear_of_start(self, spheres: Sequence[Obstacle], where: str) -> None:
         """Refuse obstacles that cover a control point at a fixed start pose (the Track task's
