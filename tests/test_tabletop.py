@@ -205,3 +205,32 @@ def test_every_arm_has_joint_limit_and_self_collision_rows(robot: str) -> None:
     )
     assert a.shape == (constraints.n_rows, spec.n_joints) and np.all(b > 0.0)  # home is inside
     assert len(constraints.names()) == constraints.n_rows
+
+
+def test_the_velocity_shield_keeps_commanded_joints_inside_their_limits() -> None:
+    """Commanded joint speeds toward a limit: unshielded the joint passes its limit; the
+    shield's QP (the planner's rows with the env's joint limits) brakes the command, so the
+    joint passes only by the PID's lag; with the torque filter below it, not at all."""
+    from gpcbf_gym.wrappers import JointVelocityAction
+
+    home = UR3.home_array
+    limits = [(float(h) - 0.25, float(h) + 0.25) for h in home]
+    command = np.zeros(6)
+    command[4] = 1.0  # the second wrist joint at full commanded speed
+    reached = {}
+    for shield, filtered in ((False, False), (True, False), (True, True)):
+        plant: gym.Env = gym.make(
+            "gpcbf_gym/UR3ObstacleTrack-v0", joint_limits=limits, episode_s=1.0
+        )
+        if filtered:
+            plant = SafetyFilter(plant, "oracle")
+        env = JointVelocityAction(plant, velocity_shield=shield)
+        env.reset(seed=0)
+        truncated, past = False, 0.0
+        while not truncated:
+            _, _, _, truncated, info = env.step(command)
+            past = max(past, info["violations"]["joint_limit"])
+        reached[shield, filtered] = past
+    assert reached[False, False] > 0.05
+    assert reached[True, False] < reached[False, False] / 3
+    assert reached[True, True] == 0.0

@@ -64,6 +64,7 @@ from gpcbf_gym.agents.episodes import EpisodeSlots
 from gpcbf_gym.agents.pid import PIDGains, PIDTracker
 from gpcbf_gym.agents.planner import CBFVelocityPlanner, PlannerConfig
 from gpcbf_gym.barrier import Sphere
+from gpcbf_gym.constraints import ArmConstraints
 from gpcbf_gym.envs.observation import ObservationLayout
 from gpcbf_gym.robot._validate import as_vector, nonnegative, positive
 from gpcbf_gym.robot.arms import robot_spec
@@ -132,13 +133,16 @@ class VelocityShield:
 
     Args:
         robot: kinematics (the nominal model's: kinematics are exact).
-        obstacles: the spheres (replace them per episode with :attr:`obstacles`).
+        obstacles: the obstacles of any shape (replace them per episode with
+            :attr:`obstacles`).
         max_speed: box of the QP, rad/s (the command's range).
         alpha: class-K gain of the velocity CBF, 1/s (the planner's default 10).
         points: control points kept out of every sphere (None: the tool point).
         escape: the escape gain ``kappa`` (module docstring), >= 0; 0: none. It steers the
             tool point (the point a command drives), with or without control points.
         escape_distance: gap within which the escape acts, m (> 0).
+        constraints: joint limits, a workspace and self-collision pairs for the QP
+            (:class:`~gpcbf_gym.constraints.ArmConstraints`, indices into ``points``).
 
     Attributes:
         last_escaped: whether the last call's escape changed the command.
@@ -153,9 +157,10 @@ class VelocityShield:
         points: Sequence[ControlPoint] | None = None,
         escape: float = 0.0,
         escape_distance: float = ESCAPE_DISTANCE,
+        constraints: ArmConstraints | None = None,
     ) -> None:
         config = PlannerConfig(alpha=alpha, velocity_limits=(float(max_speed),) * robot.n_joints)
-        self.planner = CBFVelocityPlanner(robot, obstacles, config, points)
+        self.planner = CBFVelocityPlanner(robot, obstacles, config, points, constraints)
         self.escape = nonnegative("escape", escape)
         self.escape_distance = positive("escape_distance", escape_distance)
         self.last_escaped = False

@@ -112,6 +112,7 @@ class JointVelocityAction(gym.Wrapper[Any, NDArray[np.float32], Any, Any]):
                 points=scene_points(base),
                 escape=self.config.shield_escape,
                 escape_distance=self.config.escape_distance,
+                constraints=getattr(base, "constraints", None),
             )
         if penalty > 0.0 and not self.velocity_shield:
             raise ValueError("shield_penalty > 0 needs the velocity shield")
