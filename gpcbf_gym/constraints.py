@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -203,13 +204,10 @@ class ArmConstraints:
         b_rows: list[NDArray[np.float64]] = []
         h_rows: list[NDArray[np.float64]] = []
         if self.joint_limits is not None:
-            limits = np.asarray(self.joint_limits)
-            eye = np.eye(n)
-            a_rows.append(np.stack([eye, -eye], axis=1).reshape(2 * n, n))
-            lower = q - limits[:, 0] - self.joint_margin
-            upper = limits[:, 1] - self.joint_margin - q
-            b_rows.append(np.stack([lower, upper], axis=1).reshape(2 * n))
-            h_rows.append(np.zeros(2 * n))
+            directions, offsets = self._limit_rows  # b = directions q + offsets
+            a_rows.append(directions)
+            b_rows.append(directions @ q + offsets)
+            h_rows.append(np.zeros(len(offsets)))
         if self.workspace is not None:
             t = self.tool_index
             low, high = np.asarray(self.workspace[0]), np.asarray(self.workspace[1])
@@ -231,6 +229,20 @@ class ArmConstraints:
             return np.zeros((0, n)), np.zeros(0), np.zeros(0), np.zeros(0)
         a = np.vstack(a_rows)
         return a, np.concatenate(b_rows), a @ qd, np.concatenate(h_rows)
+
+    @cached_property
+    def _limit_rows(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The joint-limit rows' directions (2n, n), ``+e_j`` then ``-e_j`` per joint, and
+        offsets (2n,): ``b = directions q + offsets`` (made once: the filter asks every step)."""
+        limits = np.asarray(self.joint_limits)
+        eye = np.eye(len(limits))
+        directions = np.stack([eye, -eye], axis=1).reshape(2 * len(limits), len(limits))
+        low = -limits[:, 0] - self.joint_margin
+        high = limits[:, 1] - self.joint_margin
+        offsets = np.stack([low, high], axis=1).reshape(-1)
+        for array in (directions, offsets):
+            array.flags.writeable = False
+        return directions, offsets
 
     def violations(
         self, q: ArrayLike, positions: ArrayLike, ball_radii: ArrayLike

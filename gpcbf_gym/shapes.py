@@ -305,7 +305,7 @@ SHAPE_TYPES: dict[str, type] = {"sphere": Sphere, "plane": Plane, "box": Box, "c
 """The ``type`` of a scenario entry and its class."""
 
 
-def sphere_arrays_of(
+def _sphere_arrays(
     sphere: Sphere,
     p: NDArray[np.float64],
     J: NDArray[np.float64],
@@ -330,7 +330,7 @@ def _arrays(
     rho: NDArray[np.float64],
 ) -> Arrays:
     if isinstance(shape, Sphere):
-        return sphere_arrays_of(shape, p, J, jdot_qd, v, rho)
+        return _sphere_arrays(shape, p, J, jdot_qd, v, rho)
     return shape.arrays(p, J, jdot_qd, v, rho)
 
 
@@ -384,12 +384,12 @@ def obstacle_distances(
     (negative: inside; a box's true surface, not its barrier's :data:`MIN_BOX_REACH`)."""
     p = np.asarray(positions, dtype=np.float64).reshape(len(points), 3)
     rho = point_radii(tuple(points))
-    columns = []
-    for shape in obstacles:
-        if isinstance(shape, Sphere):
-            columns.append(np.linalg.norm(p - np.array(shape.center), axis=1) - shape.radius - rho)
-        else:
-            columns.append(shape.distances(p, rho))
+    columns = [
+        np.linalg.norm(p - np.array(s.center), axis=1) - s.radius - rho
+        if isinstance(s, Sphere)
+        else s.distances(p, rho)
+        for s in obstacles
+    ]
     return np.stack(columns, axis=1).reshape(len(p), len(obstacles))
 
 
@@ -438,9 +438,8 @@ def obstacle(item: Any) -> Obstacle:
         fields = {key: item[key] for key in given}
         if kind == "sphere":
             return _sphere(fields)
-        for key in ("radius",):
-            if key in fields and isinstance(fields[key], bool | str):
-                raise ValueError(f"{kind}.{key} must be a number, got {fields[key]!r}")
+        if isinstance(fields.get("radius"), bool | str):  # float("0.1") would take a string
+            raise ValueError(f"{kind}.radius must be a number, got {fields['radius']!r}")
         shape: Obstacle = SHAPE_TYPES[kind](**fields)
         return shape
     return _sphere(item)

@@ -103,9 +103,8 @@ def test_reach_draws_starts_and_goals_clear_of_the_table() -> None:
     ).unwrapped
     for seed in range(5):
         env.reset(seed=seed)
-        for q in (env.task.q0,):
-            heights = env.true_model.point_positions(q, env.control_points)[:, 2]
-            assert np.all(heights - np.array([0.0, env.control_points[1].radius]) > 0.12)
+        heights = env.true_model.point_positions(env.task.q0, env.control_points)[:, 2]
+        assert np.all(heights - np.array([0.0, env.control_points[1].radius]) > 0.12)
         assert env.task.goal[2] > 0.12
 
 

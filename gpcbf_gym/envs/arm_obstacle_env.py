@@ -472,26 +472,24 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         points = self.control_points
         tool_only = beyond_tool(points, self.arm) is None
         positions = p[None] if tool_only else self.true_model.point_positions(q, points)
-        if self.static_obstacles:
+        if self.static_obstacles:  # the closest pair by distance (barriers differ in units)
             obstacles = self.obstacles
             distances = obstacle_distances(obstacles, points, positions)
-            barriers = obstacle_barriers(obstacles, points, positions)
-            closest = distances
-        else:  # spheres: the barrier orders the pairs as the distance does
+            i, j = np.unravel_index(int(np.argmin(distances)), distances.shape)
+            b = float(obstacle_barriers((obstacles[j],), (points[i],), positions[i])[0, 0])
+        else:  # spheres: the pair of least barrier (the first release's)
             distances = pair_distances(spheres, points, positions)
-            barriers = closest = pair_barriers(spheres, points, positions)
-        point_index, obstacle_index = np.unravel_index(int(np.argmin(closest)), closest.shape)
-        b = float(barriers[point_index, obstacle_index])
-        name, index = points[point_index].name, int(obstacle_index)
-        distance = float(distances[point_index, obstacle_index])
+            barriers = pair_barriers(spheres, points, positions)
+            i, j = np.unravel_index(int(np.argmin(barriers)), barriers.shape)
+            b = float(barriers[i, j])
+        name, index = points[i].name, int(j)
         violations = {"obstacle": max(0.0, -float(distances.min()))}
         if self.constraints is not None:
             radii = [point.radius for point in points]
             violations.update(self.constraints.violations(q, positions, radii))
-        inside = b < 0.0 if not self.static_obstacles else distance < 0.0
         observation = self.layout.build(q, qd, p, target, spheres)
         info = {
-            "cost": float(inside or any(v > 0.0 for v in violations.values())),
+            "cost": float(any(v > 0.0 for v in violations.values())),
             "b": b,
             "violations": violations,
             "distance_m": float(distances.min()),
