@@ -33,7 +33,7 @@ from threadpoolctl import threadpool_limits
 
 from gpcbf_gym.learning import AffineGPUncertainty
 from gpcbf_gym.learning.gp import STATE_SCALES
-from gpcbf_gym.learning.model_file import load_uncertainty
+from gpcbf_gym.learning.loading import load_uncertainty
 from gpcbf_gym.wrappers import make_gp_filter
 
 
@@ -58,7 +58,7 @@ def main() -> None:
     states, repeats = (3, 5) if args.smoke else (args.states, args.repeats)
     with threadpool_limits(1):
         if args.model is not None:
-            source = load_uncertainty(args.model)
+            source: Any = load_uncertainty(args.model)
         else:
             fit: dict[str, Any] = {"n_max": 60, "iterations": 10} if args.smoke else {}
             source = make_gp_filter(

@@ -89,12 +89,12 @@ def _run(job: tuple[list[str], str]) -> dict[str, Any]:
     import torch
     from threadpoolctl import threadpool_limits
 
-    from gpcbf_gym.eval_config import EvalConfig
+    from gpcbf_gym.eval_cli import config_from_argv
     from gpcbf_gym.evaluate import evaluate, write_results
 
     torch.set_num_threads(1)
     with threadpool_limits(1):
-        return _essentials(write_results(evaluate(EvalConfig.from_argv(argv)), Path(out)))
+        return _essentials(write_results(evaluate(config_from_argv(argv)), Path(out)))
 
 
 def _essentials(output: dict[str, Any]) -> dict[str, Any]:

@@ -35,7 +35,7 @@ from gpcbf_gym.learning.uncertainty import LearnedUncertainty
 from gpcbf_gym.rollout import Trajectory, rollout
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.train import checkpoint_path, train
-from gpcbf_gym.train_config import TrainConfig
+from gpcbf_gym.train_cli import config_from_argv as train_config_from_argv
 from gpcbf_gym.types import PolicyPredictor
 from gpcbf_gym.wrappers import SafetyFilter, make_gp_filter
 
@@ -751,7 +751,7 @@ def main() -> None:
         for seed in (int(s) for s in args.seeds.split(",")):
             for filter_mode in args.filters.split(","):
                 out = _run_dir(args.out, args.algo, filter_mode, seed, args.tag)
-                train_args = TrainConfig.from_argv(
+                train_args = train_config_from_argv(
                     [
                         *("--algo", args.algo, "--filter", filter_mode),
                         *("--timesteps", str(args.timesteps), "--seed", str(seed)),

@@ -1,7 +1,7 @@
 """What one ``gpcbf-eval`` run is: a validated, immutable :class:`EvalConfig`.
 
-The command line (:func:`gpcbf_gym.evaluate.build_parser`), a scenario file and the sweep all
-end in one ``EvalConfig``; :func:`gpcbf_gym.evaluate.evaluate` takes it and nothing else. Its
+The command line (:func:`gpcbf_gym.eval_cli.config_from_argv`), a scenario file and the sweep
+all end in one ``EvalConfig``; :func:`gpcbf_gym.evaluate.evaluate` takes it and nothing else. Its
 fields are the options' destinations (``--mass-scale`` is ``mass_scale``; ``--no-sampled-data``
 is ``sampled_data = False``), and :meth:`EvalConfig.to_argv` writes the command line that
 rebuilds it, so a recorded config is also the command that reproduces its run. Where the
@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -368,17 +368,6 @@ class EvalConfig:
         if unknown:
             raise ValueError(f"EvalConfig has no field for options {sorted(unknown)}")
         return cls(**values)
-
-    @classmethod
-    def from_argv(cls, argv: Sequence[str]) -> EvalConfig:
-        """From a ``gpcbf-eval`` command line (a ``--scenario`` file's fields first).
-
-        Raises:
-            ValueError, FileNotFoundError: a bad value or an unreadable scenario file.
-        """
-        from gpcbf_gym.evaluate import parse_args
-
-        return cls.from_namespace(parse_args(argv))
 
     def to_argv(self) -> list[str]:
         """The ``gpcbf-eval`` options that rebuild this config (only those off their default;

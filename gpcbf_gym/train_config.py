@@ -1,8 +1,9 @@
 """What one ``gpcbf-train`` run is: a validated, immutable :class:`TrainConfig`.
 
-Built from the command line (:meth:`TrainConfig.from_argv`) or directly in Python; the fields
-are the options' destinations (``--n-envs`` is ``n_envs``). :func:`gpcbf_gym.train.train` takes
-it and nothing else, and ``run.json`` records it (:meth:`TrainConfig.as_dict`).
+Built from the command line (:func:`gpcbf_gym.train_cli.config_from_argv`) or directly in
+Python; the fields are the options' destinations (``--n-envs`` is ``n_envs``).
+:func:`gpcbf_gym.train.train` takes it and nothing else, and ``run.json`` records it
+(:meth:`TrainConfig.as_dict`).
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -316,17 +317,6 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"TrainConfig has no field for options {sorted(unknown)}")
         return cls(**values)
-
-    @classmethod
-    def from_argv(cls, argv: Sequence[str]) -> TrainConfig:
-        """From a ``gpcbf-train`` command line.
-
-        Raises:
-            ValueError: a value out of range.
-        """
-        from gpcbf_gym.train import build_parser
-
-        return cls.from_namespace(build_parser().parse_args(list(argv)))
 
     def as_dict(self) -> dict[str, Any]:
         """Plain values (JSON): every field."""

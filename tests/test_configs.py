@@ -9,11 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gpcbf_gym.eval_cli import build_parser, config_from_argv
 from gpcbf_gym.eval_config import OUTPUT_OPTIONS, EvalConfig
-from gpcbf_gym.evaluate import EvalResult, build_parser, evaluate, write_results
+from gpcbf_gym.evaluate import EvalResult, evaluate, write_results
 from gpcbf_gym.robot._validate import nonnegative, positive
 from gpcbf_gym.safety import FilterConfig
-from gpcbf_gym.train import build_parser as train_parser
+from gpcbf_gym.train_cli import build_parser as train_parser
+from gpcbf_gym.train_cli import config_from_argv as train_config_from_argv
 from gpcbf_gym.train_config import TrainConfig
 
 
@@ -21,13 +23,13 @@ def test_every_eval_option_is_a_config_field_with_the_same_default() -> None:
     destinations = {a.dest for a in build_parser()._actions if a.dest != "help"}
     fields = set(EvalConfig.__dataclass_fields__)
     assert destinations - set(OUTPUT_OPTIONS) - {"no_sampled_data"} == fields - {"sampled_data"}
-    assert EvalConfig.from_argv([]) == EvalConfig()
+    assert config_from_argv([]) == EvalConfig()
 
 
 def test_every_train_option_is_a_config_field_with_the_same_default() -> None:
     destinations = {a.dest for a in train_parser()._actions if a.dest != "help"}
     assert destinations == set(TrainConfig.__dataclass_fields__)
-    assert TrainConfig.from_argv([]) == TrainConfig()
+    assert train_config_from_argv([]) == TrainConfig()
 
 
 @pytest.mark.parametrize(
@@ -52,7 +54,7 @@ def test_every_train_option_is_a_config_field_with_the_same_default() -> None:
 )
 def test_to_argv_rebuilds_the_config(changes: dict[str, object]) -> None:
     config = EvalConfig(**changes)  # type: ignore[arg-type]
-    assert EvalConfig.from_argv(config.to_argv()) == config
+    assert config_from_argv(config.to_argv()) == config
     json.dumps(config.as_dict())  # plain values
 
 
@@ -128,14 +130,14 @@ def test_range_checks_return_the_value_as_a_float() -> None:
 
 def test_eval_config_screens_only_when_told_to() -> None:
     assert EvalConfig().filter_config().screen is False
-    assert EvalConfig.from_argv(["--screen"]).filter_config().screen is True
+    assert config_from_argv(["--screen"]).filter_config().screen is True
     with pytest.raises(ValueError, match="screen must be a bool"):
         EvalConfig(screen="on")  # type: ignore[arg-type]
 
 
 def test_train_config_screens_unless_told_not_to() -> None:
     assert TrainConfig(filter="gp").filter_config().screen is True
-    assert TrainConfig.from_argv(["--no-screen"]).filter_config().screen is False
+    assert train_config_from_argv(["--no-screen"]).filter_config().screen is False
     with pytest.raises(ValueError, match="screen must be a bool"):
         TrainConfig(screen="off")  # type: ignore[arg-type]
 
@@ -143,7 +145,7 @@ def test_train_config_screens_unless_told_not_to() -> None:
 def test_screen_after_qp_is_on_unless_told_off() -> None:
     assert FilterConfig().screen_after_qp is True
     assert TrainConfig(filter="gp").filter_config().screen_after_qp is True
-    config = TrainConfig.from_argv(["--filter", "gp", "--no-screen-after-qp"])
+    config = train_config_from_argv(["--filter", "gp", "--no-screen-after-qp"])
     assert config.filter_config().screen_after_qp is False
     assert FilterConfig.from_dict({"screen_after_qp": False}).screen_after_qp is False
     with pytest.raises(ValueError, match="screen_after_qp must be a bool"):
@@ -170,7 +172,7 @@ def test_evaluate_computes_without_writing_and_write_results_records_it(
     tr = result.runs["nominal"][0]
     assert result.controllers["nominal"]["min_b"] == pytest.approx(float(tr.b.min()))
     command = result.output["command"]
-    assert command[0] == "gpcbf-eval" and EvalConfig.from_argv(command[1:]) == config
+    assert command[0] == "gpcbf-eval" and config_from_argv(command[1:]) == config
 
     out = tmp_path / "out"
     written = write_results(result, out, figures=False)
@@ -196,3 +198,23 @@ def test_episode_seed_shifts_the_evaluation_episodes() -> None:
     env.reset(seed=0)
     assert np.abs(after_one_step - env.state[:6]).max() > 0.05
     env.close()
+
+
+def test_each_cli_option_sits_in_a_named_group() -> None:
+    for parser, groups in (
+        (build_parser(), ["scene", "model error", "run", "filter", "GP", "output"]),
+        (train_parser(), ["scene", "agent", "action interface", "filter", "GP", "output"]),
+    ):
+        named = {g.title: g for g in parser._action_groups if g.title in groups}
+        assert list(named) == groups
+        ungrouped = [
+            a.dest
+            for g in parser._action_groups
+            if g.title not in groups
+            for a in g._group_actions
+            if a.dest != "help"
+        ]
+        assert ungrouped == []
+        assert all(named[title]._group_actions for title in groups)
+        text = parser.format_help()
+        assert all(f"\n{title}:\n" in text for title in groups)

@@ -19,7 +19,7 @@ from gpcbf_gym.barrier import (
     sphere_arrays,
 )
 from gpcbf_gym.envs import ArmObstacleEnv
-from gpcbf_gym.eval_config import EvalConfig
+from gpcbf_gym.eval_cli import config_from_argv
 from gpcbf_gym.evaluate import evaluate
 from gpcbf_gym.robot import (
     TOOL_POINT,
@@ -187,7 +187,7 @@ def _forearm_kwargs() -> dict[str, object]:
 
 @pytest.mark.slow
 def test_forearm_scenario_pid_and_nominal_enter_gp_and_oracle_stay_out() -> None:
-    config = EvalConfig.from_argv(["--scenario", str(FOREARM)])
+    config = config_from_argv(["--scenario", str(FOREARM)])
     result = evaluate(config)
     rows = result.controllers
     assert rows["pid"]["min_distance_m"] < 0.0 and rows["nominal"]["min_distance_m"] < 0.0
@@ -204,7 +204,7 @@ def test_forearm_scenario_pid_and_nominal_enter_gp_and_oracle_stay_out() -> None
 
 @pytest.mark.slow
 def test_three_obstacle_reach_pid_enters_gp_and_oracle_keep_tool_and_wrist_out() -> None:
-    config = EvalConfig.from_argv(
+    config = config_from_argv(
         ["--scenario", str(THREE_REACH), "--controllers", "pid,gp,oracle"]
     )
     rows = evaluate(config).controllers

@@ -156,7 +156,7 @@ def test_algorithm_1_rounds_run_with_the_evaluation_filter(monkeypatch: pytest.M
     """The collection rounds of ``--iterations`` filter as the evaluated controllers do: every
     filter option (here the screen and the infeasible fallback) reaches them."""
     from gpcbf_gym import evaluate
-    from gpcbf_gym.eval_config import EvalConfig
+    from gpcbf_gym.eval_cli import config_from_argv
 
     seen = []
 
@@ -165,7 +165,7 @@ def test_algorithm_1_rounds_run_with_the_evaluation_filter(monkeypatch: pytest.M
         return model, data, []
 
     monkeypatch.setattr(evaluate, "iterate_uncertainty", rounds)
-    config = EvalConfig.from_argv(
+    config = config_from_argv(
         ["--smoke", "--iterations", "1", "--screen", "--infeasible-action", "max_margin"]
     )
     evaluate._uncertainty(config, {})

@@ -17,10 +17,10 @@ import pytest
 import gpcbf_gym  # noqa: F401
 from gpcbf_gym.agents import PlannerPIDPolicy
 from gpcbf_gym.envs import ArmObstacleEnv
-from gpcbf_gym.evaluate import build_parser as eval_parser
+from gpcbf_gym.eval_cli import build_parser as eval_parser
 from gpcbf_gym.learning import AffineGPFitConfig, collect, fit_affine_uncertainty
 from gpcbf_gym.safety import FilterConfig
-from gpcbf_gym.train import build_parser as train_parser
+from gpcbf_gym.train_cli import build_parser as train_parser
 from gpcbf_gym.wrappers import SafetyFilter
 
 REACH = "gpcbf_gym/UR3ObstacleReach-v0"

@@ -11,8 +11,9 @@ import gymnasium as gym
 import pytest
 
 import gpcbf_gym  # noqa: F401
+from gpcbf_gym.eval_cli import config_from_argv, parse_args
 from gpcbf_gym.eval_config import EvalConfig
-from gpcbf_gym.evaluate import main, parse_args
+from gpcbf_gym.evaluate import main
 from gpcbf_gym.robot import ROBOTS
 from gpcbf_gym.scenarios import arm_scales, read_scenario, read_scenarios, scenarios_from
 
@@ -125,10 +126,10 @@ def test_scene_fields_reach_the_env_and_the_command_line(tmp_path: Path) -> None
     env.close()
     path = tmp_path / "scene.json"
     path.write_text(json.dumps(scenario))
-    config = EvalConfig.from_argv(["--scenario", str(path)])
+    config = config_from_argv(["--scenario", str(path)])
     assert config.obstacles == ((0.3, 0.1, 0.15, 0.05), (0.2, 0.2, 0.3, 0.03))
     assert config.control_points == ("tool", "forearm")
-    assert EvalConfig.from_argv(config.to_argv()) == replace(config, scenario=None)
+    assert config_from_argv(config.to_argv()) == replace(config, scenario=None)
 
 
 def test_the_arm_is_a_scenario_field_a_grid_axis_and_a_random_draw(tmp_path: Path) -> None:
@@ -147,9 +148,9 @@ def test_the_arm_is_a_scenario_field_a_grid_axis_and_a_random_draw(tmp_path: Pat
     env.close()
     path = tmp_path / "panda.json"
     path.write_text(json.dumps({"task": "reach", "robot": "panda"}))
-    config = EvalConfig.from_argv(["--scenario", str(path)])
+    config = config_from_argv(["--scenario", str(path)])
     assert config.robot == "panda" and config.env_kwargs()["robot"] == "panda"
-    assert EvalConfig.from_argv(config.to_argv()).robot == "panda"
+    assert config_from_argv(config.to_argv()).robot == "panda"
     assert "robot" not in EvalConfig().env_kwargs()  # the UR3's runs are the first release's
     ur3 = scenarios_from("random:2:track", 0)
     every = scenarios_from("random:2:track", 0, "all")

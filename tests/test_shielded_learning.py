@@ -14,6 +14,7 @@ from gymnasium import spaces
 from gpcbf_gym.agents import ResolvedRateCommander
 from gpcbf_gym.agents.sb3 import algorithm_class
 from gpcbf_gym.agents.velocity_command import VelocityCommandConfig, VelocityCommandPolicy
+from gpcbf_gym.train_cli import config_from_argv as train_config_from_argv
 from gpcbf_gym.train_config import TrainConfig
 from gpcbf_gym.wrappers import JointVelocityAction, SafetyFilter
 
@@ -148,7 +149,7 @@ def test_bad_shielded_learning_options_are_rejected() -> None:
         TrainConfig(shield_escape=1.0)  # no filter: no shield
     with pytest.raises(ValueError, match="shield_escape"):
         TrainConfig(shield_escape=1.0, filter="oracle", action="torque")
-    escaping = TrainConfig.from_argv(["--filter", "oracle", "--shield-escape", "0.5"])
+    escaping = train_config_from_argv(["--filter", "oracle", "--shield-escape", "0.5"])
     assert escaping.command_config().shield_escape == 0.5  # type: ignore[union-attr]
     assert escaping.as_dict()["shield_escape"] == 0.5
     base = gym.make("gpcbf_gym/UR3ObstacleReach-v0")

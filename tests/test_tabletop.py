@@ -13,7 +13,7 @@ from gymnasium.utils.env_checker import check_env
 import gpcbf_gym  # noqa: F401
 from gpcbf_gym.agents import PlannerPIDPolicy
 from gpcbf_gym.envs import ArmObstacleEnv
-from gpcbf_gym.eval_config import EvalConfig
+from gpcbf_gym.eval_cli import config_from_argv
 from gpcbf_gym.robot.arms import ROBOTS, UR3
 from gpcbf_gym.rollout import rollout
 from gpcbf_gym.scenarios import read_scenario
@@ -110,10 +110,10 @@ def test_reach_draws_starts_and_goals_clear_of_the_table() -> None:
 
 def test_tabletop_scenario_round_trips_through_the_command_line() -> None:
     fields = read_scenario(TABLETOP)
-    config = EvalConfig.from_argv(["--scenario", str(TABLETOP)])
+    config = config_from_argv(["--scenario", str(TABLETOP)])
     assert config.joint_limits is True and config.workspace is not None
     assert sum(isinstance(s, Box) for s in config.obstacles or ()) == 2
-    again = EvalConfig.from_argv(config.to_argv())
+    again = config_from_argv(config.to_argv())
     assert again == dataclasses.replace(config, scenario=None)
     assert config.as_dict()["obstacles"] == fields["obstacles"]
     env = config.make_env().unwrapped

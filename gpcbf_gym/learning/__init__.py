@@ -18,7 +18,7 @@ from gpcbf_gym.learning.collection import (
 )
 from gpcbf_gym.learning.dataset import UncertaintyDataset
 from gpcbf_gym.learning.gp import GPFitConfig, IndependentGP, fit_gp
-from gpcbf_gym.learning.model_file import load_uncertainty
+from gpcbf_gym.learning.loading import load_uncertainty
 from gpcbf_gym.learning.uncertainty import (
     GPUncertainty,
     NominalUncertainty,

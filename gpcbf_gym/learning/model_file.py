@@ -3,7 +3,8 @@ kind, written atomically and read with every tag checked.
 
 Kinds: ``"interval"`` (:class:`~gpcbf_gym.learning.GPUncertainty`, the paper's two GPs; files
 written before kinds existed have no tag and are of this kind) and ``"affine"``
-(:class:`~gpcbf_gym.learning.AffineGPUncertainty`). :func:`load_uncertainty` reads either.
+(:class:`~gpcbf_gym.learning.AffineGPUncertainty`).
+:func:`~gpcbf_gym.learning.load_uncertainty` (``loading.py``) reads either.
 """
 
 from __future__ import annotations
@@ -106,12 +107,3 @@ def stored_robot(value: Any) -> str:
 def prefixed(arrays: dict[str, NDArray[Any]], prefix: str) -> dict[str, NDArray[Any]]:
     """The arrays under ``prefix/``, with the prefix removed."""
     return {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(prefix + "/")}
-
-
-def load_uncertainty(path: str | Path) -> Any:
-    """The uncertainty source in a model file, of whichever kind it is."""
-    from gpcbf_gym.learning.affine_uncertainty import AffineGPUncertainty
-    from gpcbf_gym.learning.uncertainty import GPUncertainty
-
-    kind, _, _ = read_model_file(path)
-    return AffineGPUncertainty.load(path) if kind == "affine" else GPUncertainty.load(path)

@@ -27,7 +27,7 @@ from gpcbf_gym.robot._validate import as_vector
 from gpcbf_gym.robot.arms import robot_spec
 from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.robot.spec import RobotSpec
-from gpcbf_gym.robot.urdf import urdf_xml
+from gpcbf_gym.robot.urdf import pinocchio_model
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 """(3,) gravitational acceleration in the world frame, m/s^2."""
@@ -98,21 +98,7 @@ class RobotModel:
 
     def __init__(self, robot: RobotSpec | str = "ur3", payload_kg: float = 0.0) -> None:
         spec = robot_spec(robot)
-        xml = urdf_xml(spec, payload_kg)
-        try:
-            self.model = pin.buildModelFromXML(xml)
-        except (RuntimeError, ValueError) as error:
-            raise ValueError(f"could not build a Pinocchio model from the URDF: {error}") from error
-        names = tuple(self.model.names[1:])
-        if names != spec.joints:
-            raise ValueError(f"URDF movable joints must be {spec.joints}, got {names}")
-        if self.model.nq != self.model.nv:
-            raise ValueError(
-                f"{spec.name}: continuous joints (nq {self.model.nq} != nv {self.model.nv}) "
-                "are not supported"
-            )
-        if not self.model.existFrame(spec.tool_frame):
-            raise ValueError(f"URDF has no frame named {spec.tool_frame!r}")
+        self.model = pinocchio_model(spec, payload_kg)
         self.model.gravity.linear = GRAVITY.copy()
         self.data = self.model.createData()
         self.spec = spec

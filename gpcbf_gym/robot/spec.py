@@ -370,11 +370,17 @@ def _urdf_limits(joint: ET.Element) -> dict[str, Any]:
 
 def _reach_factor(spec: RobotSpec) -> float:
     """How far the tool is from the first joint at home, over the UR3's (0.358 m)."""
-    from gpcbf_gym.robot.model import RobotModel
+    import pinocchio as pin
 
-    model = RobotModel(spec)
-    base = model.joint_origin(0)
-    return float(np.linalg.norm(model.tool_position(spec.home) - base) / 0.358)
+    from gpcbf_gym.robot.urdf import pinocchio_model
+
+    model = pinocchio_model(spec)
+    data = model.createData()
+    pin.forwardKinematics(model, data, np.zeros(model.nq))
+    base = np.array(data.oMi[1].translation)
+    pin.framesForwardKinematics(model, data, spec.home_array)
+    tool = data.oMf[model.getFrameId(spec.tool_frame)].translation
+    return float(np.linalg.norm(tool - base) / 0.358)
 
 
 def _frozen(values: Sequence[float]) -> NDArray[np.float64]:

@@ -29,7 +29,7 @@ import sys
 import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -222,3 +222,30 @@ def resolved_urdf(spec: RobotSpec, payload_kg: float = 0.0) -> Path:
             handle.write(xml)
         os.replace(tmp_name, path)
     return path
+
+
+def pinocchio_model(spec: RobotSpec, payload_kg: float = 0.0) -> Any:
+    """The Pinocchio model (``pin.Model``) of ``spec``'s arm with a payload of ``payload_kg``
+    at the tool, checked against the spec: its movable joints are ``spec.joints`` in that
+    order, none is continuous, and it has the tool frame. (Gravity is Pinocchio's default,
+    ``-9.81`` m/s^2 along ``z``.)
+
+    Raises:
+        ValueError: a URDF Pinocchio cannot build, or one that does not match the spec.
+    """
+    import pinocchio as pin
+
+    try:
+        model = pin.buildModelFromXML(urdf_xml(spec, payload_kg))
+    except (RuntimeError, ValueError) as error:
+        raise ValueError(f"could not build a Pinocchio model from the URDF: {error}") from error
+    names = tuple(model.names[1:])
+    if names != spec.joints:
+        raise ValueError(f"URDF movable joints must be {spec.joints}, got {names}")
+    if model.nq != model.nv:
+        raise ValueError(
+            f"{spec.name}: continuous joints (nq {model.nq} != nv {model.nv}) are not supported"
+        )
+    if not model.existFrame(spec.tool_frame):
+        raise ValueError(f"URDF has no frame named {spec.tool_frame!r}")
+    return model

@@ -64,10 +64,10 @@ def run_scenario(scenario: Mapping[str, Any], argv: Sequence[str], out: str) -> 
         import torch
         from threadpoolctl import threadpool_limits
 
-        from gpcbf_gym.eval_config import EvalConfig
+        from gpcbf_gym.eval_cli import config_from_argv
         from gpcbf_gym.evaluate import evaluate, write_results
 
-        config = EvalConfig.from_argv(argv)
+        config = config_from_argv(argv)
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "command.json").write_text(json.dumps(list(argv)))
         torch.set_num_threads(1)

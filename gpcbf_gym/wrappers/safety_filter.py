@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gpcbf_gym.envs.arm_obstacle_env import ArmObstacleEnv
-from gpcbf_gym.learning.model_file import load_uncertainty
+from gpcbf_gym.learning.loading import load_uncertainty
 from gpcbf_gym.learning.uncertainty import (
     NominalUncertainty,
     OracleUncertainty,
