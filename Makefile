@@ -10,12 +10,12 @@ PIP := $(PY) -m pip install --quiet --disable-pip-version-check
 # multi-GB CUDA build.
 TORCH_PIN ?= torch==2.13.0
 
-.PHONY: venv demo figures test test-fast lint bench fuzz sweep lock clean
+.PHONY: venv demo figures test test-fast lint docs bench fuzz sweep lock clean
 
 $(STAMP): pyproject.toml $(CONSTRAINTS)
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) -c $(CONSTRAINTS) "$(TORCH_PIN)"
-	$(PIP) -c $(CONSTRAINTS) -e '.[dev]'
+	$(PIP) -c $(CONSTRAINTS) -e '.[dev,docs]'
 	touch $(STAMP)
 
 # Resolve every dependency afresh in a scratch environment and record the versions. Run it on
@@ -24,7 +24,7 @@ lock:
 	rm -rf .venv-lock
 	$(PYTHON) -m venv .venv-lock
 	.venv-lock/bin/python -m pip install --quiet --disable-pip-version-check "$(TORCH_PIN)"
-	.venv-lock/bin/python -m pip install --quiet --disable-pip-version-check '.[dev]'
+	.venv-lock/bin/python -m pip install --quiet --disable-pip-version-check '.[dev,docs]'
 	{ sed -n '1,3p' $(CONSTRAINTS); .venv-lock/bin/python -m pip freeze --exclude-editable \
 	  | grep -vi '^gpcbf[-_]gym' | sed 's/^torch==\(.*\)+cpu$$/torch==\1/'; } > $(CONSTRAINTS).new
 	mv $(CONSTRAINTS).new $(CONSTRAINTS)
@@ -53,6 +53,11 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff format --check gpcbf_gym tests benchmarks
 	$(VENV)/bin/mypy
 
+# The documentation site (mkdocs-material, API pages from the docstrings) into site/ (ignored);
+# --strict: a broken link, a missing page or a docstring that does not match its signature fails.
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
+
 bench: $(STAMP)
 	$(PY) benchmarks/bench_filter.py
 
@@ -66,4 +71,4 @@ sweep: $(STAMP)
 	$(VENV)/bin/gpcbf-sweep --out $(SWEEP_OUT) $(SWEEP_ARGS)
 
 clean:
-	rm -rf $(VENV) results .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) results site .pytest_cache .mypy_cache .ruff_cache

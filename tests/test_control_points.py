@@ -204,9 +204,7 @@ def test_forearm_scenario_pid_and_nominal_enter_gp_and_oracle_stay_out() -> None
 
 @pytest.mark.slow
 def test_three_obstacle_reach_pid_enters_gp_and_oracle_keep_tool_and_wrist_out() -> None:
-    config = config_from_argv(
-        ["--scenario", str(THREE_REACH), "--controllers", "pid,gp,oracle"]
-    )
+    config = config_from_argv(["--scenario", str(THREE_REACH), "--controllers", "pid,gp,oracle"])
     rows = evaluate(config).controllers
     assert config.episodes == 5 and config.obstacle_count == 3
     assert rows["pid"]["violation_steps"] > 0

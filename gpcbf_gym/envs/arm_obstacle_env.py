@@ -106,7 +106,9 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         task: ``"track"`` (the paper's path) or ``"reach"`` (sampled start and goal).
         obstacle_center: (3,) obstacle centre, m; default: the task's.
         obstacle_radius: obstacle radius, m (> 0); default: the task's.
-        mass_scale, coriolis_scale, gravity_scale: the nominal model's scale factors (eq. 43).
+        mass_scale: the nominal model's inertia over the true one (eq. 43).
+        coriolis_scale: the nominal model's Coriolis terms over the true ones.
+        gravity_scale: the fraction of gravity the nominal model knows (0: unknown).
         payload_kg: unknown payload at the tool, kg: part of the true plant and the true model,
             never of the nominal model.
         noise_std: standard deviation of the Gaussian noise added to measured accelerations

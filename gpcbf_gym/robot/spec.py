@@ -282,8 +282,10 @@ class RobotSpec:
                 in the file's order).
             fixed_joints: joints held fixed and their positions.
             home: home pose (default: the middle of each joint's position limits).
-            torque_limits, velocity_limits: (n,) limits (default: the URDF's ``effort`` and
-                ``velocity``; an error if the file gives none).
+            torque_limits: (n,) Nm (default: the URDF's ``effort``; an error if the file
+                gives none).
+            velocity_limits: (n,) rad/s (default: the URDF's ``velocity``; an error if the
+                file gives none).
             control_points: more points than the tool.
             tasks: task sizes (default: the UR3's scaled by the arm's reach at home).
 
