@@ -237,7 +237,7 @@ def train(args: TrainConfig) -> TrainResult:
 
     command = args.command_config()
     # Small SB3 networks gain nothing from more torch threads, and torch's OpenMP threads fight
-    # the filter's BLAS threads (benchmarks/torch_threads.py: 2 threads doubled both the SAC
+    # the filter's BLAS threads (1368ca3:benchmarks/torch_threads.py: 2 threads doubled both the SAC
     # update and the filtered step on 2 cores); numpy's default of a BLAS thread per core in
     # each process oversubscribes the cores when two runs share them.
     torch.set_num_threads(args.torch_threads)

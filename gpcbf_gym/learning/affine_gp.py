@@ -26,7 +26,8 @@ Calibration (the issue's prototype was overconfident on held-out episodes when t
 its floor and the lengthscales grew to hundreds of scaled units, turning the posterior nearly
 parametric): lengthscales are capped (``max_lengthscale``, scaled units: 1 rad, 1 rad/s) and the
 noise has a floor (``noise_floor``, standardised variance) of the order of the simulator's
-one-step acceleration error; ``benchmarks/gp_coverage.py`` reports coverage on held-out states.
+one-step acceleration error; ``1368ca3:benchmarks/gp_coverage.py`` reported coverage on held-out
+states (docs/design-decisions.md).
 """
 
 from __future__ import annotations
@@ -510,7 +511,7 @@ class AffineGP:
         their features are the trailing ``T x T`` block of ``L^-1`` times theirs; the drift
         column is one triangular matrix-vector product per output (BLAS ``dtrmv``; ``dtrmm``
         with seven columns is slow for so few). Half of :meth:`features`' time on the recorded
-        data (``N`` = 400, ``T`` = 211; ``benchmarks/bench_features.py``), equal to it to
+        data (``N`` = 400, ``T`` = 211; ``1368ca3:benchmarks/bench_features.py``), equal to it to
         rounding."""
         gains = len(self._gain_points)
         if gains == self.n_train:  # no leading block to skip

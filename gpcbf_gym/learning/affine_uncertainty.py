@@ -27,7 +27,7 @@ losing at most ``k sum_j s_a,j |u_j - u_c,j|`` to it elsewhere. Near the data th
 errors are strongly correlated (the data pin ``Da + Dm u`` at the torques they saw, not each
 coefficient), which the triangle inequality at zero throws away: on the demo's active steps it
 was 2.4x (median; 2.2-2.7x p10-p90) the exact cone's standard deviation at the applied torque
-(``benchmarks/cone_gap.py``).
+(``1368ca3:benchmarks/cone_gap.py``).
 """
 
 from __future__ import annotations

@@ -75,8 +75,8 @@ class FilterConfig:
             torque the QP changed too (default True). False goes straight to the exact
             posterior there: interventions come in runs (behind random residuals on the gated
             commander the screen let none of the steps after one through:
-            ``benchmarks/bench_learner_step.py``), so its cost on them buys nothing. The same
-            torques without an online window; with one, the posterior that reads the window
+            ``1368ca3:benchmarks/bench_learner_step.py``), so its cost on them buys nothing. The
+            same torques without an online window; with one, the posterior that reads the window
             decides those steps instead of the screen, which does not (the step after the
             run's end screens again).
         time_budget_s: wall time a call may spend before it takes the shorter sound path,
