@@ -19,7 +19,6 @@ from gpcbf_gym.learning.collection import EXCITATION_PRESETS
 from gpcbf_gym.learning.gp import GPFitConfig
 from gpcbf_gym.robot.arms import ROBOTS
 from gpcbf_gym.safety.config import (
-    BOUND_CENTRES,
     COST_METRICS,
     INFEASIBLE_ACTIONS,
     FilterConfig,
@@ -270,13 +269,6 @@ def build_parser() -> argparse.ArgumentParser:
         default=FilterConfig().infeasible_action,
         help="what the filter applies when its rows are proven infeasible: the relaxed QP's "
         "answer or the torque that maximises the worst row",
-    )
-    safety.add_argument(
-        "--bound-centre",
-        choices=BOUND_CENTRES,
-        default=FilterConfig().bound_centre,
-        help="where the affine GP's input-gain bound is centred: at the nominal torque (exact "
-        "there, the second-order cone's value) or at zero (the triangle inequality)",
     )
     safety.add_argument(
         "--online-window",

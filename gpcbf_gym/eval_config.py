@@ -125,7 +125,6 @@ class EvalConfig:
             :data:`COLLECT_EPISODES`).
         sampled_data: the sampled-data obstacle row (False: the paper's continuous-time row).
         infeasible_action: the filter's action on a proven-infeasible step.
-        bound_centre: where the affine GP's input-gain bound is centred.
         online_window: online conditioning window, samples, >= 0.
         online_stride: control steps between online samples, >= 1.
         max_lengthscale: affine GP lengthscale cap, scaled units, > 0.
@@ -177,7 +176,6 @@ class EvalConfig:
     collect_episodes: int | None = None
     sampled_data: bool = True
     infeasible_action: str = FilterConfig().infeasible_action
-    bound_centre: str = FilterConfig().bound_centre
     online_window: int = FilterConfig().online_window
     online_stride: int = FilterConfig().online_stride
     max_lengthscale: float = AffineGPFitConfig().max_lengthscale
@@ -301,7 +299,6 @@ class EvalConfig:
             cost=self.cost,
             infeasible_action=self.infeasible_action,
             sampled_data=self.sampled_data,
-            bound_centre=self.bound_centre,
             online_window=self.online_window,
             online_stride=self.online_stride,
             screen=self.screen,

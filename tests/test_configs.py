@@ -42,7 +42,7 @@ def test_every_train_option_is_a_config_field_with_the_same_default() -> None:
         {"controllers": "nominal,gp,agent:runs/a b/model.zip:gp", "smoke": True},
         {"sampled_data": False, "gp_model": "interval", "n_train": 200, "k_delta": 2.5},
         {"online_window": 0, "online_stride": 3, "collect_episodes": 4, "iterations": 1},
-        {"uncertainty": Path("/tmp/u.npz"), "cost": "plain", "bound_centre": "origin"},
+        {"uncertainty": Path("/tmp/u.npz"), "cost": "plain", "infeasible_action": "max_margin"},
         {
             "obstacles": ((0.3, 0.1, 0.2, 0.05), (0.2, 0.25, 0.3, 0.03)),
             "control_points": ("elbow",),

@@ -54,7 +54,7 @@ def test_gp_filter_from_what_a_yaml_file_gives(model_file: Path) -> None:
             "uncertainty": str(model_file),
             "config": {
                 "k_delta": 2.5,
-                "tolerance": "1e-7",
+                "k2": "3e1",
                 "joint_speed_limits": [3.14, 3.14, 3.14, 6.28, 6.28, 6.28],
                 "sampled_data": True,
                 "infeasible_action": "max_margin",
@@ -64,7 +64,7 @@ def test_gp_filter_from_what_a_yaml_file_gives(model_file: Path) -> None:
     env = _wrapper_from_zoo_entry(gym.make(REACH), entry)
     assert isinstance(env, SafetyFilter)
     config = env.filter.config
-    assert config.k_delta == 2.5 and config.tolerance == 1e-7
+    assert config.k_delta == 2.5 and config.k2 == 30.0
     assert config.joint_speed_limits == (3.14, 3.14, 3.14, 6.28, 6.28, 6.28)
     assert config.infeasible_action == "max_margin"
     env.reset(seed=0)

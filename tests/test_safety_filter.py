@@ -132,7 +132,7 @@ def test_bad_inputs_raise() -> None:
         {"cost": "l1"},
         {"torque_limits": (1.0, 0.0)},
         {"torque_limits": ((1.0, 2.0),)},
-        {"slack_weight": np.inf},
+        {"speed_decay": 0.0},
     ],
 )
 def test_config_rejects_bad_values(kwargs: dict) -> None:
@@ -277,3 +277,9 @@ def test_sampled_data_row_takes_b_and_bd_at_the_end_of_the_hold() -> None:
         assert continuous.rows(x).margin(u)[0] == pytest.approx(plain, rel=1e-12)
     with pytest.raises(ValueError, match="sampled_data"):
         FilterConfig(sampled_data="yes")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("key", ["slack_weight", "tolerance"])
+def test_a_removed_config_key_is_refused_with_what_replaced_it(key: str) -> None:
+    with pytest.raises(ValueError, match=f"no longer has '{key}'.*constant"):
+        FilterConfig.from_dict({key: 1.0})

@@ -24,6 +24,20 @@ nominal torque (the bound is then exact there and loses only ``k_delta sum_j s_j
 over the exact second-order cone as the torque moves away), or at zero (the triangle inequality
 on every coefficient: up to ``sqrt(7)`` times wider, measured 2.4x on the demo's active steps)."""
 
+SLACK_WEIGHT = 1e6
+"""Weight ``w_s`` of the slack penalty ``w_s (sum(s) + ||s||^2)`` in the relaxed QP: an exact
+penalty (no slack while the hard QP is feasible)."""
+
+ROW_TOLERANCE = 1e-7
+"""A row's margin accepted as satisfied, in the row's units (m^2/s^2 for a sphere): the
+solvers' accuracy after the KKT polish."""
+
+REMOVED_KEYS = {
+    "slack_weight": f"the slack weight is the constant SLACK_WEIGHT ({SLACK_WEIGHT:g})",
+    "tolerance": f"the accepted row margin is the constant ROW_TOLERANCE ({ROW_TOLERANCE:g})",
+}
+"""Keys that ``FilterConfig`` had and no longer has, with what replaced them (CHANGELOG.md)."""
+
 COST_METRICS = ("plain", "inverse_inertia")
 """``plain``: ``||u - u_nom||^2`` (paper eq. 41); ``inverse_inertia``:
 ``(u - u_nom)^T Mh^-1 (u - u_nom)``: a torque change is measured by the acceleration it causes."""
@@ -40,9 +54,6 @@ class FilterConfig:
         cost: ``"plain"`` or ``"inverse_inertia"`` (see :data:`COST_METRICS`).
         torque_limits: (n,) box ``|u| <= torque_limits``, Nm; None (default): the arm's (the
             model's :class:`~gpcbf_gym.robot.RobotSpec`, or the env's under the wrapper).
-        slack_weight: weight ``w_s`` of the slack penalty ``w_s (sum(s) + ||s||^2)`` in the
-            relaxed QP (exact: no slack while the hard QP is feasible).
-        tolerance: row margin accepted as satisfied, m^2/s^2 (solver accuracy).
         qp_solver: ``"daqp"`` (fast, default) or ``"cvxpy"`` (the reference formulation).
         joint_speed_limits: (n,) rad/s: add two sampled-data rows per joint keeping
             ``|qd_j| <= joint_speed_limits[j]`` (see ``hocbf.py``; the filter then needs the
@@ -94,8 +105,6 @@ class FilterConfig:
     k_delta: float = 2.0
     cost: str = "inverse_inertia"
     torque_limits: tuple[float, ...] | None = None
-    slack_weight: float = 1e6
-    tolerance: float = 1e-7
     qp_solver: str = "daqp"
     joint_speed_limits: tuple[float, ...] | None = None
     speed_decay: float = 0.5
@@ -121,6 +130,12 @@ class FilterConfig:
         if not isinstance(values, Mapping):
             raise ValueError(f"a filter config must be a mapping, got {type(values).__name__}")
         known = {f.name: f for f in fields(cls)}
+        removed = sorted(set(values) & set(REMOVED_KEYS))
+        if removed:
+            raise ValueError(
+                "FilterConfig no longer has "
+                + "; ".join(f"{k!r}: {REMOVED_KEYS[k]}" for k in removed)
+            )
         unknown = sorted(set(values) - set(known))
         if unknown:
             raise ValueError(f"unknown FilterConfig keys {unknown}; known: {sorted(known)}")
@@ -134,7 +149,7 @@ class FilterConfig:
         return cls(**converted)
 
     def __post_init__(self) -> None:
-        for name in ("k1", "k2", "slack_weight", "tolerance"):
+        for name in ("k1", "k2"):
             value = getattr(self, name)
             positive(f"FilterConfig.{name}", value)
         nonnegative("FilterConfig.k_delta", self.k_delta)

@@ -52,13 +52,13 @@ answer is checked against the rows before it is called feasible.
    (``solver_status="inactive"``, ``intervened=False``).
 2. The hard QP on the configured backend, in its well-scaled form (``qp.py``), its answer made
    exact by the KKT polish (``kkt.py``). Accepted if finite, in the box and meeting every row to
-   ``tolerance`` (``"optimal:<backend>"``).
+   ``ROW_TOLERANCE`` (``"optimal:<backend>"``).
 3. Otherwise the feasibility certificate. If it does not prove the rows infeasible: the hard QP
    on the other backend (``"optimal:<other>"``); if that fails too, the point of the segment
    from the first answer (or the clipped ``u_nom``) to the certificate's feasible point that is
    closest to the former and meets every row (``"feasible_point"``: safe, not minimal).
 4. Rows proven infeasible (``certificate["upper"] < 0``): the relaxed QP, with a slack
-   ``s >= 0`` on each row and the penalty ``slack_weight * (sum(s) + ||s||^2)``
+   ``s >= 0`` on each row and the penalty ``SLACK_WEIGHT * (sum(s) + ||s||^2)``
    (``"relaxed:<backend>"``, ``feasible=False``, ``slack`` reported); or, with
    ``infeasible_action="max_margin"``, the certificate's point, the torque in the box that
    maximises the worst row (``"max_margin"``).
@@ -99,7 +99,7 @@ from gpcbf_gym.robot._validate import as_vector, positive
 from gpcbf_gym.robot.points import ControlPoint
 from gpcbf_gym.safety.bounds import ScreenTerms, UncertaintySource
 from gpcbf_gym.safety.certificate import FeasibilityCertificate, certify
-from gpcbf_gym.safety.config import FilterConfig
+from gpcbf_gym.safety.config import ROW_TOLERANCE, SLACK_WEIGHT, FilterConfig
 from gpcbf_gym.safety.diagnosis import diagnose
 from gpcbf_gym.safety.hocbf import HOCBFRows, ModelRows, bounded_rows, model_rows
 from gpcbf_gym.safety.kkt import polish
@@ -252,7 +252,7 @@ class GPHOCBFFilter:
         self.limits = _torque_limits(self.config, model)
         """(n,) the torque box, Nm (``config.torque_limits``, else the model's arm's)."""
         self.n_joints = len(self.limits)
-        weight = self.config.slack_weight
+        weight = SLACK_WEIGHT
         self.qp: QPBackend = QP_BACKENDS[self.config.qp_solver](weight)
         other = next(name for name in QP_BACKENDS if name != self.config.qp_solver)
         self.backup_qp: QPBackend = QP_BACKENDS[other](weight)
@@ -699,7 +699,7 @@ class GPHOCBFFilter:
 
     @property
     def _tol(self) -> float:
-        return self.config.tolerance
+        return ROW_TOLERANCE
 
     def _meets_rows(self, problem: RobustQP, u: NDArray[np.float64]) -> bool:
         return bool(np.all(problem.margin(u) >= -self._tol))
