@@ -39,6 +39,7 @@ nav:
       - Environments: guide/environments.md
       - Other arms: arms.md
       - Shapes and constraints: shapes.md
+      - A second plant (MuJoCo, friction, sensing): plants.md
       - The baseline: guide/baseline.md
       - The filter and info["safety"]: guide/filter.md
       - Learning the model error: guide/learning.md

@@ -12,6 +12,8 @@ from pathlib import Path
 from typing import Any
 
 import gpcbf_gym
+from gpcbf_gym.cli_errors import json_object
+from gpcbf_gym.envs.plant import BACKENDS
 from gpcbf_gym.eval_config import GP_MODELS, EvalConfig
 from gpcbf_gym.learning.affine_gp import GAIN_KERNELS, AffineGPFitConfig
 from gpcbf_gym.learning.anchored import POSTERIORS
@@ -150,6 +152,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="keep the control points on non-neighbouring links apart",
     )
     scene.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="pybullet",
+        help="the simulator (the true plant): PyBullet or MuJoCo",
+    )
+    scene.add_argument(
         "--obstacle-count",
         type=int,
         default=1,
@@ -184,6 +192,23 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         metavar="KG",
         help="unknown payload at the tool, kg (true plant only)",
+    )
+    error.add_argument(
+        "--plant",
+        type=json_object,
+        default=None,
+        metavar="JSON",
+        help='what the true plant adds, unknown to the model: {"joint_damping": Nm s/rad, '
+        '"coulomb_friction": Nm, "armature": kg m^2 (MuJoCo), "actuator_lag_s": s}, each '
+        "one value or one per joint (gpcbf_gym/envs/plant.py)",
+    )
+    error.add_argument(
+        "--sensing",
+        type=json_object,
+        default=None,
+        metavar="JSON",
+        help='what the controllers see: {"encoder_counts_per_rev": n, "velocity": "true" | '
+        '"difference", "velocity_filter": alpha, "latency_steps": k}',
     )
     error.add_argument("--noise", type=float, default=0.0, help="acceleration noise std, rad/s^2")
     run.add_argument("--seed", type=int, default=0, help="seeds the data collection and GP fit")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -23,6 +24,7 @@ import gymnasium as gym
 import gpcbf_gym
 from gpcbf_gym.barrier import Sphere
 from gpcbf_gym.constraints import ArmConstraints
+from gpcbf_gym.envs.plant import BACKENDS, PlantConfig, SensingConfig, check_joint_count
 from gpcbf_gym.learning.affine_gp import GAIN_KERNELS, AffineGPFitConfig
 from gpcbf_gym.learning.anchored import POSTERIORS
 from gpcbf_gym.learning.collection import EXCITATION_PRESETS
@@ -102,6 +104,11 @@ class EvalConfig:
             these; False: none.
         workspace: ``((x, y, z) low, (x, y, z) high)`` m the tool stays inside, or None.
         self_collision: keep the control points on non-neighbouring links apart.
+        backend: the simulator, ``"pybullet"`` or ``"mujoco"``.
+        plant: what the true plant adds (:class:`~gpcbf_gym.envs.plant.PlantConfig`; a
+            mapping is converted), None: the rigid plant.
+        sensing: what the controllers see (:class:`~gpcbf_gym.envs.plant.SensingConfig`; a
+            mapping is converted), None: the true state.
         obstacle_count: Reach: spheres drawn per episode, 1 to 8.
         control_points: names of the points on the arm kept out of every obstacle
             (the arm's ``RobotSpec.control_points``; None: the tool alone).
@@ -157,6 +164,9 @@ class EvalConfig:
     joint_limits: bool | tuple[tuple[float, float], ...] = False
     workspace: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
     self_collision: bool = False
+    backend: str = "pybullet"
+    plant: PlantConfig | None = None
+    sensing: SensingConfig | None = None
     mass_scale: float = 0.8
     coriolis_scale: float = 0.9
     gravity_scale: float = 0.0
@@ -226,6 +236,15 @@ class EvalConfig:
                 "obstacles",
                 tuple((*s.center, s.radius) if isinstance(s, Sphere) else s for s in shapes),
             )
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.plant is not None:
+            plant = PlantConfig.of(self.plant)
+            check_joint_count(plant, ROBOTS[self.robot].n_joints)
+            object.__setattr__(self, "plant", None if plant.rigid else plant)
+        if self.sensing is not None:
+            sensing = SensingConfig.of(self.sensing)
+            object.__setattr__(self, "sensing", None if sensing.exact else sensing)
         if not isinstance(self.self_collision, bool):
             raise ValueError(f"self_collision must be a bool, got {self.self_collision!r}")
         if not isinstance(self.joint_limits, bool):
@@ -335,6 +354,12 @@ class EvalConfig:
             kwargs["obstacle_count"] = self.obstacle_count
         if self.robot != "ur3":
             kwargs["robot"] = self.robot
+        if self.backend != "pybullet":
+            kwargs["backend"] = self.backend
+        if self.plant is not None:
+            kwargs["plant"] = self.plant.as_dict()
+        if self.sensing is not None:
+            kwargs["sensing"] = self.sensing.as_dict()
         if self.smoke:
             kwargs["episode_s"] = 1.6
         return kwargs
@@ -391,6 +416,8 @@ class EvalConfig:
                 words += ["--workspace", ";".join(",".join(repr(v) for v in c) for c in value)]
             elif f.name == "control_points":
                 words += ["--control-points", ",".join(value)]
+            elif f.name in ("plant", "sensing"):
+                words += ["--" + f.name, json.dumps(value.as_dict())]
             else:
                 words += ["--" + f.name.replace("_", "-"), str(value)]
         return words
@@ -409,6 +436,9 @@ class EvalConfig:
             out["joint_limits"] = [list(p) for p in self.joint_limits]
         if self.workspace is not None:
             out["workspace"] = {"low": list(self.workspace[0]), "high": list(self.workspace[1])}
+        for key in ("plant", "sensing"):
+            value = getattr(self, key)
+            out[key] = None if value is None else value.as_dict()
         return out
 
 

@@ -42,7 +42,8 @@ Sources (:func:`scenarios_from`): ``random:N:TASK`` draws ``N`` scenarios from
 :data:`RANDOM_RANGES` (seeded: scenario ``i`` of a draw seed is always the same; of the UR3, or
 with ``random:N:TASK:ROBOT`` of that arm, ``ROBOT = any`` drawing one per scenario;
 ``random:N:TASK[:ROBOT]:tabletop`` adds a table, boxes and joint limits,
-:data:`TABLETOP_RANGES`), a JSON file
+:data:`TABLETOP_RANGES`; ``:mujoco`` and ``:sensed`` draw plant effects and sensing,
+:data:`PLANT_RANGES`, on MuJoCo and on PyBullet), a JSON file
 holds a list of scenarios, or a grid ``{"base": {...}, "grid": {field: [values, ...]}}`` (every
 combination, in the order the fields are listed).
 """
@@ -74,7 +75,7 @@ FIELDS: dict[str, tuple[str, float | None]] = {
 
 KNOWN = {"name", "task", "seed", "episodes", "obstacle_center", "obstacles", "control_points"}
 KNOWN |= {"obstacle_count", "episode_seed", "robot", "joint_limits", "workspace"}
-KNOWN |= {"self_collision"}
+KNOWN |= {"self_collision", "backend", "plant", "sensing"}
 KNOWN |= set(FIELDS)
 
 RANDOM_RANGES: dict[str, Any] = {
@@ -95,6 +96,23 @@ The payload and the obstacle shift are the UR3's; another arm's are scaled to it
 (:func:`arm_scales`): the payload by the arm's moving mass over the UR3's (8.6 kg; the SO-101's
 0.49 kg carries at most 45 g), the shift by its task size (``TaskSpace.track_depth_m``), so that
 a draw asks as much of every arm. The UR3's draws are the first release's."""
+
+
+PLANT_RANGES: dict[str, Any] = {
+    "joint_damping": (0.0, 0.5),
+    "coulomb_friction": (0.0, 1.0),
+    "armature": (0.0, 0.02),
+    "latency_steps": (0, 2),
+    "encoder_bits": (12, 16),
+    "pybullet_damping_margin": 0.8,
+}
+"""The plants of ``random:N:TASK[:ROBOT]:mujoco`` and ``:sensed`` (the second-plant issue's):
+uniform joint damping (Nm s/rad), Coulomb friction (Nm; scaled by the arm's torque limits over
+the UR3's wrist's 12 Nm) and, on MuJoCo, armature (kg m^2); sensing by encoders of ``2^b``
+counts/rev (``b`` uniform integer), velocities by filtered differences and a latency of
+uniform integer steps. On PyBullet (``:sensed``) no armature, and the damping at most
+``pybullet_damping_margin`` of the largest its explicit step keeps stable on the arm. Drawn
+from their own stream: the other fields are the sphere draw's."""
 
 
 def arm_scales(robot: str) -> tuple[float, float]:
@@ -189,11 +207,49 @@ def draw(
         if task == "track":  # the sphere joins the shapes (one list of obstacles)
             centre, radius = scenario.pop("obstacle_center"), scenario.pop("obstacle_radius")
             scenario["obstacles"].insert(0, [*centre, radius])
+    if scene in ("mujoco", "sensed"):
+        scenario.update(_plant(index, task, seed, robot, scene))
+        scenario["name"] = scenario["name"].replace(task, f"{scene}-{task}", 1)
     return scenario
 
 
-SCENES = ("spheres", "tabletop")
-"""The scenes of a random draw: the spheres alone, or with a table and boxes."""
+def _plant(index: int, task: str, seed: int, robot: str, scene: str) -> dict[str, Any]:
+    """The backend, plant and sensing of a ``mujoco`` or ``sensed`` draw (:data:`PLANT_RANGES`)."""
+    from gpcbf_gym.robot import RobotModel
+    from gpcbf_gym.robot.arms import ROBOTS
+
+    spec = ROBOTS[robot]
+    rng = np.random.default_rng([seed, index, 5 if task == "track" else 6])
+    r = PLANT_RANGES
+    damping = float(rng.uniform(*r["joint_damping"]))
+    friction = float(rng.uniform(*r["coulomb_friction"])) * float(spec.torque_limits[-1]) / 12.0
+    armature = float(rng.uniform(*r["armature"]))
+    latency = int(rng.integers(r["latency_steps"][0], r["latency_steps"][1] + 1))
+    bits = int(rng.integers(r["encoder_bits"][0], r["encoder_bits"][1] + 1))
+    plant: dict[str, Any] = {
+        "joint_damping": round(damping, 4),
+        "coulomb_friction": round(friction, 4),
+    }
+    if scene == "mujoco":
+        plant["armature"] = round(armature, 5)
+    else:  # PyBullet: explicit damping, stable below dt d / inertia = 1 (envs/arm_sim.py)
+        inertia = float(np.linalg.eigvalsh(RobotModel(spec).mass_matrix(spec.home_array))[0])
+        bound = r["pybullet_damping_margin"] * inertia / 0.002
+        plant["joint_damping"] = round(min(damping, bound), 4)
+    return {
+        "backend": "mujoco" if scene == "mujoco" else "pybullet",
+        "plant": plant,
+        "sensing": {
+            "encoder_counts_per_rev": 2**bits,
+            "velocity": "difference",
+            "latency_steps": latency,
+        },
+    }
+
+
+SCENES = ("spheres", "tabletop", "mujoco", "sensed")
+"""The scenes of a random draw: the spheres alone, with a table and boxes, or the spheres on a
+plant with friction, damping (and armature on MuJoCo) seen through sensors."""
 
 
 def _tabletop(index: int, task: str, seed: int, robot: str, size: float) -> list[dict[str, Any]]:
@@ -308,6 +364,7 @@ def validated(scenario: Mapping[str, Any], index: int) -> dict[str, Any]:
                 f"{where}: give spheres in obstacles or obstacle_center/obstacle_radius"
             )
     _constraint_fields(out, where, ROBOTS[robot].n_joints)
+    _plant_fields(out, where, ROBOTS[robot].n_joints)
     if "control_points" in out:
         from gpcbf_gym.robot.points import control_points_from
 
@@ -319,6 +376,24 @@ def validated(scenario: Mapping[str, Any], index: int) -> dict[str, Any]:
         except ValueError as error:
             raise ValueError(f"{where}: {error}") from error
     return out
+
+
+def _plant_fields(out: dict[str, Any], where: str, n_joints: int) -> None:
+    """Check ``backend``, ``plant`` and ``sensing`` (:mod:`gpcbf_gym.envs.plant`) in place,
+    each mapping stored as its config's plain values."""
+    from gpcbf_gym.envs.plant import BACKENDS, PlantConfig, SensingConfig, check_joint_count
+
+    if "backend" in out and out["backend"] not in BACKENDS:
+        raise ValueError(f"{where}: backend must be one of {BACKENDS}, got {out['backend']!r}")
+    try:
+        if "plant" in out:
+            plant = PlantConfig.of(out["plant"])
+            check_joint_count(plant, n_joints)
+            out["plant"] = plant.as_dict()
+        if "sensing" in out:
+            out["sensing"] = SensingConfig.of(out["sensing"]).as_dict()
+    except ValueError as error:
+        raise ValueError(f"{where}: {error}") from error
 
 
 def obstacle_entry(shape: Any) -> Any:
@@ -464,6 +539,11 @@ def scenario_options(scenario: Mapping[str, Any]) -> list[str]:
     argv = ["--env", TASKS[scenario["task"]]]
     if "robot" in scenario:
         argv += ["--robot", scenario["robot"]]
+    if "backend" in scenario:
+        argv += ["--backend", scenario["backend"]]
+    for key in ("plant", "sensing"):
+        if key in scenario:
+            argv += [f"--{key}", json.dumps(scenario[key])]
     for key, (option, _) in FIELDS.items():
         if key in scenario:
             argv += [option, repr(scenario[key])]
@@ -562,6 +642,9 @@ ENV_KWARGS = {
     "joint_limits": "joint_limits",
     "workspace": "workspace",
     "self_collision": "self_collision",
+    "backend": "backend",
+    "plant": "plant",
+    "sensing": "sensing",
 }
 """Scenario field -> :class:`~gpcbf_gym.envs.ArmObstacleEnv` keyword (the env's part of a
 scenario; ``seed``, ``episodes`` and ``name`` belong to the evaluation)."""

@@ -6,30 +6,19 @@ config."""
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import gpcbf_gym
 from gpcbf_gym.agents.sb3 import ACTIONS, ALGORITHMS, BUFFER_ACTIONS
 from gpcbf_gym.agents.tool_velocity import ToolVelocityConfig
+from gpcbf_gym.cli_errors import json_object
 from gpcbf_gym.learning.anchored import POSTERIORS
 from gpcbf_gym.robot.arms import ROBOTS
 from gpcbf_gym.safety.config import FilterConfig
 from gpcbf_gym.train_config import DEFAULT_ENV, FILTERS, VEC_ENVS, TrainConfig
 
 DESCRIPTION = "Train PPO, SAC or TD3 on the Reach task, with or without the safety filter."
-
-
-def _json_object(text: str) -> dict[str, Any]:
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as error:
-        raise argparse.ArgumentTypeError(f"not JSON: {error}") from error
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -228,7 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     scene.add_argument(
         "--env-kwargs",
-        type=_json_object,
+        type=json_object,
         default={},
         help='gym.make options as JSON, e.g. \'{"control_hz": 100, "physics_substeps": 5}\'',
     )

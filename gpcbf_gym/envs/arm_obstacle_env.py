@@ -1,4 +1,4 @@
-"""Gymnasium environment: a torque-controlled arm in PyBullet among obstacles of any shape.
+"""Gymnasium environment: a torque-controlled arm (PyBullet or MuJoCo) among obstacles.
 
 The arm is a value, ``robot=`` (a :class:`~gpcbf_gym.robot.RobotSpec` or a shipped arm's name,
 :data:`~gpcbf_gym.robot.ROBOTS`; default ``"ur3"``): it sizes the action and observation, places
@@ -52,6 +52,15 @@ the constructor's arguments; any other key is rejected:
 Actions must be real numbers (bool, string, complex and object arrays raise ``ValueError``), as
 must the torques passed to :meth:`measure_acceleration`.
 
+The plant (module :mod:`gpcbf_gym.envs.plant`): ``backend="pybullet"`` (the default) or
+``"mujoco"`` (the same URDF and shapes, the same spaces and ``info``); ``plant={...}``
+(:class:`~gpcbf_gym.envs.plant.PlantConfig`: joint damping, Coulomb friction, armature, actuator
+lag, none known to the controller's model) and ``sensing={...}``
+(:class:`~gpcbf_gym.envs.plant.SensingConfig`: quantised encoders, velocities by filtered
+differences, latency). With sensing, :attr:`state` and the observation are what the sensors
+give; ``info["cost"]``, ``info["b"]``, the violations, the reward and success are judged on the
+true state (:attr:`true_state`).
+
 What a safety filter needs is exposed without any PyBullet call: :attr:`state` ``x = [q, qd]``,
 :attr:`time`, :attr:`nominal_model`, :attr:`obstacles`, and :meth:`measure_acceleration`, which
 measures ``qdd`` at the current state for a given torque without changing the episode.
@@ -72,6 +81,14 @@ from gpcbf_gym.barrier import Sphere, pair_barriers, pair_distances
 from gpcbf_gym.constraints import ArmConstraints
 from gpcbf_gym.envs.arm_sim import ArmSim
 from gpcbf_gym.envs.observation import ObservationLayout
+from gpcbf_gym.envs.plant import (
+    BACKENDS,
+    PlantConfig,
+    SensingConfig,
+    StateSensor,
+    check_joint_count,
+    first_order_lag,
+)
 from gpcbf_gym.envs.sim import PyBulletSim
 from gpcbf_gym.envs.tasks import TASKS, ReachTask, Task, TrackTask
 from gpcbf_gym.robot._validate import nonnegative, positive, real_array
@@ -116,7 +133,8 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         control_hz: control rate, Hz (one env step = ``1 / control_hz`` s).
         physics_substeps: physics steps per control step (torque held constant).
         episode_s: episode length, s; default: the task's.
-        render_mode: ``None``, ``"rgb_array"`` (headless TinyRenderer) or ``"human"`` (GUI).
+        render_mode: ``None``, ``"rgb_array"`` (headless: PyBullet's TinyRenderer, MuJoCo's
+            OpenGL renderer) or ``"human"`` (PyBullet's GUI).
         obstacles: 1 to 16 obstacles of any shape, at most 8 spheres (module docstring).
         obstacle_slots: obstacle slots in the observation (>= the obstacles; default: as many
             as obstacles), so that envs with different obstacle counts share one space.
@@ -128,6 +146,12 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             rad; False: no joint-limit rows (module docstring).
         workspace: a world box ``{"low": [x, y, z], "high": [x, y, z]}`` m the tool stays in.
         self_collision: keep control points on non-neighbouring links apart.
+        backend: the simulator, ``"pybullet"`` or ``"mujoco"`` (:data:`~gpcbf_gym.envs.plant.
+            BACKENDS`).
+        plant: effects of the true plant the controller's model does not know (a
+            :class:`~gpcbf_gym.envs.plant.PlantConfig` or a mapping of its fields).
+        sensing: what the controller sees of the state (a :class:`~gpcbf_gym.envs.plant.
+            SensingConfig` or a mapping of its fields).
     """
 
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 25}  # noqa: RUF012
@@ -154,8 +178,22 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         joint_limits: bool | Sequence[Sequence[float]] = False,
         workspace: Any = None,
         self_collision: bool = False,
+        backend: str = "pybullet",
+        plant: PlantConfig | Mapping[str, Any] | None = None,
+        sensing: SensingConfig | Mapping[str, Any] | None = None,
     ) -> None:
         self.arm = robot_spec(robot)
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if backend == "mujoco" and render_mode == "human":
+            raise ValueError("render_mode='human' is PyBullet's GUI; MuJoCo renders 'rgb_array'")
+        self.backend = backend
+        """The simulator, ``"pybullet"`` or ``"mujoco"``."""
+        self.plant = PlantConfig.of(plant)
+        """What the true plant adds (:class:`~gpcbf_gym.envs.plant.PlantConfig`)."""
+        check_joint_count(self.plant, self.arm.n_joints)
+        self.sensing = SensingConfig.of(sensing)
+        """What the controller sees (:class:`~gpcbf_gym.envs.plant.SensingConfig`)."""
         """The arm (:class:`~gpcbf_gym.robot.RobotSpec`)."""
         if task not in TASKS:
             raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
@@ -226,8 +264,21 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         duration = self.task.duration_s if episode_s is None else positive("episode_s", episode_s)
         self.max_steps = max(1, round(duration / self.control_dt))
 
-        self.sim = PyBulletSim(self.control_dt / self.physics_substeps, gui=render_mode == "human")
-        self.robot = ArmSim(self.sim, self.arm, payload_kg=payload_kg)
+        physics_dt = self.control_dt / self.physics_substeps
+        self.sim: Any
+        self.robot: Any
+        if backend == "pybullet":
+            self.sim = PyBulletSim(physics_dt, gui=render_mode == "human")
+            self.robot = ArmSim(self.sim, self.arm, payload_kg=payload_kg, plant=self.plant)
+        else:
+            from gpcbf_gym.envs.mujoco_sim import MuJoCoSim
+
+            self.sim = MuJoCoSim(physics_dt, self.arm, payload_kg=payload_kg, plant=self.plant)
+            self.robot = self.sim.arm
+        self._lag = first_order_lag(self.plant.actuator_lag_s, physics_dt)
+        self._applied = np.zeros(self.arm.n_joints)  # the torque the actuators apply, Nm
+        self._sensor = StateSensor(self.sensing, self.arm.n_joints, self.control_dt)
+        self._sensor.reset(*self.robot.state())  # before the first reset: the state as loaded
         self._obstacle_markers: list[tuple[int, float]] = []  # (body, radius drawn)
         self._shape_markers: tuple[tuple[Obstacle, ...], list[int]] = ((), [])
         self._target_marker = self.sim.add_marker(0.01, (0.1, 0.8, 0.2, 1.0))
@@ -272,7 +323,15 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     # -- what a filter reads --------------------------------------------------------------
     @property
     def state(self) -> NDArray[np.float64]:
-        """(2n,) current state ``x = [q rad, qd rad/s]`` (a copy)."""
+        """(2n,) the state ``x = [q rad, qd rad/s]`` the controller sees (a copy): the true
+        one, or with ``sensing`` what the sensors give (module docstring)."""
+        if self.sensing.exact:
+            return self.true_state
+        return self._sensor.state
+
+    @property
+    def true_state(self) -> NDArray[np.float64]:
+        """(2n,) the plant's true state ``[q rad, qd rad/s]`` (a copy)."""
         q, qd = self.robot.state()
         return np.concatenate([q, qd])
 
@@ -306,9 +365,12 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """Measured ``qdd`` (n,) rad/s^2 under torque ``u`` (n,) Nm, at the current state or at
         ``state`` (2n,) ``[q, qd]`` if given.
 
-        Applies ``u`` for one physics step, reads the velocity, and restores the state exactly,
-        so the episode is unchanged. Adds Gaussian noise of ``noise_std`` (its own generator,
-        seeded at reset, so measuring does not change the episode's random stream).
+        Applies ``u`` for one physics step (through the actuator lag from the torque applied
+        now, if the plant has one), reads the velocity, and restores the state exactly, so the
+        episode is unchanged: a simulator's measurement of the plant at that state (with
+        sensing, at the state given, which data collection takes from the sensed one). Adds
+        Gaussian noise of ``noise_std`` (its own generator, seeded at reset, so measuring does
+        not change the episode's random stream).
         """
         u = self._checked_torque(u)
         q, qd = self.robot.state()
@@ -319,7 +381,7 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 raise ValueError(f"state must be {2 * n} finite numbers [q, qd], got {x!r}")
             self.robot.set_state(x[:n], x[n:])
         _, qd_at = self.robot.state()
-        self.robot.apply_torque(u)
+        self.robot.apply_torque(self._lagged(u))
         self.sim.step()
         _, qd_next = self.robot.state()
         self.robot.set_state(q, qd)
@@ -327,6 +389,13 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if self.noise_std > 0.0:
             qdd = qdd + self._noise_rng.normal(0.0, self.noise_std, self.n_joints)
         return qdd
+
+    def _lagged(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The torque the actuators apply over the next physics step under the command ``u``
+        (``u`` itself without a lag)."""
+        if self._lag == 1.0:
+            return u
+        return self._applied + self._lag * (u - self._applied)
 
     def _checked_torque(self, u: ArrayLike) -> NDArray[np.float64]:
         u = _real_array("torque", u)
@@ -358,6 +427,8 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise
         self._step_count = 0
         self.robot.set_state(self.task.q0, np.zeros(self.n_joints))
+        self._applied = np.zeros(self.n_joints)
+        self._sensor.reset(np.array(self.task.q0, dtype=np.float64), np.zeros(self.n_joints))
         self._sync_markers()
         observation, info = self._observe(np.zeros(self.n_joints))
         return observation, info
@@ -452,8 +523,10 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         torque = self.torque_scaling.torque(clipped)
         _, qd_before = self.robot.state()
         for _ in range(self.physics_substeps):
-            self.robot.apply_torque(torque)
+            self._applied = self._lagged(torque)
+            self.robot.apply_torque(self._applied)
             self.sim.step()
+        self._sensor.sample(*self.robot.state())
         self._step_count += 1
         self._sync_markers()
         observation, info = self._observe(torque)
@@ -489,7 +562,13 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if self.constraints is not None:
             radii = [point.radius for point in points]
             violations.update(self.constraints.violations(q, positions, radii))
-        observation = self.layout.build(q, qd, p, target, spheres)
+        if self.sensing.exact:
+            observation = self.layout.build(q, qd, p, target, spheres)
+        else:  # what the controller sees: the sensed state and the tool there
+            n = self.n_joints
+            sensed = self._sensor.state
+            p_seen = self.true_model.tool_position(sensed[:n])
+            observation = self.layout.build(sensed[:n], sensed[n:], p_seen, target, spheres)
         info = {
             "cost": float(any(v > 0.0 for v in violations.values())),
             "b": b,
@@ -510,7 +589,7 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         drawn = [radius for _, radius in self._obstacle_markers]
         if drawn != [sphere.radius for sphere in obstacles]:
             for body, _ in self._obstacle_markers:
-                self.sim.client.removeBody(body)
+                self.sim.remove(body)
             self._obstacle_markers = [
                 (self.sim.add_marker(sphere.radius, (0.9, 0.2, 0.2, 0.6)), sphere.radius)
                 for sphere in obstacles

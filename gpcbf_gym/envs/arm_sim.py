@@ -3,6 +3,12 @@
 Set-up that makes PyBullet integrate exactly ``M(q) qdd + C(q, qd) qd + G(q) = u``:
 inertias from the file (``URDF_USE_INERTIA_FROM_FILE``; otherwise PyBullet recomputes them from
 the collision meshes), fixed base, default velocity motors disabled, all damping zero.
+
+A :class:`~gpcbf_gym.envs.plant.PlantConfig` adds what PyBullet can express: joint damping
+(PyBullet's, an explicit ``-d qd`` torque: refused where ``dt d`` reaches the arm's smallest
+inertia at home, where explicit damping is unstable) and Coulomb friction (the velocity motor
+held at zero speed with a maximum force of ``f``, beside the commanded torque). It has no rotor
+inertia: an armature is refused (``backend="mujoco"`` has one).
 """
 
 from __future__ import annotations
@@ -10,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gpcbf_gym.envs.plant import PlantConfig
 from gpcbf_gym.envs.sim import PyBulletSim, p
 from gpcbf_gym.robot.arms import robot_spec
 from gpcbf_gym.robot.spec import RobotSpec
@@ -24,13 +31,38 @@ class ArmSim:
         sim: the simulator to load into.
         robot: the arm (a spec or a shipped arm's name; default the UR3).
         payload_kg: unknown payload at the tool frame, kg (part of the true plant only).
+        plant: joint damping and Coulomb friction of the true plant (module docstring).
+
+    Raises:
+        ValueError: an armature, or a damping too large for PyBullet's explicit step.
     """
 
     def __init__(
-        self, sim: PyBulletSim, robot: RobotSpec | str = "ur3", payload_kg: float = 0.0
+        self,
+        sim: PyBulletSim,
+        robot: RobotSpec | str = "ur3",
+        payload_kg: float = 0.0,
+        plant: PlantConfig | None = None,
     ) -> None:
         self.sim = sim
         self.spec = robot_spec(robot)
+        plant = plant or PlantConfig()
+        n = self.spec.n_joints
+        if np.any(plant.joint_values("armature", n) > 0.0):
+            raise ValueError("PyBullet has no rotor inertia: an armature needs backend='mujoco'")
+        damping = plant.joint_values("joint_damping", n)
+        friction = plant.joint_values("coulomb_friction", n)
+        if np.any(damping > 0.0):
+            from gpcbf_gym.robot.model import RobotModel
+
+            inertia = np.linalg.eigvalsh(RobotModel(self.spec).mass_matrix(self.spec.home))[0]
+            if sim.physics_dt * damping.max() >= inertia:
+                raise ValueError(
+                    f"joint damping {damping.max():g} Nm s/rad is too large for PyBullet's "
+                    f"explicit step of {sim.physics_dt:g} s on {self.spec.name} (its smallest "
+                    f"inertia at home is {inertia:.2g} kg m^2): use backend='mujoco', whose "
+                    "damping is implicit"
+                )
         client = sim.client
         self.body = client.loadURDF(
             str(resolved_urdf(self.spec, payload_kg)),
@@ -51,11 +83,14 @@ class ArmSim:
             client.changeDynamics(
                 self.body, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0
             )
-        client.setJointMotorControlArray(
+        for index, d in zip(self.joint_indices, damping, strict=True):
+            client.changeDynamics(self.body, index, jointDamping=float(d))
+        client.setJointMotorControlArray(  # off, or holding zero speed up to the friction
             self.body,
             self.joint_indices,
             p.VELOCITY_CONTROL,
-            forces=[0.0] * len(self.joint_indices),
+            targetVelocities=[0.0] * n,
+            forces=[float(f) for f in friction],
         )
         self._state: tuple[int, NDArray[np.float64], NDArray[np.float64]] | None = None
 

@@ -46,9 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--scenarios",
         default=DEFAULT_SCENARIOS,
-        help="comma-separated sources: random:N:TASK[:ROBOT][:tabletop] (TASK track or reach, "
-        "seeded draws from gpcbf_gym.sweep.RANDOM_RANGES; tabletop adds a table, two boxes and "
-        "the joint limits) and JSON files (a list of scenarios or a grid; fields in "
+        help="comma-separated sources: random:N:TASK[:ROBOT][:SCENE] (TASK track or reach, "
+        "seeded draws from gpcbf_gym.sweep.RANDOM_RANGES; SCENE tabletop adds a table, two "
+        "boxes and the joint limits, mujoco and sensed draw plant effects and sensing on MuJoCo "
+        "and on PyBullet) and JSON files (a list of scenarios or a grid; fields in "
         "gpcbf_gym/scenarios.py)",
     )
     p.add_argument("--seed", type=int, default=0, help="draw seed of the random: sources")
