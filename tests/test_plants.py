@@ -280,3 +280,25 @@ def test_random_plant_draws_stay_in_their_ranges_and_build_envs() -> None:
     # the other fields are those of the sphere draw with the same index
     spheres = scenarios_from("random:4:track")
     assert [s["mass_scale"] for s in scenarios[:4]] == [s["mass_scale"] for s in spheres]
+
+
+def test_seeded_runs_repeat_on_mujoco_with_a_sensed_lagged_plant() -> None:
+    kwargs = {
+        "task": "reach",
+        "backend": "mujoco",
+        "plant": {"coulomb_friction": 0.2, "actuator_lag_s": 0.004},
+        "sensing": {"encoder_counts_per_rev": 4096, "velocity": "difference", "latency_steps": 2},
+        "noise_std": 0.01,
+        "episode_s": 0.2,
+    }
+    runs = []
+    for _ in range(2):
+        env = ArmObstacleEnv(**kwargs)
+        observation, _ = env.reset(seed=7)
+        rows = [observation]
+        for k in range(env.max_steps):
+            observation, _, _, _, info = env.step(np.full(6, 0.05 * np.sin(k)))
+            rows += [observation, info["measured_acceleration"]]
+        runs.append(np.concatenate([np.ravel(r) for r in rows]))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    check_env(ArmObstacleEnv(**kwargs), skip_render_check=True)
