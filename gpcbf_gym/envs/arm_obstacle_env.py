@@ -183,6 +183,7 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         sensing: SensingConfig | Mapping[str, Any] | None = None,
     ) -> None:
         self.arm = robot_spec(robot)
+        """The arm (:class:`~gpcbf_gym.robot.RobotSpec`)."""
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if backend == "mujoco" and render_mode == "human":
@@ -194,7 +195,6 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         check_joint_count(self.plant, self.arm.n_joints)
         self.sensing = SensingConfig.of(sensing)
         """What the controller sees (:class:`~gpcbf_gym.envs.plant.SensingConfig`)."""
-        """The arm (:class:`~gpcbf_gym.robot.RobotSpec`)."""
         if task not in TASKS:
             raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:

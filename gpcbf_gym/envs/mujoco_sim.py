@@ -46,9 +46,9 @@ class MuJoCoArm:
         self.spec = sim.spec
 
     def set_state(self, q: ArrayLike, qd: ArrayLike) -> None:
-        """Teleport the joints to ``q`` (n,) rad with velocity ``qd`` (n,) rad/s (the applied
-        torque and the solver's warm start cleared, so that the next step depends on the state
-        alone)."""
+        """Teleport the joints to ``q`` (n,) rad with velocity ``qd`` (n,) rad/s (the
+        constraint solver's warm start cleared, so that the next step depends on the state and
+        the torque applied alone)."""
         data = self.sim.data
         data.qpos[:] = np.asarray(q, dtype=np.float64)
         data.qvel[:] = np.asarray(qd, dtype=np.float64)
