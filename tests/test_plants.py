@@ -160,6 +160,8 @@ def test_the_actuator_lag_delays_the_torque() -> None:
         ({"actuator_lag_s": np.inf}, "finite"),
         ({"friction": 0.1}, "unknown plant keys"),
         ({"joint_damping": [0.1, 0.2]}, "2 values for 6 joints"),
+        ({"coulomb_friction": [True] * 6}, "real numbers"),
+        ({"armature": "0.01"}, "real numbers"),
     ],
 )
 def test_bad_plant_values_are_refused(bad: dict, match: str) -> None:

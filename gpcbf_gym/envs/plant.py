@@ -37,6 +37,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from gpcbf_gym.robot._validate import real_array
+
 BACKENDS = ("pybullet", "mujoco")
 """The simulators an env can run on: PyBullet (the default) or MuJoCo."""
 
@@ -45,14 +47,14 @@ VELOCITY_SOURCES = ("true", "difference")
 
 
 def _per_joint(name: str, value: Any) -> float | tuple[float, ...]:
-    """One finite value >= 0, or a tuple of them (one per joint)."""
-    array = np.asarray(value, dtype=np.float64) if not isinstance(value, bool) else None
-    if array is None or array.ndim > 1 or array.size == 0 or not np.all(np.isfinite(array)):
-        raise ValueError(
-            f"PlantConfig.{name} must be a number >= 0 or one per joint, got {value!r}"
-        )
+    """One finite real value >= 0, or a tuple of them (one per joint); bools, strings and the
+    like are refused (:func:`~gpcbf_gym.robot._validate.real_array`)."""
+    where = f"PlantConfig.{name}"
+    array = real_array(where, value)
+    if array.ndim > 1 or array.size == 0 or not np.all(np.isfinite(array)):
+        raise ValueError(f"{where} must be a number >= 0 or one per joint, got {value!r}")
     if np.any(array < 0.0):
-        raise ValueError(f"PlantConfig.{name} must be >= 0, got {value!r}")
+        raise ValueError(f"{where} must be >= 0, got {value!r}")
     return float(array) if array.ndim == 0 else tuple(float(v) for v in array)
 
 
