@@ -17,7 +17,6 @@ from gpcbf_gym.envs.plant import BACKENDS
 from gpcbf_gym.eval_config import GP_MODELS, EvalConfig
 from gpcbf_gym.learning.affine_gp import GAIN_KERNELS, AffineGPFitConfig
 from gpcbf_gym.learning.anchored import POSTERIORS
-from gpcbf_gym.learning.collection import EXCITATION_PRESETS
 from gpcbf_gym.learning.gp import GPFitConfig
 from gpcbf_gym.robot.arms import ROBOTS
 from gpcbf_gym.safety.config import (
@@ -231,13 +230,6 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="reuse a saved GP model file (uncertainty.npz) instead of collecting and fitting",
     )
-    gp.add_argument(
-        "--data",
-        choices=sorted(EXCITATION_PRESETS),
-        default="excited",
-        help="how the model error is sampled: perturbed states and torques, or the paper's "
-        "visited states only",
-    )
     safety.add_argument(
         "--k-delta",
         type=float,
@@ -274,13 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help="affine GP: held-out baseline episodes (visited states, excited torques) on "
         "which the fitted variances are calibrated by split conformal prediction, so that "
-        "k_delta sigma covers --calibration-coverage of such queries (0: no calibration)",
-    )
-    gp.add_argument(
-        "--calibration-coverage",
-        type=float,
-        default=0.95,
-        help="the coverage --calibration-episodes certifies",
+        "k_delta sigma covers 95 %% of such queries (0: no calibration)",
     )
     safety.add_argument(
         "--no-sampled-data",
@@ -309,18 +295,6 @@ def build_parser() -> argparse.ArgumentParser:
         help="the filter's screen: check the nominal torque first against sound looser rows "
         "(the posterior only where it does not pass; reports then the screen's); "
         "--no-screen: the posterior's report on every step",
-    )
-    safety.add_argument(
-        "--online-stride",
-        type=int,
-        default=FilterConfig().online_stride,
-        help="take an online sample every this many control steps",
-    )
-    gp.add_argument(
-        "--max-lengthscale",
-        type=float,
-        default=AffineGPFitConfig().max_lengthscale,
-        help="affine GP: cap on every lengthscale, scaled units (1 rad, 1 rad/s)",
     )
     gp.add_argument(
         "--gain-kernel",

@@ -27,7 +27,6 @@ from gpcbf_gym.constraints import ArmConstraints
 from gpcbf_gym.envs.plant import BACKENDS, PlantConfig, SensingConfig, check_joint_count
 from gpcbf_gym.learning.affine_gp import GAIN_KERNELS, AffineGPFitConfig
 from gpcbf_gym.learning.anchored import POSTERIORS
-from gpcbf_gym.learning.collection import EXCITATION_PRESETS
 from gpcbf_gym.learning.gp import GPFitConfig
 from gpcbf_gym.robot.arms import ROBOTS
 from gpcbf_gym.robot.points import control_points_from
@@ -123,7 +122,6 @@ class EvalConfig:
         controllers: comma-separated controllers (:func:`parse_controllers`).
         smoke: short episodes and a small GP (for CI).
         uncertainty: a saved GP model file to load instead of collecting and fitting.
-        data: excitation preset of the data collection (``EXCITATION_PRESETS``).
         k_delta: standard deviations in the GP bounds, > 0.
         cost: the filter's cost metric.
         n_train: at most this many GP training points, >= 2.
@@ -133,8 +131,6 @@ class EvalConfig:
         sampled_data: the sampled-data obstacle row (False: the paper's continuous-time row).
         infeasible_action: the filter's action on a proven-infeasible step.
         online_window: online conditioning window, samples, >= 0.
-        online_stride: control steps between online samples, >= 1.
-        max_lengthscale: affine GP lengthscale cap, scaled units, > 0.
         gain_kernel: affine GP: the input-gain kernels on the state or on the pose
             (``AffineGPFitConfig.gain_kernel``).
         posterior: affine GP: ``"exact"`` or ``"anchored"`` (the sound fast approximation,
@@ -144,7 +140,6 @@ class EvalConfig:
         calibration_episodes: affine GP: held-out baseline episodes (``CALIBRATION_EXCITATION``)
             the variances are calibrated on after the fit (split conformal,
             :mod:`gpcbf_gym.learning.calibration`), >= 0; 0: none.
-        calibration_coverage: the coverage they certify for ``k_delta`` sigma, in (0, 1).
         screen: the filter's screen (``FilterConfig.screen``: the nominal torque checked first
             against sound looser rows, the exact posterior only where it does not pass).
 
@@ -178,7 +173,6 @@ class EvalConfig:
     controllers: str = "pid,nominal,gp,oracle"
     smoke: bool = False
     uncertainty: Path | None = None
-    data: str = "excited"
     k_delta: float = 2.0
     cost: str = FilterConfig().cost
     n_train: int = GPFitConfig().n_max
@@ -187,13 +181,10 @@ class EvalConfig:
     sampled_data: bool = True
     infeasible_action: str = FilterConfig().infeasible_action
     online_window: int = FilterConfig().online_window
-    online_stride: int = FilterConfig().online_stride
-    max_lengthscale: float = AffineGPFitConfig().max_lengthscale
     gain_kernel: str = AffineGPFitConfig().gain_kernel
     posterior: str | None = None
     iterations: int = 0
     calibration_episodes: int = 0
-    calibration_coverage: float = 0.95
     screen: bool = FilterConfig().screen
 
     def __post_init__(self) -> None:
@@ -211,7 +202,6 @@ class EvalConfig:
             ("payload", 0.0, False),
             ("noise", 0.0, False),
             ("k_delta", 0.0, True),
-            ("max_lengthscale", 0.0, True),
         ):
             _check_number(name, getattr(self, name), low, strict)
         if self.obstacle_radius is not None:
@@ -276,10 +266,6 @@ class EvalConfig:
                 raise ValueError(f"{name} must be >= {low}, got {getattr(self, name)}")
         if int(self.calibration_episodes) < 0:
             raise ValueError(f"calibration_episodes must be >= 0, got {self.calibration_episodes}")
-        if not 0.0 < self.calibration_coverage < 1.0:
-            raise ValueError(
-                f"calibration_coverage must be in (0, 1), got {self.calibration_coverage}"
-            )
         if self.calibration_episodes > 0 and (
             self.gp_model != "affine" or self.uncertainty is not None
         ):
@@ -288,8 +274,6 @@ class EvalConfig:
             )
         if self.collect_episodes is not None and self.collect_episodes < 1:
             raise ValueError(f"collect_episodes must be >= 1, got {self.collect_episodes}")
-        if self.data not in EXCITATION_PRESETS:
-            raise ValueError(f"data must be one of {sorted(EXCITATION_PRESETS)}, got {self.data!r}")
         if self.gain_kernel not in GAIN_KERNELS:
             raise ValueError(f"gain_kernel must be one of {GAIN_KERNELS}, got {self.gain_kernel!r}")
         if self.posterior is not None and self.posterior not in POSTERIORS:
@@ -319,7 +303,6 @@ class EvalConfig:
             infeasible_action=self.infeasible_action,
             sampled_data=self.sampled_data,
             online_window=self.online_window,
-            online_stride=self.online_stride,
             screen=self.screen,
         )
 

@@ -92,7 +92,7 @@ def _uncertainty(config: EvalConfig, log: dict[str, Any]) -> LearnedUncertainty:
         env,
         PlannerPIDPolicy.from_env(env),
         episodes=episodes,
-        excitation=EXCITATION_PRESETS[config.data],
+        excitation=EXCITATION_PRESETS["excited"],
         stride=10 if config.smoke else 5,
         seed=10_000 + config.seed,
         progress=True,
@@ -103,7 +103,7 @@ def _uncertainty(config: EvalConfig, log: dict[str, Any]) -> LearnedUncertainty:
     model = fit(data)
     log["uncertainty"] = {
         "model": config.gp_model,
-        "data": config.data,
+        "data": "excited",
         "collect_episodes": episodes,
         "samples": len(data),
         "n_train": min(n_max, len(data)),
@@ -148,7 +148,7 @@ def _calibrated(
         seed=30_000 + config.seed,
         progress=True,
     )
-    calibrated, report = calibrate_affine(model, held_out, config.calibration_coverage)
+    calibrated, report = calibrate_affine(model, held_out)  # 95 %: k_delta = 2's
     log["uncertainty"]["calibration"] = {
         **report.as_dict(),
         "episodes": config.calibration_episodes,
@@ -186,7 +186,6 @@ def _fitter(
             n_max=n_max,
             iterations=steps,
             seed=config.seed,
-            max_lengthscale=config.max_lengthscale,
             gain_kernel=config.gain_kernel,
         )
         return (lambda d: fit_affine_uncertainty(d, affine, k_delta=config.k_delta)), n_max, steps

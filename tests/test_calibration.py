@@ -144,7 +144,5 @@ def test_the_calibration_record_survives_the_model_file(
 def test_eval_config_rejects_bad_calibration_options() -> None:
     with pytest.raises(ValueError, match="calibration_episodes"):
         EvalConfig(calibration_episodes=-1)
-    with pytest.raises(ValueError, match="calibration_coverage"):
-        EvalConfig(calibration_coverage=1.0)
     with pytest.raises(ValueError, match="affine"):
         EvalConfig(calibration_episodes=1, gp_model="interval")

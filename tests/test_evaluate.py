@@ -140,8 +140,6 @@ def test_the_anchored_posterior_is_an_option_and_recorded(smoke_run: Path, tmp_p
 
 def test_calibration_is_an_option_recorded_and_saved(tmp_path: Path) -> None:
     argv = ["--smoke", "--controllers", "gp", "--calibration-episodes", "1", "--out"]
-    # a smoke episode's samples are too few to certify 99.9 % (999 needed): a message, exit 2
-    assert main([*argv, str(tmp_path / "few"), "--calibration-coverage", "0.999"]) == 2
     assert main([*argv, str(tmp_path)]) == 0
     results = json.loads((tmp_path / "results.json").read_text())
     record = results["uncertainty"]["calibration"]

@@ -131,7 +131,8 @@ def test_physical_options_name_their_units() -> None:
         "--payload": "kg",
         "--noise": "rad/s^2",
         "--max-speed": "rad/s",
-        "--max-lengthscale": "rad",
+        "--plant": "Nm s/rad",
+        "--tool-speed": "m/s",
     }
     for option, unit in units.items():
         assert unit in helps[option], f"{option}: {helps[option]!r} lacks {unit!r}"
