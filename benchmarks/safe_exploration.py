@@ -661,11 +661,6 @@ def main() -> None:
         help="gpcbf-train --buffer-action for the filtered runs (executed: the shielded command)",
     )
     parser.add_argument(
-        "--shield-penalty",
-        default="0",
-        help="gpcbf-train --shield-penalty for the filtered runs",
-    )
-    parser.add_argument(
         "--shield-escape",
         default="0",
         help="gpcbf-train --shield-escape for the filtered runs (the shield turns a command "
@@ -775,7 +770,6 @@ def main() -> None:
                         *(
                             [
                                 *("--buffer-action", args.buffer_action),
-                                *("--shield-penalty", args.shield_penalty),
                                 *("--shield-escape", args.shield_escape),
                             ]
                             if filter_mode != "none"

@@ -207,7 +207,7 @@ def training_env_fn(
         args.filter_config(),
         args.shielded,
         infeasible_path,
-        args.shield_penalty,
+        0.0,  # no penalty on the shield's corrections (gpcbf-train --shield-penalty: removed)
         args.tool_config(),
         args.cost_penalty,
         args.residual_config(),
@@ -343,7 +343,6 @@ def _train(args: TrainConfig, command: VelocityCommandConfig | None) -> TrainRes
         "residual": None if (residual := args.residual_config()) is None else residual.as_dict(),
         "velocity_shield": args.shielded if command is not None else False,
         "buffer_action": args.buffer_action,
-        "shield_penalty": args.shield_penalty,
         "cost_penalty": args.cost_penalty,
         "guide": _guide_record(model),
         "seed": args.seed,

@@ -105,13 +105,6 @@ def build_parser() -> argparse.ArgumentParser:
         "velocity shield let through (info['executed_command'], the shielded-RL relabelling)",
     )
     safety.add_argument(
-        "--shield-penalty",
-        type=float,
-        default=0.0,
-        help="reward cost per unit of normalised velocity-shield correction per control step "
-        "(the Reach reward is -distance in m per control step)",
-    )
-    safety.add_argument(
         "--shield-escape",
         type=float,
         default=0.0,

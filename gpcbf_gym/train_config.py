@@ -61,8 +61,6 @@ class TrainConfig:
         buffer_action: what SAC or TD3 stores as a transition's action (:data:`~gpcbf_gym.
             agents.sb3.BUFFER_ACTIONS`): the agent's own (``agent``) or the command the
             velocity shield let through (``executed``; velocity interface, shield on).
-        shield_penalty: reward cost per unit of normalised velocity-shield correction per
-            control step, >= 0 (:class:`~gpcbf_gym.wrappers.JointVelocityAction`; shield on).
         shield_escape: the velocity shield's escape gain (``VelocityCommandConfig.
             shield_escape``, :mod:`~gpcbf_gym.agents.velocity_command`: near a sphere, a command
             heading into it is turned along its surface before the shield's QP), >= 0; 0: none
@@ -139,7 +137,6 @@ class TrainConfig:
     tool_speed: float = ToolVelocityConfig().max_tool_speed
     velocity_shield: str = "auto"
     buffer_action: str = "agent"
-    shield_penalty: float = 0.0
     shield_escape: float = 0.0
     cost_penalty: float = 0.0
     guide_steps: int = 0
@@ -199,7 +196,6 @@ class TrainConfig:
                 "action and the velocity shield"
             )
         for name in (
-            "shield_penalty",
             "shield_escape",
             "cost_penalty",
             "residual_scale",
@@ -236,11 +232,10 @@ class TrainConfig:
             raise ValueError(
                 f"trained_agent must be a saved agent (.zip), got {self.trained_agent}"
             )
-        for name in ("shield_penalty", "shield_escape"):
-            if getattr(self, name) > 0.0 and not (self.action != "torque" and self.shielded):
-                raise ValueError(
-                    f"{name} > 0 needs a velocity or tool action and the velocity shield"
-                )
+        if self.shield_escape > 0.0 and not (self.action != "torque" and self.shielded):
+            raise ValueError(
+                "shield_escape > 0 needs a velocity or tool action and the velocity shield"
+            )
         if not isinstance(self.env_kwargs, Mapping):
             raise ValueError(f"env_kwargs must be a mapping, got {type(self.env_kwargs).__name__}")
         try:

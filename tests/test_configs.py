@@ -103,7 +103,6 @@ def test_eval_config_names_the_bad_field(changes: dict[str, object], field: str)
         ({"save_every": -1}, "save_every"),
         ({"save_every": True}, "save_every"),
         ({"cost_penalty": float("nan")}, "cost_penalty"),
-        ({"shield_penalty": "a lot"}, "shield_penalty"),
     ],
 )
 def test_train_config_names_the_bad_field(changes: dict[str, object], field: str) -> None:

@@ -1,6 +1,6 @@
 """What an off-policy learner sees of the velocity shield: the executed command it can store in
 its replay buffer (``--buffer-action executed``) and the reward cost of a correction
-(``--shield-penalty``)."""
+(``JointVelocityAction(shield_penalty=...)``)."""
 
 from __future__ import annotations
 
@@ -138,11 +138,7 @@ def test_bad_shielded_learning_options_are_rejected() -> None:
         TrainConfig(buffer_action="executed")  # no filter: no shield
     with pytest.raises(ValueError, match="buffer_action 'executed'"):
         TrainConfig(buffer_action="executed", filter="oracle", action="torque")
-    with pytest.raises(ValueError, match="shield_penalty"):
-        TrainConfig(shield_penalty=-0.1, filter="oracle")
-    with pytest.raises(ValueError, match="shield_penalty"):
-        TrainConfig(shield_penalty=0.1, filter="oracle", velocity_shield="off")
-    assert TrainConfig(buffer_action="executed", shield_penalty=0.1, filter="oracle").shielded
+    assert TrainConfig(buffer_action="executed", filter="oracle").shielded
     with pytest.raises(ValueError, match="shield_escape"):
         TrainConfig(shield_escape=-1.0, filter="oracle")
     with pytest.raises(ValueError, match="shield_escape"):
