@@ -8,8 +8,9 @@ problem with the exact chance constraint is the second-order cone program
     s.t. c_i + g_i^T u + beta_i^T [1, u] - k_delta ||S_i^1/2 [1, u]|| >= 0,   |u| <= u_max
 
 where ``c_i + g_i^T u`` is the row's nominal-model part. The filter's fast path solves QPs on
-inner approximations of this cone (``filter.py`` step 6): each answer meets it, at a cost never
-below its optimum. :func:`solve_cone_qp` solves it as written (Clarabel), to measure that gap.
+inner approximations of this cone (step 6 of the filter, ``docs/concepts.md``): each answer
+meets it, at a cost never below its optimum. :func:`solve_cone_qp` solves it as written
+(Clarabel), to measure that gap.
 """
 
 from __future__ import annotations

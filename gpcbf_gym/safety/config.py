@@ -75,7 +75,7 @@ class FilterConfig:
             default window spans the last 50 steps, 0.1 s at 500 Hz).
         screen: check the nominal torque first against rows from the training data's exact
             mean and the GP prior's covariance, then the covariance given a subset of the
-            training points (``filter.py`` step 0; the affine-kernel GP, exact or anchored
+            training points (the filter's step 0; the affine-kernel GP, exact or anchored
             posterior), skipping the posterior's ``N^2`` product on the steps it lets
             through (most of a learner's, away from the obstacles): the same torques
             without an online window; with one, the screen certifies against the
@@ -94,7 +94,7 @@ class FilterConfig:
             s (> 0): with the bound centred at the nominal torque, past it the filter keeps
             the first inner approximation's answer without the refinement on the tangent at
             it, and after a form that accepts no answer goes straight to the rows centred at
-            zero (steps 3-5 of ``filter.py``) instead of trying the next form; every answer
+            zero (the filter's steps 3-5) instead of trying the next form; every answer
             still meets the exact rows (``SafetyReport.budget_cut`` names what was skipped).
             None (default): no budget, so that seeded runs repeat exactly (a budget makes the
             torques depend on the machine's speed); ``1.6e-3`` is 80 % of a 500 Hz period.

@@ -18,67 +18,23 @@ formulated in cvxpy with Parameters (DPP), ``|u|`` as ``cp.abs``: the reference
 (``qp_solver="daqp"``, see ``qp.py``), about 10 times faster (``make bench``) and equal to
 1e-6 (tested).
 
-Order of attempts, each reported in :class:`SafetyReport`. Whether the rows can be met at all is
-decided by a certificate (``certificate.py``), never by a solver's status flag alone; every
-answer is checked against the rows before it is called feasible.
+One call (:meth:`GPHOCBFFilter.filter`) is one path of named steps, each reported in
+:class:`SafetyReport` (``solver_status``, ``screened``, ``budget_cut``); the full algorithm,
+with the reasons for each step, is on the docs' Concepts page (``docs/concepts.md``, "The
+filter, step by step", whose numbers the methods below cite):
 
-0. With ``FilterConfig.screen`` and a source that can screen (the affine-kernel GP):
-   ``u_nom`` inside the box is first checked against rows built from the training data's
-   exact posterior mean with a covariance never below that posterior's, in two levels
-   (:meth:`AffineGP.screening_posterior <gpcbf_gym.learning.affine_gp.AffineGP.
-   screening_posterior>`): the GP prior's covariance, then the covariance given a subset of
-   100 training points; both need only the ``O(N)`` kernel rows (and an ``m^2`` product for
-   the second), and the rows are evaluated at ``u_nom`` alone, without building them
-   (``screen_levels``: the model part plus the screen's bound on ``A Delta(x, u_nom)``).
-   Before them, two steps with the mean **bounded** from a recent state's exact mean
-   (:meth:`AffineGP.mean_bound <gpcbf_gym.learning.affine_gp.AffineGP.mean_bound>`: the RKHS
-   norm of the mean times the kernel distance of the two states; ``screen_bounded_mean=True``)
-   and no kernel value at the training points: the prior's covariance, then a recent state's
-   level-1 covariance widened by that distance (level 2). Every
-   such row is below the training-data posterior's, so if ``u_nom`` meets one level's it is
-   returned as is
-   (``"inactive"``, ``screened=True``; the report's ``margin``, ``sig_*`` and ``error_lower``
-   are then the screen's, each on the safe side: with the default ``bound_centre`` the
-   ``sig_*`` are the GP prior's). Otherwise the steps below run on the
-   source's posterior. Without an online window the exact posterior's torque is the same either
-   way (step 1 would have returned ``u_nom``); with one the screen does not read the window, so
-   it certifies against the posterior given the training data alone (a proper posterior given
-   part of the data). The anchored posterior shares the exact mean, so its screen is the
-   exact posterior's: it lets through torques that meet the exact chance constraint, which
-   the anchored rows (never tighter) might have changed. With
-   ``FilterConfig.screen_after_qp=False`` the screen is skipped on the call after one whose QP
-   changed the torque (interventions come in runs: there it would fail anyway).
-1. ``u_nom`` inside the box and satisfying every row: it is the optimum; returned as is
-   (``solver_status="inactive"``, ``intervened=False``).
-2. The hard QP on the configured backend, in its well-scaled form (``qp.py``), its answer made
-   exact by the KKT polish (``kkt.py``). Accepted if finite, in the box and meeting every row to
-   ``ROW_TOLERANCE`` (``"optimal:<backend>"``).
-3. Otherwise the feasibility certificate. If it does not prove the rows infeasible: the hard QP
-   on the other backend (``"optimal:<other>"``); if that fails too, the point of the segment
-   from the first answer (or the clipped ``u_nom``) to the certificate's feasible point that is
-   closest to the former and meets every row (``"feasible_point"``: safe, not minimal).
-4. Rows proven infeasible (``certificate["upper"] < 0``): the relaxed QP, with a slack
-   ``s >= 0`` on each row and the penalty ``SLACK_WEIGHT * (sum(s) + ||s||^2)``
-   (``"relaxed:<backend>"``, ``feasible=False``, ``slack`` reported); or, with
-   ``infeasible_action="max_margin"``, the certificate's point, the torque in the box that
-   maximises the worst row (``"max_margin"``).
-5. If both backends fail on the relaxed QP as well: the certificate's point, which maximises the
-   worst (scaled) row inside the box (``"fallback"``); for one row (``u_c = 0``),
-   ``u_j = u_max,j sign(g_j)`` where ``|g_j| > rho_j``, else 0.
-6. ``u_c``: with ``bound_centre="nominal"`` and a source that can centre its input-gain bound
-   (the affine-kernel GP, whose exact bound is a second-order cone), step 1 uses the bound
-   exact at the clipped ``u_nom``, and step 2 solves the hard QP on inner approximations of
-   the cone, in turn until one accepts an answer: the bound centred at ``u_c``, the cone's
-   tangent at ``u_c`` (kept only if the answer meets the exact cone), the bound centred at
-   zero (all three on the other backend too if the configured one accepts none); then once
-   more on the tangent at that answer (exact there, so the answer can only improve). If none
-   accepts one, steps 3-5 run on the rows centred at zero. (On the demo's
-   active states, trying all three and keeping the cheapest before the refinement gave the
-   same cost, and at most 0.4 % less on a payload scenario's.)
-   With ``FilterConfig.time_budget_s`` spent, the refinement is skipped (the answer already
-   meets the exact cone), and after a form that accepts no answer the rows centred at zero go
-   straight to steps 2-5 (``SafetyReport.budget_cut``). The budget never cuts the posterior,
-   whose rows every answer is checked against.
+0. **screen** (``FilterConfig.screen``; :meth:`GPHOCBFFilter._screen`): ``u_nom`` checked
+   against sound, looser rows that need no ``N^2`` product; if it passes, it is returned.
+1. **rows** (:meth:`GPHOCBFFilter.rows`): the HOCBF rows with the GP bounds at ``x``; ``u_nom``
+   in the box and meeting them is returned as is (``"inactive"``).
+2. **hard QP** (``_solve``; with the bound centred at the nominal torque ``_solve_centred``,
+   the concepts page's step 6: on the exact cone's inner approximations in turn, then refined
+   on the tangent at the answer): on the configured backend, in its scaled form, polished
+   (``kkt.py``), accepted only if it meets every row (``"optimal:<backend>"``).
+3. **certificate** (``certificate.py``): if the rows are not proven infeasible, the other
+   backend, then the safe point towards the certificate's (``"feasible_point"``).
+4. **relaxed QP** or **max margin** on rows proven infeasible (``"relaxed:<backend>"``,
+   ``"max_margin"``); then the certificate's point if the solvers fail (``"fallback"``).
 
 The filter computes from the nominal model, the obstacles, an uncertainty source and the state:
 never from a simulator.
@@ -150,7 +106,7 @@ class SafetyReport:
             units: a bound that holds is what makes the row sound (``gpcbf-eval``'s coverage).
         online_samples: samples the source is conditioned on beyond its training data
             (:meth:`GPHOCBFFilter.observe`), None if it does not learn online.
-        screened: whether the screen let ``u_nom`` through (step 0 of the module docstring):
+        screened: whether the screen let ``u_nom`` through (step 0: the screen):
             the rows reported are then the screen's, not the exact posterior's.
         screen_level: the screening level that let it through (0: the GP prior's covariance,
             1: given a subset of the data, 2: level 1's at a nearby state widened by the
@@ -438,7 +394,7 @@ class GPHOCBFFilter:
     def _screen(
         self, x: NDArray[np.float64], u_nom: NDArray[np.float64], centred: bool
     ) -> tuple[ModelRows, NDArray[np.float64], ScreenTerms, int] | None:
-        """Step 0 of the module docstring: if ``u_nom`` (in the box) meets the rows of one of
+        """Step 0 (docs/concepts.md): if ``u_nom`` (in the box) meets the rows of one of
         the source's screening levels (loosest first), the model part of the rows, their
         values at ``u_nom`` with the screen's cone bound, that level's bounds and the level;
         else None (its time is ``SafetyReport.timings["screen_s"]``, measured by the caller).
@@ -577,7 +533,7 @@ class GPHOCBFFilter:
         centred: HOCBFRows,
         start: float,
     ) -> tuple[HOCBFRows, _Outcome]:
-        """Step 6 of the module docstring: the hard QP on the first inner approximation of the
+        """Step 6 (docs/concepts.md): the hard QP on the first inner approximation of the
         exact cone that accepts an answer (``centred`` at ``u_c``, the cone's tangent at ``u_c``,
         centred at zero), refined once on the tangent at that answer; if none does, steps 2-5 on
         the rows centred at zero. Past the time budget (the call began at ``start``,
@@ -651,7 +607,7 @@ class GPHOCBFFilter:
         return np.asarray(0.5 * (W + W.T))
 
     def _solve(self, rows: HOCBFRows, u_nom: NDArray[np.float64]) -> _Outcome:
-        """Steps 2-5 of the module docstring."""
+        """Steps 2-5 (docs/concepts.md): the hard QP, certificate, relaxed QP, fallback."""
         problem = self._problem(rows, u_nom)
         scaled = scale(problem)
         zero = np.zeros(len(rows.c))
