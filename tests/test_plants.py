@@ -304,3 +304,32 @@ def test_seeded_runs_repeat_on_mujoco_with_a_sensed_lagged_plant() -> None:
         runs.append(np.concatenate([np.ravel(r) for r in rows]))
     np.testing.assert_array_equal(runs[0], runs[1])
     check_env(ArmObstacleEnv(**kwargs), skip_render_check=True)
+
+
+@pytest.mark.parametrize("backend", ["pybullet", "mujoco"])
+def test_the_oracle_knows_the_plant_s_damping_friction_and_armature(backend: str) -> None:
+    from gpcbf_gym.wrappers.safety_filter import uncertainty_for
+
+    plant = {"joint_damping": 0.2, "coulomb_friction": 0.3}
+    if backend == "mujoco":
+        plant["armature"] = 0.01
+    env = ArmObstacleEnv(backend=backend, plant=plant)
+    env.reset(seed=0)
+    x = np.concatenate([ROBOTS["ur3"].home_array, np.array([0.5, -0.4, 0.3, 0.6, -0.5, 0.4])])
+    u = np.array([5.0, 3.0, 1.0, 0.5, -0.3, 0.2])
+    measured = env.measure_acceleration(u, state=x)  # every joint sliding
+    f0, g0 = env.nominal_model.acceleration_terms(x)
+
+    def predicted(source: object) -> np.ndarray:
+        bounds = source.row_bounds(x, np.eye(6))  # type: ignore[attr-defined]
+        return f0 + g0 @ u + bounds.drift_lower + bounds.m @ u
+
+    aware = uncertainty_for("oracle", env)
+    rigid = uncertainty_for("oracle", ArmObstacleEnv(backend=backend))
+    assert aware.knows_plant and not rigid.knows_plant  # type: ignore[attr-defined]
+    error_aware = np.abs(predicted(aware) - measured)
+    error_rigid = np.abs(predicted(rigid) - measured)
+    # PyBullet's plant is the oracle's exactly while sliding; MuJoCo's soft friction nearly
+    assert np.all(error_aware < 0.05 * error_rigid)
+    if backend == "pybullet":
+        np.testing.assert_allclose(predicted(aware), measured, atol=1e-6)

@@ -84,19 +84,47 @@ class NominalUncertainty:
 
 
 class OracleUncertainty:
-    """The true model error, from the true and nominal models (for reference only)."""
+    """The true model error, from the true and nominal models (for reference only).
+
+    Args:
+        true_robot: the true rigid-body model (its inertias and payload).
+        nominal: the controller's model.
+        plant: the plant's joint damping ``d``, Coulomb friction ``f`` and armature ``a``
+            (:class:`~gpcbf_gym.envs.plant.PlantConfig`; None: the rigid body alone). With one,
+            the oracle's plant is ``(M + diag(a)) qdd = u - C qd - G - d qd - f sign(qd)``:
+            the friction as its sliding value (zero at rest, where the real one holds up to
+            ``f``); the actuator lag and the sensing it does not know.
+    """
 
     mode = "oracle"
 
-    def __init__(self, true_robot: RobotModel, nominal: NominalModel) -> None:
+    def __init__(self, true_robot: RobotModel, nominal: NominalModel, plant: Any = None) -> None:
         self.true_robot = true_robot
         self.nominal = nominal
+        n = true_robot.n_joints
+        values = {
+            name: np.zeros(n) if plant is None else plant.joint_values(name, n)
+            for name in ("joint_damping", "coulomb_friction", "armature")
+        }
+        self._damping = values["joint_damping"]
+        self._friction = values["coulomb_friction"]
+        self._armature = values["armature"]
+        self.knows_plant = bool(any(np.any(v > 0.0) for v in values.values()))
+        """Whether the plant adds damping, friction or armature that the oracle accounts for."""
 
     def row_bounds(
         self, x: NDArray[np.float64], A: NDArray[np.float64], k_delta: float | None = None
     ) -> RowBounds:
-        Da, Dm = model_uncertainty(self.true_robot, self.nominal, x)
-        return RowBounds(A @ Da, A @ Dm, np.zeros_like(A))
+        if not self.knows_plant:
+            Da, Dm = model_uncertainty(self.true_robot, self.nominal, x)
+            return RowBounds(A @ Da, A @ Dm, np.zeros_like(A))
+        n = self.true_robot.n_joints
+        q, qd = x[:n], x[n:]
+        M_inv = np.linalg.inv(self.true_robot.mass_matrix(q) + np.diag(self._armature))
+        torque = -self.true_robot.bias_forces(q, qd) - self._damping * qd
+        torque = torque - self._friction * np.sign(qd)
+        f0_low, g0_low = self.nominal.acceleration_terms(x)
+        return RowBounds(A @ (M_inv @ torque - f0_low), A @ (M_inv - g0_low), np.zeros_like(A))
 
 
 @dataclass

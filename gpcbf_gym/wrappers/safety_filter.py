@@ -118,7 +118,7 @@ def uncertainty_for(
     if mode == "oracle":
         if not isinstance(base, ArmObstacleEnv):
             raise TypeError("mode='oracle' reads the true model of an ArmObstacleEnv")
-        return OracleUncertainty(base.true_model, base.nominal_model)
+        return OracleUncertainty(base.true_model, base.nominal_model, getattr(base, "plant", None))
     return NominalUncertainty()
 
 
