@@ -215,7 +215,7 @@ def draw(
 
 def _plant(index: int, task: str, seed: int, robot: str, scene: str) -> dict[str, Any]:
     """The backend, plant and sensing of a ``mujoco`` or ``sensed`` draw (:data:`PLANT_RANGES`)."""
-    from gpcbf_gym.robot import RobotModel
+    from gpcbf_gym.envs.plant import explicit_damping_bound
     from gpcbf_gym.robot.arms import ROBOTS
 
     spec = ROBOTS[robot]
@@ -232,9 +232,8 @@ def _plant(index: int, task: str, seed: int, robot: str, scene: str) -> dict[str
     }
     if scene == "mujoco":
         plant["armature"] = round(armature, 5)
-    else:  # PyBullet: explicit damping, stable below dt d / inertia = 1 (envs/arm_sim.py)
-        inertia = float(np.linalg.eigvalsh(RobotModel(spec).mass_matrix(spec.home_array))[0])
-        bound = r["pybullet_damping_margin"] * inertia / 0.002
+    else:  # PyBullet's explicit damping, at the env's default step (500 Hz, no substeps)
+        bound = r["pybullet_damping_margin"] * explicit_damping_bound(spec, 1.0 / 500.0)
         plant["joint_damping"] = round(min(damping, bound), 4)
     return {
         "backend": "mujoco" if scene == "mujoco" else "pybullet",

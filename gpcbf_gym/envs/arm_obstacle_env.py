@@ -526,7 +526,8 @@ class ArmObstacleEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._applied = self._lagged(torque)
             self.robot.apply_torque(self._applied)
             self.sim.step()
-        self._sensor.sample(*self.robot.state())
+        if not self.sensing.exact:
+            self._sensor.sample(*self.robot.state())
         self._step_count += 1
         self._sync_markers()
         observation, info = self._observe(torque)

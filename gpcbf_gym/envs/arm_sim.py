@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gpcbf_gym.envs.plant import PlantConfig
+from gpcbf_gym.envs.plant import PlantConfig, explicit_damping_bound
 from gpcbf_gym.envs.sim import PyBulletSim, p
 from gpcbf_gym.robot.arms import robot_spec
 from gpcbf_gym.robot.spec import RobotSpec
@@ -53,15 +53,12 @@ class ArmSim:
         damping = plant.joint_values("joint_damping", n)
         friction = plant.joint_values("coulomb_friction", n)
         if np.any(damping > 0.0):
-            from gpcbf_gym.robot.model import RobotModel
-
-            inertia = np.linalg.eigvalsh(RobotModel(self.spec).mass_matrix(self.spec.home))[0]
-            if sim.physics_dt * damping.max() >= inertia:
+            bound = explicit_damping_bound(self.spec, sim.physics_dt)
+            if damping.max() >= bound:
                 raise ValueError(
                     f"joint damping {damping.max():g} Nm s/rad is too large for PyBullet's "
-                    f"explicit step of {sim.physics_dt:g} s on {self.spec.name} (its smallest "
-                    f"inertia at home is {inertia:.2g} kg m^2): use backend='mujoco', whose "
-                    "damping is implicit"
+                    f"explicit step of {sim.physics_dt:g} s on {self.spec.name} (stable below "
+                    f"{bound:.3g}): use backend='mujoco', whose damping is implicit"
                 )
         client = sim.client
         self.body = client.loadURDF(

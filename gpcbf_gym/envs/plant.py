@@ -248,6 +248,18 @@ class StateSensor:
         return self._history[0].copy()
 
 
+def explicit_damping_bound(robot: Any, physics_dt: float) -> float:
+    """The joint damping, Nm s/rad, from which an explicit step of ``physics_dt`` s (PyBullet's)
+    is unstable on the arm ``robot`` (a spec or a shipped arm's name): its smallest inertia at
+    home over the step (``dt d / I`` must stay below 1)."""
+    from gpcbf_gym.robot.arms import robot_spec
+    from gpcbf_gym.robot.model import RobotModel
+
+    spec = robot_spec(robot)
+    inertia = float(np.linalg.eigvalsh(RobotModel(spec).mass_matrix(spec.home_array))[0])
+    return inertia / physics_dt
+
+
 def first_order_lag(lag_s: float, dt: float) -> float:
     """The factor ``1 - exp(-dt / T)`` by which the applied torque moves toward the command in
     one physics step of ``dt`` s (1 without a lag)."""
